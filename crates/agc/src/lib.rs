@@ -1,0 +1,1 @@
+//! agc (under construction).

@@ -1,0 +1,89 @@
+//! The Bellman backup through which synthesis runs on any finite abstraction.
+//!
+//! For every state (cell) `s` of a finite model with inputs `u ∈ {0, …, m−1}`, one backup
+//! computes
+//!
+//! `value[s] = max_u ( Σ_{s'} P(s' | s, u) W(s') + (1 − Σ_{s'} P(s' | s, u)) · w_outside − δ(s, u) )`
+//!
+//! and the first maximising `u`. `w_outside` is the value of mass that leaves the finite
+//! state space: 0 for a lower bound on a satisfaction probability (lost mass is failure),
+//! 1 for an upper bound.
+//!
+//! The trait is shaped for abstractions too large to store: W comes in as a mutable buffer
+//! the operator may consume as scratch (so that a matrix-free operator contracts it in
+//! place), the results go into caller-owned buffers, and the per-(state, input) expectation
+//! is never materialised: an implementation must not allocate an array of size
+//! `n_states × n_inputs` (at the paper's scale, 3.27·10⁸ cells × 5 inputs × 8 bytes = 13 GB).
+//!
+//! Implementations must be deterministic: the same inputs give bitwise the same outputs for
+//! [`Par::Seq`] and [`Par::Rayon`] at any thread count (parallelise over states, keep each
+//! state's sum sequential).
+
+use crate::epsdelta::CellDelta;
+use crate::ids::{InputId, StateId};
+
+/// Whether a kernel may use the rayon thread pool.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Par {
+    /// One thread.
+    Seq,
+    /// The current rayon pool.
+    #[default]
+    Rayon,
+}
+
+/// The argmax of a backup: one input index per state (u16: up to 65 536 inputs).
+pub type ArgmaxIndex = u16;
+
+/// A finite model that can apply a robust Bellman backup.
+pub trait BellmanOperator: Sync {
+    /// Number of states (cells).
+    fn n_states(&self) -> usize;
+
+    /// Number of inputs.
+    fn n_inputs(&self) -> usize;
+
+    /// One backup (see the module docs).
+    ///
+    /// # Arguments
+    /// - `w`: W on every state; **consumed**: on return its contents are unspecified.
+    /// - `w_outside`: the value of mass leaving the state space (0 lower bound, 1 upper).
+    /// - `delta`: δ(s, u), subtracted from each expectation before the maximum.
+    /// - `value`: receives `max_u (E[W] − δ)` per state (not clipped).
+    /// - `argmax`: when given, receives the first maximising input per state.
+    ///
+    /// # Panics
+    /// If a buffer has the wrong length (caller bug).
+    fn backup(
+        &self,
+        w: &mut [f64],
+        w_outside: f64,
+        delta: &dyn CellDelta,
+        par: Par,
+        value: &mut [f64],
+        argmax: Option<&mut [ArgmaxIndex]>,
+    );
+
+    /// `Σ_{s'} P(s' | s, u) W(s') + (1 − Σ P) w_outside` for one state and input (reports,
+    /// checks; may cost O(n_states)).
+    fn expectation(&self, w: &[f64], w_outside: f64, state: StateId, input: InputId) -> f64;
+
+    /// Bytes the backup allocates beyond the caller's buffers (for memory estimates).
+    fn scratch_bytes(&self) -> u64;
+}
+
+/// Picks `max_u (e_u − δ_u)` with the first maximiser, from an iterator of `(e_u − δ_u)`.
+///
+/// Helper for implementations; NaN never wins.
+#[inline]
+pub fn first_argmax(values: impl IntoIterator<Item = f64>) -> (f64, ArgmaxIndex) {
+    let mut best = f64::NEG_INFINITY;
+    let mut arg = 0;
+    for (u, v) in values.into_iter().enumerate() {
+        if v > best {
+            best = v;
+            arg = u as ArgmaxIndex;
+        }
+    }
+    (best, arg)
+}
