@@ -6,8 +6,14 @@
 //! validity (the run is discarded, or counted as failure, per coordinate), or at the
 //! horizon cap (counted as failure: a lower bound is never helped by undecided runs).
 //!
-//! Order within a time step `t`: validity check of `x_t`, then the monitor on `y_t = h(x_t)`,
-//! then the controller's input `u_t`, then `x_{t+1} ~ t(· | x_t, u_t)`.
+//! Order within a time step `t`:
+//! 1. a coordinate of `x_t` with [`ExitAction::Discard`] outside its interval discards the run
+//!    (the guarantee does not cover it);
+//! 2. the monitor reads `y_t = h(x_t)`: satisfied ends the run as a success (the semantics of
+//!    `ψ₁ U ψ₂` only asks `ψ₂` now, whatever `ψ₁` says);
+//! 3. a violated verdict, or a coordinate with [`ExitAction::Fail`] outside its interval (a safe
+//!    set over states the outputs do not show), ends it as a failure;
+//! 4. the controller gives `u_t` and `x_{t+1} ~ t(· | x_t, u_t)` is drawn.
 
 use std::collections::BTreeMap;
 
@@ -145,10 +151,11 @@ pub struct ValidityRegion {
 }
 
 impl ValidityRegion {
-    fn first_exit(&self, x: &[f64]) -> Option<usize> {
+    /// The first listed coordinate with the given action that `x` violates.
+    pub fn first_exit(&self, x: &[f64], action: ExitAction) -> Option<usize> {
         self.axes.iter().position(|a| {
             let v = x[a.state_axis];
-            !(a.interval.0 <= v && v <= a.interval.1)
+            a.action == action && !(a.interval.0 <= v && v <= a.interval.1)
         })
     }
 }
@@ -306,12 +313,9 @@ fn episode<C: Controller, M: Monitor>(
             rec.outputs.push(y.clone());
         }
         if let Some(v) = validity
-            && let Some(axis) = v.first_exit(&x)
+            && let Some(axis) = v.first_exit(&x, ExitAction::Discard)
         {
-            return match v.axes[axis].action {
-                ExitAction::Discard => Outcome::Discarded { steps: t, axis },
-                ExitAction::Fail => Outcome::Violated { steps: t },
-            };
+            return Outcome::Discarded { steps: t, axis };
         }
         let verdict = match monitor_memory.as_mut() {
             None => {
@@ -321,10 +325,13 @@ fn episode<C: Controller, M: Monitor>(
             }
             Some(m) => monitor.step(m, &y),
         };
-        match verdict {
-            Verdict::Satisfied => return Outcome::Satisfied { steps: t },
-            Verdict::Violated => return Outcome::Violated { steps: t },
-            Verdict::Undecided => {}
+        if verdict == Verdict::Satisfied {
+            return Outcome::Satisfied { steps: t };
+        }
+        if verdict == Verdict::Violated
+            || validity.is_some_and(|v| v.first_exit(&x, ExitAction::Fail).is_some())
+        {
+            return Outcome::Violated { steps: t };
         }
         if t == horizon {
             break;

@@ -1,1 +1,5 @@
-fn main() {}
+//! The `surrogate` command-line tool.
+
+fn main() {
+    std::process::exit(scenarios::cli::main());
+}

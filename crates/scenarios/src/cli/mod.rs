@@ -1,0 +1,67 @@
+//! The `surrogate` command line: one module per subcommand.
+//!
+//! Contract: flags and JSON keys named by the issues are public; they are added to, never
+//! renamed. Every subcommand exits with code 2 and a one-line message on bad input, and 1 on
+//! a failure that is not the user's input (e.g. a file that cannot be written).
+
+use clap::{Parser, Subcommand};
+
+pub mod common;
+pub mod simulate;
+
+pub use common::{BadInput, bad_input};
+
+/// Formal controller synthesis through contract-based probabilistic surrogates.
+#[derive(Debug, Parser)]
+#[command(name = "surrogate", version, about, long_about = None)]
+pub struct Cli {
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long, global = true, value_parser = common::parse_positive_usize)]
+    pub threads: Option<usize>,
+    /// The subcommand.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Closed-loop Monte Carlo of a scenario's concrete system.
+    Simulate(simulate::Args),
+}
+
+/// Parses the command line, runs it and returns the process exit code.
+pub fn main() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            return match e.kind() {
+                ErrorKind::DisplayHelp
+                | ErrorKind::DisplayVersion
+                | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+                    let _ = e.print();
+                    if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand { 2 } else { 0 }
+                }
+                _ => {
+                    common::print_error_line(&e.to_string());
+                    2
+                }
+            };
+        }
+    };
+    if let Some(threads) = cli.threads {
+        // A second initialisation can only fail if a pool exists already; keep it then.
+        let _ = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global();
+    }
+    let result = match cli.command {
+        Command::Simulate(args) => simulate::run(args),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            common::print_error_line(&format!("error: {e:#}"));
+            if e.chain().any(|c| c.is::<BadInput>()) { 2 } else { 1 }
+        }
+    }
+}
