@@ -28,6 +28,7 @@
 //! | `A × E`, `A ×_a S` | [`interconnect`], [`Interconnection`] |
 //! | `(ε, δ)` | [`EpsDelta`], [`Delta`], [`DeltaField`], [`CellDelta`] |
 //! | Bellman backup `max_u E[W] − δ` | [`BellmanOperator`] |
+//! | labels `L(x̂)` under ε, cell lookup | [`Labelling`], [`CellLocator`] |
 //!
 //! ## Conventions
 //!
@@ -69,6 +70,7 @@
 
 pub mod adversary;
 pub mod bellman;
+pub mod discrete;
 pub mod dynamics;
 pub mod epsdelta;
 pub mod error;
@@ -83,6 +85,7 @@ pub mod sim;
 
 pub use adversary::{Adversary, AdversaryFamily, AmbiguitySet, FnAdversaryFamily};
 pub use bellman::{ArgmaxIndex, BellmanOperator, Par};
+pub use discrete::{CellLocator, LabelTable, Labelling, Letter, LetterSetId};
 pub use dynamics::{Dims, Dynamics, FnDynamics, LinearDynamics};
 pub use epsdelta::{CellDelta, ConstCellDelta, Delta, DeltaField, EpsDelta, TableCellDelta};
 pub use error::{CoreError, Result};
