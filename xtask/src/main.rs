@@ -1,1 +1,176 @@
-fn main() {}
+//! `cargo xtask`: the project's automation (CI, the main reproduction job, benchmarks, Storm).
+//!
+//! xtask links no workspace crate: it shells out to cargo (through `$CARGO`) and to the
+//! `surrogate` binary, so it compiles in seconds.
+
+use std::env;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+
+mod storm;
+mod tidy;
+
+const USAGE: &str = "\
+usage: cargo xtask <command> [options]
+
+commands:
+  ci                      fmt --check, clippy -D warnings, the tests, the docs
+  reproduce [--full] [--name NAME] [--force] [--quiet] [--threads N]
+                          the paper's case study end to end into results/<name>/
+  storm-check [--quick]   compare our maximal reachability with Storm's (creates a Python venv)
+  help                    this text
+";
+
+fn main() -> ExitCode {
+    let args: Vec<String> = env::args().skip(1).collect();
+    let Some((cmd, rest)) = args.split_first() else {
+        eprint!("{USAGE}");
+        return ExitCode::from(2);
+    };
+    let result = match cmd.as_str() {
+        "ci" => ci(rest),
+        "reproduce" => reproduce(rest),
+        "storm-check" => storm::run(rest),
+        "help" | "--help" | "-h" => {
+            print!("{USAGE}");
+            Ok(())
+        }
+        other => Err(XtaskError::Usage(format!("unknown command '{other}'"))),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(XtaskError::Usage(msg)) => {
+            eprintln!("xtask: {msg}");
+            eprint!("{USAGE}");
+            ExitCode::from(2)
+        }
+        Err(XtaskError::Failed(msg)) => {
+            eprintln!("xtask: {msg}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Errors of xtask commands.
+#[derive(Debug)]
+pub(crate) enum XtaskError {
+    /// Bad command line (exit 2).
+    Usage(String),
+    /// A step failed (exit 1).
+    Failed(String),
+}
+
+pub(crate) type Result<T = ()> = std::result::Result<T, XtaskError>;
+
+/// The workspace root.
+pub(crate) fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("xtask lives in the workspace")
+        .to_path_buf()
+}
+
+/// The cargo that runs us.
+pub(crate) fn cargo() -> Command {
+    let mut c = Command::new(env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    c.current_dir(root());
+    c
+}
+
+/// Runs a command, failing with its description when it does not succeed.
+pub(crate) fn run_step(what: &str, cmd: &mut Command) -> Result {
+    eprintln!("xtask: {what}");
+    let status =
+        cmd.status().map_err(|e| XtaskError::Failed(format!("{what}: cannot start: {e}")))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(XtaskError::Failed(format!("{what}: failed ({status})")))
+    }
+}
+
+/// Whether the system LAPACK that clarabel's SDP cones need is installed.
+pub(crate) fn have_system_lapack() -> bool {
+    [
+        "/usr/lib/x86_64-linux-gnu/libopenblas.so",
+        "/usr/lib/x86_64-linux-gnu/liblapack.so",
+        "/usr/lib/libopenblas.so",
+    ]
+    .iter()
+    .any(|p| Path::new(p).exists())
+        && Path::new("/usr/lib/x86_64-linux-gnu/libgfortran.so.5").exists()
+}
+
+/// `--features` for the scenarios crate: the SDP route of δ₃ when LAPACK is installed.
+pub(crate) fn scenario_features() -> Vec<String> {
+    if have_system_lapack() && abstraction_has_sdp_feature() {
+        vec!["--features".into(), "scenarios/sdp".into()]
+    } else {
+        Vec::new()
+    }
+}
+
+fn abstraction_has_sdp_feature() -> bool {
+    std::fs::read_to_string(root().join("crates/scenarios/Cargo.toml"))
+        .map(|s| s.lines().any(|l| l.trim_start().starts_with("sdp =")))
+        .unwrap_or(false)
+}
+
+fn ci(args: &[String]) -> Result {
+    if let Some(a) = args.first() {
+        return Err(XtaskError::Usage(format!("ci takes no arguments, got '{a}'")));
+    }
+    run_step("cargo fmt --check", cargo().args(["fmt", "--all", "--", "--check"]))?;
+    let features = scenario_features();
+    run_step(
+        "cargo clippy (warnings denied)",
+        cargo()
+            .args(["clippy", "--workspace", "--all-targets", "--locked"])
+            .args(&features)
+            .args(["--", "-D", "warnings"]),
+    )?;
+    run_step(
+        "cargo test --workspace",
+        cargo().args(["test", "--workspace", "--locked"]).args(&features),
+    )?;
+    run_step(
+        "cargo doc (warnings denied)",
+        cargo()
+            .args(["doc", "--workspace", "--no-deps", "--locked"])
+            .env("RUSTDOCFLAGS", "-D warnings"),
+    )?;
+    Ok(())
+}
+
+fn reproduce(args: &[String]) -> Result {
+    // Validate our own flags here; everything is forwarded to `surrogate reproduce`.
+    let mut forwarded = Vec::new();
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--full" | "--force" | "--quiet" => forwarded.push(a.clone()),
+            "--name" | "--threads" | "--seed" | "--runs" => {
+                let v = it.next().ok_or_else(|| XtaskError::Usage(format!("{a} needs a value")))?;
+                forwarded.push(a.clone());
+                forwarded.push(v.clone());
+            }
+            other => return Err(XtaskError::Usage(format!("reproduce: unknown option '{other}'"))),
+        }
+    }
+    let features = scenario_features();
+    run_step(
+        "build surrogate (release)",
+        cargo()
+            .args(["build", "--release", "--locked", "-p", "scenarios", "--bin", "surrogate"])
+            .args(&features),
+    )?;
+    let bin = root().join("target/release/surrogate");
+    run_step(
+        "surrogate reproduce",
+        Command::new(bin)
+            .current_dir(root())
+            .arg("reproduce")
+            .args(["--results", "results"])
+            .args(&forwarded),
+    )
+}
