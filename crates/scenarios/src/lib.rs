@@ -9,6 +9,7 @@ pub mod cli;
 pub mod conventions;
 pub mod intersection;
 pub mod registry;
+pub mod report;
 
 pub use conventions::{DiscardRule, NoiseReading};
 pub use intersection::{Intersection, IntersectionParams};

@@ -1,0 +1,3 @@
+//! Report files: figures, Markdown tables, run manifests.
+
+pub mod plot;
