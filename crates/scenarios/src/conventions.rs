@@ -98,7 +98,9 @@ impl FromStr for DiscardRule {
         match s {
             "all-exits" | "paper" => Ok(DiscardRule::AllExits),
             "lateral-only" => Ok(DiscardRule::LateralOnly),
-            other => Err(format!("unknown discard rule '{other}' (expected all-exits or lateral-only)")),
+            other => {
+                Err(format!("unknown discard rule '{other}' (expected all-exits or lateral-only)"))
+            }
         }
     }
 }

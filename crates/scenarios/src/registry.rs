@@ -26,7 +26,10 @@ impl ScenarioName {
     pub fn parse(name: &str) -> anyhow::Result<Self> {
         Self::ALL.iter().copied().find(|s| s.as_str() == name).ok_or_else(|| {
             let known: Vec<&str> = Self::ALL.iter().map(|s| s.as_str()).collect();
-            bad_input(format!("--scenario: unknown scenario '{name}' (known: {})", known.join(", ")))
+            bad_input(format!(
+                "--scenario: unknown scenario '{name}' (known: {})",
+                known.join(", ")
+            ))
         })
     }
 }

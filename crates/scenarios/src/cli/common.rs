@@ -26,7 +26,9 @@ pub fn print_error_line(message: &str) {
     let one_line: String = message
         .lines()
         .map(str::trim)
-        .filter(|l| !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .filter(|l| {
+            !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more information")
+        })
         .collect::<Vec<_>>()
         .join(" ");
     #[allow(clippy::print_stderr)]

@@ -92,7 +92,8 @@ pub fn parse_theta(case: &Intersection, text: &str) -> anyhow::Result<ParamChoic
         "nominal" => Ok(ParamChoice::Fixed(case.theta_nominal())),
         "uniform" => Ok(ParamChoice::UniformPerRun(case.theta_box())),
         other => {
-            let v = common::parse_number_list(other).map_err(|e| bad_input(format!("--theta: {e}")))?;
+            let v =
+                common::parse_number_list(other).map_err(|e| bad_input(format!("--theta: {e}")))?;
             let theta_box = case.theta_box();
             if v.len() != 2 || !theta_box.contains(&v) {
                 return Err(bad_input(format!(
@@ -146,7 +147,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let theta = parse_theta(&case, &args.theta)?;
     let system = case.closed_loop().context("building A × E")?;
     let validity = case.validity_region(args.discard);
-    let config = McConfig { runs: args.runs, seed: args.seed, horizon: args.horizon, par: Par::Rayon, params: theta };
+    let config = McConfig {
+        runs: args.runs,
+        seed: args.seed,
+        horizon: args.horizon,
+        par: Par::Rayon,
+        params: theta,
+    };
     let summary = run_monte_carlo(
         &system,
         &case.initial_state(x0),
@@ -181,9 +188,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             summary.discarded_by_axis
         ));
         match (summary.p_empirical, summary.ci95) {
-            (Some(p), Some((lo, hi))) => {
-                out(format!("p_empirical {p:.4}  95% Wilson [{lo:.4}, {hi:.4}] over non-discarded runs"))
-            }
+            (Some(p), Some((lo, hi))) => out(format!(
+                "p_empirical {p:.4}  95% Wilson [{lo:.4}, {hi:.4}] over non-discarded runs"
+            )),
             _ => out("p_empirical undefined: every run was discarded"),
         }
     }

@@ -17,12 +17,12 @@ pub mod params;
 use std::sync::Arc;
 
 use anyhow::{Context, bail};
+use gmdp_core::dynamics::Dims;
 use gmdp_core::{
     Adversary, AmbiguitySet, AxisBox, EnvDisturbance, ExitAction, FnAdversaryFamily, FnDynamics,
     Gmdp, Interconnection, LinearDynamics, Noise, OutputMap, ReachAvoid, TruncatedGaussian,
     ValidityAxis, ValidityRegion, interconnect,
 };
-use gmdp_core::dynamics::Dims;
 use nalgebra::DMatrix;
 
 pub use params::IntersectionParams;
@@ -132,22 +132,24 @@ impl Intersection {
         let k_beta = e.cornering * e.gravity * e.friction;
         let k_psi = e.cornering * e.gravity * e.wheelbase * e.friction * e.mass / e.yaw_inertia;
         let (a4, a5) = (e.a4, e.a5);
-        let f = move |x: &[f64], _u: &[f64], o: &[f64], _d: &[f64], theta: &[f64], out: &mut [f64]| {
-            let (beta, dpsi, psi, v, sx, sy) = (x[0], x[1], x[2], x[3], x[4], x[5]);
-            let xi_a = o[0];
-            let beta_dot = -k_beta * beta / v - dpsi;
-            let psi_ddot = -k_psi * dpsi / v;
-            out[0] = beta + tau * beta_dot;
-            out[1] = dpsi + tau * psi_ddot;
-            out[2] = psi + tau * dpsi;
-            out[3] = theta[0] * v + a4 * xi_a;
-            out[4] = sx + tau * v * (beta + psi).cos() + a5 * xi_a;
-            out[5] = sy + tau * v * (beta + psi).sin();
-        };
+        let f =
+            move |x: &[f64], _u: &[f64], o: &[f64], _d: &[f64], theta: &[f64], out: &mut [f64]| {
+                let (beta, dpsi, psi, v, sx, sy) = (x[0], x[1], x[2], x[3], x[4], x[5]);
+                let xi_a = o[0];
+                let beta_dot = -k_beta * beta / v - dpsi;
+                let psi_ddot = -k_psi * dpsi / v;
+                out[0] = beta + tau * beta_dot;
+                out[1] = dpsi + tau * psi_ddot;
+                out[2] = psi + tau * dpsi;
+                out[3] = theta[0] * v + a4 * xi_a;
+                out[4] = sx + tau * v * (beta + psi).cos() + a5 * xi_a;
+                out[5] = sy + tau * v * (beta + psi).sin();
+            };
         let dims = Dims { state: 6, input: 0, observation: 3, disturbance: 0, param: 1 };
         let cov = self.reading.covariance(&e.noise_c).context("environment.noise_c")?;
         let support = iv_box("environment.noise_support", &e.noise_support)?;
-        let noise = Noise::Truncated(TruncatedGaussian::new(cov, support).context("environment noise")?);
+        let noise =
+            Noise::Truncated(TruncatedGaussian::new(cov, support).context("environment noise")?);
         Ok(Gmdp::builder("E", Arc::new(FnDynamics::new("single-track", dims, Arc::new(f))), noise)
             .state_space(self.env_state_space())
             .params(AxisBox::new(vec![e.theta[0]], vec![e.theta[1]])?)
@@ -272,8 +274,11 @@ impl Intersection {
             0.0, 0.0, te, 0.0,
             0.0, 0.0, tau, 1.0,
         ]);
-        let dynamics =
-            LinearDynamics::new(a)?.with_input(DMatrix::from_row_slice(4, 1, &[tau, 0.0, 0.0, 0.0]))?;
+        let dynamics = LinearDynamics::new(a)?.with_input(DMatrix::from_row_slice(
+            4,
+            1,
+            &[tau, 0.0, 0.0, 0.0],
+        ))?;
         let noise = Noise::Gaussian(self.reading.covariance(&self.proxy_noise_c())?);
         let u = self.params.agent.input_space;
         Ok(Gmdp::builder("(A_r×S)(θ̂,n̂)", Arc::new(dynamics), noise)
@@ -458,7 +463,8 @@ mod tests {
         let text = params::BUILTIN_TOML.replace("tau = 0.5", "tau = -0.5");
         let err = IntersectionParams::from_toml_str(&text, "x.toml").unwrap_err();
         assert!(format!("{err:#}").contains("tau"), "{err:#}");
-        let text = params::BUILTIN_TOML.replace("noise_c = [1e-3, 0.2, 0.1]", "noise_c = [1e-3, -0.2, 0.1]");
+        let text = params::BUILTIN_TOML
+            .replace("noise_c = [1e-3, 0.2, 0.1]", "noise_c = [1e-3, -0.2, 0.1]");
         let err = IntersectionParams::from_toml_str(&text, "x.toml").unwrap_err();
         assert!(format!("{err:#}").contains("agent.noise_c[1]"), "{err:#}");
         let text = params::BUILTIN_TOML.replace("a1 = 0.2", "a1 = 0.2\nbogus = 1");
