@@ -8,6 +8,7 @@
 pub mod cli;
 pub mod conventions;
 pub mod intersection;
+pub mod modelfile;
 pub mod registry;
 pub mod report;
 

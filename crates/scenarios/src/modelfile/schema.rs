@@ -1,0 +1,804 @@
+//! The raw TOML schema of model files and its validation into [`ModelFile`].
+
+use std::collections::BTreeMap;
+use std::ops::Range;
+
+use gmdp_core::{AxisBox, Covariance};
+use nalgebra::{DMatrix, DVector};
+use serde::Deserialize;
+use toml::Spanned;
+
+use super::{
+    AbstractionSpec, DeltaSource, GriddingMode, HandDfa, InitialCell, LabelFaces, LabelNorm,
+    LinearModel, ModelFile, ModelFileError, RelationSpec, SimulationSpec, SpecSource,
+    SynthesisSpec, build_noise,
+};
+
+/// The supported format version.
+pub(crate) const FORMAT: i64 = 1;
+
+/// The file as written (before validation).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawModelFile {
+    format: Spanned<i64>,
+    name: Spanned<String>,
+    #[serde(default)]
+    description: String,
+    model: Spanned<RawModel>,
+    regions: Spanned<BTreeMap<String, Spanned<Vec<Vec<f64>>>>>,
+    spec: Spanned<RawSpec>,
+    abstraction: Spanned<RawAbstraction>,
+    relation: Spanned<RawRelation>,
+    #[serde(default)]
+    synthesis: RawSynthesis,
+    initial_states: Spanned<Vec<Spanned<RawInitial>>>,
+    #[serde(default)]
+    simulation: RawSimulation,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawModel {
+    kind: Spanned<String>,
+    #[serde(rename = "A")]
+    a: Spanned<Vec<Vec<f64>>>,
+    #[serde(rename = "B")]
+    b: Spanned<Vec<Vec<f64>>>,
+    #[serde(rename = "C")]
+    c: Option<Spanned<Vec<Vec<f64>>>>,
+    offset: Option<Spanned<Vec<f64>>>,
+    state_space: Spanned<Vec<Vec<f64>>>,
+    input_space: Spanned<Vec<Vec<f64>>>,
+    noise: Spanned<RawNoise>,
+    params: Option<Spanned<RawParams>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawParams {
+    #[serde(rename = "box")]
+    range: Spanned<Vec<Vec<f64>>>,
+    nominal: Spanned<Vec<f64>>,
+    terms: Spanned<Vec<Vec<Vec<f64>>>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawNoise {
+    variances: Option<Spanned<Vec<f64>>>,
+    std_devs: Option<Spanned<Vec<f64>>>,
+    cov: Option<Spanned<Vec<Vec<f64>>>>,
+    support: Option<Spanned<Vec<Vec<f64>>>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSpec {
+    formula: Option<Spanned<String>>,
+    dfa: Option<Spanned<RawDfa>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDfa {
+    states: Spanned<i64>,
+    initial: Spanned<i64>,
+    accepting: Spanned<Vec<i64>>,
+    transitions: Vec<Spanned<RawTransition>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTransition {
+    from: i64,
+    to: i64,
+    when: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAbstraction {
+    cells: Spanned<Vec<i64>>,
+    inputs_per_axis: Spanned<Vec<i64>>,
+    gridding: Option<Spanned<String>>,
+    truncation: Option<Spanned<f64>>,
+    labels: Option<Spanned<String>>,
+    label_norm: Option<Spanned<String>>,
+    quirk_grid_std_devs: Option<Spanned<Vec<f64>>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRelation {
+    epsilon: Spanned<f64>,
+    delta: Spanned<toml::Value>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSynthesis {
+    max_sweeps: Option<Spanned<i64>>,
+    threshold: Option<Spanned<f64>>,
+    fixed_sweeps: Option<Spanned<i64>>,
+    initial_cell: Option<Spanned<String>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawInitial {
+    name: String,
+    state: Spanned<Vec<f64>>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSimulation {
+    runs: Option<Spanned<i64>>,
+    horizon: Option<Spanned<i64>>,
+    seed: Option<Spanned<i64>>,
+}
+
+struct Ctx<'a> {
+    text: &'a str,
+    origin: &'a str,
+}
+
+impl Ctx<'_> {
+    fn line(&self, span: &Range<usize>) -> usize {
+        let end = span.start.min(self.text.len());
+        self.text[..end].bytes().filter(|b| *b == b'\n').count() + 1
+    }
+
+    fn err(
+        &self,
+        span: &Range<usize>,
+        field: impl Into<String>,
+        message: impl Into<String>,
+    ) -> ModelFileError {
+        ModelFileError {
+            file: self.origin.to_string(),
+            line: Some(self.line(span)),
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    fn finite(
+        &self,
+        span: &Range<usize>,
+        field: &str,
+        values: &[f64],
+    ) -> Result<(), ModelFileError> {
+        for (i, v) in values.iter().enumerate() {
+            if !v.is_finite() {
+                return Err(self.err(
+                    span,
+                    format!("{field}[{i}]"),
+                    format!("{v} is not a finite number"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn matrix(
+        &self,
+        m: &Spanned<Vec<Vec<f64>>>,
+        field: &str,
+        rows: Option<usize>,
+        cols: Option<usize>,
+    ) -> Result<DMatrix<f64>, ModelFileError> {
+        let span = m.span();
+        let rows_v = m.get_ref();
+        if rows_v.is_empty() {
+            return Err(self.err(&span, field, "matrix has no rows"));
+        }
+        if let Some(r) = rows
+            && rows_v.len() != r
+        {
+            return Err(self.err(&span, field, format!("has {} rows, expected {r}", rows_v.len())));
+        }
+        let ncols = rows_v[0].len();
+        if let Some(c) = cols
+            && ncols != c
+        {
+            return Err(self.err(&span, field, format!("has {ncols} columns, expected {c}")));
+        }
+        for (i, row) in rows_v.iter().enumerate() {
+            if row.len() != ncols {
+                return Err(self.err(
+                    &span,
+                    format!("{field}[{i}]"),
+                    format!("row has {} entries, expected {ncols}", row.len()),
+                ));
+            }
+            self.finite(&span, &format!("{field}[{i}]"), row)?;
+        }
+        Ok(DMatrix::from_fn(rows_v.len(), ncols, |i, j| rows_v[i][j]))
+    }
+
+    fn boxes(
+        &self,
+        b: &Spanned<Vec<Vec<f64>>>,
+        field: &str,
+        dim: usize,
+        need_volume: bool,
+    ) -> Result<AxisBox, ModelFileError> {
+        let span = b.span();
+        let ivs = b.get_ref();
+        if ivs.len() != dim {
+            return Err(self.err(
+                &span,
+                field,
+                format!("has {} intervals, expected {dim}", ivs.len()),
+            ));
+        }
+        let mut pairs = Vec::with_capacity(dim);
+        for (i, iv) in ivs.iter().enumerate() {
+            let f = format!("{field}[{i}]");
+            if iv.len() != 2 {
+                return Err(self.err(
+                    &span,
+                    f,
+                    format!("an interval is [lo, hi], got {} numbers", iv.len()),
+                ));
+            }
+            self.finite(&span, &f, iv)?;
+            if iv[0] > iv[1] {
+                return Err(self.err(
+                    &span,
+                    f,
+                    format!("interval [{}, {}] is inverted", iv[0], iv[1]),
+                ));
+            }
+            if need_volume && iv[0] == iv[1] {
+                return Err(self.err(
+                    &span,
+                    f,
+                    format!("interval [{}, {}] is empty", iv[0], iv[1]),
+                ));
+            }
+            pairs.push((iv[0], iv[1]));
+        }
+        AxisBox::from_intervals("box", &pairs).map_err(|e| self.err(&span, field, e.to_string()))
+    }
+
+    fn positive_int(&self, v: &Spanned<i64>, field: &str) -> Result<usize, ModelFileError> {
+        let x = *v.get_ref();
+        if x < 1 {
+            return Err(self.err(&v.span(), field, format!("must be ≥ 1, got {x}")));
+        }
+        Ok(x as usize)
+    }
+}
+
+/// Identifiers of a propositional or scLTL text (letters, digits, `_`), without keywords.
+pub(crate) fn identifiers(text: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut cur = String::new();
+    for ch in text.chars().chain(std::iter::once(' ')) {
+        if ch.is_alphanumeric() || ch == '_' {
+            cur.push(ch);
+        } else if !cur.is_empty() {
+            let w = std::mem::take(&mut cur);
+            if !matches!(w.as_str(), "true" | "false" | "U" | "X" | "F" | "G" | "R" | "W" | "M")
+                && !w.chars().next().is_some_and(|c| c.is_ascii_digit())
+            {
+                out.push(w);
+            }
+        }
+    }
+    out
+}
+
+pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileError> {
+    let raw: RawModelFile = toml::from_str(text).map_err(|e| {
+        let line = e
+            .span()
+            .map(|s| text[..s.start.min(text.len())].bytes().filter(|b| *b == b'\n').count() + 1);
+        ModelFileError {
+            file: origin.to_string(),
+            line,
+            field: "toml".into(),
+            message: e.message().trim().to_string(),
+        }
+    })?;
+    let cx = Ctx { text, origin };
+    if *raw.format.get_ref() != FORMAT {
+        return Err(cx.err(
+            &raw.format.span(),
+            "format",
+            format!(
+                "unsupported format {} (this build reads format {FORMAT})",
+                raw.format.get_ref()
+            ),
+        ));
+    }
+    if raw.name.get_ref().trim().is_empty() {
+        return Err(cx.err(&raw.name.span(), "name", "must not be empty"));
+    }
+
+    // The model.
+    let m = raw.model.get_ref();
+    if m.kind.get_ref() != "linear" {
+        return Err(cx.err(
+            &m.kind.span(),
+            "model.kind",
+            format!("unknown model kind '{}' (this format supports 'linear')", m.kind.get_ref()),
+        ));
+    }
+    let a = cx.matrix(&m.a, "model.A", None, None)?;
+    let n = a.nrows();
+    if a.ncols() != n {
+        return Err(cx.err(
+            &m.a.span(),
+            "model.A",
+            format!("must be square, got {}×{}", n, a.ncols()),
+        ));
+    }
+    let b = cx.matrix(&m.b, "model.B", Some(n), None)?;
+    let n_in = b.ncols();
+    let c = match &m.c {
+        Some(c) => cx.matrix(c, "model.C", None, Some(n))?,
+        None => DMatrix::identity(n, n),
+    };
+    let offset = match &m.offset {
+        Some(o) => {
+            if o.get_ref().len() != n {
+                return Err(cx.err(
+                    &o.span(),
+                    "model.offset",
+                    format!("has {} entries, expected {n}", o.get_ref().len()),
+                ));
+            }
+            cx.finite(&o.span(), "model.offset", o.get_ref())?;
+            DVector::from_column_slice(o.get_ref())
+        }
+        None => DVector::zeros(n),
+    };
+    let state_space = cx.boxes(&m.state_space, "model.state_space", n, true)?;
+    if m.input_space.get_ref().is_empty() {
+        return Err(cx.err(
+            &m.input_space.span(),
+            "model.input_space",
+            "the input set is empty (no input axis)",
+        ));
+    }
+    let input_space = cx.boxes(&m.input_space, "model.input_space", n_in, false)?;
+    let (param_terms, params, param_nominal) = match &m.params {
+        None => (Vec::new(), None, Vec::new()),
+        Some(p) => {
+            let p = p.get_ref();
+            let k = p.terms.get_ref().len();
+            let range = cx.boxes(&p.range, "model.params.box", k, false)?;
+            if p.nominal.get_ref().len() != k {
+                return Err(cx.err(
+                    &p.nominal.span(),
+                    "model.params.nominal",
+                    format!("has {} entries, expected {k}", p.nominal.get_ref().len()),
+                ));
+            }
+            cx.finite(&p.nominal.span(), "model.params.nominal", p.nominal.get_ref())?;
+            if !range.contains(p.nominal.get_ref()) {
+                return Err(cx.err(
+                    &p.nominal.span(),
+                    "model.params.nominal",
+                    "lies outside model.params.box",
+                ));
+            }
+            let mut terms = Vec::new();
+            for (i, t) in p.terms.get_ref().iter().enumerate() {
+                let sp = Spanned::new(p.terms.span(), t.clone());
+                terms.push(cx.matrix(
+                    &sp,
+                    &format!("model.params.terms[{i}]"),
+                    Some(n),
+                    Some(n),
+                )?);
+            }
+            (terms, Some(range), p.nominal.get_ref().clone())
+        }
+    };
+
+    // Noise: exactly one named form.
+    let noise_raw = raw.model.get_ref().noise.get_ref();
+    let nspan = raw.model.get_ref().noise.span();
+    let given =
+        [noise_raw.variances.is_some(), noise_raw.std_devs.is_some(), noise_raw.cov.is_some()];
+    if given.iter().filter(|g| **g).count() != 1 {
+        return Err(cx.err(
+            &nspan,
+            "model.noise",
+            "give exactly one of variances, std_devs or cov (the convention must be named)",
+        ));
+    }
+    let cov = if let Some(v) = &noise_raw.variances {
+        if v.get_ref().len() != n {
+            return Err(cx.err(
+                &v.span(),
+                "model.noise.variances",
+                format!("has {} entries, expected {n}", v.get_ref().len()),
+            ));
+        }
+        Covariance::from_variances(v.get_ref())
+            .map_err(|e| cx.err(&v.span(), "model.noise.variances", e.to_string()))?
+    } else if let Some(s) = &noise_raw.std_devs {
+        if s.get_ref().len() != n {
+            return Err(cx.err(
+                &s.span(),
+                "model.noise.std_devs",
+                format!("has {} entries, expected {n}", s.get_ref().len()),
+            ));
+        }
+        Covariance::from_std_devs(s.get_ref())
+            .map_err(|e| cx.err(&s.span(), "model.noise.std_devs", e.to_string()))?
+    } else {
+        let cm = noise_raw.cov.as_ref().expect("one of three");
+        let mat = cx.matrix(cm, "model.noise.cov", Some(n), Some(n))?;
+        Covariance::from_matrix(mat)
+            .map_err(|e| cx.err(&cm.span(), "model.noise.cov", e.to_string()))?
+    };
+    let support = match &noise_raw.support {
+        Some(s) => Some(cx.boxes(s, "model.noise.support", n, true)?),
+        None => None,
+    };
+    let noise =
+        build_noise(cov.clone(), support).map_err(|e| cx.err(&nspan, "model.noise.support", e))?;
+    let model = LinearModel {
+        a,
+        b,
+        c,
+        offset,
+        param_terms,
+        params,
+        param_nominal,
+        state_space,
+        input_space,
+        noise,
+        noise_cov: cov,
+    };
+    let ny = model.c.nrows();
+
+    // Regions (alphabetical: the bit order of letters).
+    if raw.regions.get_ref().is_empty() {
+        return Err(cx.err(
+            &raw.regions.span(),
+            "regions",
+            "no regions: the specification needs propositions",
+        ));
+    }
+    let mut regions = Vec::new();
+    for (name, b) in raw.regions.get_ref() {
+        if identifiers(name) != vec![name.clone()] {
+            return Err(cx.err(
+                &b.span(),
+                format!("regions.{name}"),
+                "a region name is letters, digits and _",
+            ));
+        }
+        regions.push((name.clone(), cx.boxes(b, &format!("regions.{name}"), ny, false)?));
+    }
+    if regions.len() > 32 {
+        return Err(cx.err(
+            &raw.regions.span(),
+            "regions",
+            format!("{} regions; at most 32", regions.len()),
+        ));
+    }
+    let known = |id: &str| regions.iter().any(|(n, _)| n == id);
+
+    // Specification.
+    let spec = raw.spec.get_ref();
+    let spec = match (&spec.formula, &spec.dfa) {
+        (Some(f), None) => {
+            if f.get_ref().trim().is_empty() {
+                return Err(cx.err(&f.span(), "spec.formula", "is empty"));
+            }
+            if let Some(bad) = identifiers(f.get_ref()).into_iter().find(|id| !known(id)) {
+                return Err(cx.err(
+                    &f.span(),
+                    "spec.formula",
+                    format!("unknown proposition '{bad}' (regions: {})", names(&regions)),
+                ));
+            }
+            SpecSource::Formula(f.get_ref().clone())
+        }
+        (None, Some(d)) => {
+            let span = d.span();
+            let d = d.get_ref();
+            let n_states = cx.positive_int(&d.states, "spec.dfa.states")?;
+            let state = |v: i64, field: &str| -> Result<usize, ModelFileError> {
+                if v < 0 || v as usize >= n_states {
+                    return Err(cx.err(&span, field, format!("state {v} is not in 0..{n_states}")));
+                }
+                Ok(v as usize)
+            };
+            let initial = state(*d.initial.get_ref(), "spec.dfa.initial")?;
+            let accepting = d
+                .accepting
+                .get_ref()
+                .iter()
+                .map(|s| state(*s, "spec.dfa.accepting"))
+                .collect::<Result<Vec<_>, _>>()?;
+            if accepting.is_empty() {
+                return Err(cx.err(
+                    &d.accepting.span(),
+                    "spec.dfa.accepting",
+                    "no accepting state",
+                ));
+            }
+            let mut transitions = Vec::new();
+            for (i, t) in d.transitions.iter().enumerate() {
+                let f = format!("spec.dfa.transitions[{i}]");
+                let tt = t.get_ref();
+                let from = state(tt.from, &format!("{f}.from"))?;
+                let to = state(tt.to, &format!("{f}.to"))?;
+                if let Some(bad) = identifiers(&tt.when).into_iter().find(|id| !known(id)) {
+                    return Err(cx.err(
+                        &t.span(),
+                        format!("{f}.when"),
+                        format!("unknown proposition '{bad}' (regions: {})", names(&regions)),
+                    ));
+                }
+                transitions.push((from, tt.when.clone(), to));
+            }
+            SpecSource::Dfa(HandDfa { n_states, initial, accepting, transitions })
+        }
+        _ => {
+            return Err(cx.err(&raw.spec.span(), "spec", "give exactly one of formula or dfa"));
+        }
+    };
+
+    // Abstraction.
+    let ab = raw.abstraction.get_ref();
+    if ab.cells.get_ref().len() != n {
+        return Err(cx.err(
+            &ab.cells.span(),
+            "abstraction.cells",
+            format!("has {} entries, expected one per state axis ({n})", ab.cells.get_ref().len()),
+        ));
+    }
+    let mut cells = Vec::new();
+    for (i, c) in ab.cells.get_ref().iter().enumerate() {
+        if *c < 1 {
+            return Err(cx.err(
+                &ab.cells.span(),
+                format!("abstraction.cells[{i}]"),
+                format!("must be ≥ 1, got {c}"),
+            ));
+        }
+        cells.push(*c as usize);
+    }
+    if ab.inputs_per_axis.get_ref().len() != n_in {
+        return Err(cx.err(
+            &ab.inputs_per_axis.span(),
+            "abstraction.inputs_per_axis",
+            format!(
+                "has {} entries, expected one per input axis ({n_in})",
+                ab.inputs_per_axis.get_ref().len()
+            ),
+        ));
+    }
+    let mut inputs_per_axis = Vec::new();
+    for (i, c) in ab.inputs_per_axis.get_ref().iter().enumerate() {
+        if *c < 1 {
+            return Err(cx.err(
+                &ab.inputs_per_axis.span(),
+                format!("abstraction.inputs_per_axis[{i}]"),
+                format!("the input set is empty: must be ≥ 1, got {c}"),
+            ));
+        }
+        inputs_per_axis.push(*c as usize);
+    }
+    let n_inputs_total: usize = inputs_per_axis.iter().product();
+    if n_inputs_total > 65_536 {
+        return Err(cx.err(
+            &ab.inputs_per_axis.span(),
+            "abstraction.inputs_per_axis",
+            format!("{n_inputs_total} inputs in all; at most 65536"),
+        ));
+    }
+    let gridding = match ab.gridding.as_ref().map(|s| s.get_ref().as_str()) {
+        None | Some("exact") => GriddingMode::Exact,
+        Some("compatible") => GriddingMode::Compatible,
+        Some(other) => {
+            return Err(cx.err(
+                &ab.gridding.as_ref().expect("some").span(),
+                "abstraction.gridding",
+                format!("unknown gridding '{other}' (exact or compatible)"),
+            ));
+        }
+    };
+    let truncation = match &ab.truncation {
+        None => 1e-12,
+        Some(t) => {
+            let v = *t.get_ref();
+            if !(v > 0.0 && v < 1.0) {
+                return Err(cx.err(
+                    &t.span(),
+                    "abstraction.truncation",
+                    format!("must lie in (0, 1), got {v}"),
+                ));
+            }
+            v
+        }
+    };
+    let labels = match ab.labels.as_ref().map(|s| s.get_ref().as_str()) {
+        None | Some("all-faces") => LabelFaces::AllFaces,
+        Some("interior") => LabelFaces::Interior,
+        Some(other) => {
+            return Err(cx.err(
+                &ab.labels.as_ref().expect("some").span(),
+                "abstraction.labels",
+                format!("unknown label rule '{other}' (all-faces or interior)"),
+            ));
+        }
+    };
+    let label_norm = match ab.label_norm.as_ref().map(|s| s.get_ref().as_str()) {
+        None | Some("inf") => LabelNorm::Inf,
+        Some("two") => LabelNorm::Two,
+        Some(other) => {
+            return Err(cx.err(
+                &ab.label_norm.as_ref().expect("some").span(),
+                "abstraction.label_norm",
+                format!("unknown norm '{other}' (inf or two)"),
+            ));
+        }
+    };
+    let quirk_grid_std_devs = match &ab.quirk_grid_std_devs {
+        None => None,
+        Some(s) => {
+            if s.get_ref().len() != n {
+                return Err(cx.err(
+                    &s.span(),
+                    "abstraction.quirk_grid_std_devs",
+                    format!("expected {n} entries"),
+                ));
+            }
+            Covariance::from_std_devs(s.get_ref())
+                .map_err(|e| cx.err(&s.span(), "abstraction.quirk_grid_std_devs", e.to_string()))?;
+            Some(s.get_ref().clone())
+        }
+    };
+    let abstraction = AbstractionSpec {
+        cells,
+        inputs_per_axis,
+        gridding,
+        truncation,
+        labels,
+        label_norm,
+        quirk_grid_std_devs,
+    };
+
+    // Relation.
+    let rel = raw.relation.get_ref();
+    let epsilon = *rel.epsilon.get_ref();
+    if !(epsilon >= 0.0) || !epsilon.is_finite() {
+        return Err(cx.err(
+            &rel.epsilon.span(),
+            "relation.epsilon",
+            format!("must be finite and ≥ 0, got {epsilon}"),
+        ));
+    }
+    let delta = match rel.delta.get_ref() {
+        toml::Value::String(s) if s == "computed" => DeltaSource::Computed,
+        toml::Value::String(s) if s == "none" => DeltaSource::None,
+        toml::Value::Float(v) if (0.0..=1.0).contains(v) => DeltaSource::Const(*v),
+        toml::Value::Integer(v) if (0..=1).contains(v) => DeltaSource::Const(*v as f64),
+        other => {
+            return Err(cx.err(
+                &rel.delta.span(),
+                "relation.delta",
+                format!("expected \"computed\", \"none\" or a number in [0, 1], got {other}"),
+            ));
+        }
+    };
+    let relation = RelationSpec { epsilon, delta };
+
+    // Synthesis.
+    let sy = &raw.synthesis;
+    let max_sweeps = match &sy.max_sweeps {
+        Some(v) => cx.positive_int(v, "synthesis.max_sweeps")?,
+        None => 10_000,
+    };
+    let threshold = match &sy.threshold {
+        Some(t) => {
+            let v = *t.get_ref();
+            if !(v > 0.0 && v < 1.0) {
+                return Err(cx.err(
+                    &t.span(),
+                    "synthesis.threshold",
+                    format!("must lie in (0, 1), got {v}"),
+                ));
+            }
+            v
+        }
+        None => 1e-6,
+    };
+    let fixed_sweeps = match &sy.fixed_sweeps {
+        Some(v) => Some(cx.positive_int(v, "synthesis.fixed_sweeps")?),
+        None => None,
+    };
+    let initial_cell = match sy.initial_cell.as_ref().map(|s| s.get_ref().as_str()) {
+        None | Some("best-in-eps") => InitialCell::BestInEps,
+        Some("containing") => InitialCell::Containing,
+        Some(other) => {
+            return Err(cx.err(
+                &sy.initial_cell.as_ref().expect("some").span(),
+                "synthesis.initial_cell",
+                format!("unknown initial-cell rule '{other}' (containing or best-in-eps)"),
+            ));
+        }
+    };
+    let synthesis = SynthesisSpec { max_sweeps, threshold, fixed_sweeps, initial_cell };
+
+    // Initial states.
+    if raw.initial_states.get_ref().is_empty() {
+        return Err(cx.err(&raw.initial_states.span(), "initial_states", "no initial state"));
+    }
+    let mut initial_states = Vec::new();
+    for (i, s) in raw.initial_states.get_ref().iter().enumerate() {
+        let st = &s.get_ref().state;
+        let f = format!("initial_states[{i}].state");
+        if st.get_ref().len() != n {
+            return Err(cx.err(
+                &st.span(),
+                f,
+                format!("has {} entries, expected {n}", st.get_ref().len()),
+            ));
+        }
+        cx.finite(&st.span(), &f, st.get_ref())?;
+        if let Some(axis) = model.state_space.first_violation(st.get_ref()) {
+            return Err(cx.err(
+                &st.span(),
+                f,
+                format!(
+                    "coordinate {axis} = {} lies outside model.state_space",
+                    st.get_ref()[axis]
+                ),
+            ));
+        }
+        initial_states.push((s.get_ref().name.clone(), st.get_ref().clone()));
+    }
+
+    // Simulation.
+    let si = &raw.simulation;
+    let runs = match &si.runs {
+        Some(v) => cx.positive_int(v, "simulation.runs")? as u64,
+        None => 1000,
+    };
+    let horizon = match &si.horizon {
+        Some(v) => cx.positive_int(v, "simulation.horizon")?,
+        None => 200,
+    };
+    let seed = match &si.seed {
+        Some(v) if *v.get_ref() >= 0 => *v.get_ref() as u64,
+        Some(v) => {
+            return Err(cx.err(
+                &v.span(),
+                "simulation.seed",
+                format!("must be ≥ 0, got {}", v.get_ref()),
+            ));
+        }
+        None => 0,
+    };
+
+    Ok(ModelFile {
+        origin: origin.to_string(),
+        name: raw.name.get_ref().clone(),
+        description: raw.description,
+        model,
+        regions,
+        spec,
+        abstraction,
+        relation,
+        synthesis,
+        initial_states,
+        simulation: SimulationSpec { runs, horizon, seed },
+    })
+}
+
+fn names(regions: &[(String, AxisBox)]) -> String {
+    regions.iter().map(|r| r.0.as_str()).collect::<Vec<_>>().join(", ")
+}
