@@ -1,3 +1,4 @@
 //! Report files: figures, Markdown tables, run manifests.
 
+pub mod manifest;
 pub mod plot;
