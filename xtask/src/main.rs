@@ -7,6 +7,7 @@ use std::env;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
+mod fuzz;
 mod storm;
 mod tidy;
 
@@ -18,6 +19,8 @@ commands:
   reproduce [--full] [--name NAME] [--force] [--quiet] [--threads N]
                           the paper's case study end to end into results/<name>/
   storm-check [--quick]   compare our maximal reachability with Storm's (creates a Python venv)
+  fuzz [--seconds N] [TARGET...]
+                          run the cargo-fuzz targets (scltl, modelfile) for N seconds each
   help                    this text
 ";
 
@@ -31,6 +34,7 @@ fn main() -> ExitCode {
         "ci" => ci(rest),
         "reproduce" => reproduce(rest),
         "storm-check" => storm::run(rest),
+        "fuzz" => fuzz::run(rest),
         "help" | "--help" | "-h" => {
             print!("{USAGE}");
             Ok(())
