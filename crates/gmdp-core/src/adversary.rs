@@ -25,6 +25,13 @@ pub trait AdversaryFamily: Send + Sync + fmt::Debug {
     fn hidden_dim(&self) -> usize;
     /// Writes `n_η(x, o)` into `out`.
     fn disturbance(&self, x: &[f64], o: &[f64], hidden: &[f64], out: &mut [f64]);
+
+    /// The components of `n_η(x, o)` as symbolic expressions over the slots `State`,
+    /// `Observation` and `Hidden`, when the family has them
+    /// ([`crate::expr::ExprAdversaryFamily`]).
+    fn exprs(&self) -> Option<Vec<crate::expr::Expr>> {
+        None
+    }
 }
 
 /// The signature of an adversary function: `(x, o, η, out)`.

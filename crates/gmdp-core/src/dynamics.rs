@@ -41,6 +41,12 @@ pub trait Dynamics: Send + Sync + fmt::Debug {
     fn as_linear(&self) -> Option<&LinearDynamics> {
         None
     }
+
+    /// The components of `f` as symbolic expressions, when the map has them (linear maps
+    /// and [`crate::expr::ExprDynamics`]); relation checks prove properties of these.
+    fn exprs(&self) -> Option<Vec<crate::expr::Expr>> {
+        self.as_linear().map(LinearDynamics::exprs)
+    }
 }
 
 /// `f = A(θ) x + B u + E o + G d + c` with `A(θ) = A₀ + Σₖ θₖ Aₖ`.

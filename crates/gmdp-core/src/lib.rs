@@ -29,6 +29,8 @@
 //! | `(ε, δ)` | [`EpsDelta`], [`Delta`], [`DeltaField`], [`CellDelta`] |
 //! | Bellman backup `max_u E[W] − δ` | [`BellmanOperator`] |
 //! | labels `L(x̂)` under ε, cell lookup | [`Labelling`], [`CellLocator`] |
+//! | symbolic `f`, `n_η` (for proofs of relations) | [`Expr`], [`ExprDynamics`], [`ExprAdversaryFamily`], [`expr::Poly`] |
+//! | sound enclosures | [`Interval`] |
 //!
 //! ## Conventions
 //!
@@ -74,10 +76,12 @@ pub mod discrete;
 pub mod dynamics;
 pub mod epsdelta;
 pub mod error;
+pub mod expr;
 pub mod finite;
 pub mod gmdp;
 pub mod ids;
 pub mod interconnect;
+pub mod interval;
 pub mod noise;
 pub mod normal;
 pub mod region;
@@ -89,10 +93,12 @@ pub use discrete::{CellLocator, LabelTable, Labelling, Letter, LetterSetId};
 pub use dynamics::{Dims, Dynamics, FnDynamics, LinearDynamics};
 pub use epsdelta::{CellDelta, ConstCellDelta, Delta, DeltaField, EpsDelta, TableCellDelta};
 pub use error::{CoreError, Result};
+pub use expr::{Expr, ExprAdversaryFamily, ExprDynamics, Slot, Var};
 pub use finite::FiniteMdp;
 pub use gmdp::{Gmdp, GmdpBuilder, OutputMap};
 pub use ids::{DfaStateId, InputId, ProductState, StateId};
 pub use interconnect::{EnvDisturbance, Interconnection, interconnect};
+pub use interval::Interval;
 pub use noise::{Covariance, Noise, TruncatedGaussian};
 pub use region::{AxisBox, Faces};
 pub use sim::{

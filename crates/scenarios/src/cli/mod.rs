@@ -7,7 +7,10 @@
 use clap::{Parser, Subcommand};
 
 pub mod common;
+pub mod delta3;
+pub mod export;
 pub mod simulate;
+pub mod synth;
 
 pub use common::{BadInput, bad_input};
 
@@ -28,6 +31,12 @@ pub struct Cli {
 pub enum Command {
     /// Closed-loop Monte Carlo of a scenario's concrete system.
     Simulate(simulate::Args),
+    /// Robust synthesis on a scenario's abstraction.
+    Synth(synth::Args),
+    /// The gridding relation (ε₃, δ₃) of a scenario's grid abstraction.
+    Delta3(delta3::Args),
+    /// Export a scenario's finite abstraction (Storm DRN).
+    Export(export::Args),
 }
 
 /// Parses the command line, runs it and returns the process exit code.
@@ -60,6 +69,9 @@ pub fn main() -> i32 {
     }
     let result = match cli.command {
         Command::Simulate(args) => simulate::run(args),
+        Command::Synth(args) => synth::run(args),
+        Command::Delta3(args) => delta3::run(args),
+        Command::Export(args) => export::run(args),
     };
     match result {
         Ok(()) => 0,

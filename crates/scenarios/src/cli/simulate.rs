@@ -1,7 +1,7 @@
 //! `surrogate simulate`: closed-loop Monte Carlo of a scenario's concrete system.
 //!
 //! ```text
-//! surrogate simulate --scenario intersection --x0 1|2|vA,sA,vE,sE --controller const:U
+//! surrogate simulate --scenario intersection --x0 1|2|vA,sA,vE,sE --controller const:U|policy:DIR
 //!                    --runs N --seed S --reading variance|std-dev [--json]
 //! ```
 //!
@@ -27,7 +27,8 @@ pub struct Args {
     /// Initial state: 1 or 2 (the paper's x₀¹, x₀²) or `vA,sA,vE,sE`.
     #[arg(long, default_value = "1")]
     pub x0: String,
-    /// Controller: `const:U` applies the input U at every step.
+    /// Controller: `const:U` applies the input U at every step; `policy:DIR` the refined
+    /// controller saved by `surrogate synth --save DIR`.
     #[arg(long, default_value = "const:0")]
     pub controller: String,
     /// Number of episodes.
@@ -108,7 +109,7 @@ pub fn parse_theta(case: &Intersection, text: &str) -> anyhow::Result<ParamChoic
 fn parse_const_controller(case: &Intersection, text: &str) -> anyhow::Result<f64> {
     let Some(value) = text.strip_prefix("const:") else {
         return Err(bad_input(format!(
-            "--controller: unknown controller '{text}' (expected const:U)"
+            "--controller: unknown controller '{text}' (expected const:U or policy:DIR)"
         )));
     };
     let u = common::parse_finite(value).map_err(|e| bad_input(format!("--controller: {e}")))?;
@@ -143,7 +144,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let case = Intersection::builtin(args.reading);
     let x0 = parse_x0(&case, &args.x0)?;
-    let u = parse_const_controller(&case, &args.controller)?;
+    let policy_dir = args.controller.strip_prefix("policy:").map(std::path::PathBuf::from);
+    let refined = match &policy_dir {
+        Some(dir) => Some(
+            crate::intersection::synthesis::refined_controller(&case, dir)
+                .with_context(|| format!("--controller policy:{}", dir.display()))?,
+        ),
+        None => None,
+    };
+    let constant = match refined {
+        Some(_) => None,
+        None => Some(parse_const_controller(&case, &args.controller)?),
+    };
     let theta = parse_theta(&case, &args.theta)?;
     let system = case.closed_loop().context("building A × E")?;
     let validity = case.validity_region(args.discard);
@@ -154,14 +166,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         par: Par::Rayon,
         params: theta,
     };
-    let summary = run_monte_carlo(
-        &system,
-        &case.initial_state(x0),
-        &ConstController(vec![u]),
-        &case.monitor(),
-        Some(&validity),
-        &config,
-    )?;
+    let summary = match &refined {
+        Some(controller) => run_monte_carlo(
+            &system,
+            &case.initial_state(x0),
+            controller,
+            &case.monitor(),
+            Some(&validity),
+            &config,
+        )?,
+        None => run_monte_carlo(
+            &system,
+            &case.initial_state(x0),
+            &ConstController(vec![constant.expect("parsed above")]),
+            &case.monitor(),
+            Some(&validity),
+            &config,
+        )?,
+    };
     if args.json {
         let mut v = summary_json(&summary);
         let obj = v.as_object_mut().expect("object");

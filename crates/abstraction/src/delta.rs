@@ -1,0 +1,189 @@
+//! δ over the cells of a grid with the structure the pipeline needs, filled fast.
+//!
+//! `δ(x̂, û) = constant + per_input[û] + table[x̂ restricted to some axes]`, e.g.
+//! δ₁(û) + δ₂(v_A, v_S) + δ₃ for the case study (δ₂ lifted to the cell by the caller, as a
+//! supremum over the cell). [`CellDelta::fill`] walks a run of cells with an incremental
+//! multi-index, so a backup pays one virtual call per run.
+
+use gmdp_core::{CellDelta, InputId, StateId};
+
+use crate::error::{Result, invalid};
+use crate::grid::Grid;
+
+/// `δ(s, u) = constant + per_input[u] + table[s|axes]` (see the module docs).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GridCellDelta {
+    counts: Vec<usize>,
+    constant: f64,
+    per_input: Vec<f64>,
+    table_axes: Vec<usize>,
+    /// Stride in the table of each grid axis (0 for axes not in the table).
+    table_strides: Vec<usize>,
+    table: Vec<f64>,
+    max: f64,
+    min: f64,
+}
+
+impl GridCellDelta {
+    /// Builds the field. `per_input` is empty or has one entry per input; `table` is
+    /// row-major over the counts of `table_axes` (in the given order; empty axes = no table).
+    /// Every part must lie in `[0, 1]`.
+    pub fn new(
+        grid: &Grid,
+        constant: f64,
+        per_input: Vec<f64>,
+        table_axes: Vec<usize>,
+        table: Vec<f64>,
+    ) -> Result<Self> {
+        let check = |field: &'static str, v: f64| {
+            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(invalid(field, format!("{v} is outside [0, 1]"))) }
+        };
+        check("delta constant", constant)?;
+        for &v in &per_input {
+            check("delta per input", v)?;
+        }
+        for &v in &table {
+            check("delta table", v)?;
+        }
+        let mut table_strides = vec![0usize; grid.dim()];
+        let mut stride = 1usize;
+        for &a in table_axes.iter().rev() {
+            if a >= grid.dim() || table_strides[a] != 0 {
+                return Err(invalid("delta table axes", format!("{table_axes:?} for a {}-D grid", grid.dim())));
+            }
+            table_strides[a] = stride;
+            stride *= grid.counts()[a];
+        }
+        let expected = if table_axes.is_empty() { 0 } else { stride };
+        if table.len() != expected {
+            return Err(invalid(
+                "delta table",
+                format!("{} entries, expected {expected} for axes {table_axes:?}", table.len()),
+            ));
+        }
+        let tmax = table.iter().copied().fold(0.0, f64::max);
+        let tmin = if table.is_empty() { 0.0 } else { table.iter().copied().fold(f64::INFINITY, f64::min) };
+        let umax = per_input.iter().copied().fold(0.0, f64::max);
+        let umin = if per_input.is_empty() { 0.0 } else { per_input.iter().copied().fold(f64::INFINITY, f64::min) };
+        Ok(Self {
+            counts: grid.counts().to_vec(),
+            constant,
+            per_input,
+            table_axes,
+            table_strides,
+            table,
+            max: constant + umax + tmax,
+            min: constant + umin + tmin,
+        })
+    }
+
+    /// A constant δ.
+    pub fn constant(grid: &Grid, delta: f64) -> Result<Self> {
+        Self::new(grid, delta, Vec::new(), Vec::new(), Vec::new())
+    }
+
+    #[inline]
+    fn input_part(&self, input: InputId) -> f64 {
+        self.constant + self.per_input.get(input.index()).copied().unwrap_or(0.0)
+    }
+
+    /// The axes of the table.
+    pub fn table_axes(&self) -> &[usize] {
+        &self.table_axes
+    }
+}
+
+impl CellDelta for GridCellDelta {
+    fn delta(&self, state: StateId, input: InputId) -> f64 {
+        let mut rest = state.index();
+        let mut t = 0usize;
+        for a in (0..self.counts.len()).rev() {
+            let k = rest % self.counts[a];
+            rest /= self.counts[a];
+            t += k * self.table_strides[a];
+        }
+        self.input_part(input) + if self.table.is_empty() { 0.0 } else { self.table[t] }
+    }
+
+    fn fill(&self, input: InputId, first: StateId, out: &mut [f64]) {
+        let base = self.input_part(input);
+        if self.table.is_empty() {
+            out.fill(base);
+            return;
+        }
+        let d = self.counts.len();
+        let last = d - 1;
+        let last_stride = self.table_strides[last];
+        let mut k = 0;
+        while k < out.len() {
+            // Decode the multi-index of the next cell; then fill a run along the last axis.
+            let mut rest = first.index() + k;
+            let mut t = 0usize;
+            let mut k_last = 0usize;
+            for a in (0..d).rev() {
+                let i = rest % self.counts[a];
+                rest /= self.counts[a];
+                t += i * self.table_strides[a];
+                if a == last {
+                    k_last = i;
+                }
+            }
+            let run = (self.counts[last] - k_last).min(out.len() - k);
+            if last_stride == 0 {
+                out[k..k + run].fill(base + self.table[t]);
+            } else {
+                for (r, o) in out[k..k + run].iter_mut().enumerate() {
+                    *o = base + self.table[t + r * last_stride];
+                }
+            }
+            k += run;
+        }
+    }
+
+    fn is_state_independent(&self) -> bool {
+        self.table.is_empty()
+    }
+
+    fn max(&self) -> f64 {
+        self.max
+    }
+
+    fn min(&self) -> f64 {
+        self.min
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gmdp_core::AxisBox;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// `fill` equals the pointwise δ on every run.
+        #[test]
+        fn fill_matches_pointwise(first in 0usize..120, len in 0usize..120, axes_pick in 0usize..5, u in 0usize..3) {
+            let grid = Grid::new(AxisBox::new(vec![0.0; 3], vec![1.0; 3]).unwrap(), vec![4, 5, 6]).unwrap();
+            let table_axes: Vec<usize> = match axes_pick { 0 => vec![], 1 => vec![0, 2], 2 => vec![2], 3 => vec![1, 0], _ => vec![0, 1, 2] };
+            let size: usize = table_axes.iter().map(|&a| grid.counts()[a]).product::<usize>() * (!table_axes.is_empty()) as usize;
+            let table: Vec<f64> = (0..size).map(|i| (i % 13) as f64 / 100.0).collect();
+            let d = GridCellDelta::new(&grid, 0.01, vec![0.0, 0.1, 0.2], table_axes, table).unwrap();
+            let len = len.min(120 - first);
+            let mut out = vec![0.0; len];
+            d.fill(InputId::new(u), StateId::new(first), &mut out);
+            for (k, o) in out.iter().enumerate() {
+                prop_assert_eq!(*o, d.delta(StateId::new(first + k), InputId::new(u)));
+            }
+        }
+    }
+
+    #[test]
+    fn rejects_out_of_range_parts() {
+        let grid = Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![2, 2]).unwrap();
+        assert!(GridCellDelta::new(&grid, 1.5, vec![], vec![], vec![]).is_err());
+        let e = GridCellDelta::new(&grid, 0.0, vec![], vec![1], vec![0.1]).unwrap_err().to_string();
+        assert!(e.contains("expected 2"), "{e}");
+        let c = GridCellDelta::constant(&grid, 0.15).unwrap();
+        assert!(c.is_state_independent() && c.max() == 0.15);
+    }
+}

@@ -1,0 +1,66 @@
+//! Errors of the abstraction crate: every variant names the field or quantity and the value.
+
+use gmdp_core::CoreError;
+use thiserror::Error;
+
+const GIB: f64 = 1024.0 * 1024.0 * 1024.0;
+
+/// What went wrong while building a grid, an operator, a labelling, a relation or an export.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum AbstractionError {
+    /// A parameter is invalid (a parameter error: the caller can fix it).
+    #[error("{field}: {reason}")]
+    Invalid {
+        /// The field or argument.
+        field: &'static str,
+        /// What is wrong, with the offending value.
+        reason: String,
+    },
+    /// The memory estimate of an operator or a synthesis exceeds the configured limit.
+    #[error(
+        "{what}: estimated memory {estimate_bytes} bytes ({:.2} GiB) exceeds the limit of {limit_bytes} bytes ({:.2} GiB)",
+        *estimate_bytes as f64 / GIB,
+        *limit_bytes as f64 / GIB
+    )]
+    MemoryLimit {
+        /// What was about to be allocated.
+        what: String,
+        /// The estimate in bytes.
+        estimate_bytes: u64,
+        /// The limit in bytes (a setting).
+        limit_bytes: u64,
+    },
+    /// The dynamics do not have the per-axis structure an operator needs.
+    #[error("unsupported dynamics structure: {reason}")]
+    Structure {
+        /// Which coupling breaks the structure.
+        reason: String,
+    },
+    /// A vocabulary-level validation failed.
+    #[error(transparent)]
+    Core(#[from] CoreError),
+    /// The gridding relation could not be established (a run error).
+    #[error("gridding relation: {reason}")]
+    Relation {
+        /// Why.
+        reason: String,
+    },
+    /// A DRN file could not be parsed.
+    #[error("DRN line {line}: {reason}")]
+    Drn {
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Writing an export failed.
+    #[error("writing the export failed: {0}")]
+    Io(String),
+}
+
+/// Result alias of this crate.
+pub type Result<T, E = AbstractionError> = std::result::Result<T, E>;
+
+pub(crate) fn invalid(field: &'static str, reason: impl Into<String>) -> AbstractionError {
+    AbstractionError::Invalid { field, reason: reason.into() }
+}

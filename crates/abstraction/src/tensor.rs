@@ -1,0 +1,845 @@
+//! Matrix-free, tensor-structured transition operators of factored models.
+//!
+//! Both operators implement [`BellmanOperator`] without ever storing a cells × cells or a
+//! cells × inputs array: the value array `W` (given as scratch) is contracted in place, one
+//! axis at a time, with per-axis kernels of size `n_i × n_i` (one matrix per parent index).
+//!
+//! **Exact** ([`ExactOperator`]): `E[W](x̂, û) = Σ_{j} Πᵢ kᵢ(jᵢ | mean_i(x̂, û)) W(j)` with
+//! cell integrals around the un-snapped mean. The axes split into an input-independent group
+//! (contracted once per backup, the simulator's `(v_S, s_S)` in the case study) and a leading
+//! input-dependent group (the agent's `(v_A, s_A)`), which is contracted per input on blocks
+//! of the remaining columns; `max_u (E − δ)` is taken block by block, so no array of size
+//! cells × inputs ever exists. A child axis is contracted after its parent, with the kernel
+//! selected by the parent's *source* index.
+//! Cost per backup: `2 N (Σ_{i ≥ g} nᵢ + n_u Σ_{i < g} nᵢ)` flops for `N` cells.
+//!
+//! **Compatible** ([`CompatibleOperator`]): the reference toolbox's semantics. The mean is
+//! snapped to its lattice cell `k(x̂, û)`; `T W` with the per-axis Toeplitz matrices is
+//! computed once per backup (input-independent) and gathered at `k` for every (cell, input);
+//! a snapped mean outside the grid loses the whole row. Cost: `2 N Σᵢ nᵢ` flops plus a gather.
+//!
+//! Mass leaving the grid is valued at `w_outside`, implemented exactly through
+//! `E = K (W − w_outside) + w_outside` (rows sum to at most one). Kernel entries are rounded
+//! down ([`crate::kernel`]), so with `W ∈ [0, 1]` the backup of a lower bound (w_outside = 0)
+//! never exceeds the true one and that of an upper bound (w_outside = 1) never falls below it.
+//!
+//! Determinism: every task has a fixed shape that does not depend on the number of threads;
+//! [`Par::Seq`] and [`Par::Rayon`] give bitwise identical results.
+
+use gmdp_core::{ArgmaxIndex, BellmanOperator, CellDelta, InputId, Par, StateId};
+use rayon::prelude::*;
+
+use crate::contract::{AxisKernel, contract_axis};
+use crate::error::{AbstractionError, Result};
+use crate::kernel::{GriddingMode, ROUND_DOWN, toeplitz_coefficients};
+use crate::memory::{MemoryEstimate, MemoryLimit, bytes_of};
+use crate::model::FactoredModel;
+use crate::sparse::brute_force_expectation;
+
+/// Settings of the tensor operators.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OperatorConfig {
+    /// Refuse to build when the operator's memory estimate exceeds this.
+    pub memory_limit: MemoryLimit,
+    /// Columns (cells of the input-independent axes) per block of the exact operator's
+    /// per-input stage; 64 is a good choice. Results do not depend on the thread count for any
+    /// fixed value.
+    pub block_width: usize,
+}
+
+impl OperatorConfig {
+    /// A limit and the default block width 64.
+    pub fn with_limit(memory_limit: MemoryLimit) -> Self {
+        Self { memory_limit, block_width: 64 }
+    }
+}
+
+struct SharedMut<T>(*mut T);
+
+impl<T> Clone for SharedMut<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for SharedMut<T> {}
+// SAFETY: only used to write pairwise disjoint elements of exclusively borrowed buffers from
+// parallel tasks (documented at each use).
+unsafe impl<T> Send for SharedMut<T> {}
+unsafe impl<T> Sync for SharedMut<T> {}
+
+impl<T> SharedMut<T> {
+    #[inline]
+    fn get(self) -> *mut T {
+        self.0
+    }
+}
+
+/// The number of leading axes that form the input-dependent group (closed under parent and
+/// child links); an error when that group is not a prefix of the axis order.
+fn input_group(model: &FactoredModel) -> Result<usize> {
+    let d = model.grid().dim();
+    let mut in_group: Vec<bool> = (0..d).map(|a| model.is_input_dependent(a)).collect();
+    loop {
+        let mut changed = false;
+        for a in 0..d {
+            if let Some((p, _)) = model.axes()[a].parent
+                && in_group[a] != in_group[p]
+            {
+                in_group[a] = true;
+                in_group[p] = true;
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    let g = in_group.iter().filter(|b| **b).count();
+    if in_group.iter().enumerate().any(|(a, &b)| b != (a < g)) {
+        return Err(AbstractionError::Structure {
+            reason: format!(
+                "the input-dependent axes and their parent/child chains {:?} must come first in the \
+                 axis order for the exact operator (reorder the state or use the sparse operator)",
+                (0..d).filter(|&a| in_group[a]).collect::<Vec<_>>()
+            ),
+        });
+    }
+    Ok(g)
+}
+
+fn exact_kernel(model: &FactoredModel, axis: usize, input: usize) -> AxisKernel {
+    let grid = model.grid();
+    let n = grid.counts()[axis];
+    let ax = &model.axes()[axis];
+    let n_sel = ax.parent.map_or(1, |(p, _)| grid.counts()[p]);
+    let mut k = AxisKernel::zeros(n, n_sel);
+    // Cell edges once; masses per (sel, i, j).
+    let edges: Vec<f64> = (0..=n).map(|j| grid.axis_edge(axis, j as i64)).collect();
+    for sel in 0..n_sel {
+        for i in 0..n {
+            let mean = model.axis_mean(axis, i, sel, input);
+            let row = k.row_mut(sel, i);
+            for j in 0..n {
+                row[j] = gmdp_core::normal::normal_interval(mean, ax.std_dev, edges[j], edges[j + 1])
+                    * ROUND_DOWN;
+            }
+        }
+    }
+    k
+}
+
+fn kernel_bytes(model: &FactoredModel, axis: usize) -> u64 {
+    let grid = model.grid();
+    let n = grid.counts()[axis] as u128;
+    let n_sel = model.axes()[axis].parent.map_or(1, |(p, _)| grid.counts()[p]) as u128;
+    bytes_of(n * n * n_sel, 8)
+}
+
+fn workers() -> u128 {
+    rayon::current_num_threads().max(1) as u128
+}
+
+/// The exact (cell-integral) operator; see the module docs.
+pub struct ExactOperator {
+    model: FactoredModel,
+    g: usize,
+    /// Kernels of the input-independent axes g..d.
+    fixed: Vec<AxisKernel>,
+    /// Pool of kernels of the input-dependent group and `agent[u][a]` indices into it.
+    pool: Vec<AxisKernel>,
+    agent: Vec<Vec<usize>>,
+    block_width: usize,
+    scratch: u64,
+}
+
+impl ExactOperator {
+    /// The memory the operator needs (kernels plus per-worker scratch), from sizes alone.
+    pub fn memory_estimate(model: &FactoredModel, config: &OperatorConfig) -> Result<MemoryEstimate> {
+        let g = input_group(model)?;
+        let grid = model.grid();
+        let d = grid.dim();
+        let mut e = MemoryEstimate::new();
+        let mut kb = 0u64;
+        for a in 0..d {
+            let copies = if a < g && model.is_input_dependent(a) { model.n_inputs() as u64 } else { 1 };
+            kb = kb.saturating_add(kernel_bytes(model, a).saturating_mul(copies));
+        }
+        e.add("per-axis kernels", kb);
+        e.add("scratch per worker × workers", Self::scratch_estimate(model, g, config.block_width));
+        Ok(e)
+    }
+
+    fn scratch_estimate(model: &FactoredModel, g: usize, block_width: usize) -> u64 {
+        let c = model.grid().counts();
+        let a_size: u128 = c[..g].iter().map(|&n| n as u128).product();
+        let m_size: u128 = c[g..].iter().map(|&n| n as u128).product();
+        let bw = (block_width as u128).min(m_size).max(1);
+        let nmax = *c.iter().max().unwrap_or(&1) as u128;
+        let contraction = nmax * crate::contract::COL_CHUNK.max(crate::contract::ROW_CHUNK) as u128;
+        // Block buffer, its per-input copy, best values, δ run, contraction scratch.
+        let per_worker = 3 * a_size * bw + bw + contraction + a_size * bw / 4;
+        bytes_of(per_worker * workers(), 8)
+    }
+
+    /// Builds the operator; refuses before allocating when the estimate exceeds the limit.
+    pub fn new(model: FactoredModel, config: &OperatorConfig) -> Result<Self> {
+        if config.block_width == 0 {
+            return Err(crate::error::invalid("block_width", "must be at least 1"));
+        }
+        Self::memory_estimate(&model, config)?.check("exact operator", config.memory_limit)?;
+        let g = input_group(&model)?;
+        let d = model.grid().dim();
+        let fixed: Vec<AxisKernel> = (g..d).map(|a| exact_kernel(&model, a, 0)).collect();
+        let mut pool = Vec::new();
+        let mut agent = vec![vec![0usize; g]; model.n_inputs()];
+        for a in 0..g {
+            if model.is_input_dependent(a) {
+                for (u, row) in agent.iter_mut().enumerate() {
+                    row[a] = pool.len();
+                    pool.push(exact_kernel(&model, a, u));
+                }
+            } else {
+                let idx = pool.len();
+                pool.push(exact_kernel(&model, a, 0));
+                for row in agent.iter_mut() {
+                    row[a] = idx;
+                }
+            }
+        }
+        let scratch = Self::scratch_estimate(&model, g, config.block_width);
+        Ok(Self { model, g, fixed, pool, agent, block_width: config.block_width, scratch })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &FactoredModel {
+        &self.model
+    }
+
+    /// Number of leading input-dependent axes (contracted per input).
+    pub fn input_dependent_axes(&self) -> usize {
+        self.g
+    }
+
+    /// Floating-point operations of one backup (multiply and add counted separately).
+    pub fn flops_per_backup(&self) -> f64 {
+        let c = self.model.grid().counts();
+        let n = self.model.grid().n_cells() as f64;
+        let fixed: f64 = c[self.g..].iter().map(|&k| k as f64).sum();
+        let agent: f64 = c[..self.g].iter().map(|&k| k as f64).sum();
+        2.0 * n * (fixed + self.model.n_inputs() as f64 * agent)
+    }
+}
+
+fn subtract_outside(w: &mut [f64], w_outside: f64, par: Par) {
+    if w_outside == 0.0 {
+        return;
+    }
+    match par {
+        Par::Seq => w.iter_mut().for_each(|v| *v -= w_outside),
+        Par::Rayon => w.par_chunks_mut(1 << 16).for_each(|c| c.iter_mut().for_each(|v| *v -= w_outside)),
+    }
+}
+
+impl BellmanOperator for ExactOperator {
+    fn n_states(&self) -> usize {
+        self.model.grid().n_cells()
+    }
+
+    fn n_inputs(&self) -> usize {
+        self.model.n_inputs()
+    }
+
+    fn backup(
+        &self,
+        w: &mut [f64],
+        w_outside: f64,
+        delta: &dyn CellDelta,
+        par: Par,
+        value: &mut [f64],
+        argmax: Option<&mut [ArgmaxIndex]>,
+    ) {
+        let grid = self.model.grid();
+        let n_cells = grid.n_cells();
+        assert_eq!(w.len(), n_cells, "W length");
+        assert_eq!(value.len(), n_cells, "value length");
+        let counts = grid.counts();
+        let d = grid.dim();
+        let g = self.g;
+        subtract_outside(w, w_outside, par);
+        for a in g..d {
+            let parent = self.model.axes()[a].parent.map(|(p, _)| p);
+            contract_axis(w, counts, a, &self.fixed[a - g], parent, par);
+        }
+        let w: &[f64] = w;
+        let a_size: usize = counts[..g].iter().product();
+        let m_size: usize = counts[g..].iter().product();
+        let bw = self.block_width.min(m_size).max(1);
+        let n_blocks = m_size.div_ceil(bw);
+        let n_inputs = self.model.n_inputs();
+        let const_delta = delta.is_state_independent();
+        let const_deltas: Vec<f64> =
+            (0..n_inputs).map(|u| delta.delta(StateId::new(0), InputId::new(u))).collect();
+        let value_ptr = SharedMut(value.as_mut_ptr());
+        let argmax_ptr = argmax.map(|a| {
+            assert_eq!(a.len(), n_cells, "argmax length");
+            SharedMut(a.as_mut_ptr())
+        });
+        let agent_parents: Vec<Option<usize>> =
+            (0..g).map(|a| self.model.axes()[a].parent.map(|(p, _)| p)).collect();
+        let block_task = |bufs: &mut BlockBuffers, b: usize| {
+            let r0 = b * bw;
+            let wb = bw.min(m_size - r0);
+            let mut shape = counts[..g].to_vec();
+            shape.push(wb);
+            let len = a_size * wb;
+            bufs.gathered.resize(len, 0.0);
+            bufs.work.resize(len, 0.0);
+            bufs.best.clear();
+            bufs.best.resize(len, f64::NEG_INFINITY);
+            bufs.arg.clear();
+            bufs.arg.resize(len, 0);
+            bufs.delta.resize(wb, 0.0);
+            for ia in 0..a_size {
+                bufs.gathered[ia * wb..(ia + 1) * wb]
+                    .copy_from_slice(&w[ia * m_size + r0..ia * m_size + r0 + wb]);
+            }
+            for u in 0..n_inputs {
+                bufs.work.copy_from_slice(&bufs.gathered);
+                for a in 0..g {
+                    let k = &self.pool[self.agent[u][a]];
+                    contract_axis(&mut bufs.work, &shape, a, k, agent_parents[a], Par::Seq);
+                }
+                for ia in 0..a_size {
+                    if const_delta {
+                        bufs.delta.fill(const_deltas[u]);
+                    } else {
+                        delta.fill(InputId::new(u), StateId::new(ia * m_size + r0), &mut bufs.delta);
+                    }
+                    let row = &bufs.work[ia * wb..(ia + 1) * wb];
+                    let best = &mut bufs.best[ia * wb..(ia + 1) * wb];
+                    let arg = &mut bufs.arg[ia * wb..(ia + 1) * wb];
+                    for r in 0..wb {
+                        let v = row[r] + w_outside - bufs.delta[r];
+                        if v > best[r] {
+                            best[r] = v;
+                            arg[r] = u as ArgmaxIndex;
+                        }
+                    }
+                }
+            }
+            for ia in 0..a_size {
+                let first = ia * m_size + r0;
+                // SAFETY: block b writes cells ia·M + r0 + r (r < wb) only; blocks partition
+                // the columns, so writes of different tasks never overlap, and the buffers
+                // outlive the parallel loop.
+                unsafe {
+                    std::slice::from_raw_parts_mut(value_ptr.get().add(first), wb)
+                        .copy_from_slice(&bufs.best[ia * wb..(ia + 1) * wb]);
+                    if let Some(ap) = argmax_ptr {
+                        std::slice::from_raw_parts_mut(ap.get().add(first), wb)
+                            .copy_from_slice(&bufs.arg[ia * wb..(ia + 1) * wb]);
+                    }
+                }
+            }
+        };
+        match par {
+            Par::Seq => {
+                let mut bufs = BlockBuffers::default();
+                for b in 0..n_blocks {
+                    block_task(&mut bufs, b);
+                }
+            }
+            Par::Rayon => {
+                (0..n_blocks).into_par_iter().for_each_init(BlockBuffers::default, |bufs, b| {
+                    block_task(bufs, b)
+                });
+            }
+        }
+    }
+
+    fn expectation(&self, w: &[f64], w_outside: f64, state: StateId, input: InputId) -> f64 {
+        brute_force_expectation(&self.model, GriddingMode::Exact, w, w_outside, state, input)
+    }
+
+    fn scratch_bytes(&self) -> u64 {
+        self.scratch
+    }
+}
+
+#[derive(Default)]
+struct BlockBuffers {
+    gathered: Vec<f64>,
+    work: Vec<f64>,
+    best: Vec<f64>,
+    arg: Vec<ArgmaxIndex>,
+    delta: Vec<f64>,
+}
+
+/// The reference toolbox's operator (snapped mean, truncated Toeplitz); see the module docs.
+pub struct CompatibleOperator {
+    model: FactoredModel,
+    tolerance: f64,
+    toeplitz: Vec<AxisKernel>,
+    /// Per axis: snapped lattice index, `[(u_eff · n_sel + sel) · n + i]`.
+    snap: Vec<Vec<i64>>,
+    snap_by_input: Vec<bool>,
+    scratch: u64,
+}
+
+const GATHER_CHUNK: usize = 4096;
+
+impl CompatibleOperator {
+    /// The memory the operator needs (Toeplitz matrices, snap tables, per-worker scratch).
+    pub fn memory_estimate(model: &FactoredModel) -> MemoryEstimate {
+        let grid = model.grid();
+        let mut e = MemoryEstimate::new();
+        let mut toe = 0u64;
+        let mut snap = 0u64;
+        for a in 0..grid.dim() {
+            let n = grid.counts()[a] as u128;
+            toe = toe.saturating_add(bytes_of(n * n, 8));
+            let n_sel = model.axes()[a].parent.map_or(1, |(p, _)| grid.counts()[p]) as u128;
+            let nu = if model.is_input_dependent(a) { model.n_inputs() as u128 } else { 1 };
+            snap = snap.saturating_add(bytes_of(n * n_sel * nu, 8));
+        }
+        e.add("Toeplitz matrices", toe);
+        e.add("snap tables", snap);
+        e.add("scratch per worker × workers", Self::scratch_estimate(model));
+        e
+    }
+
+    fn scratch_estimate(model: &FactoredModel) -> u64 {
+        let nmax = *model.grid().counts().iter().max().unwrap_or(&1) as u128;
+        let contraction = nmax * crate::contract::COL_CHUNK.max(crate::contract::ROW_CHUNK) as u128;
+        let gather = (model.n_inputs() as u128 + 1) * GATHER_CHUNK as u128;
+        bytes_of((contraction + gather) * workers(), 8)
+    }
+
+    /// Builds the operator with the toolbox's truncation `tolerance` (1e-6 in its tutorials).
+    pub fn new(model: FactoredModel, tolerance: f64, config: &OperatorConfig) -> Result<Self> {
+        if !(tolerance >= 0.0) || !tolerance.is_finite() {
+            return Err(crate::error::invalid("tolerance", format!("{tolerance} is not ≥ 0")));
+        }
+        Self::memory_estimate(&model).check("compatible operator", config.memory_limit)?;
+        let grid = model.grid();
+        let d = grid.dim();
+        let mut toeplitz = Vec::with_capacity(d);
+        let mut snap = Vec::with_capacity(d);
+        let mut snap_by_input = Vec::with_capacity(d);
+        for a in 0..d {
+            let n = grid.counts()[a];
+            let ax = &model.axes()[a];
+            let c = toeplitz_coefficients(grid.widths()[a], ax.std_dev, n, tolerance);
+            let mut k = AxisKernel::zeros(n, 1);
+            for i in 0..n {
+                let row = k.row_mut(0, i);
+                for j in 0..n {
+                    row[j] = c[i.abs_diff(j)];
+                }
+            }
+            toeplitz.push(k);
+            let n_sel = ax.parent.map_or(1, |(p, _)| grid.counts()[p]);
+            let by_input = model.is_input_dependent(a);
+            let nu = if by_input { model.n_inputs() } else { 1 };
+            let mut table = Vec::with_capacity(nu * n_sel * n);
+            for u in 0..nu {
+                for sel in 0..n_sel {
+                    for i in 0..n {
+                        table.push(grid.axis_lattice_index(a, model.axis_mean(a, i, sel, u)));
+                    }
+                }
+            }
+            snap.push(table);
+            snap_by_input.push(by_input);
+        }
+        let scratch = Self::scratch_estimate(&model);
+        Ok(Self { model, tolerance, toeplitz, snap, snap_by_input, scratch })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &FactoredModel {
+        &self.model
+    }
+
+    /// The truncation tolerance.
+    pub fn tolerance(&self) -> f64 {
+        self.tolerance
+    }
+
+    /// Floating-point operations of the convolution stage of one backup.
+    pub fn flops_per_backup(&self) -> f64 {
+        let c = self.model.grid().counts();
+        2.0 * self.model.grid().n_cells() as f64 * c.iter().map(|&k| k as f64).sum::<f64>()
+    }
+
+    /// The snapped successor cell of `(multi, input)`, `None` when it leaves the grid.
+    #[inline]
+    fn snapped(&self, multi: &[usize], input: usize) -> Option<usize> {
+        let grid = self.model.grid();
+        let mut flat = 0usize;
+        for a in 0..grid.dim() {
+            let n = grid.counts()[a];
+            let (n_sel, sel) = match self.model.axes()[a].parent {
+                Some((p, _)) => (grid.counts()[p], multi[p]),
+                None => (1, 0),
+            };
+            let u = if self.snap_by_input[a] { input } else { 0 };
+            let k = self.snap[a][(u * n_sel + sel) * n + multi[a]];
+            if k < 0 || k >= n as i64 {
+                return None;
+            }
+            flat += k as usize * grid.strides()[a];
+        }
+        Some(flat)
+    }
+}
+
+impl BellmanOperator for CompatibleOperator {
+    fn n_states(&self) -> usize {
+        self.model.grid().n_cells()
+    }
+
+    fn n_inputs(&self) -> usize {
+        self.model.n_inputs()
+    }
+
+    fn backup(
+        &self,
+        w: &mut [f64],
+        w_outside: f64,
+        delta: &dyn CellDelta,
+        par: Par,
+        value: &mut [f64],
+        argmax: Option<&mut [ArgmaxIndex]>,
+    ) {
+        let grid = self.model.grid();
+        let n_cells = grid.n_cells();
+        assert_eq!(w.len(), n_cells, "W length");
+        assert_eq!(value.len(), n_cells, "value length");
+        subtract_outside(w, w_outside, par);
+        for a in 0..grid.dim() {
+            contract_axis(w, grid.counts(), a, &self.toeplitz[a], None, par);
+        }
+        let w: &[f64] = w;
+        let n_inputs = self.model.n_inputs();
+        let const_delta = delta.is_state_independent();
+        let const_deltas: Vec<f64> =
+            (0..n_inputs).map(|u| delta.delta(StateId::new(0), InputId::new(u))).collect();
+        let chunk_task = |dbuf: &mut Vec<f64>, c: usize, vals: &mut [f64], args: Option<&mut [ArgmaxIndex]>| {
+            let first = c * GATHER_CHUNK;
+            let len = vals.len();
+            dbuf.resize(n_inputs * len, 0.0);
+            for u in 0..n_inputs {
+                let d = &mut dbuf[u * len..(u + 1) * len];
+                if const_delta {
+                    d.fill(const_deltas[u]);
+                } else {
+                    delta.fill(InputId::new(u), StateId::new(first), d);
+                }
+            }
+            let mut multi = vec![0usize; grid.dim()];
+            grid.multi_index(StateId::new(first), &mut multi);
+            let mut args = args;
+            for k in 0..len {
+                let mut best = f64::NEG_INFINITY;
+                let mut arg: ArgmaxIndex = 0;
+                for u in 0..n_inputs {
+                    let e = match self.snapped(&multi, u) {
+                        Some(s) => w[s] + w_outside,
+                        None => w_outside,
+                    };
+                    let v = e - dbuf[u * len + k];
+                    if v > best {
+                        best = v;
+                        arg = u as ArgmaxIndex;
+                    }
+                }
+                vals[k] = best;
+                if let Some(a) = args.as_deref_mut() {
+                    a[k] = arg;
+                }
+                // Next multi-index (row-major, last axis fastest).
+                let mut a = grid.dim();
+                while a > 0 {
+                    a -= 1;
+                    multi[a] += 1;
+                    if multi[a] < grid.counts()[a] {
+                        break;
+                    }
+                    multi[a] = 0;
+                }
+            }
+        };
+        match (par, argmax) {
+            (Par::Seq, argmax) => {
+                let mut dbuf = Vec::new();
+                let mut argmax = argmax;
+                if let Some(a) = argmax.as_deref() {
+                    assert_eq!(a.len(), n_cells, "argmax length");
+                }
+                for (c, vals) in value.chunks_mut(GATHER_CHUNK).enumerate() {
+                    let args = argmax.as_deref_mut().map(|a| {
+                        let end = (c * GATHER_CHUNK + GATHER_CHUNK).min(n_cells);
+                        &mut a[c * GATHER_CHUNK..end]
+                    });
+                    chunk_task(&mut dbuf, c, vals, args);
+                }
+            }
+            (Par::Rayon, Some(argmax)) => {
+                assert_eq!(argmax.len(), n_cells, "argmax length");
+                value
+                    .par_chunks_mut(GATHER_CHUNK)
+                    .zip(argmax.par_chunks_mut(GATHER_CHUNK))
+                    .enumerate()
+                    .for_each_init(Vec::new, |dbuf, (c, (vals, args))| chunk_task(dbuf, c, vals, Some(args)));
+            }
+            (Par::Rayon, None) => {
+                value
+                    .par_chunks_mut(GATHER_CHUNK)
+                    .enumerate()
+                    .for_each_init(Vec::new, |dbuf, (c, vals)| chunk_task(dbuf, c, vals, None));
+            }
+        }
+    }
+
+    fn expectation(&self, w: &[f64], w_outside: f64, state: StateId, input: InputId) -> f64 {
+        brute_force_expectation(
+            &self.model,
+            GriddingMode::Compatible { tolerance: self.tolerance },
+            w,
+            w_outside,
+            state,
+            input,
+        )
+    }
+
+    fn scratch_bytes(&self) -> u64 {
+        self.scratch
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::grid::{Grid, InputGrid};
+    use crate::model::AxisDynamics;
+    use crate::sparse::build_sparse;
+    use gmdp_core::{AxisBox, FiniteMdp, TableCellDelta};
+    use proptest::prelude::*;
+
+    /// A random factored model whose input-dependent group is a prefix `0..g`.
+    pub(crate) fn arb_model() -> impl Strategy<Value = FactoredModel> {
+        (2usize..=3, 0usize..=3, 1usize..=3).prop_flat_map(|(d, g, n_u)| {
+            let g = g.min(d);
+            (
+                proptest::collection::vec(2usize..=6, d),
+                proptest::collection::vec((-1.0f64..1.0, 0.5f64..3.0), d),
+                proptest::collection::vec(
+                    (-1.2f64..1.2, 0.0f64..1.0, -1.0f64..1.0, -0.5f64..0.5, 0.03f64..0.6, -1.0f64..1.0),
+                    d,
+                ),
+                proptest::collection::vec(-1.0f64..1.0, n_u),
+                Just(g),
+            )
+        })
+        .prop_map(|(counts, boxes, axes, inputs, g)| {
+            let d = counts.len();
+            let lower: Vec<f64> = boxes.iter().map(|b| b.0).collect();
+            let upper: Vec<f64> = boxes.iter().map(|b| b.0 + b.1).collect();
+            let grid = Grid::new(AxisBox::new(lower, upper).unwrap(), counts).unwrap();
+            let inputs = InputGrid::from_points(1, inputs.into_iter().map(|u| vec![u]).collect()).unwrap();
+            let axes = (0..d)
+                .map(|i| {
+                    let (a, pick, ap, c, sd_frac, b) = axes[i];
+                    // Parents stay within the group of the axis.
+                    let group: Vec<usize> = (0..i).filter(|&p| (p < g) == (i < g)).collect();
+                    let parent = if group.is_empty() || pick < 0.3 {
+                        None
+                    } else {
+                        Some((group[(pick * group.len() as f64) as usize % group.len()], ap))
+                    };
+                    AxisDynamics {
+                        self_coeff: a,
+                        parent,
+                        input_coeffs: vec![if i < g { b } else { 0.0 }],
+                        offset: c,
+                        std_dev: sd_frac * grid.domain().width(i),
+                    }
+                })
+                .collect();
+            FactoredModel::new(grid, inputs, axes).unwrap()
+        })
+    }
+
+    fn pseudo(i: usize, salt: u64) -> f64 {
+        let mut x = (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt;
+        x ^= x >> 31;
+        x = x.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        x ^= x >> 29;
+        (x % 10_000) as f64 / 10_000.0
+    }
+
+    fn compare(op: &dyn BellmanOperator, oracle: &FiniteMdp, salt: u64) {
+        let n = op.n_states();
+        let w: Vec<f64> = (0..n).map(|i| pseudo(i, salt)).collect();
+        let per_state: Vec<f64> = (0..n).map(|i| 0.05 * pseudo(i, salt ^ 7)).collect();
+        let per_input: Vec<f64> = (0..op.n_inputs()).map(|u| 0.02 * u as f64).collect();
+        let delta = TableCellDelta::new(per_state, per_input).unwrap();
+        for w_out in [0.0, 1.0] {
+            let (mut v1, mut v2, mut v3) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+            let (mut a1, mut a2) = (vec![0u16; n], vec![0u16; n]);
+            oracle.backup(&mut w.clone(), w_out, &delta, Par::Seq, &mut v1, None);
+            op.backup(&mut w.clone(), w_out, &delta, Par::Seq, &mut v2, Some(&mut a1));
+            op.backup(&mut w.clone(), w_out, &delta, Par::Rayon, &mut v3, Some(&mut a2));
+            assert_eq!(v2, v3, "sequential equals parallel bitwise");
+            assert_eq!(a1, a2);
+            for s in 0..n {
+                assert!((v1[s] - v2[s]).abs() <= 1e-12, "cell {s}: oracle {} operator {}", v1[s], v2[s]);
+                // The operator's argmax attains the maximum (ties may pick either index).
+                let e = oracle.expectation(&w, w_out, StateId::new(s), InputId::new(a1[s] as usize))
+                    - delta.delta(StateId::new(s), InputId::new(a1[s] as usize));
+                assert!((e - v1[s]).abs() <= 1e-12);
+                let e2 = op.expectation(&w, w_out, StateId::new(s), InputId::new(a1[s] as usize))
+                    - delta.delta(StateId::new(s), InputId::new(a1[s] as usize));
+                assert!((e2 - v1[s]).abs() <= 1e-12);
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+        /// The exact operator equals the explicit CSR abstraction (max abs difference ≤ 1e-12).
+        #[test]
+        fn exact_equals_sparse(model in arb_model(), salt in 0u64..1000) {
+            let oracle = build_sparse(&model, GriddingMode::Exact, 0.0, MemoryLimit::UNLIMITED).unwrap();
+            let cfg = OperatorConfig { memory_limit: MemoryLimit::UNLIMITED, block_width: 1 + (salt as usize % 5) };
+            let op = ExactOperator::new(model, &cfg).unwrap();
+            compare(&op, &oracle, salt);
+        }
+
+        /// The compatible operator equals the explicit CSR abstraction of the same semantics.
+        #[test]
+        fn compatible_equals_sparse(model in arb_model(), salt in 0u64..1000, tol in prop_oneof![Just(0.0), Just(1e-6), Just(1e-2)]) {
+            let mode = GriddingMode::Compatible { tolerance: tol };
+            let oracle = build_sparse(&model, mode, 0.0, MemoryLimit::UNLIMITED).unwrap();
+            let op = CompatibleOperator::new(model, tol, &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)).unwrap();
+            compare(&op, &oracle, salt);
+        }
+
+        /// Rows are sub-probabilities whose sum is one minus the mass leaving the grid.
+        #[test]
+        fn exact_row_sums_equal_one_minus_lost_mass(model in arb_model()) {
+            let oracle = build_sparse(&model, GriddingMode::Exact, 0.0, MemoryLimit::UNLIMITED).unwrap();
+            let grid = model.grid().clone();
+            let mut multi = vec![0; grid.dim()];
+            let mut mean = vec![0.0; grid.dim()];
+            for s in 0..grid.n_cells() {
+                grid.multi_index(StateId::new(s), &mut multi);
+                for u in 0..model.n_inputs() {
+                    model.mean(&multi, u, &mut mean);
+                    let inside: f64 = (0..grid.dim())
+                        .map(|a| {
+                            let (lo, hi) = grid.domain().interval(a);
+                            gmdp_core::normal::normal_interval(mean[a], model.axes()[a].std_dev, lo, hi)
+                        })
+                        .product();
+                    let sum = oracle.row_sum(StateId::new(s), InputId::new(u));
+                    prop_assert!(sum <= 1.0);
+                    prop_assert!(sum <= inside * (1.0 + 1e-13));
+                    prop_assert!((sum - inside).abs() <= 1e-11, "row sum {} vs 1 − lost {}", sum, inside);
+                }
+            }
+            // The matrix-free backup of W ≡ 1 with w_outside = 0 is the largest row sum.
+            let op = ExactOperator::new(model, &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)).unwrap();
+            let n = grid.n_cells();
+            let mut v = vec![0.0; n];
+            op.backup(&mut vec![1.0; n], 0.0, &gmdp_core::ConstCellDelta(0.0), Par::Seq, &mut v, None);
+            for s in 0..n {
+                let best = (0..op.n_inputs()).map(|u| oracle.row_sum(StateId::new(s), InputId::new(u))).fold(0.0, f64::max);
+                prop_assert!((v[s] - best).abs() <= 1e-12);
+            }
+        }
+    }
+
+    /// Cell masses of the exact kernel agree with a seeded Monte Carlo of `x⁺ = f(x̂, û) + w`.
+    #[test]
+    fn exact_masses_agree_with_monte_carlo() {
+        use rand::SeedableRng;
+        use rand_chacha::ChaCha8Rng;
+        let grid = Grid::new(AxisBox::new(vec![0.0, 0.0], vec![3.0, 3.5]).unwrap(), vec![6, 7]).unwrap();
+        let inputs = InputGrid::from_points(1, vec![vec![-1.0], vec![2.0]]).unwrap();
+        let axes = vec![
+            AxisDynamics { self_coeff: 0.8, parent: None, input_coeffs: vec![0.5], offset: 0.0, std_dev: 0.45 },
+            AxisDynamics { self_coeff: 1.0, parent: Some((0, 0.5)), input_coeffs: vec![0.0], offset: 0.0, std_dev: 0.3 },
+        ];
+        let model = FactoredModel::new(grid.clone(), inputs, axes).unwrap();
+        let oracle = build_sparse(&model, GriddingMode::Exact, 0.0, MemoryLimit::UNLIMITED).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(2024);
+        let samples = 200_000;
+        for (cell, u) in [(0usize, 1usize), (17, 0), (41, 1)] {
+            let mut multi = [0; 2];
+            grid.multi_index(StateId::new(cell), &mut multi);
+            let mut mean = [0.0; 2];
+            model.mean(&multi, u, &mut mean);
+            let mut counts = vec![0u64; grid.n_cells()];
+            for _ in 0..samples {
+                let x = [
+                    mean[0] + 0.45 * gmdp_core::normal::sample_std_normal(&mut rng),
+                    mean[1] + 0.3 * gmdp_core::normal::sample_std_normal(&mut rng),
+                ];
+                if let Some(s) = gmdp_core::CellLocator::containing_cell(&grid, &x) {
+                    counts[s.index()] += 1;
+                }
+            }
+            let (cols, probs) = oracle.row(StateId::new(cell), InputId::new(u));
+            let mut p_of = vec![0.0; grid.n_cells()];
+            for (c, p) in cols.iter().zip(probs) {
+                p_of[*c as usize] = *p;
+            }
+            for s in 0..grid.n_cells() {
+                let freq = counts[s] as f64 / samples as f64;
+                let p = p_of[s];
+                let se = (p * (1.0 - p) / samples as f64).sqrt();
+                assert!((freq - p).abs() <= 5.0 * se + 1e-4, "cell {cell} → {s}: MC {freq} vs {p}");
+            }
+        }
+    }
+
+    #[test]
+    fn memory_limit_refuses_before_allocating() {
+        // 2^31 cells would need far more than 1 MiB of scratch; the check happens first.
+        let grid = Grid::new(AxisBox::new(vec![0.0; 3], vec![1.0; 3]).unwrap(), vec![1024, 1024, 2048]).unwrap();
+        let inputs = InputGrid::from_points(1, vec![vec![0.0], vec![1.0]]).unwrap();
+        let axes = (0..3)
+            .map(|i| AxisDynamics {
+                self_coeff: 1.0,
+                parent: None,
+                input_coeffs: vec![if i == 0 { 0.1 } else { 0.0 }],
+                offset: 0.0,
+                std_dev: 0.1,
+            })
+            .collect();
+        let model = FactoredModel::new(grid, inputs, axes).unwrap();
+        let cfg = OperatorConfig::with_limit(MemoryLimit { bytes: 1 << 20 });
+        let e = ExactOperator::new(model.clone(), &cfg).err().unwrap();
+        assert!(matches!(e, AbstractionError::MemoryLimit { limit_bytes: 1048576, .. }), "{e}");
+        assert!(CompatibleOperator::new(model, 1e-6, &cfg).is_err());
+    }
+
+    #[test]
+    fn structure_errors_name_the_axes() {
+        // Axis 1 depends on the input but axis 0 does not: the group {1} is not a prefix.
+        let grid = Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![3, 3]).unwrap();
+        let inputs = InputGrid::from_points(1, vec![vec![0.0], vec![1.0]]).unwrap();
+        let axes = vec![
+            AxisDynamics { self_coeff: 1.0, parent: None, input_coeffs: vec![0.0], offset: 0.0, std_dev: 0.1 },
+            AxisDynamics { self_coeff: 1.0, parent: None, input_coeffs: vec![0.3], offset: 0.0, std_dev: 0.1 },
+        ];
+        let model = FactoredModel::new(grid, inputs, axes).unwrap();
+        let e = ExactOperator::new(model.clone(), &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)).err().unwrap();
+        assert!(e.to_string().contains("[1]"), "{e}");
+        // The compatible operator needs no grouping.
+        assert!(CompatibleOperator::new(model, 1e-6, &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)).is_ok());
+    }
+}

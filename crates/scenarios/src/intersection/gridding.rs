@@ -1,0 +1,149 @@
+//! The case study's grid abstraction: the proxy grid over (v_A, s_A, v_S, s_S), its factored
+//! model, ε-labels and the gridding relation (ε₃, δ₃).
+//!
+//! The nominal proxy `(A_r × S)(θ̂, n̂)` is `x⁺ = A x + B u + w` with
+//! `A = [[θ̂, 0, 0, 0], [τ, 1, 0, 0], [0, 0, θ̂, 0], [0, 0, τ, 1]]`, `B = [τ, 0, 0, 0]ᵀ` and
+//! diagonal noise: every axis depends on itself, at most one lower axis and the input, which
+//! is the structure of [`abstraction::model::FactoredModel`].
+//!
+//! Default counts (docs/gridding.md explains the choice): [`PAPER_COUNTS`] has
+//! 3.27·10⁸ cells like the paper; [`COARSE_COUNTS`] is for quick runs.
+
+use abstraction::grid::{Grid, InputGrid};
+use abstraction::kernel::GriddingMode;
+use abstraction::labels::{EpsLabelling, LabelFaces, LabelNorm};
+use abstraction::model::FactoredModel;
+use abstraction::relation::{GriddingProblem, GriddingRelation, LmiSettings, gridding_relation};
+use anyhow::Context;
+use nalgebra::DMatrix;
+
+use super::Intersection;
+
+/// The paper-size grid: 130 × 134 × 114 × 165 = 3.277·10⁸ cells (the paper: 327·10⁶).
+///
+/// Chosen to make δ₃ small for this total: the ε-ellipsoid of the LMI route is stretched
+/// along the velocity axes, so the gridding error there costs less than on the positions;
+/// among the shapes with ≈3.27·10⁸ cells we tried (docs/gridding.md), this one gave the
+/// smallest δ₃ under both noise readings and both gridding modes.
+pub const PAPER_COUNTS: [usize; 4] = [130, 134, 114, 165];
+
+/// A coarse grid for quick runs: 24 × 28 × 24 × 44 = 7.1·10⁵ cells.
+pub const COARSE_COUNTS: [usize; 4] = [24, 28, 24, 44];
+
+/// Names of the proxy axes in grid order.
+pub const AXIS_NAMES: [&str; 4] = ["v_A", "s_A", "v_S", "s_S"];
+
+/// The noise standard deviations of the proxy axes under the case's reading.
+pub fn proxy_std_devs(case: &Intersection) -> [f64; 4] {
+    case.proxy_noise_c().map(|c| case.reading().std_dev(c))
+}
+
+/// The grid over the proxy state space with `counts` cells per axis.
+pub fn proxy_grid(case: &Intersection, counts: &[usize]) -> anyhow::Result<Grid> {
+    if counts.len() != 4 {
+        return Err(crate::cli::bad_input(format!(
+            "--cells: the intersection proxy has 4 axes (v_A, s_A, v_S, s_S), got {} count(s)",
+            counts.len()
+        )));
+    }
+    Grid::new(case.proxy_state_space(), counts.to_vec())
+        .map_err(|e| crate::cli::bad_input(format!("--cells {counts:?}: {e}")))
+}
+
+/// The inputs `{−5, −2.5, 0, 2.5, 5}` (endpoints included).
+pub fn proxy_inputs(case: &Intersection) -> anyhow::Result<InputGrid> {
+    let points: Vec<Vec<f64>> = case.input_points().into_iter().map(|u| vec![u]).collect();
+    Ok(InputGrid::from_points(1, points)?)
+}
+
+/// The factored model of the nominal proxy on `grid`.
+pub fn factored_model(case: &Intersection, grid: Grid) -> anyhow::Result<FactoredModel> {
+    let proxy = case.proxy_nominal()?;
+    let linear = proxy.dynamics().as_linear().context("the nominal proxy is linear")?;
+    Ok(FactoredModel::from_linear(
+        grid,
+        proxy_inputs(case)?,
+        linear.base_state_matrix(),
+        linear.input_matrix(),
+        Some(linear.offset()),
+        &proxy_std_devs(case),
+    )?)
+}
+
+/// The ε-labels of `safe` (the domain), `collision` (P_C) and `target` (P_T) on `grid`.
+pub fn labelling(
+    case: &Intersection,
+    grid: &Grid,
+    eps: f64,
+    norm: LabelNorm,
+    faces: LabelFaces,
+) -> anyhow::Result<EpsLabelling> {
+    let regions = vec![
+        ("safe".to_string(), case.proxy_state_space()),
+        ("collision".to_string(), case.collision_region()),
+        ("target".to_string(), case.target_region()),
+    ];
+    Ok(EpsLabelling::new(grid, vec![0, 1, 2, 3], regions, eps, norm, faces)?)
+}
+
+/// The gridding-relation problem of the proxy on `grid`: `B_w = diag(σ)` (standard deviations
+/// under the reading), `C = I` (the output is the proxy state), error box `±h/2` (exact) or
+/// `±h` (compatible).
+pub fn gridding_problem(case: &Intersection, grid: &Grid, mode: GriddingMode, eps: f64) -> anyhow::Result<GriddingProblem> {
+    let proxy = case.proxy_nominal()?;
+    let linear = proxy.dynamics().as_linear().context("the nominal proxy is linear")?;
+    let sd = proxy_std_devs(case);
+    Ok(GriddingProblem {
+        a: linear.base_state_matrix().clone(),
+        b_w: DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&sd)),
+        c: DMatrix::identity(4, 4),
+        error_half_widths: mode.error_half_widths(grid),
+        epsilon: eps,
+        feedback: None,
+    })
+}
+
+/// (ε₃, δ₃) of the proxy on a grid with `counts` cells per axis.
+pub fn delta3(case: &Intersection, counts: &[usize], mode: GriddingMode, eps: f64) -> anyhow::Result<GriddingRelation> {
+    let grid = proxy_grid(case, counts)?;
+    let problem = gridding_problem(case, &grid, mode, eps)?;
+    gridding_relation(&problem, &LmiSettings::DEFAULT).map_err(|e| crate::cli::bad_input(format!("{e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::conventions::NoiseReading;
+    use abstraction::relation::Route;
+
+    #[test]
+    fn paper_counts_have_the_paper_size() {
+        let n: usize = PAPER_COUNTS.iter().product();
+        assert!((n as f64 / 327e6 - 1.0).abs() < 0.005, "{n}");
+        let c: usize = COARSE_COUNTS.iter().product();
+        assert!(c < 1_000_000);
+    }
+
+    #[test]
+    fn model_has_the_lower_triangular_structure() {
+        let case = Intersection::builtin(NoiseReading::Variance);
+        let grid = proxy_grid(&case, &[4, 5, 6, 7]).unwrap();
+        let m = factored_model(&case, grid).unwrap();
+        assert_eq!(m.axes()[1].parent.map(|p| p.0), Some(0));
+        assert_eq!(m.axes()[3].parent.map(|p| p.0), Some(2));
+        assert!(m.is_input_dependent(0) && !m.is_input_dependent(2));
+        assert!((m.axes()[0].std_dev - 0.2f64.sqrt()).abs() < 1e-15);
+        assert!(proxy_grid(&case, &[4, 5]).is_err());
+    }
+
+    #[test]
+    fn delta3_on_a_coarse_grid_verifies() {
+        let case = Intersection::builtin(NoiseReading::StdDev);
+        let rel = delta3(&case, &[60, 70, 60, 110], GriddingMode::Exact, 0.2).unwrap();
+        assert!(rel.verification.verified);
+        assert!(rel.delta > 0.0 && rel.delta < 1.0);
+        if rel.route == Route::Lmi {
+            assert!(rel.lambda.is_some());
+        }
+    }
+}

@@ -1,0 +1,553 @@
+//! Case-study glue of the synthesis: the specification automaton over the labelling's
+//! propositions, the run with its initial-state values, and the saved controller
+//! (value fields and policy with grid metadata) that `surrogate simulate --controller
+//! policy:DIR` loads back.
+//!
+//! Saved folder (`surrogate synth --save DIR`), every file written atomically (temporary
+//! file, then rename):
+//!
+//! | file | content |
+//! | --- | --- |
+//! | `header.json` | format tag, scenario, conventions, formula, propositions, DFA kinds, grid (lower, upper, counts), input points, stopping data, file names |
+//! | `value_q{q}.f64` | `V_q` per cell for each active DFA state `q`, little-endian f64 |
+//! | `policy_q{q}.u64` | the packed policy of `q` (`bits_per_input` bits per cell), little-endian u64 words |
+//! | `p_initial.f64` | per cell, the value when the cell is the initial state (DFA in its initial state, the cell's label read first, worst letter under ε) |
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use abstraction::grid::Grid;
+use anyhow::{Context, bail};
+use gmdp_core::{AxisBox, CellLocator, DfaStateId, Labelling, Letter, StateId};
+use serde_json::{Value, json};
+use synth::{Dfa, PackedInputs, Policy, StateKind, Synthesis, ValueField};
+
+use super::Intersection;
+
+/// The format tag of saved folders.
+pub const SAVE_FORMAT: &str = "surrogate-synth/1";
+
+/// The proposition names of the case study, in the labelling's bit order: `safe` (the proxy
+/// domain, the output part of `P_S`), `collision` (`P_C`), `target` (`P_T`).
+pub const PROPOSITIONS: [&str; 3] = ["safe", "collision", "target"];
+
+/// The letter of a concrete output `y = (v_A, s_A, v_E, s_E)` (closed boxes, as the
+/// Monte-Carlo monitor reads them).
+pub fn output_letter(case: &Intersection, y: &[f64], propositions: &[String]) -> Letter {
+    let mut letter = 0;
+    for (bit, name) in propositions.iter().enumerate() {
+        let holds = match name.as_str() {
+            "safe" => case.proxy_state_space().contains(y),
+            "collision" => case.collision_region().contains(y),
+            "target" => case.target_region().contains(y),
+            _ => false,
+        };
+        if holds {
+            letter |= 1 << bit;
+        }
+    }
+    letter
+}
+
+/// Per cell, the value with the DFA in its initial state before reading the cell's label.
+pub fn initial_field_chunk(
+    dfa: &Dfa,
+    labels: &dyn Labelling,
+    values: &ValueField,
+    first: usize,
+    out: &mut [f64],
+) {
+    let q0 = dfa.initial();
+    let sets = labels.letter_sets();
+    let mut ids = vec![0; out.len()];
+    labels.fill_letter_sets(StateId::new(first), &mut ids);
+    for (k, o) in out.iter_mut().enumerate() {
+        *o = values.before_reading(dfa, q0, &sets[ids[k] as usize], StateId::new(first + k));
+    }
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    path.with_file_name(format!(".{name}.tmp"))
+}
+
+/// Writes a file atomically: into a temporary sibling, flushed and synced, then renamed.
+pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> anyhow::Result<()> {
+    let tmp = tmp_path(path);
+    let file = File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let mut w = BufWriter::with_capacity(1 << 20, file);
+    write(&mut w).with_context(|| format!("writing {}", tmp.display()))?;
+    let file = w.into_inner().map_err(|e| e.into_error()).with_context(|| format!("flushing {}", tmp.display()))?;
+    file.sync_all().with_context(|| format!("syncing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}
+
+fn write_f64s(w: &mut impl Write, values: &[f64]) -> std::io::Result<()> {
+    for chunk in values.chunks(1 << 16) {
+        let mut buf = Vec::with_capacity(chunk.len() * 8);
+        for v in chunk {
+            buf.extend_from_slice(&v.to_le_bytes());
+        }
+        w.write_all(&buf)?;
+    }
+    Ok(())
+}
+
+fn write_u64s(w: &mut impl Write, values: &[u64]) -> std::io::Result<()> {
+    for chunk in values.chunks(1 << 16) {
+        let mut buf = Vec::with_capacity(chunk.len() * 8);
+        for v in chunk {
+            buf.extend_from_slice(&v.to_le_bytes());
+        }
+        w.write_all(&buf)?;
+    }
+    Ok(())
+}
+
+fn read_le_words(path: &Path, expected: usize) -> anyhow::Result<Vec<[u8; 8]>> {
+    let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let len = file.metadata()?.len();
+    if len != expected as u64 * 8 {
+        bail!("{}: {} bytes, expected {} ({} words of 8 bytes)", path.display(), len, expected * 8, expected);
+    }
+    let mut r = BufReader::with_capacity(1 << 20, file);
+    let mut out = Vec::with_capacity(expected);
+    let mut buf = [0u8; 8];
+    for _ in 0..expected {
+        r.read_exact(&mut buf)?;
+        out.push(buf);
+    }
+    Ok(out)
+}
+
+/// What the header records besides the synthesis itself.
+#[derive(Clone, Debug)]
+pub struct SaveInfo {
+    /// Scenario name.
+    pub scenario: String,
+    /// The scLTL formula.
+    pub formula: String,
+    /// Conventions and settings (merged into the header as they are).
+    pub settings: Value,
+}
+
+/// Saves values, policy and the initial-state field with grid metadata into `dir`.
+pub fn save(
+    dir: &Path,
+    info: &SaveInfo,
+    grid: &Grid,
+    inputs: &[Vec<f64>],
+    labels: &dyn Labelling,
+    dfa: &Dfa,
+    result: &Synthesis,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let n = grid.n_cells();
+    let mut value_files = serde_json::Map::new();
+    let mut policy_files = serde_json::Map::new();
+    for q in 0..dfa.n_states() {
+        let qid = DfaStateId::new(q);
+        if let Some(values) = result.lower.array(qid) {
+            let name = format!("value_q{q}.f64");
+            write_atomic(&dir.join(&name), |w| write_f64s(w, values))?;
+            value_files.insert(format!("{q}"), json!(name));
+        }
+        if let Some(table) = result.policy.table(qid) {
+            let name = format!("policy_q{q}.u64");
+            write_atomic(&dir.join(&name), |w| write_u64s(w, table.words()))?;
+            policy_files.insert(format!("{q}"), json!(name));
+        }
+    }
+    write_atomic(&dir.join("p_initial.f64"), |w| {
+        let mut buf = vec![0.0; 1 << 16];
+        let mut first = 0;
+        while first < n {
+            let len = (n - first).min(buf.len());
+            initial_field_chunk(dfa, labels, &result.lower, first, &mut buf[..len]);
+            write_f64s(w, &buf[..len])?;
+            first += len;
+        }
+        Ok(())
+    })?;
+    let kinds: Vec<&str> = (0..dfa.n_states())
+        .map(|q| match dfa.kind(DfaStateId::new(q)) {
+            StateKind::Accepting => "accepting",
+            StateKind::Sink => "sink",
+            StateKind::Active => "active",
+        })
+        .collect();
+    let domain = grid.domain();
+    let header = json!({
+        "format": SAVE_FORMAT,
+        "byte_order": "little-endian",
+        "scenario": info.scenario,
+        "formula": info.formula,
+        "propositions": dfa.propositions(),
+        "dfa": { "n_states": dfa.n_states(), "initial": dfa.initial().index(), "kinds": kinds },
+        "grid": { "lower": domain.lower(), "upper": domain.upper(), "counts": grid.counts() },
+        "n_cells": n,
+        "n_inputs": inputs.len(),
+        "inputs": inputs,
+        "bits_per_input": synth::bits_per_input(inputs.len()),
+        "settings": info.settings,
+        "sweeps": result.sweeps,
+        "residual": result.stop.residual(),
+        "stop_reason": result.stop.as_str(),
+        "files": { "values": value_files, "policy": policy_files, "p_initial": "p_initial.f64" },
+    });
+    write_atomic(&dir.join("header.json"), |w| {
+        w.write_all(serde_json::to_string_pretty(&header).expect("json").as_bytes())?;
+        w.write_all(b"\n")
+    })?;
+    Ok(())
+}
+
+/// A controller loaded from a saved folder.
+pub struct SavedController {
+    /// The header as written.
+    pub header: Value,
+    /// The grid (a [`CellLocator`]).
+    pub grid: Arc<Grid>,
+    /// The automaton rebuilt from the formula.
+    pub dfa: Arc<Dfa>,
+    /// The lower-bound value fields.
+    pub values: Arc<ValueField>,
+    /// The policy.
+    pub policy: Arc<Policy>,
+    /// The concrete input of each abstract input.
+    pub inputs: Vec<Vec<f64>>,
+}
+
+fn field<'a>(header: &'a Value, key: &str, path: &Path) -> anyhow::Result<&'a Value> {
+    header.get(key).with_context(|| format!("{}: header.json lacks '{key}'", path.display()))
+}
+
+fn f64_list(v: &Value, what: &str) -> anyhow::Result<Vec<f64>> {
+    v.as_array()
+        .with_context(|| format!("{what} is not a list"))?
+        .iter()
+        .map(|x| x.as_f64().with_context(|| format!("{what}: {x} is not a number")))
+        .collect()
+}
+
+/// Loads a folder written by [`save`]; checks the format, sizes and the automaton.
+pub fn load(dir: &Path) -> anyhow::Result<SavedController> {
+    let header_path = dir.join("header.json");
+    let text = std::fs::read_to_string(&header_path).with_context(|| format!("reading {}", header_path.display()))?;
+    let header: Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", header_path.display()))?;
+    let format = field(&header, "format", &header_path)?.as_str().unwrap_or("");
+    if format != SAVE_FORMAT {
+        bail!("{}: format '{format}', expected '{SAVE_FORMAT}'", header_path.display());
+    }
+    let g = field(&header, "grid", &header_path)?;
+    let lower = f64_list(&g["lower"], "grid.lower")?;
+    let upper = f64_list(&g["upper"], "grid.upper")?;
+    let counts: Vec<usize> = f64_list(&g["counts"], "grid.counts")?.into_iter().map(|c| c as usize).collect();
+    let grid = Grid::new(AxisBox::new(lower, upper)?, counts).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let n = grid.n_cells();
+    let n_cells = field(&header, "n_cells", &header_path)?.as_u64().unwrap_or(0) as usize;
+    if n_cells != n {
+        bail!("{}: n_cells = {n_cells} but the grid has {n} cells", header_path.display());
+    }
+    let inputs: Vec<Vec<f64>> = field(&header, "inputs", &header_path)?
+        .as_array()
+        .context("inputs is not a list")?
+        .iter()
+        .map(|u| f64_list(u, "inputs[k]"))
+        .collect::<anyhow::Result<_>>()?;
+    let propositions: Vec<String> = field(&header, "propositions", &header_path)?
+        .as_array()
+        .context("propositions is not a list")?
+        .iter()
+        .map(|p| p.as_str().map(str::to_string).context("a proposition is not a string"))
+        .collect::<anyhow::Result<_>>()?;
+    let formula = field(&header, "formula", &header_path)?.as_str().context("formula is not a string")?;
+    let dfa = Dfa::from_formula_text(formula, &propositions)?;
+    let dfa_states = header["dfa"]["n_states"].as_u64().unwrap_or(0) as usize;
+    if dfa_states != dfa.n_states() {
+        bail!(
+            "{}: the saved automaton has {dfa_states} states, the formula '{formula}' gives {}",
+            header_path.display(),
+            dfa.n_states()
+        );
+    }
+    let kinds: Vec<StateKind> = (0..dfa.n_states()).map(|q| dfa.kind(DfaStateId::new(q))).collect();
+    let mut arrays = vec![None; dfa.n_states()];
+    let mut tables = vec![None; dfa.n_states()];
+    let files = field(&header, "files", &header_path)?;
+    let bits = synth::bits_per_input(inputs.len());
+    let n_words = (n as u64 * bits as u64).div_ceil(64) as usize;
+    for q in 0..dfa.n_states() {
+        let key = format!("{q}");
+        if let Some(name) = files["values"].get(&key).and_then(Value::as_str) {
+            let words = read_le_words(&dir.join(name), n)?;
+            arrays[q] = Some(words.into_iter().map(f64::from_le_bytes).collect::<Vec<f64>>());
+        }
+        if let Some(name) = files["policy"].get(&key).and_then(Value::as_str) {
+            let words = read_le_words(&dir.join(name), n_words)?;
+            let words: Vec<u64> = words.into_iter().map(u64::from_le_bytes).collect();
+            tables[q] = Some(PackedInputs::from_words(n, inputs.len(), words));
+        }
+    }
+    let values = ValueField::from_arrays(n, kinds, arrays, 0.0);
+    let policy = Policy::from_tables(n, inputs.len(), tables);
+    Ok(SavedController {
+        header,
+        grid: Arc::new(grid),
+        dfa: Arc::new(dfa),
+        values: Arc::new(values),
+        policy: Arc::new(policy),
+        inputs,
+    })
+}
+
+/// The cell centre of `cell` (for reports).
+pub fn centre_of(grid: &Grid, cell: StateId) -> Vec<f64> {
+    let mut c = vec![0.0; grid.dim()];
+    grid.cell_centre(cell, &mut c);
+    c
+}
+
+/// The default grid of `surrogate synth` when `--cells` is not given: a coarse grid for quick
+/// runs (4.1·10⁵ cells), over (v_A, s_A, v_S, s_S).
+pub const DEFAULT_CELLS: [usize; 4] = [20, 32, 20, 32];
+
+/// The abstraction settings of a synthesis, validated.
+#[derive(Clone, Debug)]
+pub struct AbstractionSetup {
+    /// Cells per axis of (v_A, s_A, v_S, s_S).
+    pub counts: Vec<usize>,
+    /// Exact or compatible kernels.
+    pub mode: abstraction::kernel::GriddingMode,
+    /// Which faces move under ε.
+    pub faces: abstraction::labels::LabelFaces,
+    /// ε of the labels.
+    pub eps: f64,
+    /// Memory limit (GiB).
+    pub memory_limit_gib: f64,
+}
+
+impl AbstractionSetup {
+    /// Validates the command-line words (`--gridding`, `--labels`, `--cells`).
+    pub fn parse(
+        _case: &Intersection,
+        cells: &Option<Vec<usize>>,
+        gridding: &str,
+        labels: &str,
+        eps: f64,
+        memory_limit_gib: f64,
+    ) -> anyhow::Result<Self> {
+        use crate::cli::bad_input;
+        let counts = cells.clone().unwrap_or_else(|| DEFAULT_CELLS.to_vec());
+        if counts.len() != 4 {
+            return Err(bad_input(format!(
+                "--cells: the intersection proxy has 4 axes (v_A, s_A, v_S, s_S), got {} count(s)",
+                counts.len()
+            )));
+        }
+        let mode = match gridding {
+            "exact" => abstraction::kernel::GriddingMode::Exact,
+            "compatible" => abstraction::kernel::GriddingMode::COMPATIBLE_DEFAULT,
+            other => {
+                return Err(bad_input(format!(
+                    "--gridding: unknown mode '{other}' (expected exact or compatible)"
+                )));
+            }
+        };
+        let faces = match labels {
+            "all-faces" => abstraction::labels::LabelFaces::All,
+            "interior" => abstraction::labels::LabelFaces::Interior,
+            other => {
+                return Err(bad_input(format!(
+                    "--labels: unknown faces '{other}' (expected all-faces or interior)"
+                )));
+            }
+        };
+        Ok(Self { counts, mode, faces, eps, memory_limit_gib })
+    }
+}
+
+/// The finite abstraction of the nominal proxy: grid, inputs, operator and ε-labels.
+pub struct Abstraction {
+    /// The grid over (v_A, s_A, v_S, s_S).
+    pub grid: Grid,
+    /// The concrete input of each abstract input.
+    pub inputs: Vec<Vec<f64>>,
+    /// The Bellman operator.
+    pub operator: Box<dyn gmdp_core::BellmanOperator>,
+    /// The ε-labelling over [`PROPOSITIONS`].
+    pub labels: Box<dyn Labelling>,
+}
+
+/// Builds the abstraction of `(A_r × S)(θ̂, n̂)` on the grid of `setup`.
+pub fn build_abstraction(case: &Intersection, setup: &AbstractionSetup) -> anyhow::Result<Abstraction> {
+    use abstraction::grid::InputGrid;
+    use abstraction::labels::{EpsLabelling, LabelNorm};
+    use abstraction::memory::MemoryLimit;
+    use abstraction::model::FactoredModel;
+    use abstraction::tensor::{CompatibleOperator, ExactOperator, OperatorConfig};
+
+    let grid = Grid::new(case.proxy_state_space(), setup.counts.clone())
+        .map_err(|e| crate::cli::bad_input(format!("--cells {:?}: {e}", setup.counts)))?;
+    let points: Vec<Vec<f64>> = case.input_points().into_iter().map(|u| vec![u]).collect();
+    let inputs = InputGrid::from_points(1, points.clone())?;
+    let proxy = case.proxy_nominal()?;
+    let linear = proxy
+        .dynamics()
+        .as_linear()
+        .context("the nominal proxy is linear")?;
+    let std_devs: Vec<f64> = case.proxy_noise_c().iter().map(|&c| case.reading().std_dev(c)).collect();
+    let model = FactoredModel::from_linear(
+        grid.clone(),
+        inputs,
+        linear.base_state_matrix(),
+        linear.input_matrix(),
+        Some(linear.offset()),
+        &std_devs,
+    )?;
+    let config = OperatorConfig::with_limit(MemoryLimit::gib(setup.memory_limit_gib));
+    let operator: Box<dyn gmdp_core::BellmanOperator> = match setup.mode {
+        abstraction::kernel::GriddingMode::Exact => Box::new(ExactOperator::new(model, &config)?),
+        abstraction::kernel::GriddingMode::Compatible { tolerance } => {
+            Box::new(CompatibleOperator::new(model, tolerance, &config)?)
+        }
+    };
+    let regions = vec![
+        (PROPOSITIONS[0].to_string(), case.proxy_state_space()),
+        (PROPOSITIONS[1].to_string(), case.collision_region()),
+        (PROPOSITIONS[2].to_string(), case.target_region()),
+    ];
+    let labels = EpsLabelling::new(&grid, vec![0, 1, 2, 3], regions, setup.eps, LabelNorm::Inf, setup.faces)?;
+    Ok(Abstraction { grid, inputs: points, operator, labels: Box::new(labels) })
+}
+
+/// δ(x̂, û) = δ₁(û) + δ₂(x̂) + δ₃ of the case study on the abstraction's grid.
+pub fn computed_delta(
+    _case: &Intersection,
+    _setup: &AbstractionSetup,
+    _abs: &Abstraction,
+) -> anyhow::Result<Box<dyn gmdp_core::CellDelta>> {
+    Err(crate::cli::bad_input("--delta computed: PENDING-GLUE"))
+}
+
+/// The refined controller of a saved folder for the 9-D closed loop `A × E`: the concrete
+/// state maps to `(F x^A, P x^E) = (v_A, s_A, v_E, s_x)`, the cell is chosen under the saved
+/// `initial` convention and ε, the DFA follows the concrete outputs, and the fallback (no
+/// related cell, or the DFA already decided) is the input closest to 0.
+pub fn refined_controller(case: &Intersection, dir: &Path) -> anyhow::Result<synth::RefinedController> {
+    let saved = load(dir)?;
+    let settings = &saved.header["settings"];
+    let eps = settings["eps"].as_f64().context("header settings.eps")?;
+    let choice = match settings["initial"].as_str() {
+        Some("containing") => synth::CellChoice::Containing,
+        Some("best-in-eps") => synth::CellChoice::BestInEps,
+        other => bail!("{}: unknown initial convention {other:?}", dir.display()),
+    };
+    let propositions = saved.dfa.propositions().to_vec();
+    let case_for_labels = case.clone();
+    let label: Arc<synth::OutputLabelling> =
+        Arc::new(move |y: &[f64]| output_letter(&case_for_labels, y, &propositions));
+    let map: Arc<synth::AbstractMap> = Arc::new(|x: &[f64], out: &mut [f64]| {
+        out.copy_from_slice(&Intersection::proxy_of(x));
+    });
+    let fallback = saved
+        .inputs
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1[0].abs().total_cmp(&b.1[0].abs()))
+        .map(|(k, _)| gmdp_core::InputId::new(k))
+        .context("no inputs")?;
+    let dim = saved.grid.dim();
+    Ok(synth::RefinedController::new(
+        saved.dfa,
+        saved.policy,
+        saved.values,
+        saved.grid,
+        synth::EpsBall::euclidean(dim, eps),
+        choice,
+        map,
+        label,
+        saved.inputs,
+        fallback,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::conventions::NoiseReading;
+    use gmdp_core::{ConstCellDelta, Par};
+    use synth::{NoObserver, Stopping, SynthConfig, synthesize};
+
+    fn small() -> (Intersection, Abstraction) {
+        let case = Intersection::builtin(NoiseReading::Variance);
+        let setup = AbstractionSetup::parse(&case, &Some(vec![4, 6, 4, 6]), "exact", "interior", 0.2, 1.0).unwrap();
+        let abs = build_abstraction(&case, &setup).unwrap();
+        (case, abs)
+    }
+
+    #[test]
+    fn save_and_load_round_trip() {
+        let (case, abs) = small();
+        let dfa = Dfa::from_formula_text(&case.params().spec.formula, abs.labels.propositions()).unwrap();
+        let cfg = SynthConfig {
+            stopping: Stopping::Converge { threshold: 1e-10, max_sweeps: 1000 },
+            upper_bound: false,
+            par: Par::Seq,
+        };
+        let result = synthesize(abs.operator.as_ref(), abs.labels.as_ref(), &dfa, &ConstCellDelta(0.01), &cfg, &mut NoObserver).unwrap();
+        let dir = std::env::temp_dir().join(format!("synth-save-{}", std::process::id()));
+        let info = SaveInfo {
+            scenario: "intersection".into(),
+            formula: case.params().spec.formula.clone(),
+            settings: json!({ "eps": 0.2, "initial": "containing" }),
+        };
+        save(&dir, &info, &abs.grid, &abs.inputs, abs.labels.as_ref(), &dfa, &result).unwrap();
+        let loaded = load(&dir).unwrap();
+        assert_eq!(loaded.values.as_ref(), &result.lower);
+        assert_eq!(loaded.policy.as_ref(), &result.policy);
+        assert_eq!(loaded.inputs, abs.inputs);
+        assert_eq!(loaded.grid.counts(), abs.grid.counts());
+        // The initial-state field is the value before reading each cell's label.
+        let words = read_le_words(&dir.join("p_initial.f64"), abs.grid.n_cells()).unwrap();
+        let mut expected = vec![0.0; abs.grid.n_cells()];
+        initial_field_chunk(&dfa, abs.labels.as_ref(), &result.lower, 0, &mut expected);
+        let got: Vec<f64> = words.into_iter().map(f64::from_le_bytes).collect();
+        assert_eq!(got, expected);
+        assert!(got.iter().any(|&v| v > 0.0) && got.iter().all(|&v| (0.0..=1.0).contains(&v)));
+        // No temporary file is left behind.
+        assert!(std::fs::read_dir(&dir).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
+        // The refined controller builds from the folder; a damaged folder is an error.
+        refined_controller(&case, &dir).unwrap();
+        std::fs::write(dir.join("value_q0.f64"), [0u8; 12]).unwrap();
+        let err = load(&dir).err().unwrap();
+        assert!(format!("{err:#}").contains("12 bytes"), "{err:#}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn output_letters_follow_the_regions() {
+        let case = Intersection::builtin(NoiseReading::Variance);
+        let props: Vec<String> = PROPOSITIONS.iter().map(|s| s.to_string()).collect();
+        // Inside P_C (s_A, s_E ∈ [1.5, 2.5]).
+        assert_eq!(output_letter(&case, &[1.0, 2.0, 2.0, 2.0], &props), 0b011);
+        // In P_T (s_A ∈ [2.5, 3.5]).
+        assert_eq!(output_letter(&case, &[1.0, 3.0, 2.0, 0.5], &props), 0b101);
+        // Outside the proxy domain (v_A > 3).
+        assert_eq!(output_letter(&case, &[3.2, 0.5, 2.0, 0.5], &props), 0b000);
+    }
+
+    #[test]
+    fn bad_settings_are_rejected_with_the_flag() {
+        let case = Intersection::builtin(NoiseReading::Variance);
+        let e = AbstractionSetup::parse(&case, &Some(vec![4, 4]), "exact", "interior", 0.2, 1.0).unwrap_err();
+        assert!(e.to_string().contains("--cells"), "{e}");
+        let e = AbstractionSetup::parse(&case, &None, "tensor", "interior", 0.2, 1.0).unwrap_err();
+        assert!(e.to_string().contains("--gridding"), "{e}");
+        let e = AbstractionSetup::parse(&case, &None, "exact", "some", 0.2, 1.0).unwrap_err();
+        assert!(e.to_string().contains("--labels"), "{e}");
+    }
+}

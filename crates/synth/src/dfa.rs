@@ -1,0 +1,834 @@
+//! Deterministic finite automata of scLTL formulas, by formula progression.
+//!
+//! A state of the construction is a formula in disjunctive normal form over *obligations*
+//! (literals, `X`-bodies and `U`-subformulas of the original formula, hash-consed): reading
+//! a letter `a` progresses every obligation,
+//!
+//! - `prog(p, a) = true` if `p ∈ a` else `false` (dually for `¬p`),
+//! - `prog(ψ₁ ∧ ψ₂, a) = prog(ψ₁, a) ∧ prog(ψ₂, a)`, likewise `∨`,
+//! - `prog(X ψ, a) = ψ`,
+//! - `prog(ψ₁ U ψ₂, a) = prog(ψ₂, a) ∨ (prog(ψ₁, a) ∧ ψ₁ U ψ₂)`,
+//!
+//! and renormalises (sorted clauses, absorption). The set of such DNFs is finite, so the
+//! breadth-first construction terminates. The state `true` (the empty clause) is accepting,
+//! `false` is a sink. Moore's partition refinement then minimises the automaton, and every
+//! state from which no accepting state is reachable is identified as a sink (value 0).
+//!
+//! The automaton accepts exactly the good (informative) prefixes of the formula
+//! ([`crate::scltl::Formula::is_good_prefix`]); accepting states are absorbing.
+
+use std::collections::BTreeMap;
+
+use gmdp_core::{DfaStateId, Letter};
+
+use crate::error::SynthError;
+use crate::scltl::Formula;
+
+/// At most this many propositions for an explicit alphabet (65 536 letters).
+pub const MAX_PROPOSITIONS: usize = 16;
+
+/// The role of a DFA state in synthesis.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum StateKind {
+    /// The specification is satisfied (value 1, absorbing).
+    Accepting,
+    /// No accepting state is reachable any more (value 0).
+    Sink,
+    /// Anything else: synthesis computes a value field for it.
+    Active,
+}
+
+/// One strongly connected component of the active part of a DFA.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Scc {
+    /// Its states, ascending.
+    pub states: Vec<DfaStateId>,
+    /// Whether it has a cycle (more than one state, or a self-loop): then value iteration
+    /// must iterate inside it; otherwise one backup per state is exact.
+    pub cyclic: bool,
+}
+
+/// A complete DFA over the letters `0 .. 2^n_props` (bit `k` = proposition `k`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Dfa {
+    propositions: Vec<String>,
+    n_letters: usize,
+    next: Vec<DfaStateId>,
+    initial: DfaStateId,
+    kinds: Vec<StateKind>,
+    descriptions: Vec<String>,
+}
+
+impl Dfa {
+    /// Parses `text` and builds the minimal DFA of its good prefixes over `propositions`
+    /// (bit order of the letters; usually the labelling's propositions).
+    pub fn from_formula_text(text: &str, propositions: &[String]) -> Result<Dfa, SynthError> {
+        Self::from_formula(&Formula::parse(text)?, propositions)
+    }
+
+    /// The minimal DFA of the good prefixes of `formula` over `propositions`.
+    ///
+    /// Propositions that the formula does not name are allowed (the transitions ignore them);
+    /// a name the list lacks is an error.
+    pub fn from_formula(formula: &Formula, propositions: &[String]) -> Result<Dfa, SynthError> {
+        if propositions.len() > MAX_PROPOSITIONS {
+            return Err(SynthError::TooManyPropositions {
+                count: propositions.len(),
+                max: MAX_PROPOSITIONS,
+            });
+        }
+        for name in formula.propositions() {
+            if !propositions.contains(&name) {
+                return Err(SynthError::UnknownProposition {
+                    name,
+                    known: propositions.join(", "),
+                });
+            }
+        }
+        let n_letters = 1usize << propositions.len();
+        let mut arena = Arena::default();
+        let root = arena.intern(formula, propositions);
+        let initial = arena.defer(root);
+        // Breadth-first construction over DNF states.
+        let mut index: BTreeMap<Dnf, usize> = BTreeMap::new();
+        let mut states: Vec<Dnf> = Vec::new();
+        index.insert(initial.clone(), 0);
+        states.push(initial);
+        let mut next: Vec<usize> = Vec::new();
+        let mut cursor = 0;
+        while cursor < states.len() {
+            let state = states[cursor].clone();
+            for letter in 0..n_letters {
+                let succ = arena.progress_state(&state, letter as Letter);
+                let id = match index.get(&succ) {
+                    Some(&id) => id,
+                    None => {
+                        let id = states.len();
+                        index.insert(succ.clone(), id);
+                        states.push(succ);
+                        id
+                    }
+                };
+                next.push(id);
+            }
+            cursor += 1;
+        }
+        let accepting: Vec<bool> = states.iter().map(is_true).collect();
+        let descriptions: Vec<String> = states.iter().map(|s| arena.describe_dnf(s)).collect();
+        Ok(Self::minimised(propositions.to_vec(), n_letters, &next, 0, &accepting, &descriptions))
+    }
+
+    /// A hand-written DFA: `next(q, a)` for every state `q < n_states` and letter
+    /// `a < 2^propositions.len()`. Accepting states are absorbing for synthesis (reaching one
+    /// satisfies the specification); sinks are identified by reachability. The states keep
+    /// their numbering (no minimisation).
+    pub fn from_transitions(
+        propositions: Vec<String>,
+        n_states: usize,
+        initial: DfaStateId,
+        accepting: &[DfaStateId],
+        mut next: impl FnMut(DfaStateId, Letter) -> DfaStateId,
+    ) -> Result<Dfa, SynthError> {
+        if propositions.len() > MAX_PROPOSITIONS {
+            return Err(SynthError::TooManyPropositions {
+                count: propositions.len(),
+                max: MAX_PROPOSITIONS,
+            });
+        }
+        if n_states == 0 || initial.index() >= n_states {
+            return Err(SynthError::BadAutomaton {
+                what: format!("initial state {initial} out of range for {n_states} states"),
+            });
+        }
+        let n_letters = 1usize << propositions.len();
+        let mut table = Vec::with_capacity(n_states * n_letters);
+        for q in 0..n_states {
+            for a in 0..n_letters {
+                let t = next(DfaStateId::new(q), a as Letter);
+                if t.index() >= n_states {
+                    return Err(SynthError::BadAutomaton {
+                        what: format!(
+                            "transition from state {q} on letter {a:#b} to state {t}, but there are {n_states} states"
+                        ),
+                    });
+                }
+                table.push(t);
+            }
+        }
+        let mut acc = vec![false; n_states];
+        for &q in accepting {
+            if q.index() >= n_states {
+                return Err(SynthError::BadAutomaton {
+                    what: format!("accepting state {q} out of range for {n_states} states"),
+                });
+            }
+            acc[q.index()] = true;
+        }
+        // Accepting states are absorbing.
+        for q in 0..n_states {
+            if acc[q] {
+                for a in 0..n_letters {
+                    table[q * n_letters + a] = DfaStateId::new(q);
+                }
+            }
+        }
+        let kinds = classify(n_letters, &table, &acc);
+        let descriptions = (0..n_states).map(|q| format!("q{q}")).collect();
+        Ok(Dfa { propositions, n_letters, next: table, initial, kinds, descriptions })
+    }
+
+    fn minimised(
+        propositions: Vec<String>,
+        n_letters: usize,
+        next: &[usize],
+        initial: usize,
+        accepting: &[bool],
+        descriptions: &[String],
+    ) -> Dfa {
+        let n = accepting.len();
+        // Moore refinement.
+        let mut class: Vec<usize> = accepting.iter().map(|&a| usize::from(!a)).collect();
+        let mut n_classes = class.iter().copied().max().map_or(0, |m| m + 1);
+        loop {
+            let mut sigs: BTreeMap<Vec<usize>, usize> = BTreeMap::new();
+            let mut new_class = vec![0; n];
+            for q in 0..n {
+                let mut sig = Vec::with_capacity(n_letters + 1);
+                sig.push(class[q]);
+                sig.extend((0..n_letters).map(|a| class[next[q * n_letters + a]]));
+                let len = sigs.len();
+                new_class[q] = *sigs.entry(sig).or_insert(len);
+            }
+            let count = sigs.len();
+            class = new_class;
+            if count == n_classes {
+                break;
+            }
+            n_classes = count;
+        }
+        // Renumber classes breadth-first from the initial class (canonical numbering).
+        let mut rep = vec![usize::MAX; n_classes];
+        for q in (0..n).rev() {
+            rep[class[q]] = q;
+        }
+        let mut order = vec![usize::MAX; n_classes];
+        let mut queue = vec![class[initial]];
+        order[class[initial]] = 0;
+        let mut head = 0;
+        while head < queue.len() {
+            let c = queue[head];
+            head += 1;
+            for a in 0..n_letters {
+                let t = class[next[rep[c] * n_letters + a]];
+                if order[t] == usize::MAX {
+                    order[t] = queue.len();
+                    queue.push(t);
+                }
+            }
+        }
+        let m = queue.len();
+        let mut table = Vec::with_capacity(m * n_letters);
+        let mut acc = Vec::with_capacity(m);
+        let mut desc = Vec::with_capacity(m);
+        for &c in &queue {
+            let q = rep[c];
+            for a in 0..n_letters {
+                table.push(DfaStateId::new(order[class[next[q * n_letters + a]]]));
+            }
+            acc.push(accepting[q]);
+            desc.push(descriptions[q].clone());
+        }
+        let kinds = classify(n_letters, &table, &acc);
+        Dfa {
+            propositions,
+            n_letters,
+            next: table,
+            initial: DfaStateId::new(0),
+            kinds,
+            descriptions: desc,
+        }
+    }
+
+    /// The propositions, in bit order.
+    pub fn propositions(&self) -> &[String] {
+        &self.propositions
+    }
+
+    /// Number of states.
+    pub fn n_states(&self) -> usize {
+        self.kinds.len()
+    }
+
+    /// Number of letters, `2^n_props`.
+    pub fn n_letters(&self) -> usize {
+        self.n_letters
+    }
+
+    /// The initial state.
+    pub fn initial(&self) -> DfaStateId {
+        self.initial
+    }
+
+    /// `τ(q, a)`.
+    ///
+    /// # Panics
+    /// If `q` or `a` is out of range.
+    #[inline]
+    pub fn next(&self, q: DfaStateId, a: Letter) -> DfaStateId {
+        assert!((a as usize) < self.n_letters, "letter {a:#b} outside the alphabet");
+        self.next[q.index() * self.n_letters + a as usize]
+    }
+
+    /// The role of `q`.
+    pub fn kind(&self, q: DfaStateId) -> StateKind {
+        self.kinds[q.index()]
+    }
+
+    /// A readable description of `q` (its remaining obligation, for progression automata).
+    pub fn describe(&self, q: DfaStateId) -> &str {
+        &self.descriptions[q.index()]
+    }
+
+    /// Whether some prefix of `word` reaches an accepting state (from the initial state).
+    pub fn accepts(&self, word: &[Letter]) -> bool {
+        let mut q = self.initial;
+        if self.kind(q) == StateKind::Accepting {
+            return true;
+        }
+        for &a in word {
+            q = self.next(q, a);
+            if self.kind(q) == StateKind::Accepting {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// The DFA state after reading `word`.
+    pub fn run(&self, word: &[Letter]) -> DfaStateId {
+        word.iter().fold(self.initial, |q, &a| self.next(q, a))
+    }
+
+    /// The active states reachable from the initial state, grouped into strongly connected
+    /// components in reverse topological order (every SCC comes after the SCCs it leads to).
+    pub fn sweep_order(&self) -> Vec<Scc> {
+        let n = self.n_states();
+        let mut reach = vec![false; n];
+        let mut stack = vec![self.initial];
+        reach[self.initial.index()] = true;
+        while let Some(q) = stack.pop() {
+            if self.kind(q) != StateKind::Active {
+                continue;
+            }
+            for a in 0..self.n_letters {
+                let t = self.next(q, a as Letter);
+                if !reach[t.index()] {
+                    reach[t.index()] = true;
+                    stack.push(t);
+                }
+            }
+        }
+        let active: Vec<bool> =
+            (0..n).map(|q| reach[q] && self.kinds[q] == StateKind::Active).collect();
+        let mut succ: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for q in 0..n {
+            if !active[q] {
+                continue;
+            }
+            for a in 0..self.n_letters {
+                let t = self.next[q * self.n_letters + a].index();
+                if active[t] && !succ[q].contains(&t) {
+                    succ[q].push(t);
+                }
+            }
+            succ[q].sort_unstable();
+        }
+        let mut tarjan = Tarjan {
+            succ: &succ,
+            index: vec![usize::MAX; n],
+            low: vec![0; n],
+            on_stack: vec![false; n],
+            stack: Vec::new(),
+            counter: 0,
+            out: Vec::new(),
+        };
+        for q in 0..n {
+            if active[q] && tarjan.index[q] == usize::MAX {
+                tarjan.visit(q);
+            }
+        }
+        tarjan
+            .out
+            .into_iter()
+            .map(|mut states| {
+                states.sort_unstable();
+                let cyclic = states.len() > 1 || succ[states[0]].contains(&states[0]);
+                Scc { states: states.into_iter().map(DfaStateId::new).collect(), cyclic }
+            })
+            .collect()
+    }
+}
+
+fn classify(n_letters: usize, table: &[DfaStateId], accepting: &[bool]) -> Vec<StateKind> {
+    let n = accepting.len();
+    // Backward reachability from the accepting states.
+    let mut pred: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for q in 0..n {
+        for a in 0..n_letters {
+            pred[table[q * n_letters + a].index()].push(q);
+        }
+    }
+    let mut live = accepting.to_vec();
+    let mut stack: Vec<usize> = (0..n).filter(|&q| accepting[q]).collect();
+    while let Some(q) = stack.pop() {
+        for &p in &pred[q] {
+            if !live[p] {
+                live[p] = true;
+                stack.push(p);
+            }
+        }
+    }
+    (0..n)
+        .map(|q| {
+            if accepting[q] {
+                StateKind::Accepting
+            } else if live[q] {
+                StateKind::Active
+            } else {
+                StateKind::Sink
+            }
+        })
+        .collect()
+}
+
+struct Tarjan<'a> {
+    succ: &'a [Vec<usize>],
+    index: Vec<usize>,
+    low: Vec<usize>,
+    on_stack: Vec<bool>,
+    stack: Vec<usize>,
+    counter: usize,
+    out: Vec<Vec<usize>>,
+}
+
+impl Tarjan<'_> {
+    fn visit(&mut self, v: usize) {
+        self.index[v] = self.counter;
+        self.low[v] = self.counter;
+        self.counter += 1;
+        self.stack.push(v);
+        self.on_stack[v] = true;
+        for k in 0..self.succ[v].len() {
+            let w = self.succ[v][k];
+            if self.index[w] == usize::MAX {
+                self.visit(w);
+                self.low[v] = self.low[v].min(self.low[w]);
+            } else if self.on_stack[w] {
+                self.low[v] = self.low[v].min(self.index[w]);
+            }
+        }
+        if self.low[v] == self.index[v] {
+            let mut comp = Vec::new();
+            loop {
+                let w = self.stack.pop().expect("Tarjan stack");
+                self.on_stack[w] = false;
+                comp.push(w);
+                if w == v {
+                    break;
+                }
+            }
+            self.out.push(comp);
+        }
+    }
+}
+
+/// A DNF: sorted clauses (sorted obligation ids), no clause a superset of another.
+/// `[]` is false, `[[]]` is true.
+type Dnf = Vec<Vec<usize>>;
+
+fn is_true(d: &Dnf) -> bool {
+    d.len() == 1 && d[0].is_empty()
+}
+
+fn normalise(mut d: Dnf) -> Dnf {
+    for c in d.iter_mut() {
+        c.sort_unstable();
+        c.dedup();
+    }
+    d.sort_by(|x, y| x.len().cmp(&y.len()).then_with(|| x.cmp(y)));
+    d.dedup();
+    let mut out: Dnf = Vec::with_capacity(d.len());
+    for c in d {
+        if !out.iter().any(|kept| is_subset(kept, &c)) {
+            out.push(c);
+        }
+    }
+    out
+}
+
+fn is_subset(small: &[usize], big: &[usize]) -> bool {
+    let mut j = 0;
+    for &x in small {
+        while j < big.len() && big[j] < x {
+            j += 1;
+        }
+        if j == big.len() || big[j] != x {
+            return false;
+        }
+        j += 1;
+    }
+    true
+}
+
+fn dnf_or(mut a: Dnf, b: Dnf) -> Dnf {
+    a.extend(b);
+    normalise(a)
+}
+
+fn dnf_and(a: &Dnf, b: &Dnf) -> Dnf {
+    let mut out = Vec::with_capacity(a.len() * b.len());
+    for x in a {
+        for y in b {
+            let mut c = x.clone();
+            c.extend_from_slice(y);
+            out.push(c);
+        }
+    }
+    normalise(out)
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Node {
+    True,
+    Lit { bit: u32, positive: bool },
+    And(usize, usize),
+    Or(usize, usize),
+    Next(usize),
+    Until(usize, usize),
+}
+
+#[derive(Default)]
+struct Arena {
+    nodes: Vec<Node>,
+    /// Whether a node holds on every word from its first position on, syntactically
+    /// (`true`, `X` of such, `U` with such a right side, `∧`/`∨` of such).
+    trivially_true: Vec<bool>,
+    ids: BTreeMap<Node, usize>,
+    names: Vec<String>,
+}
+
+impl Arena {
+    fn add(&mut self, node: Node) -> usize {
+        if let Some(&id) = self.ids.get(&node) {
+            return id;
+        }
+        let id = self.nodes.len();
+        let t = &self.trivially_true;
+        let trivial = match node {
+            Node::True => true,
+            Node::Lit { .. } => false,
+            Node::And(a, b) => t[a] && t[b],
+            Node::Or(a, b) => t[a] || t[b],
+            Node::Next(a) => t[a],
+            Node::Until(_, b) => t[b],
+        };
+        self.trivially_true.push(trivial);
+        self.nodes.push(node.clone());
+        self.ids.insert(node, id);
+        id
+    }
+
+    fn intern(&mut self, f: &Formula, props: &[String]) -> usize {
+        if self.names.is_empty() {
+            self.names = props.to_vec();
+        }
+        let bit = |p: &String| props.iter().position(|q| q == p).expect("checked") as u32;
+        let node = match f {
+            Formula::True => Node::True,
+            Formula::Prop(p) => Node::Lit { bit: bit(p), positive: true },
+            Formula::NotProp(p) => Node::Lit { bit: bit(p), positive: false },
+            Formula::And(a, b) => Node::And(self.intern(a, props), self.intern(b, props)),
+            Formula::Or(a, b) => Node::Or(self.intern(a, props), self.intern(b, props)),
+            Formula::Next(a) => Node::Next(self.intern(a, props)),
+            Formula::Until(a, b) => Node::Until(self.intern(a, props), self.intern(b, props)),
+            Formula::Eventually(b) => {
+                let t = self.add(Node::True);
+                Node::Until(t, self.intern(b, props))
+            }
+        };
+        self.add(node)
+    }
+
+    /// The DNF of an obligation that starts at the next letter.
+    fn defer(&self, id: usize) -> Dnf {
+        if self.trivially_true[id] {
+            return vec![vec![]];
+        }
+        match self.nodes[id] {
+            Node::True => vec![vec![]],
+            Node::And(a, b) => dnf_and(&self.defer(a), &self.defer(b)),
+            Node::Or(a, b) => dnf_or(self.defer(a), self.defer(b)),
+            Node::Lit { .. } | Node::Next(_) | Node::Until(..) => vec![vec![id]],
+        }
+    }
+
+    fn progress(&self, id: usize, letter: Letter) -> Dnf {
+        match self.nodes[id] {
+            Node::True => vec![vec![]],
+            Node::Lit { bit, positive } => {
+                if (letter & (1 << bit) != 0) == positive {
+                    vec![vec![]]
+                } else {
+                    vec![]
+                }
+            }
+            Node::And(a, b) => dnf_and(&self.progress(a, letter), &self.progress(b, letter)),
+            Node::Or(a, b) => dnf_or(self.progress(a, letter), self.progress(b, letter)),
+            Node::Next(a) => self.defer(a),
+            Node::Until(a, b) => {
+                let stay = dnf_and(&self.progress(a, letter), &vec![vec![id]]);
+                dnf_or(self.progress(b, letter), stay)
+            }
+        }
+    }
+
+    fn progress_state(&self, state: &Dnf, letter: Letter) -> Dnf {
+        let mut out: Dnf = Vec::new();
+        for clause in state {
+            let mut acc: Dnf = vec![vec![]];
+            for &ob in clause {
+                acc = dnf_and(&acc, &self.progress(ob, letter));
+                if acc.is_empty() {
+                    break;
+                }
+            }
+            out.extend(acc);
+        }
+        normalise(out)
+    }
+
+    fn describe_node(&self, id: usize) -> String {
+        match &self.nodes[id] {
+            Node::True => "true".into(),
+            Node::Lit { bit, positive } => {
+                format!("{}{}", if *positive { "" } else { "!" }, self.names[*bit as usize])
+            }
+            Node::And(a, b) => format!("({} & {})", self.describe_node(*a), self.describe_node(*b)),
+            Node::Or(a, b) => format!("({} | {})", self.describe_node(*a), self.describe_node(*b)),
+            Node::Next(a) => format!("X {}", self.describe_node(*a)),
+            Node::Until(a, b) => {
+                if self.nodes[*a] == Node::True {
+                    format!("F {}", self.describe_node(*b))
+                } else {
+                    format!("({} U {})", self.describe_node(*a), self.describe_node(*b))
+                }
+            }
+        }
+    }
+
+    /// The obligation a state stands for, as a formula that holds on the rest of the word.
+    fn describe_dnf(&self, d: &Dnf) -> String {
+        if d.is_empty() {
+            return "false".into();
+        }
+        d.iter()
+            .map(|c| {
+                if c.is_empty() {
+                    "true".to_string()
+                } else {
+                    // A deferred obligation `ψ` must hold from the *next* letter on.
+                    let parts: Vec<String> = c.iter().map(|&o| self.describe_node(o)).collect();
+                    format!("X ({})", parts.join(" & "))
+                }
+            })
+            .collect::<Vec<_>>()
+            .join(" | ")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scltl::tests::arb_formula;
+    use proptest::prelude::*;
+
+    fn abc() -> Vec<String> {
+        vec!["a".into(), "b".into(), "c".into()]
+    }
+
+    /// Every word of length ≤ `max_len` over `n_letters` letters, depth first, with the DFA
+    /// state carried along and the formula evaluated from scratch on each word.
+    fn check_all_words(f: &Formula, dfa: &Dfa, props: &[String], max_len: usize) {
+        let n_letters = dfa.n_letters() as Letter;
+        let mut word: Vec<Letter> = Vec::with_capacity(max_len);
+        // Stack of (letter to try next at this depth, DFA state, accepted so far).
+        fn rec(
+            f: &Formula,
+            dfa: &Dfa,
+            props: &[String],
+            word: &mut Vec<Letter>,
+            q: DfaStateId,
+            accepted: bool,
+            max_len: usize,
+            n_letters: Letter,
+        ) {
+            let direct = f.is_good_prefix(word, props);
+            assert_eq!(
+                accepted, direct,
+                "formula {f}, word {word:?}: DFA {accepted}, direct {direct}"
+            );
+            if word.len() == max_len {
+                return;
+            }
+            for a in 0..n_letters {
+                let t = dfa.next(q, a);
+                word.push(a);
+                rec(
+                    f,
+                    dfa,
+                    props,
+                    word,
+                    t,
+                    accepted || dfa.kind(t) == StateKind::Accepting,
+                    max_len,
+                    n_letters,
+                );
+                word.pop();
+            }
+        }
+        let q0 = dfa.initial();
+        rec(f, dfa, props, &mut word, q0, dfa.kind(q0) == StateKind::Accepting, max_len, n_letters);
+    }
+
+    #[test]
+    fn case_study_formula_has_three_states() {
+        let props = vec!["safe".to_string(), "collision".into(), "target".into()];
+        let dfa = Dfa::from_formula_text("(safe & !collision) U target", &props).unwrap();
+        assert_eq!(dfa.n_states(), 3);
+        let q0 = dfa.initial();
+        assert_eq!(dfa.kind(q0), StateKind::Active);
+        let (safe, coll, target) = (0b001, 0b010, 0b100);
+        assert_eq!(dfa.next(q0, safe), q0);
+        assert_eq!(dfa.kind(dfa.next(q0, target)), StateKind::Accepting);
+        assert_eq!(dfa.kind(dfa.next(q0, safe | coll)), StateKind::Sink);
+        assert_eq!(dfa.kind(dfa.next(q0, 0)), StateKind::Sink);
+        assert_eq!(dfa.kind(dfa.next(q0, coll | target)), StateKind::Accepting);
+        let order = dfa.sweep_order();
+        assert_eq!(order, vec![Scc { states: vec![q0], cyclic: true }]);
+        check_all_words(&Formula::parse("(safe & !collision) U target").unwrap(), &dfa, &props, 4);
+    }
+
+    #[test]
+    fn sequencing_gives_sccs_in_reverse_topological_order() {
+        // F (a & F b): waiting for a, then waiting for b.
+        let dfa = Dfa::from_formula_text("F (a & X F b)", &abc()).unwrap();
+        let order = dfa.sweep_order();
+        assert_eq!(order.len(), 2);
+        assert!(order.iter().all(|s| s.cyclic && s.states.len() == 1));
+        // The later obligation (wait for b) comes first.
+        let first = order[0].states[0];
+        let second = order[1].states[0];
+        assert_eq!(second, dfa.initial());
+        assert_eq!(dfa.next(second, 0b001), first);
+        // X X a is acyclic: a chain of states without loops.
+        let chain = Dfa::from_formula_text("X X a", &abc()).unwrap();
+        let order = chain.sweep_order();
+        assert_eq!(order.len(), 3);
+        assert!(order.iter().all(|s| !s.cyclic));
+    }
+
+    #[test]
+    fn minimisation_merges_equivalent_states() {
+        // a | (a & b) is a: 3 states (initial, accepting, sink).
+        let dfa = Dfa::from_formula_text("a | (a & X b)", &abc()).unwrap();
+        let simple = Dfa::from_formula_text("a", &abc()).unwrap();
+        assert_eq!(dfa.n_states(), 3);
+        assert_eq!(dfa.next, simple.next);
+        // F F a has the language of F a.
+        let ffa = Dfa::from_formula_text("F F a", &abc()).unwrap();
+        let fa = Dfa::from_formula_text("F a", &abc()).unwrap();
+        assert_eq!(ffa.next, fa.next);
+        assert_eq!(ffa.kinds, fa.kinds);
+    }
+
+    #[test]
+    fn unknown_proposition_and_hand_written_automata() {
+        let err = Dfa::from_formula_text("a U zz", &abc()).unwrap_err();
+        assert!(matches!(err, SynthError::UnknownProposition { ref name, .. } if name == "zz"));
+        let err = Dfa::from_formula_text("a U (b", &abc()).unwrap_err();
+        assert!(matches!(err, SynthError::Parse(_)));
+        // The package-delivery automaton of the reference toolbox (1 empty, 2 carrying,
+        // 3 delivered), here 0, 1, 2 with propositions pick-up, lose, deliver.
+        let props = vec!["p1".to_string(), "p2".into(), "p3".into()];
+        let dfa =
+            Dfa::from_transitions(props, 3, DfaStateId::new(0), &[DfaStateId::new(2)], |q, a| {
+                match q.index() {
+                    0 if a & 1 != 0 => DfaStateId::new(1),
+                    0 => DfaStateId::new(0),
+                    1 if a & 2 != 0 => DfaStateId::new(0),
+                    1 if a & 4 != 0 => DfaStateId::new(2),
+                    1 => DfaStateId::new(1),
+                    _ => DfaStateId::new(2),
+                }
+            })
+            .unwrap();
+        let order = dfa.sweep_order();
+        assert_eq!(
+            order,
+            vec![Scc { states: vec![DfaStateId::new(0), DfaStateId::new(1)], cyclic: true }]
+        );
+        assert!(dfa.accepts(&[0b001, 0b100]));
+        assert!(!dfa.accepts(&[0b001, 0b010, 0b100]));
+        assert!(
+            Dfa::from_transitions(vec![], 2, DfaStateId::new(0), &[], |_, _| DfaStateId::new(5))
+                .is_err()
+        );
+        let all_sink =
+            Dfa::from_transitions(vec![], 2, DfaStateId::new(0), &[], |_, _| DfaStateId::new(1))
+                .unwrap();
+        assert_eq!(all_sink.kind(DfaStateId::new(0)), StateKind::Sink);
+        assert!(all_sink.sweep_order().is_empty());
+    }
+
+    #[test]
+    fn hand_picked_formulas_match_the_direct_evaluator() {
+        for text in [
+            "true",
+            "a",
+            "!a",
+            "X a",
+            "a U b",
+            "!a U (b & X c)",
+            "F a & F b",
+            "F (a & F (b & F c))",
+            "(a U b) | (b U c)",
+            "X (a | X !b) U c",
+            "X a | X !a",
+            "(a & !b) U (c | X X a)",
+        ] {
+            let f = Formula::parse(text).unwrap();
+            let dfa = Dfa::from_formula(&f, &abc()).unwrap();
+            check_all_words(&f, &dfa, &abc(), 6);
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+        /// Language equivalence on every word of length ≤ 6 over three propositions.
+        #[test]
+        fn dfa_accepts_exactly_the_good_prefixes(f in arb_formula()) {
+            let dfa = Dfa::from_formula(&f, &abc()).unwrap();
+            check_all_words(&f, &dfa, &abc(), 6);
+            // Minimality: no two states share kind and every successor class (Moore's fixpoint).
+            let rebuilt = Dfa::minimised(
+                dfa.propositions.clone(),
+                dfa.n_letters,
+                &dfa.next.iter().map(|q| q.index()).collect::<Vec<_>>(),
+                dfa.initial.index(),
+                &dfa.kinds.iter().map(|k| *k == StateKind::Accepting).collect::<Vec<_>>(),
+                &dfa.descriptions,
+            );
+            prop_assert_eq!(rebuilt.n_states(), dfa.n_states());
+        }
+    }
+}

@@ -1,0 +1,1026 @@
+//! Robust value iteration on the product of a finite abstraction with a DFA.
+//!
+//! For every active DFA state `q` (reachable, neither accepting nor sink) the value field
+//! `V_q(x̂)` is the robust probability of reaching an accepting DFA state when the DFA is in
+//! `q` after reading the label of `x̂`. One update of `q` is
+//!
+//! `W_q(x̂′) = min_{a ∈ L_ε(x̂′)} V(τ(q, a), x̂′)`,
+//! `V_q(x̂) ← clip_[0,1]( max_û Σ_{x̂′} P(x̂′ | x̂, û) W_q(x̂′) − δ(x̂, û) )`,
+//!
+//! with `V = 1` on accepting and `V = 0` on sink states, `L_ε(x̂′)` the letters possible at
+//! `x̂′` under the output error ε (the worst case over them is taken), and mass leaving the
+//! grid valued 0 (`w_outside = 0`). The backup itself is the operator's
+//! ([`gmdp_core::BellmanOperator`]); this module builds `W`, clips, tracks the residual and
+//! the policy.
+//!
+//! DFA states are swept SCC by SCC in reverse topological order ([`Dfa::sweep_order`]): an
+//! acyclic state needs one update, a cyclic SCC is iterated (its states in ascending order,
+//! each update reading the latest values) until the sup-norm change of a sweep is at most
+//! the threshold, or a sweep cap, or a fixed sweep count. Which of these ended the iteration is
+//! reported ([`StopReason`]), never silent.
+//!
+//! Soundness: starting from `V = 0` the iterates increase monotonically towards the least
+//! fixpoint, so the values after *any* sweep are lower bounds of the robust satisfaction
+//! probability of the abstraction (and, through the `(ε, δ)` relation, of the concrete
+//! system; Theorem 1 of the paper with the transitivity of relations). The optional upper
+//! bound iterates from `V = 1` with `w_outside = 1` and decreases monotonically; it bounds the
+//! same robust value from above at every sweep (interval iteration).
+//!
+//! Policy: stationary per DFA state, the first maximising input, and updated only when the
+//! value of a cell strictly increases. With this rule the policy's own robust value is at least
+//! the computed lower bound even with end components (a cell's value is always backed by the
+//! action that produced it from values established strictly earlier), which "argmax at the
+//! last sweep" does not guarantee when inputs tie.
+
+use std::time::{Duration, Instant};
+
+use gmdp_core::{ArgmaxIndex, BellmanOperator, CellDelta, DfaStateId, Labelling, Par, StateId};
+use rayon::prelude::*;
+
+use crate::dfa::{Dfa, Scc, StateKind};
+use crate::error::SynthError;
+use crate::policy::{Policy, bits_per_input, set_bits};
+
+/// Cells per work unit: a multiple of 64 so that a unit owns whole words of a packed policy.
+const CHUNK: usize = 4096;
+
+/// When a cyclic SCC stops iterating.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Stopping {
+    /// Until the sup-norm change of a sweep is at most `threshold`, at most `max_sweeps`
+    /// sweeps (then [`StopReason::IterationCap`]).
+    Converge {
+        /// Residual threshold (≥ 0).
+        threshold: f64,
+        /// Sweep cap (≥ 1).
+        max_sweeps: usize,
+    },
+    /// Exactly this many sweeps (the reference toolbox's tutorials use 60).
+    Sweeps(usize),
+}
+
+/// Settings of a synthesis (no defaults: tolerances carry meaning).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SynthConfig {
+    /// Stopping rule for cyclic SCCs.
+    pub stopping: Stopping,
+    /// Also compute an upper bound (doubles the work and the value memory).
+    pub upper_bound: bool,
+    /// Parallelism of W construction, backups and bookkeeping.
+    pub par: Par,
+}
+
+/// Why an iteration stopped, with the sup-norm change of its last sweep.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum StopReason {
+    /// The residual fell to the threshold (or the SCC is acyclic: residual 0, exact).
+    Converged {
+        /// Sup-norm change of the last sweep.
+        residual: f64,
+    },
+    /// The sweep cap was reached before the threshold.
+    IterationCap {
+        /// Sup-norm change of the last sweep.
+        residual: f64,
+    },
+    /// The requested fixed number of sweeps was done.
+    SweepCount {
+        /// Sup-norm change of the last sweep.
+        residual: f64,
+    },
+}
+
+impl StopReason {
+    /// The residual of the last sweep.
+    pub fn residual(&self) -> f64 {
+        match *self {
+            StopReason::Converged { residual }
+            | StopReason::IterationCap { residual }
+            | StopReason::SweepCount { residual } => residual,
+        }
+    }
+
+    /// `converged`, `iteration-cap` or `sweep-count` (for reports).
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            StopReason::Converged { .. } => "converged",
+            StopReason::IterationCap { .. } => "iteration-cap",
+            StopReason::SweepCount { .. } => "sweep-count",
+        }
+    }
+
+    /// Combines the reasons of several SCCs: any cap wins over a sweep count, which wins over
+    /// convergence; the residual is the largest.
+    fn combine(reasons: &[StopReason]) -> StopReason {
+        let residual = reasons.iter().map(StopReason::residual).fold(0.0, f64::max);
+        if reasons.iter().any(|r| matches!(r, StopReason::IterationCap { .. })) {
+            StopReason::IterationCap { residual }
+        } else if reasons.iter().any(|r| matches!(r, StopReason::SweepCount { .. })) {
+            StopReason::SweepCount { residual }
+        } else {
+            StopReason::Converged { residual }
+        }
+    }
+}
+
+/// Which bound an iteration computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Bound {
+    /// From 0, lost mass is failure.
+    Lower,
+    /// From 1, lost mass is success.
+    Upper,
+}
+
+/// Progress after one sweep of a cyclic or acyclic SCC.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SweepEvent {
+    /// The bound being computed.
+    pub bound: Bound,
+    /// Index of the SCC in the sweep order.
+    pub scc: usize,
+    /// Number of SCCs.
+    pub n_sccs: usize,
+    /// Sweep number within the SCC (1-based).
+    pub sweep: usize,
+    /// Sup-norm change of this sweep.
+    pub residual: f64,
+    /// Time since the synthesis started.
+    pub elapsed: Duration,
+}
+
+/// Receives progress; synthesis itself never prints.
+pub trait Observer {
+    /// Called after every sweep.
+    fn on_sweep(&mut self, event: &SweepEvent);
+}
+
+/// An observer that ignores everything.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoObserver;
+
+impl Observer for NoObserver {
+    fn on_sweep(&mut self, _event: &SweepEvent) {}
+}
+
+impl<F: FnMut(&SweepEvent)> Observer for F {
+    fn on_sweep(&mut self, event: &SweepEvent) {
+        self(event)
+    }
+}
+
+/// How one SCC's iteration went.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SccReport {
+    /// Its DFA states.
+    pub states: Vec<DfaStateId>,
+    /// Whether it was iterated.
+    pub cyclic: bool,
+    /// Sweeps done.
+    pub sweeps: usize,
+    /// Why it stopped.
+    pub stop: StopReason,
+}
+
+/// Values of the DFA product: a field per active DFA state, 1 on accepting, 0 on sink states.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ValueField {
+    n_cells: usize,
+    kinds: Vec<StateKind>,
+    arrays: Vec<Option<Vec<f64>>>,
+    unreached: f64,
+}
+
+impl ValueField {
+    /// From per-DFA-state arrays (e.g. loaded from disk). Active states without an array
+    /// (unreachable from the initial state) read as `unreached` (0 for a lower bound).
+    ///
+    /// # Panics
+    /// If the lengths disagree.
+    pub fn from_arrays(
+        n_cells: usize,
+        kinds: Vec<StateKind>,
+        arrays: Vec<Option<Vec<f64>>>,
+        unreached: f64,
+    ) -> Self {
+        assert_eq!(kinds.len(), arrays.len(), "one entry per DFA state");
+        for a in arrays.iter().flatten() {
+            assert_eq!(a.len(), n_cells, "value array length");
+        }
+        Self { n_cells, kinds, arrays, unreached }
+    }
+
+    /// Number of cells.
+    pub fn n_cells(&self) -> usize {
+        self.n_cells
+    }
+
+    /// `V(q, cell)`.
+    #[inline]
+    pub fn get(&self, q: DfaStateId, cell: StateId) -> f64 {
+        match self.kinds[q.index()] {
+            StateKind::Accepting => 1.0,
+            StateKind::Sink => 0.0,
+            StateKind::Active => {
+                self.arrays[q.index()].as_ref().map_or(self.unreached, |a| a[cell.index()])
+            }
+        }
+    }
+
+    /// The array of an active, reachable DFA state.
+    pub fn array(&self, q: DfaStateId) -> Option<&[f64]> {
+        self.arrays[q.index()].as_deref()
+    }
+
+    /// `min_{a ∈ letters} V(τ(q, a), cell)`: the value at `cell` when the DFA is in `q`
+    /// *before* reading the cell's label, worst case over the possible letters.
+    pub fn before_reading(
+        &self,
+        dfa: &Dfa,
+        q: DfaStateId,
+        letters: &[gmdp_core::Letter],
+        cell: StateId,
+    ) -> f64 {
+        letters.iter().map(|&a| self.get(dfa.next(q, a), cell)).fold(f64::INFINITY, f64::min)
+    }
+
+    /// Bytes of storage.
+    pub fn bytes(&self) -> u64 {
+        self.arrays.iter().flatten().map(|a| a.len() as u64 * 8).sum()
+    }
+}
+
+/// The result of a synthesis.
+#[derive(Clone, Debug)]
+pub struct Synthesis {
+    /// Lower bounds (sound after every sweep).
+    pub lower: ValueField,
+    /// Upper bounds, when asked for.
+    pub upper: Option<ValueField>,
+    /// The policy (strict-improvement argmax of the lower iteration).
+    pub policy: Policy,
+    /// Per SCC of the lower iteration, in sweep order.
+    pub lower_sccs: Vec<SccReport>,
+    /// Per SCC of the upper iteration (empty without it).
+    pub upper_sccs: Vec<SccReport>,
+    /// Sweeps of the lower iteration, summed over SCCs.
+    pub sweeps: usize,
+    /// Why the lower iteration stopped (the worst SCC).
+    pub stop: StopReason,
+}
+
+/// Bytes the synthesis allocates for `n_active` active DFA states, beyond the operator's
+/// scratch ([`BellmanOperator::scratch_bytes`]) and the labelling: the value arrays (twice
+/// with an upper bound), W and the backup output (f64 each), the argmax (u16) and the packed
+/// policy.
+pub fn memory_estimate(n_cells: usize, n_inputs: usize, n_active: usize, upper_bound: bool) -> u64 {
+    let n = n_cells as u64;
+    let values = n_active as u64 * n * 8 * if upper_bound { 2 } else { 1 };
+    let policy = n_active as u64 * (n * bits_per_input(n_inputs) as u64).div_ceil(64) * 8;
+    values + 2 * n * 8 + 2 * n + policy
+}
+
+#[derive(Clone, Debug)]
+enum Target {
+    Const(f64),
+    Min(Vec<usize>),
+}
+
+/// Robust value iteration (module docs) of `dfa` on the abstraction `op` labelled by `labels`,
+/// with `δ(x̂, û)` from `delta`.
+///
+/// # Arguments
+/// - `op`: the finite abstraction's backup; its states are the cells of `labels`.
+/// - `labels`: the letters possible at each cell under ε, over `dfa.propositions()`.
+/// - `dfa`: the specification automaton.
+/// - `delta`: δ subtracted in every backup (use `ConstCellDelta(0.0)` for none).
+/// - `config`: stopping rule, upper bound, parallelism.
+/// - `observer`: progress.
+///
+/// # Returns
+/// The value fields, the policy and per-SCC stopping data.
+///
+/// # Complexity
+/// Time: per sweep and active DFA state one backup plus O(cells × letters) for `W`.
+/// Memory: [`memory_estimate`] plus the operator's scratch.
+///
+/// # Errors
+/// Mismatched sizes or propositions, letters outside the automaton's alphabet, a bad
+/// threshold or sweep count.
+pub fn synthesize<O, L>(
+    op: &O,
+    labels: &L,
+    dfa: &Dfa,
+    delta: &dyn CellDelta,
+    config: &SynthConfig,
+    observer: &mut dyn Observer,
+) -> Result<Synthesis, SynthError>
+where
+    O: BellmanOperator + ?Sized,
+    L: Labelling + ?Sized,
+{
+    let start = Instant::now();
+    let n = op.n_states();
+    if labels.n_states() != n {
+        return Err(SynthError::SizeMismatch {
+            field: "labelling cells",
+            expected: n,
+            got: labels.n_states(),
+        });
+    }
+    if op.n_inputs() == 0 || op.n_inputs() > ArgmaxIndex::MAX as usize + 1 {
+        return Err(SynthError::OutOfRange {
+            field: "number of inputs",
+            value: op.n_inputs() as f64,
+            range: "[1, 65536]",
+        });
+    }
+    if labels.propositions() != dfa.propositions() {
+        return Err(SynthError::PropositionMismatch {
+            labelling: labels.propositions().join(", "),
+            automaton: dfa.propositions().join(", "),
+        });
+    }
+    for (set, letters) in labels.letter_sets().iter().enumerate() {
+        for &a in letters {
+            if a as usize >= dfa.n_letters() {
+                return Err(SynthError::LetterOutOfAlphabet {
+                    letter: a,
+                    set,
+                    n_props: dfa.propositions().len(),
+                });
+            }
+        }
+    }
+    match config.stopping {
+        Stopping::Converge { threshold, max_sweeps } => {
+            if !(threshold >= 0.0) || !threshold.is_finite() {
+                return Err(SynthError::OutOfRange {
+                    field: "convergence threshold",
+                    value: threshold,
+                    range: "[0, ∞)",
+                });
+            }
+            if max_sweeps == 0 {
+                return Err(SynthError::OutOfRange {
+                    field: "maximum sweeps",
+                    value: 0.0,
+                    range: "[1, ∞)",
+                });
+            }
+        }
+        Stopping::Sweeps(0) => {
+            return Err(SynthError::OutOfRange { field: "sweeps", value: 0.0, range: "[1, ∞)" });
+        }
+        Stopping::Sweeps(_) => {}
+    }
+
+    let sccs = dfa.sweep_order();
+    let mut slot_of = vec![usize::MAX; dfa.n_states()];
+    let mut slots: Vec<DfaStateId> = Vec::new();
+    for scc in &sccs {
+        for &q in &scc.states {
+            slot_of[q.index()] = slots.len();
+            slots.push(q);
+        }
+    }
+    // W targets per (slot, letter set).
+    let targets: Vec<Vec<Target>> = slots
+        .iter()
+        .map(|&q| {
+            labels
+                .letter_sets()
+                .iter()
+                .map(|letters| {
+                    let mut list = Vec::new();
+                    for &a in letters {
+                        let t = dfa.next(q, a);
+                        match dfa.kind(t) {
+                            StateKind::Sink => return Target::Const(0.0),
+                            StateKind::Accepting => {}
+                            StateKind::Active => list.push(slot_of[t.index()]),
+                        }
+                    }
+                    list.sort_unstable();
+                    list.dedup();
+                    if list.is_empty() { Target::Const(1.0) } else { Target::Min(list) }
+                })
+                .collect()
+        })
+        .collect();
+
+    let has_table: Vec<bool> = (0..dfa.n_states()).map(|q| slot_of[q] != usize::MAX).collect();
+    let mut policy = Policy::zeros(n, op.n_inputs(), &has_table);
+    let ctx =
+        Ctx { op, labels, delta, targets: &targets, sccs: &sccs, slots: &slots, config, start };
+    let (lower_arrays, lower_sccs) = ctx.run(Bound::Lower, Some(&mut policy), observer);
+    let (upper, upper_sccs) = if config.upper_bound {
+        let (arrays, reports) = ctx.run(Bound::Upper, None, observer);
+        (Some(field(dfa, n, &slot_of, arrays, 1.0)), reports)
+    } else {
+        (None, Vec::new())
+    };
+    let sweeps = lower_sccs.iter().map(|r| r.sweeps).sum();
+    let stop = StopReason::combine(&lower_sccs.iter().map(|r| r.stop).collect::<Vec<_>>());
+    Ok(Synthesis {
+        lower: field(dfa, n, &slot_of, lower_arrays, 0.0),
+        upper,
+        policy,
+        lower_sccs,
+        upper_sccs,
+        sweeps,
+        stop,
+    })
+}
+
+fn field(
+    dfa: &Dfa,
+    n: usize,
+    slot_of: &[usize],
+    mut arrays: Vec<Vec<f64>>,
+    unreached: f64,
+) -> ValueField {
+    let kinds: Vec<StateKind> = (0..dfa.n_states()).map(|q| dfa.kind(DfaStateId::new(q))).collect();
+    let mut per_state: Vec<Option<Vec<f64>>> = vec![None; dfa.n_states()];
+    // Move the arrays out in slot order.
+    let mut taken: Vec<Option<Vec<f64>>> = arrays.drain(..).map(Some).collect();
+    for q in 0..dfa.n_states() {
+        if slot_of[q] != usize::MAX {
+            per_state[q] = taken[slot_of[q]].take();
+        }
+    }
+    ValueField::from_arrays(n, kinds, per_state, unreached)
+}
+
+struct Ctx<'a, O: ?Sized, L: ?Sized> {
+    op: &'a O,
+    labels: &'a L,
+    delta: &'a dyn CellDelta,
+    targets: &'a [Vec<Target>],
+    sccs: &'a [Scc],
+    slots: &'a [DfaStateId],
+    config: &'a SynthConfig,
+    start: Instant,
+}
+
+impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
+    fn run(
+        &self,
+        bound: Bound,
+        mut policy: Option<&mut Policy>,
+        observer: &mut dyn Observer,
+    ) -> (Vec<Vec<f64>>, Vec<SccReport>) {
+        let n = self.op.n_states();
+        let init = match bound {
+            Bound::Lower => 0.0,
+            Bound::Upper => 1.0,
+        };
+        let w_outside = init;
+        let mut values: Vec<Vec<f64>> = self.slots.iter().map(|_| vec![init; n]).collect();
+        let mut w = vec![0.0; n];
+        let mut out = vec![0.0; n];
+        let mut argmax: Vec<ArgmaxIndex> = if policy.is_some() { vec![0; n] } else { Vec::new() };
+        let mut reports = Vec::with_capacity(self.sccs.len());
+        let mut slot = 0;
+        for (k, scc) in self.sccs.iter().enumerate() {
+            let first_slot = slot;
+            slot += scc.states.len();
+            let cap = match self.config.stopping {
+                _ if !scc.cyclic => 1,
+                Stopping::Converge { max_sweeps, .. } => max_sweeps,
+                Stopping::Sweeps(count) => count,
+            };
+            let mut sweep = 0;
+            let stop = loop {
+                sweep += 1;
+                let mut residual: f64 = 0.0;
+                for (j, &q) in scc.states.iter().enumerate() {
+                    let s = first_slot + j;
+                    self.fill_w(&mut w, s, &values);
+                    let arg = policy.is_some().then_some(argmax.as_mut_slice());
+                    self.op.backup(&mut w, w_outside, self.delta, self.config.par, &mut out, arg);
+                    let table = policy.as_deref_mut().and_then(|p| p.table_mut(q));
+                    let pol = table.map(|t| (&argmax[..], t.bits(), t.words_mut()));
+                    let r = finish(bound, &mut out, &values[s], pol, self.config.par);
+                    residual = residual.max(r);
+                    std::mem::swap(&mut values[s], &mut out);
+                }
+                observer.on_sweep(&SweepEvent {
+                    bound,
+                    scc: k,
+                    n_sccs: self.sccs.len(),
+                    sweep,
+                    residual,
+                    elapsed: self.start.elapsed(),
+                });
+                if !scc.cyclic {
+                    // Its W depends on finished SCCs only: a second update would be identical.
+                    break StopReason::Converged { residual: 0.0 };
+                }
+                match self.config.stopping {
+                    Stopping::Converge { threshold, .. } if residual <= threshold => {
+                        break StopReason::Converged { residual };
+                    }
+                    Stopping::Converge { .. } if sweep >= cap => {
+                        break StopReason::IterationCap { residual };
+                    }
+                    Stopping::Sweeps(_) if sweep >= cap => {
+                        break StopReason::SweepCount { residual };
+                    }
+                    _ => {}
+                }
+            };
+            reports.push(SccReport {
+                states: scc.states.clone(),
+                cyclic: scc.cyclic,
+                sweeps: sweep,
+                stop,
+            });
+        }
+        (values, reports)
+    }
+
+    /// `W_q(x̂′) = min_{a ∈ L(x̂′)} V(τ(q, a), x̂′)` for the DFA state in `slot`.
+    fn fill_w(&self, w: &mut [f64], slot: usize, values: &[Vec<f64>]) {
+        let targets = &self.targets[slot];
+        let work = |(c, wc): (usize, &mut [f64])| {
+            let first = c * CHUNK;
+            let mut sets = vec![0; wc.len()];
+            self.labels.fill_letter_sets(StateId::new(first), &mut sets);
+            for (k, (wk, &set)) in wc.iter_mut().zip(&sets).enumerate() {
+                *wk = match &targets[set as usize] {
+                    Target::Const(v) => *v,
+                    Target::Min(list) => {
+                        list.iter().map(|&s| values[s][first + k]).fold(f64::INFINITY, f64::min)
+                    }
+                };
+            }
+        };
+        match self.config.par {
+            Par::Seq => w.chunks_mut(CHUNK).enumerate().for_each(work),
+            Par::Rayon => w.par_chunks_mut(CHUNK).enumerate().for_each(work),
+        }
+    }
+}
+
+/// Clips the backup output, keeps the iteration monotone, updates the policy where the value
+/// strictly increased (lower bound), and returns the sup-norm change.
+fn finish(
+    bound: Bound,
+    out: &mut [f64],
+    old: &[f64],
+    policy: Option<(&[ArgmaxIndex], u32, &mut [u64])>,
+    par: Par,
+) -> f64 {
+    let work =
+        |out_c: &mut [f64], old_c: &[f64], mut pol: Option<(&[ArgmaxIndex], u32, &mut [u64])>| {
+            let mut residual: f64 = 0.0;
+            for k in 0..out_c.len() {
+                let raw = out_c[k];
+                // NaN and negative values clip to 0 (sound for a lower bound).
+                let clipped = if raw > 0.0 { raw.min(1.0) } else { 0.0 };
+                let v = match bound {
+                    Bound::Lower => clipped.max(old_c[k]),
+                    Bound::Upper => clipped.min(old_c[k]),
+                };
+                if v > old_c[k]
+                    && let Some((arg, bits, words)) = pol.as_mut()
+                {
+                    set_bits(words, *bits, k, arg[k] as u32);
+                }
+                residual = residual.max((v - old_c[k]).abs());
+                out_c[k] = v;
+            }
+            residual
+        };
+    match policy {
+        Some((argmax, bits, words)) if bits > 0 => {
+            let wpc = CHUNK * bits as usize / 64;
+            match par {
+                Par::Seq => out
+                    .chunks_mut(CHUNK)
+                    .zip(old.chunks(CHUNK))
+                    .zip(argmax.chunks(CHUNK).zip(words.chunks_mut(wpc)))
+                    .map(|((o, p), (a, wd))| work(o, p, Some((a, bits, wd))))
+                    .fold(0.0, f64::max),
+                Par::Rayon => out
+                    .par_chunks_mut(CHUNK)
+                    .zip(old.par_chunks(CHUNK))
+                    .zip(argmax.par_chunks(CHUNK).zip(words.par_chunks_mut(wpc)))
+                    .map(|((o, p), (a, wd))| work(o, p, Some((a, bits, wd))))
+                    .reduce(|| 0.0, f64::max),
+            }
+        }
+        _ => match par {
+            Par::Seq => out
+                .chunks_mut(CHUNK)
+                .zip(old.chunks(CHUNK))
+                .map(|(o, p)| work(o, p, None))
+                .fold(0.0, f64::max),
+            Par::Rayon => out
+                .par_chunks_mut(CHUNK)
+                .zip(old.par_chunks(CHUNK))
+                .map(|(o, p)| work(o, p, None))
+                .reduce(|| 0.0, f64::max),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gmdp_core::{ConstCellDelta, FiniteMdp, InputId, LabelTable, Letter, TableCellDelta};
+    use proptest::prelude::*;
+
+    fn ab() -> Vec<String> {
+        vec!["a".into(), "b".into()]
+    }
+
+    fn converge(threshold: f64) -> SynthConfig {
+        SynthConfig {
+            stopping: Stopping::Converge { threshold, max_sweeps: 1_000_000 },
+            upper_bound: false,
+            par: Par::Seq,
+        }
+    }
+
+    fn run(
+        mdp: &FiniteMdp,
+        labels: &LabelTable,
+        dfa: &Dfa,
+        delta: &dyn CellDelta,
+        config: &SynthConfig,
+    ) -> Synthesis {
+        synthesize(mdp, labels, dfa, delta, config, &mut NoObserver).unwrap()
+    }
+
+    /// The robust value of a fixed stationary policy on the explicit product, by iterating
+    /// `V(q, s) = clip(Σ P(s'|s, π(q, s)) V(τ(q, L(s')), s') − δ)` from 0 (independent of
+    /// `synthesize`; one letter per cell).
+    fn policy_value(
+        mdp: &FiniteMdp,
+        letters: &[Letter],
+        dfa: &Dfa,
+        delta: &dyn CellDelta,
+        pi: &dyn Fn(DfaStateId, usize) -> usize,
+    ) -> Vec<Vec<f64>> {
+        let n = letters.len();
+        let nq = dfa.n_states();
+        let val = |v: &Vec<Vec<f64>>, q: DfaStateId, s: usize| match dfa.kind(q) {
+            StateKind::Accepting => 1.0,
+            StateKind::Sink => 0.0,
+            StateKind::Active => v[q.index()][s],
+        };
+        let mut v = vec![vec![0.0; n]; nq];
+        for _ in 0..200_000 {
+            let mut next = v.clone();
+            let mut change: f64 = 0.0;
+            for q in 0..nq {
+                let qid = DfaStateId::new(q);
+                if dfa.kind(qid) != StateKind::Active {
+                    continue;
+                }
+                for s in 0..n {
+                    let u = pi(qid, s);
+                    let (cols, probs) = mdp.row(StateId::new(s), InputId::new(u));
+                    let e: f64 = cols
+                        .iter()
+                        .zip(probs)
+                        .map(|(&c, &p)| p * val(&v, dfa.next(qid, letters[c as usize]), c as usize))
+                        .sum();
+                    let x = (e - delta.delta(StateId::new(s), InputId::new(u))).clamp(0.0, 1.0);
+                    change = change.max((x - v[q][s]).abs());
+                    next[q][s] = x;
+                }
+            }
+            v = next;
+            if change < 1e-15 {
+                break;
+            }
+        }
+        v
+    }
+
+    fn arb_mdp(
+        max_states: usize,
+        max_inputs: usize,
+    ) -> impl Strategy<Value = (FiniteMdp, Vec<Letter>)> {
+        (2..=max_states, 1..=max_inputs).prop_flat_map(|(n, m)| {
+            let rows = prop::collection::vec(prop::collection::vec(0u32..4, n + 1), n * m);
+            let letters = prop::collection::vec(prop::sample::select(vec![0u32, 1, 2, 3]), n);
+            (Just(n), Just(m), rows, letters).prop_map(|(n, m, rows, letters)| {
+                let mdp = FiniteMdp::from_rows(n, m, |s, u| {
+                    // Weights; the last one is the mass that leaves the model.
+                    let w = &rows[s.index() * m + u.index()];
+                    let total: u32 = w.iter().sum::<u32>() + 1;
+                    (0..n).map(|t| (StateId::new(t), w[t] as f64 / total as f64)).collect()
+                })
+                .unwrap();
+                (mdp, letters)
+            })
+        })
+    }
+
+    fn single_letter_labels(letters: &[Letter]) -> LabelTable {
+        LabelTable::from_cells(ab(), letters.iter().map(|&a| vec![a]))
+    }
+
+    /// Every stationary policy of the product (inputs per (active q, cell)).
+    fn best_by_enumeration(
+        mdp: &FiniteMdp,
+        letters: &[Letter],
+        dfa: &Dfa,
+        delta: &dyn CellDelta,
+    ) -> Vec<Vec<f64>> {
+        let n = letters.len();
+        let m = mdp.n_inputs();
+        let active: Vec<usize> = (0..dfa.n_states())
+            .filter(|&q| dfa.kind(DfaStateId::new(q)) == StateKind::Active)
+            .collect();
+        let slots = active.len() * n;
+        let total = m.pow(slots as u32);
+        let mut best = vec![vec![0.0; n]; dfa.n_states()];
+        for code in 0..total {
+            let choice: Vec<usize> = (0..slots).map(|k| (code / m.pow(k as u32)) % m).collect();
+            let pi = |q: DfaStateId, s: usize| {
+                let qi = active.iter().position(|&a| a == q.index()).unwrap();
+                choice[qi * n + s]
+            };
+            let v = policy_value(mdp, letters, dfa, delta, &pi);
+            for q in 0..dfa.n_states() {
+                for s in 0..n {
+                    best[q][s] = f64::max(best[q][s], v[q][s]);
+                }
+            }
+        }
+        best
+    }
+
+    fn check_against_enumeration(
+        mdp: &FiniteMdp,
+        letters: &[Letter],
+        dfa: &Dfa,
+        delta: &dyn CellDelta,
+    ) -> Result<(), TestCaseError> {
+        let labels = single_letter_labels(letters);
+        let syn = run(mdp, &labels, dfa, delta, &converge(1e-14));
+        let best = best_by_enumeration(mdp, letters, dfa, delta);
+        let pi =
+            |q: DfaStateId, s: usize| syn.policy.input(q, StateId::new(s)).map_or(0, |u| u.index());
+        let achieved = policy_value(mdp, letters, dfa, delta, &pi);
+        for q in 0..dfa.n_states() {
+            let qid = DfaStateId::new(q);
+            if syn.lower.array(qid).is_none() {
+                continue;
+            }
+            for s in 0..letters.len() {
+                let v = syn.lower.get(qid, StateId::new(s));
+                prop_assert!(
+                    (v - best[q][s]).abs() <= 1e-9,
+                    "q{q} s{s}: VI {v}, enumeration {}",
+                    best[q][s]
+                );
+                // The synthesised policy attains the computed bound.
+                prop_assert!(
+                    achieved[q][s] >= v - 1e-9,
+                    "q{q} s{s}: policy {} < bound {v}",
+                    achieved[q][s]
+                );
+            }
+        }
+        Ok(())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+        /// Reach-avoid `!b U a`: value iteration equals the best stationary policy, and its own
+        /// policy attains it.
+        #[test]
+        fn reach_avoid_matches_policy_enumeration((mdp, letters) in arb_mdp(5, 3), d in 0.0f64..0.2) {
+            let dfa = Dfa::from_formula_text("!b U a", &ab()).unwrap();
+            check_against_enumeration(&mdp, &letters, &dfa, &ConstCellDelta(0.0))?;
+            check_against_enumeration(&mdp, &letters, &dfa, &ConstCellDelta(d))?;
+        }
+
+        /// Two cyclic DFA states in sequence (`F (a & X F b)`).
+        #[test]
+        fn sequencing_matches_policy_enumeration((mdp, letters) in arb_mdp(4, 2)) {
+            let dfa = Dfa::from_formula_text("F (a & X F b)", &ab()).unwrap();
+            check_against_enumeration(&mdp, &letters, &dfa, &ConstCellDelta(0.0))?;
+        }
+
+        /// Lower bounds grow and upper bounds shrink with every sweep; lower ≤ upper.
+        #[test]
+        fn bounds_are_monotone_over_sweeps((mdp, letters) in arb_mdp(5, 3)) {
+            let dfa = Dfa::from_formula_text("!b U a", &ab()).unwrap();
+            let labels = single_letter_labels(&letters);
+            let q = dfa.initial();
+            let mut prev: Option<Synthesis> = None;
+            for k in 1..10 {
+                let cfg = SynthConfig { stopping: Stopping::Sweeps(k), upper_bound: true, par: Par::Seq };
+                let syn = run(&mdp, &labels, &dfa, &ConstCellDelta(0.01), &cfg);
+                let is_count = matches!(syn.stop, StopReason::SweepCount { .. });
+                prop_assert!(is_count);
+                let (lo, up) = (syn.lower.array(q).unwrap(), syn.upper.as_ref().unwrap().array(q).unwrap());
+                for s in 0..letters.len() {
+                    prop_assert!(lo[s] <= up[s] + 1e-15);
+                    if let Some(p) = &prev {
+                        prop_assert!(p.lower.array(q).unwrap()[s] <= lo[s]);
+                        prop_assert!(p.upper.as_ref().unwrap().array(q).unwrap()[s] >= up[s]);
+                    }
+                }
+                prev = Some(syn);
+            }
+        }
+
+        /// A δ field never increases a value; δ = 1 gives 0 everywhere.
+        #[test]
+        fn robust_values_never_exceed_nominal((mdp, letters) in arb_mdp(5, 3), ds in prop::collection::vec(0.0f64..0.3, 5)) {
+            let dfa = Dfa::from_formula_text("!b U a", &ab()).unwrap();
+            let labels = single_letter_labels(&letters);
+            let n = letters.len();
+            let delta = TableCellDelta::new(ds[..n].to_vec(), vec![]).unwrap();
+            let nominal = run(&mdp, &labels, &dfa, &ConstCellDelta(0.0), &converge(1e-12));
+            let robust = run(&mdp, &labels, &dfa, &delta, &converge(1e-12));
+            let one = run(&mdp, &labels, &dfa, &ConstCellDelta(1.0), &converge(1e-12));
+            let q = dfa.initial();
+            for s in 0..n {
+                let (vn, vr) = (nominal.lower.get(q, StateId::new(s)), robust.lower.get(q, StateId::new(s)));
+                prop_assert!(vr <= vn, "cell {s}: robust {vr} > nominal {vn}");
+                prop_assert!((0.0..=1.0).contains(&vr));
+                prop_assert_eq!(one.lower.get(q, StateId::new(s)), 0.0);
+            }
+        }
+    }
+
+    /// Move right w.p. 0.5, stay w.p. 0.3, lose 0.2; the last cell stays.
+    fn line3() -> FiniteMdp {
+        FiniteMdp::from_rows(3, 1, |s, _| match s.index() {
+            2 => vec![(StateId::new(2), 1.0)],
+            i => vec![(StateId::new(i), 0.3), (StateId::new(i + 1), 0.5)],
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn epsilon_worst_case_label_by_hand() {
+        let props = vec!["target".to_string()];
+        let dfa = Dfa::from_formula_text("F target", &props).unwrap();
+        let q = dfa.initial();
+        let cfg = converge(1e-15);
+        // Exact labels: cell 1 outside the target, cell 2 inside.
+        let exact = LabelTable::from_cells(props.clone(), vec![vec![0], vec![0], vec![1]]);
+        let syn = run(&line3(), &exact, &dfa, &ConstCellDelta(0.0), &cfg);
+        // V(1) = 0.3 V(1) + 0.5 → 5/7; V(0) = 0.3 V(0) + 0.5 V(1) → 25/49.
+        assert!((syn.lower.get(q, StateId::new(1)) - 5.0 / 7.0).abs() < 1e-12);
+        assert!((syn.lower.get(q, StateId::new(0)) - 25.0 / 49.0).abs() < 1e-12);
+        // Cell 1 inside the target: V(0) = 0.5 / 0.7 = 5/7.
+        let inside = LabelTable::from_cells(props.clone(), vec![vec![0], vec![1], vec![1]]);
+        let syn_in = run(&line3(), &inside, &dfa, &ConstCellDelta(0.0), &cfg);
+        assert!((syn_in.lower.get(q, StateId::new(0)) - 5.0 / 7.0).abs() < 1e-12);
+        // Under ε cell 1 may or may not be in the target: the worst case, 25/49, is taken.
+        let ambiguous = LabelTable::from_cells(props.clone(), vec![vec![0], vec![0, 1], vec![1]]);
+        let syn_eps = run(&line3(), &ambiguous, &dfa, &ConstCellDelta(0.0), &cfg);
+        assert!((syn_eps.lower.get(q, StateId::new(0)) - 25.0 / 49.0).abs() < 1e-12);
+        // Before reading cell 1's label: min(V_q(1), 1) = 5/7 under ε, 1 when inside.
+        assert!(
+            (syn_eps.lower.before_reading(&dfa, q, &[0, 1], StateId::new(1)) - 5.0 / 7.0).abs()
+                < 1e-12
+        );
+        assert_eq!(syn_in.lower.before_reading(&dfa, q, &[1], StateId::new(1)), 1.0);
+        // An avoid proposition that may hold under ε makes the cell worthless: `!b U a` with
+        // cell 1 ∈ {∅, {b}}.
+        let dfa2 = Dfa::from_formula_text("!b U a", &ab()).unwrap();
+        let labels2 = LabelTable::from_cells(ab(), vec![vec![0], vec![0, 2], vec![1]]);
+        let syn2 = run(&line3(), &labels2, &dfa2, &ConstCellDelta(0.0), &cfg);
+        assert_eq!(syn2.lower.get(dfa2.initial(), StateId::new(0)), 0.0);
+    }
+
+    #[test]
+    fn stopping_is_reported() {
+        let props = vec!["target".to_string()];
+        let dfa = Dfa::from_formula_text("F target", &props).unwrap();
+        let labels = LabelTable::from_cells(props, vec![vec![0], vec![0], vec![1]]);
+        let capped = SynthConfig {
+            stopping: Stopping::Converge { threshold: 1e-12, max_sweeps: 3 },
+            upper_bound: true,
+            par: Par::Seq,
+        };
+        let mut events = Vec::new();
+        let mut obs = |e: &SweepEvent| events.push(*e);
+        let syn =
+            synthesize(&line3(), &labels, &dfa, &ConstCellDelta(0.0), &capped, &mut obs).unwrap();
+        assert!(matches!(syn.stop, StopReason::IterationCap { residual } if residual > 1e-12));
+        assert_eq!(syn.sweeps, 3);
+        // Lost mass counts as success for the upper bound: it is 1 after one sweep here.
+        assert_eq!(events.len(), 4);
+        assert_eq!(events[3].bound, Bound::Upper);
+        assert_eq!(syn.upper_sccs[0].stop, StopReason::Converged { residual: 0.0 });
+        assert_eq!(syn.stop.as_str(), "iteration-cap");
+        let done = run(&line3(), &labels, &dfa, &ConstCellDelta(0.0), &converge(1e-12));
+        assert!(matches!(done.stop, StopReason::Converged { residual } if residual <= 1e-12));
+        // Without end components and lost mass the upper bound meets the lower bound: cells
+        // 0, 1 move right w.p. 0.5, stay w.p. 0.3 and fall into the avoid cell 3 w.p. 0.2.
+        let line4 = FiniteMdp::from_rows(4, 1, |s, _| match s.index() {
+            i @ (0 | 1) => {
+                vec![(StateId::new(i), 0.3), (StateId::new(i + 1), 0.5), (StateId::new(3), 0.2)]
+            }
+            i => vec![(StateId::new(i), 1.0)],
+        })
+        .unwrap();
+        let dfa4 = Dfa::from_formula_text("!b U a", &ab()).unwrap();
+        let labels4 = LabelTable::from_cells(ab(), vec![vec![0], vec![0], vec![1], vec![2]]);
+        let both = run(
+            &line4,
+            &labels4,
+            &dfa4,
+            &ConstCellDelta(0.0),
+            &SynthConfig { upper_bound: true, ..converge(1e-13) },
+        );
+        let q = dfa4.initial();
+        assert!((both.lower.get(q, StateId::new(0)) - 25.0 / 49.0).abs() < 1e-12);
+        for s in 0..4 {
+            let gap = both.upper.as_ref().unwrap().get(q, StateId::new(s))
+                - both.lower.get(q, StateId::new(s));
+            assert!((0.0..1e-11).contains(&gap), "gap {gap}");
+        }
+        // Bad settings are errors naming the field.
+        let bad = SynthConfig {
+            stopping: Stopping::Converge { threshold: f64::NAN, max_sweeps: 5 },
+            ..capped
+        };
+        let err = synthesize(&line3(), &labels, &dfa, &ConstCellDelta(0.0), &bad, &mut NoObserver)
+            .unwrap_err();
+        assert!(err.to_string().contains("convergence threshold"), "{err}");
+        let other = LabelTable::from_cells(vec!["x".into()], vec![vec![0]; 3]);
+        assert!(matches!(
+            synthesize(&line3(), &other, &dfa, &ConstCellDelta(0.0), &capped, &mut NoObserver),
+            Err(SynthError::PropositionMismatch { .. })
+        ));
+    }
+
+    #[test]
+    fn ties_with_a_self_loop_do_not_fool_the_policy() {
+        // Cell 0: input 0 stays (a tie once V(0) = 0.5), input 1 reaches the target w.p. 0.5.
+        let mdp = FiniteMdp::from_rows(2, 2, |s, u| match (s.index(), u.index()) {
+            (0, 0) => vec![(StateId::new(0), 1.0)],
+            (0, _) => vec![(StateId::new(1), 0.5)],
+            _ => vec![(StateId::new(1), 1.0)],
+        })
+        .unwrap();
+        let props = vec!["target".to_string()];
+        let dfa = Dfa::from_formula_text("F target", &props).unwrap();
+        let labels = LabelTable::from_cells(props, vec![vec![0], vec![1]]);
+        let syn = run(&mdp, &labels, &dfa, &ConstCellDelta(0.0), &converge(0.0));
+        let q = dfa.initial();
+        assert_eq!(syn.lower.get(q, StateId::new(0)), 0.5);
+        assert_eq!(syn.policy.input(q, StateId::new(0)), Some(InputId::new(1)));
+    }
+
+    #[test]
+    fn sequential_equals_parallel() {
+        let n = 3 * CHUNK + 17;
+        let mdp = FiniteMdp::from_rows(n, 5, |s, u| {
+            let i = s.index();
+            vec![
+                (StateId::new((i * 7 + u.index() * 11) % n), 0.3 + 0.1 * (u.index() % 2) as f64),
+                (StateId::new((i + 1 + u.index()) % n), 0.5),
+            ]
+        })
+        .unwrap();
+        let cells = (0..n).map(|i| match i % 97 {
+            0 => vec![1],
+            1 => vec![0, 1],
+            2 => vec![2],
+            _ => vec![0],
+        });
+        let labels = LabelTable::from_cells(ab(), cells);
+        let dfa = Dfa::from_formula_text("!b U a", &ab()).unwrap();
+        let delta = TableCellDelta::new(
+            (0..n).map(|i| (i % 13) as f64 * 1e-3).collect(),
+            vec![0.0, 0.01, 0.0, 0.02, 0.0],
+        )
+        .unwrap();
+        let cfg = SynthConfig {
+            stopping: Stopping::Converge { threshold: 1e-10, max_sweeps: 500 },
+            upper_bound: true,
+            par: Par::Seq,
+        };
+        let seq = synthesize(&mdp, &labels, &dfa, &delta, &cfg, &mut NoObserver).unwrap();
+        let par = synthesize(
+            &mdp,
+            &labels,
+            &dfa,
+            &delta,
+            &SynthConfig { par: Par::Rayon, ..cfg },
+            &mut NoObserver,
+        )
+        .unwrap();
+        assert_eq!(seq.lower, par.lower);
+        assert_eq!(seq.upper, par.upper);
+        assert_eq!(seq.policy, par.policy);
+        assert_eq!(seq.sweeps, par.sweeps);
+        assert!(seq.lower.get(dfa.initial(), StateId::new(5)) > 0.0);
+    }
+}
