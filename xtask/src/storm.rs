@@ -59,10 +59,18 @@ const CASES: &[Case] = &[
     Case {
         name: "intersection-exact-2d",
         scenario: "intersection",
-        cells: "1,40,1,40",
+        cells: "1,30,1,30",
+        gridding: "exact",
+        large: false,
+        note: "one cell on both velocity axes: a 2-D (s_A, s_S) model",
+    },
+    Case {
+        name: "intersection-exact-2d-large",
+        scenario: "intersection",
+        cells: "1,60,1,60",
         gridding: "exact",
         large: true,
-        note: "one cell on both velocity axes: a 2-D (s_A, s_S) model",
+        note: "2-D (s_A, s_S) model, 3600 cells",
     },
 ];
 
@@ -182,6 +190,8 @@ pub(crate) fn run(args: &[String]) -> Result {
                     case.gridding,
                     "--format",
                     "drn",
+                    "--min-entry",
+                    "0",
                     "--out",
                 ])
                 .arg(&drn),

@@ -107,29 +107,35 @@ pub(crate) fn contract_axis(
                 // SAFETY: task t reads and writes exactly the elements base + i·inner + c for
                 // i < n, c < w; distinct tasks have distinct (o, chunk) and hence disjoint sets.
                 let x = unsafe {
-                    MatRef::from_raw_parts(ptr.get().add(base) as *const f64, n, w, inner as isize, 1)
+                    MatRef::from_raw_parts(
+                        ptr.get().add(base) as *const f64,
+                        n,
+                        w,
+                        inner as isize,
+                        1,
+                    )
                 };
                 let y = MatMut::from_row_major_slice_mut(&mut scratch[..n * w], n, w);
                 matmul(y, Accum::Replace, k, x, 1.0, faer::Par::Seq);
             }
             for i in 0..n {
                 // SAFETY: as above (this task's elements only).
-                let dst = unsafe { std::slice::from_raw_parts_mut(ptr.get().add(base + i * inner), w) };
+                let dst =
+                    unsafe { std::slice::from_raw_parts_mut(ptr.get().add(base + i * inner), w) };
                 dst.copy_from_slice(&scratch[i * w..(i + 1) * w]);
             }
         };
         run_tasks(outer * n_chunks, par, task);
     } else {
         // Lines as rows: row r of group g starts at offset(g) + r · row_stride, stride `inner`.
-        let (n_groups, rows, row_stride, between, s_p) = match parent {
-            None => (1usize, outer, n * inner, 1usize, 1usize),
+        let (n_groups, rows, row_stride, between) = match parent {
+            None => (1usize, outer, n * inner, 1usize),
             Some(p) => {
                 let between: usize = shape[p + 1..axis].iter().product();
                 let s_p = shape[p];
-                (s_p * between, outer / (s_p * between), s_p * between * n * inner, between, s_p)
+                (s_p * between, outer / (s_p * between), s_p * between * n * inner, between)
             }
         };
-        let _ = s_p;
         let n_row_chunks = rows.div_ceil(ROW_CHUNK);
         let per_group = inner * n_row_chunks;
         let task = move |scratch: &mut Vec<f64>, t: usize| {
@@ -161,7 +167,9 @@ pub(crate) fn contract_axis(
             for r in 0..q {
                 for j in 0..n {
                     // SAFETY: as above.
-                    unsafe { *ptr.get().add(base + r * row_stride + j * inner) = scratch[r * n + j] };
+                    unsafe {
+                        *ptr.get().add(base + r * row_stride + j * inner) = scratch[r * n + j]
+                    };
                 }
             }
         };
@@ -188,7 +196,13 @@ mod tests {
     use super::*;
 
     /// Reference: the definition, one line at a time.
-    fn naive(data: &[f64], shape: &[usize], axis: usize, k: &AxisKernel, parent: Option<usize>) -> Vec<f64> {
+    fn naive(
+        data: &[f64],
+        shape: &[usize],
+        axis: usize,
+        k: &AxisKernel,
+        parent: Option<usize>,
+    ) -> Vec<f64> {
         let total: usize = shape.iter().product();
         let mut strides = vec![1; shape.len()];
         for a in (0..shape.len() - 1).rev() {
@@ -238,7 +252,10 @@ mod tests {
                         let mut got = data.clone();
                         contract_axis(&mut got, shape, axis, &k, parent, par);
                         for (g, w) in got.iter().zip(&want) {
-                            assert!((g - w).abs() <= 1e-12 * (1.0 + w.abs()), "{shape:?} axis {axis} parent {parent:?}");
+                            assert!(
+                                (g - w).abs() <= 1e-12 * (1.0 + w.abs()),
+                                "{shape:?} axis {axis} parent {parent:?}"
+                            );
                         }
                     }
                     let mut a = data.clone();

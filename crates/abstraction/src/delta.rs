@@ -36,7 +36,11 @@ impl GridCellDelta {
         table: Vec<f64>,
     ) -> Result<Self> {
         let check = |field: &'static str, v: f64| {
-            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(invalid(field, format!("{v} is outside [0, 1]"))) }
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(invalid(field, format!("{v} is outside [0, 1]")))
+            }
         };
         check("delta constant", constant)?;
         for &v in &per_input {
@@ -49,7 +53,10 @@ impl GridCellDelta {
         let mut stride = 1usize;
         for &a in table_axes.iter().rev() {
             if a >= grid.dim() || table_strides[a] != 0 {
-                return Err(invalid("delta table axes", format!("{table_axes:?} for a {}-D grid", grid.dim())));
+                return Err(invalid(
+                    "delta table axes",
+                    format!("{table_axes:?} for a {}-D grid", grid.dim()),
+                ));
             }
             table_strides[a] = stride;
             stride *= grid.counts()[a];
@@ -62,9 +69,17 @@ impl GridCellDelta {
             ));
         }
         let tmax = table.iter().copied().fold(0.0, f64::max);
-        let tmin = if table.is_empty() { 0.0 } else { table.iter().copied().fold(f64::INFINITY, f64::min) };
+        let tmin = if table.is_empty() {
+            0.0
+        } else {
+            table.iter().copied().fold(f64::INFINITY, f64::min)
+        };
         let umax = per_input.iter().copied().fold(0.0, f64::max);
-        let umin = if per_input.is_empty() { 0.0 } else { per_input.iter().copied().fold(f64::INFINITY, f64::min) };
+        let umin = if per_input.is_empty() {
+            0.0
+        } else {
+            per_input.iter().copied().fold(f64::INFINITY, f64::min)
+        };
         Ok(Self {
             counts: grid.counts().to_vec(),
             constant,
@@ -179,7 +194,8 @@ mod tests {
 
     #[test]
     fn rejects_out_of_range_parts() {
-        let grid = Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![2, 2]).unwrap();
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![2, 2]).unwrap();
         assert!(GridCellDelta::new(&grid, 1.5, vec![], vec![], vec![]).is_err());
         let e = GridCellDelta::new(&grid, 0.0, vec![], vec![1], vec![0.1]).unwrap_err().to_string();
         assert!(e.contains("expected 2"), "{e}");

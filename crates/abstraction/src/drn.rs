@@ -28,7 +28,11 @@ pub fn grid_metadata(grid: &Grid, inputs: &InputGrid, gridding: &str) -> Vec<Str
     m.push(format!("dim: {}", grid.dim()));
     for a in 0..grid.dim() {
         let (lo, hi) = grid.domain().interval(a);
-        m.push(format!("axis {a}: lower {lo:e} upper {hi:e} cells {} width {:e}", grid.counts()[a], grid.widths()[a]));
+        m.push(format!(
+            "axis {a}: lower {lo:e} upper {hi:e} cells {} width {:e}",
+            grid.counts()[a],
+            grid.widths()[a]
+        ));
     }
     m.push("index: row-major over the axes, last axis fastest".into());
     m.push("centre: lower_a + (i_a + 0.5) * width_a".into());
@@ -62,7 +66,10 @@ fn check_label(name: &str) -> Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(AbstractionError::Invalid { field: "label", reason: format!("'{name}' is not an identifier") })
+        Err(AbstractionError::Invalid {
+            field: "label",
+            reason: format!("'{name}' is not an identifier"),
+        })
     }
 }
 
@@ -88,16 +95,25 @@ pub fn write_drn(
     let mut is_init = vec![false; n];
     for s in init {
         if s.index() >= n {
-            return Err(AbstractionError::Invalid { field: "init", reason: format!("state {s} ≥ {n}") });
+            return Err(AbstractionError::Invalid {
+                field: "init",
+                reason: format!("state {s} ≥ {n}"),
+            });
         }
         is_init[s.index()] = true;
     }
-    writeln!(out, "// Exported by the abstraction crate (contract-based surrogate synthesis)").map_err(io)?;
+    writeln!(out, "// Exported by the abstraction crate (contract-based surrogate synthesis)")
+        .map_err(io)?;
     for line in metadata {
         writeln!(out, "// {line}").map_err(io)?;
     }
-    writeln!(out, "@type: MDP\n@parameters\n\n@reward_models\n\n@nr_states\n{}\n@nr_choices\n{}\n@model", n + 1, n * n_u + 1)
-        .map_err(io)?;
+    writeln!(
+        out,
+        "@type: MDP\n@parameters\n\n@reward_models\n\n@nr_states\n{}\n@nr_choices\n{}\n@model",
+        n + 1,
+        n * n_u + 1
+    )
+    .map_err(io)?;
     for s in 0..n {
         let mut names = Vec::new();
         if is_init[s] {
@@ -106,7 +122,10 @@ pub fn write_drn(
         for l in labels(StateId::new(s)) {
             check_label(&l)?;
             if l == "init" || l == "outside" {
-                return Err(AbstractionError::Invalid { field: "label", reason: format!("'{l}' is reserved") });
+                return Err(AbstractionError::Invalid {
+                    field: "label",
+                    reason: format!("'{l}' is reserved"),
+                });
             }
             names.push(l);
         }
@@ -167,7 +186,10 @@ impl DrnModel {
             self.choices[s.index()]
                 .get(u.index())
                 .map(|row| {
-                    row.iter().filter(|(t, _)| Some(*t) != sink).map(|&(t, p)| (StateId::new(t), p)).collect()
+                    row.iter()
+                        .filter(|(t, _)| Some(*t) != sink)
+                        .map(|&(t, p)| (StateId::new(t), p))
+                        .collect()
                 })
                 .unwrap_or_default()
         })
@@ -203,7 +225,9 @@ pub fn read_drn(text: &str) -> Result<DrnModel> {
                 model_type = t.trim().to_string();
             } else if line == "@nr_states" {
                 let (_, v) = lines.next().ok_or_else(|| err(ln, "missing state count".into()))?;
-                n_states = Some(v.trim().parse().map_err(|_| err(ln + 1, format!("bad state count '{v}'")))?);
+                n_states = Some(
+                    v.trim().parse().map_err(|_| err(ln + 1, format!("bad state count '{v}'")))?,
+                );
             } else if line == "@model" {
                 in_model = true;
                 let n = n_states.ok_or_else(|| err(ln, "@model before @nr_states".into()))?;
@@ -238,9 +262,15 @@ pub fn read_drn(text: &str) -> Result<DrnModel> {
                             break;
                         }
                         let kl = k + 1;
-                        let (to, p) = tt.split_once(':').ok_or_else(|| err(kl, format!("bad transition '{tt}'")))?;
-                        let to: usize = to.trim().parse().map_err(|_| err(kl, format!("bad target '{to}'")))?;
-                        let p: f64 = p.trim().parse().map_err(|_| err(kl, format!("bad probability '{p}'")))?;
+                        let (to, p) = tt
+                            .split_once(':')
+                            .ok_or_else(|| err(kl, format!("bad transition '{tt}'")))?;
+                        let to: usize =
+                            to.trim().parse().map_err(|_| err(kl, format!("bad target '{to}'")))?;
+                        let p: f64 = p
+                            .trim()
+                            .parse()
+                            .map_err(|_| err(kl, format!("bad probability '{p}'")))?;
                         if to >= labels.len() || !(0.0..=1.0).contains(&p) {
                             return Err(err(kl, format!("transition {to} : {p} out of range")));
                         }
@@ -272,11 +302,24 @@ mod tests {
     /// Issue 4: the DRN export round-trips through our own reader.
     #[test]
     fn drn_round_trips() {
-        let grid = Grid::new(AxisBox::new(vec![-1.0, 0.0], vec![1.0, 2.0]).unwrap(), vec![4, 3]).unwrap();
+        let grid =
+            Grid::new(AxisBox::new(vec![-1.0, 0.0], vec![1.0, 2.0]).unwrap(), vec![4, 3]).unwrap();
         let inputs = InputGrid::from_points(1, vec![vec![-0.5], vec![0.5]]).unwrap();
         let axes = vec![
-            AxisDynamics { self_coeff: 0.9, parent: None, input_coeffs: vec![0.7], offset: 0.0, std_dev: 0.4 },
-            AxisDynamics { self_coeff: 1.0, parent: Some((0, 0.5)), input_coeffs: vec![0.0], offset: 0.1, std_dev: 0.3 },
+            AxisDynamics {
+                self_coeff: 0.9,
+                parent: None,
+                input_coeffs: vec![0.7],
+                offset: 0.0,
+                std_dev: 0.4,
+            },
+            AxisDynamics {
+                self_coeff: 1.0,
+                parent: Some((0, 0.5)),
+                input_coeffs: vec![0.0],
+                offset: 0.1,
+                std_dev: 0.3,
+            },
         ];
         let model = FactoredModel::new(grid.clone(), inputs.clone(), axes).unwrap();
         let mdp = build_sparse(&model, GriddingMode::Exact, 1e-9, MemoryLimit::UNLIMITED).unwrap();
@@ -291,7 +334,8 @@ mod tests {
         .unwrap();
         let mut buf = Vec::new();
         let meta = grid_metadata(&grid, &inputs, "exact");
-        write_drn(&mut buf, &mdp, &|s| labels_of(&labelling, s), &[StateId::new(5)], &meta).unwrap();
+        write_drn(&mut buf, &mdp, &|s| labels_of(&labelling, s), &[StateId::new(5)], &meta)
+            .unwrap();
         let text = String::from_utf8(buf).unwrap();
         let back = read_drn(&text).unwrap();
         assert_eq!(back.model_type, "MDP");
@@ -300,7 +344,10 @@ mod tests {
         assert_eq!(back.states_with_label("init"), vec![5]);
         assert_eq!(back.state_with_label("outside"), Some(grid.n_cells()));
         for s in 0..grid.n_cells() {
-            assert_eq!(back.labels[s].iter().filter(|l| *l != "init").cloned().collect::<Vec<_>>(), labels_of(&labelling, StateId::new(s)));
+            assert_eq!(
+                back.labels[s].iter().filter(|l| *l != "init").cloned().collect::<Vec<_>>(),
+                labels_of(&labelling, StateId::new(s))
+            );
             for row in &back.choices[s] {
                 let total: f64 = row.iter().map(|e| e.1).sum();
                 assert!((total - 1.0).abs() < 1e-12, "rows are distributions with the sink");
@@ -309,6 +356,9 @@ mod tests {
         // The sub-probability MDP comes back bit for bit.
         assert_eq!(back.to_finite_mdp().unwrap(), mdp);
         assert!(read_drn("@type: MDP\n@model\n").is_err());
-        assert!(matches!(read_drn("@nr_states\n1\n@model\nstate 0\n\taction 0\n\t\t3 : 1\n"), Err(AbstractionError::Drn { line: 6, .. })));
+        assert!(matches!(
+            read_drn("@nr_states\n1\n@model\nstate 0\n\taction 0\n\t\t3 : 1\n"),
+            Err(AbstractionError::Drn { line: 6, .. })
+        ));
     }
 }

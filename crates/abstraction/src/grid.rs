@@ -195,8 +195,7 @@ impl Grid {
         let mut m = vec![0; self.dim()];
         self.multi_index(cell, &mut m);
         let lower: Vec<f64> = (0..self.dim()).map(|a| self.axis_edge(a, m[a] as i64)).collect();
-        let upper: Vec<f64> =
-            (0..self.dim()).map(|a| self.axis_edge(a, m[a] as i64 + 1)).collect();
+        let upper: Vec<f64> = (0..self.dim()).map(|a| self.axis_edge(a, m[a] as i64 + 1)).collect();
         AxisBox::new(lower, upper).expect("cell boxes are valid")
     }
 
@@ -324,7 +323,10 @@ impl InputGrid {
         }
         for (k, p) in points.iter().enumerate() {
             if p.len() != dim {
-                return Err(invalid("inputs", format!("point {k} has dimension {}, expected {dim}", p.len())));
+                return Err(invalid(
+                    "inputs",
+                    format!("point {k} has dimension {}, expected {dim}", p.len()),
+                ));
             }
             if p.iter().any(|v| !v.is_finite()) {
                 return Err(invalid("inputs", format!("point {k} is not finite: {p:?}")));

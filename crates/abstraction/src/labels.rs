@@ -73,7 +73,10 @@ impl EpsLabelling {
             return Err(invalid("regions", format!("{} propositions; at most 10", regions.len())));
         }
         if output_axes.is_empty() || output_axes.iter().any(|&a| a >= grid.dim()) {
-            return Err(invalid("output axes", format!("{output_axes:?} for a {}-D grid", grid.dim())));
+            return Err(invalid(
+                "output axes",
+                format!("{output_axes:?} for a {}-D grid", grid.dim()),
+            ));
         }
         let out_domain = grid.domain().project(&output_axes);
         let mut dist = Vec::new();
@@ -84,7 +87,11 @@ impl EpsLabelling {
             if region.dim() != output_axes.len() {
                 return Err(invalid(
                     "regions",
-                    format!("region '{name}' has dimension {}, the output {}", region.dim(), output_axes.len()),
+                    format!(
+                        "region '{name}' has dimension {}, the output {}",
+                        region.dim(),
+                        output_axes.len()
+                    ),
                 ));
             }
             let shrunk = match faces {
@@ -144,12 +151,21 @@ impl EpsLabelling {
                 self.output_axes.iter().enumerate().all(|(k, &a)| dp[k][multi[a]] <= self.epsilon)
             }
             LabelNorm::Euclidean => {
-                let s: f64 = self.output_axes.iter().enumerate().map(|(k, &a)| dp[k][multi[a]].powi(2)).sum();
+                let s: f64 = self
+                    .output_axes
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &a)| dp[k][multi[a]].powi(2))
+                    .sum();
                 s <= self.epsilon * self.epsilon
             }
         };
         let in_shrunk = !self.shrunk_empty[p]
-            && self.output_axes.iter().enumerate().all(|(k, &a)| self.inside_shrunk[p][k][multi[a]]);
+            && self
+                .output_axes
+                .iter()
+                .enumerate()
+                .all(|(k, &a)| self.inside_shrunk[p][k][multi[a]]);
         (can_in, !in_shrunk)
     }
 
@@ -243,7 +259,8 @@ mod tests {
     use proptest::prelude::*;
 
     fn setup(norm: LabelNorm, faces: LabelFaces, eps: f64) -> EpsLabelling {
-        let grid = Grid::new(AxisBox::new(vec![0.0, 0.0], vec![4.0, 4.0]).unwrap(), vec![8, 8]).unwrap();
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0, 0.0], vec![4.0, 4.0]).unwrap(), vec![8, 8]).unwrap();
         let regions = vec![
             ("a".to_string(), AxisBox::new(vec![1.0, 1.0], vec![2.0, 2.0]).unwrap()),
             ("b".to_string(), AxisBox::new(vec![0.0, 0.0], vec![4.0, 1.0]).unwrap()),
@@ -254,7 +271,8 @@ mod tests {
     #[test]
     fn zero_epsilon_gives_the_deterministic_letter() {
         let l = setup(LabelNorm::Inf, LabelFaces::All, 0.0);
-        let grid = Grid::new(AxisBox::new(vec![0.0, 0.0], vec![4.0, 4.0]).unwrap(), vec![8, 8]).unwrap();
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0, 0.0], vec![4.0, 4.0]).unwrap(), vec![8, 8]).unwrap();
         for s in 0..64 {
             let mut c = [0.0; 2];
             grid.cell_centre(StateId::new(s), &mut c);
@@ -284,7 +302,8 @@ mod tests {
         // Centre (2.25, 2.25): the ∞-distance to a is 0.25, the 2-distance 0.354.
         let inf = setup(LabelNorm::Inf, LabelFaces::All, 0.3);
         let two = setup(LabelNorm::Euclidean, LabelFaces::All, 0.3);
-        let grid = Grid::new(AxisBox::new(vec![0.0, 0.0], vec![4.0, 4.0]).unwrap(), vec![8, 8]).unwrap();
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0, 0.0], vec![4.0, 4.0]).unwrap(), vec![8, 8]).unwrap();
         let cell = grid.cell_id(&[4, 4]);
         assert!(inf.possible_letters(cell).contains(&1));
         assert!(!two.possible_letters(cell).contains(&1));

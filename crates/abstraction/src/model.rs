@@ -68,11 +68,16 @@ impl FactoredModel {
             if let Some((p, a)) = ax.parent {
                 if p >= i {
                     return Err(AbstractionError::Structure {
-                        reason: format!("axis {i} depends on axis {p}: parents must have a lower index"),
+                        reason: format!(
+                            "axis {i} depends on axis {p}: parents must have a lower index"
+                        ),
                     });
                 }
                 if !a.is_finite() {
-                    return Err(invalid("axis dynamics", format!("axis {i}: parent coefficient {a}")));
+                    return Err(invalid(
+                        "axis dynamics",
+                        format!("axis {i}: parent coefficient {a}"),
+                    ));
                 }
             }
         }
@@ -103,7 +108,10 @@ impl FactoredModel {
     ) -> Result<Self> {
         let n = grid.dim();
         if a.nrows() != n || a.ncols() != n {
-            return Err(invalid("A", format!("{}×{} for a {n}-dimensional grid", a.nrows(), a.ncols())));
+            return Err(invalid(
+                "A",
+                format!("{}×{} for a {n}-dimensional grid", a.nrows(), a.ncols()),
+            ));
         }
         if b.nrows() != n || b.ncols() != inputs.dim() {
             return Err(invalid(
@@ -200,7 +208,8 @@ mod tests {
 
     #[test]
     fn from_linear_reads_lower_triangular_structure() {
-        let grid = Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![4, 5]).unwrap();
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![4, 5]).unwrap();
         let inputs = InputGrid::from_points(1, vec![vec![-1.0], vec![1.0]]).unwrap();
         let a = DMatrix::from_row_slice(2, 2, &[0.8, 0.0, 0.5, 1.0]);
         let b = DMatrix::from_row_slice(2, 1, &[0.5, 0.0]);
@@ -213,7 +222,8 @@ mod tests {
         assert!((out[0] - (0.8 * 0.375 + 0.5)).abs() < 1e-15);
         assert!((out[1] - (0.5 + 0.5 * 0.375)).abs() < 1e-15);
         let upper = DMatrix::from_row_slice(2, 2, &[0.8, 0.1, 0.0, 1.0]);
-        let e = FactoredModel::from_linear(grid, inputs, &upper, &b, None, &[0.1, 0.2]).unwrap_err();
+        let e =
+            FactoredModel::from_linear(grid, inputs, &upper, &b, None, &[0.1, 0.2]).unwrap_err();
         assert!(e.to_string().contains("row 0"), "{e}");
     }
 }

@@ -73,7 +73,8 @@ pub struct LmiSettings {
 
 impl LmiSettings {
     /// 40 coarse λ, 40 golden-section steps, tightening 1e-6.
-    pub const DEFAULT: LmiSettings = LmiSettings { lambda_grid: 40, refine_steps: 40, tighten: 1e-6 };
+    pub const DEFAULT: LmiSettings =
+        LmiSettings { lambda_grid: 40, refine_steps: 40, tighten: 1e-6 };
 }
 
 /// Which route produced the relation.
@@ -154,7 +155,8 @@ impl GriddingProblem {
     /// Checks sizes and values.
     pub fn check(&self) -> Result<()> {
         let n = self.a.nrows();
-        let bad = |field: &'static str, reason: String| Err(AbstractionError::Invalid { field, reason });
+        let bad =
+            |field: &'static str, reason: String| Err(AbstractionError::Invalid { field, reason });
         if self.a.ncols() != n || n == 0 {
             return bad("A", format!("{}×{} is not square", self.a.nrows(), self.a.ncols()));
         }
@@ -164,16 +166,34 @@ impl GriddingProblem {
         if self.c.ncols() != n {
             return bad("C", format!("{} columns, expected {n}", self.c.ncols()));
         }
-        if self.error_half_widths.len() != n || self.error_half_widths.iter().any(|h| !(*h >= 0.0)) {
+        if self.error_half_widths.len() != n || self.error_half_widths.iter().any(|h| !(*h >= 0.0))
+        {
             return bad("error half-widths", format!("{:?} for n = {n}", self.error_half_widths));
         }
         if !(self.epsilon > 0.0) || !self.epsilon.is_finite() {
             return bad("epsilon", format!("{} is not > 0", self.epsilon));
         }
+        // Necessary for any relation: e = 0 must map into the ellipsoid, and ‖β‖_D ≥ ‖C β‖.
+        let worst_output = self
+            .vertices()
+            .iter()
+            .map(|b| (&self.c * b).norm())
+            .fold(0.0, f64::max);
+        if worst_output > self.epsilon {
+            return Err(AbstractionError::Relation {
+                reason: format!(
+                    "the gridding error alone, ‖C β‖ = {worst_output:.4} at a vertex of the error box, exceeds ε = {}: refine the grid or raise ε",
+                    self.epsilon
+                ),
+            });
+        }
         if let Some(f) = &self.feedback
             && (f.b.nrows() != n || !(f.bound >= 0.0))
         {
-            return bad("feedback", format!("B is {}×{}, bound {}", f.b.nrows(), f.b.ncols(), f.bound));
+            return bad(
+                "feedback",
+                format!("B is {}×{}, bound {}", f.b.nrows(), f.b.ncols(), f.bound),
+            );
         }
         Ok(())
     }
@@ -185,7 +205,13 @@ impl GriddingProblem {
         for mask in 0u64..(1u64 << n) {
             out.push(DVector::from_iterator(
                 n,
-                (0..n).map(|i| if mask >> i & 1 == 1 { self.error_half_widths[i] } else { -self.error_half_widths[i] }),
+                (0..n).map(|i| {
+                    if mask >> i & 1 == 1 {
+                        self.error_half_widths[i]
+                    } else {
+                        -self.error_half_widths[i]
+                    }
+                }),
             ));
         }
         out
@@ -288,9 +314,15 @@ fn trust_region_max(f: &DMatrix<f64>, g: &DVector<f64>) -> (f64, f64) {
 }
 
 /// Re-verifies `(D, G, K)` for `problem` (see the module docs).
-pub fn verify(problem: &GriddingProblem, d: &DMatrix<f64>, g: &DMatrix<f64>, k: Option<&DMatrix<f64>>) -> Verification {
+pub fn verify(
+    problem: &GriddingProblem,
+    d: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    k: Option<&DMatrix<f64>>,
+) -> Verification {
     let eps = problem.epsilon;
-    let method = "exact worst case (trust-region dual bound) per vertex; λ_min(D − CᵀC); r = ε‖G L⁻ᵀ‖₂";
+    let method =
+        "exact worst case (trust-region dual bound) per vertex; λ_min(D − CᵀC); r = ε‖G L⁻ᵀ‖₂";
     let fail = |output_margin: f64| Verification {
         verified: false,
         invariance_ratio: f64::INFINITY,
@@ -367,11 +399,17 @@ pub fn norm_bound_relation(problem: &GriddingProblem) -> Result<GriddingRelation
     let n = problem.a.nrows();
     if problem.b_w.ncols() != n {
         return Err(AbstractionError::Relation {
-            reason: format!("the norm-bound route needs a square B_w (got {}×{})", n, problem.b_w.ncols()),
+            reason: format!(
+                "the norm-bound route needs a square B_w (got {}×{})",
+                n,
+                problem.b_w.ncols()
+            ),
         });
     }
     let Some(w) = problem.b_w.clone().try_inverse() else {
-        return Err(AbstractionError::Relation { reason: "the norm-bound route needs an invertible B_w".into() });
+        return Err(AbstractionError::Relation {
+            reason: "the norm-bound route needs an invertible B_w".into(),
+        });
     };
     let ctc = problem.c.transpose() * &problem.c;
     let c = sym_eigen(&ctc).eigenvalues.max().max(1e-300) * (1.0 + 1e-12);
@@ -397,7 +435,8 @@ pub fn norm_bound_relation(problem: &GriddingProblem) -> Result<GriddingRelation
     let mut abar = project(&problem.a);
     let mut best = abar.clone();
     let mut best_val = objective(&abar);
-    let step0 = 0.5 * (best_val.max(1e-12)) / (spectral_norm(&w).max(1e-300) * spectral_norm(&w).max(1e-300));
+    let step0 = 0.5 * (best_val.max(1e-12))
+        / (spectral_norm(&w).max(1e-300) * spectral_norm(&w).max(1e-300));
     for t in 0..4000 {
         let x = &w * (&abar - &problem.a);
         let svd = x.clone().svd(true, true);
@@ -419,7 +458,10 @@ pub fn norm_bound_relation(problem: &GriddingProblem) -> Result<GriddingRelation
 /// The gridding relation by the best available route: the LMI line search when the `sdp`
 /// feature is on and its solution verifies, else the norm-bound route. The returned
 /// [`GriddingRelation::route`] says which.
-pub fn gridding_relation(problem: &GriddingProblem, settings: &LmiSettings) -> Result<GriddingRelation> {
+pub fn gridding_relation(
+    problem: &GriddingProblem,
+    settings: &LmiSettings,
+) -> Result<GriddingRelation> {
     problem.check()?;
     #[cfg(feature = "sdp")]
     {
@@ -457,7 +499,8 @@ mod tests {
         assert!(!v.verified && v.invariance_ratio > 1.0);
         assert!((v.invariance_ratio - (0.95 + 0.0707107 / 0.2)).abs() < 1e-6);
         // D below CᵀC fails the output check.
-        let v = verify(&p, &(DMatrix::identity(2, 2) * 0.5), &(DMatrix::identity(2, 2) * -1.0), None);
+        let v =
+            verify(&p, &(DMatrix::identity(2, 2) * 0.5), &(DMatrix::identity(2, 2) * -1.0), None);
         assert!(!v.verified && v.output_margin < 0.0);
     }
 

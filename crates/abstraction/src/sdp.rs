@@ -17,7 +17,9 @@
 use std::collections::BTreeMap;
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
 use nalgebra::DMatrix;
 
 use crate::error::{AbstractionError, Result};
@@ -199,7 +201,8 @@ fn solve_at(problem: &GriddingProblem, vars: &Vars, lambda: f64, tighten: f64) -
         prob.psd(&f);
     }
     // Invariance per vertex.
-    let am: Vec<Vec<Aff>> = (0..n).map(|i| (0..n).map(|j| abar_m(problem, vars, i, j)).collect()).collect();
+    let am: Vec<Vec<Aff>> =
+        (0..n).map(|i| (0..n).map(|j| abar_m(problem, vars, i, j)).collect()).collect();
     for beta in problem.vertices() {
         let beta = beta * (1.0 + tighten);
         let k = 2 * n + 1;
@@ -251,7 +254,11 @@ fn solve_at(problem: &GriddingProblem, vars: &Vars, lambda: f64, tighten: f64) -
     }
 }
 
-fn extract(problem: &GriddingProblem, vars: &Vars, x: &[f64]) -> Option<(DMatrix<f64>, DMatrix<f64>, Option<DMatrix<f64>>)> {
+fn extract(
+    problem: &GriddingProblem,
+    vars: &Vars,
+    x: &[f64],
+) -> Option<(DMatrix<f64>, DMatrix<f64>, Option<DMatrix<f64>>)> {
     let n = vars.n;
     let m = DMatrix::from_fn(n, n, |i, j| {
         let (r, c) = if i <= j { (i, j) } else { (j, i) };
@@ -269,7 +276,10 @@ fn extract(problem: &GriddingProblem, vars: &Vars, x: &[f64]) -> Option<(DMatrix
 }
 
 /// The LMI line search (see the module docs); the result is re-verified.
-pub(crate) fn lmi_relation(problem: &GriddingProblem, settings: &LmiSettings) -> Result<GriddingRelation> {
+pub(crate) fn lmi_relation(
+    problem: &GriddingProblem,
+    settings: &LmiSettings,
+) -> Result<GriddingRelation> {
     problem.check()?;
     let n = problem.a.nrows();
     let m = problem.feedback.as_ref().map_or(0, |f| f.b.ncols());
@@ -339,7 +349,16 @@ pub(crate) fn lmi_relation(problem: &GriddingProblem, settings: &LmiSettings) ->
             tighten *= 10.0;
             continue;
         };
-        let rel = crate::relation::finish_pub(problem, d, g, kmat, sol.t.sqrt(), Some(best_l), Route::Lmi, solves);
+        let rel = crate::relation::finish_pub(
+            problem,
+            d,
+            g,
+            kmat,
+            sol.t.sqrt(),
+            Some(best_l),
+            Route::Lmi,
+            solves,
+        );
         if rel.verification.verified {
             return Ok(rel);
         }
@@ -373,9 +392,10 @@ mod tests {
     proptest! {
         #![proptest_config(ProptestConfig { cases: 6, .. ProptestConfig::default() })]
 
-        /// The LMI route reproduces the isotropic closed form to 1e-4.
+        /// The LMI route reproduces the isotropic closed form to 1e-4 (a ≤ 1, where `D = I` is
+        /// optimal; see `lmi_shrinks_the_ellipsoid_for_unstable_a` for a > 1).
         #[test]
-        fn lmi_matches_isotropic_closed_form(a in 0.3f64..1.1, b in 0.2f64..2.0, h1 in 0.002f64..0.04, h2 in 0.002f64..0.04) {
+        fn lmi_matches_isotropic_closed_form(a in 0.3f64..1.0, b in 0.2f64..2.0, h1 in 0.002f64..0.04, h2 in 0.002f64..0.04) {
             let p = iso(a, b, &[h1, h2], 0.2);
             let rel = lmi_relation(&p, &LmiSettings::DEFAULT).unwrap();
             let want = isotropic_closed_form_r(a, b, p.vertex_norm(), 0.2);
@@ -384,6 +404,22 @@ mod tests {
             prop_assert!((rel.r - want).abs() <= 1e-4, "LMI r {} vs closed form {}", rel.r, want);
             prop_assert!(rel.delta >= delta_of_r(want) - 1e-6);
         }
+    }
+
+    /// For a > 1 the LMI may take D ≻ I (a smaller relation), which the D = I closed form
+    /// cannot: the optimum over `D = d I` is `r = a ‖β‖ / b` (Ā → 0, ellipsoid → ‖β‖), below the
+    /// closed form `(‖β‖ + (a − 1) ε) / b`.
+    #[test]
+    fn lmi_shrinks_the_ellipsoid_for_unstable_a() {
+        let (a, b) = (1.0855, 0.2);
+        let p = iso(a, b, &[0.002, 0.002], 0.2);
+        let rel = lmi_relation(&p, &LmiSettings::DEFAULT).unwrap();
+        let d_identity = isotropic_closed_form_r(a, b, p.vertex_norm(), 0.2);
+        let shrunk = a * p.vertex_norm() / b;
+        assert!(rel.verification.verified);
+        assert!(rel.r < d_identity);
+        assert!((rel.r - shrunk).abs() <= 1e-3 * shrunk + 1e-6, "r {} vs a‖β‖/b {}", rel.r, shrunk);
+        assert!(rel.d[(0, 0)] > 10.0, "D grows: {}", rel.d);
     }
 
     /// A non-isotropic case: the LMI route is never worse than the norm-bound route.

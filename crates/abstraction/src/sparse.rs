@@ -26,7 +26,14 @@ impl AxisRows {
         let coeffs = match mode {
             GriddingMode::Exact => Vec::new(),
             GriddingMode::Compatible { tolerance } => (0..grid.dim())
-                .map(|a| toeplitz_coefficients(grid.widths()[a], std_devs[a], grid.counts()[a], tolerance))
+                .map(|a| {
+                    toeplitz_coefficients(
+                        grid.widths()[a],
+                        std_devs[a],
+                        grid.counts()[a],
+                        tolerance,
+                    )
+                })
                 .collect(),
         };
         Self { mode, coeffs, std_devs: std_devs.to_vec() }
@@ -126,7 +133,10 @@ pub fn build_sparse_from_fn(
     mean: impl Fn(&[usize], usize, &mut [f64]),
 ) -> Result<FiniteMdp> {
     if std_devs.len() != grid.dim() || std_devs.iter().any(|s| !(*s > 0.0)) {
-        return Err(crate::error::invalid("std_devs", format!("{std_devs:?} for a {}-D grid", grid.dim())));
+        return Err(crate::error::invalid(
+            "std_devs",
+            format!("{std_devs:?} for a {}-D grid", grid.dim()),
+        ));
     }
     sparse_memory_estimate(grid, n_inputs, std_devs, mode, min_entry)
         .check("sparse abstraction", limit)?;
@@ -142,7 +152,9 @@ pub fn build_sparse_from_fn(
         rows_builder.fill(grid, &m, &mut rows);
         for a in 0..d {
             nz[a].clear();
-            nz[a].extend(rows[a].iter().enumerate().filter(|(_, p)| **p > 0.0).map(|(j, p)| (j, *p)));
+            nz[a].extend(
+                rows[a].iter().enumerate().filter(|(_, p)| **p > 0.0).map(|(j, p)| (j, *p)),
+            );
         }
         let mut out = Vec::new();
         product_rows(grid, &nz, min_entry, &mut out);
@@ -152,7 +164,12 @@ pub fn build_sparse_from_fn(
 }
 
 /// Appends the Kronecker product of the per-axis non-zeros (entries ≥ `min_entry`).
-pub(crate) fn product_rows(grid: &Grid, nz: &[Vec<(usize, f64)>], min_entry: f64, out: &mut Vec<(StateId, f64)>) {
+pub(crate) fn product_rows(
+    grid: &Grid,
+    nz: &[Vec<(usize, f64)>],
+    min_entry: f64,
+    out: &mut Vec<(StateId, f64)>,
+) {
     let d = grid.dim();
     if nz.iter().any(|v| v.is_empty()) {
         return;

@@ -120,8 +120,9 @@ fn exact_kernel(model: &FactoredModel, axis: usize, input: usize) -> AxisKernel 
             let mean = model.axis_mean(axis, i, sel, input);
             let row = k.row_mut(sel, i);
             for j in 0..n {
-                row[j] = gmdp_core::normal::normal_interval(mean, ax.std_dev, edges[j], edges[j + 1])
-                    * ROUND_DOWN;
+                row[j] =
+                    gmdp_core::normal::normal_interval(mean, ax.std_dev, edges[j], edges[j + 1])
+                        * ROUND_DOWN;
             }
         }
     }
@@ -154,14 +155,18 @@ pub struct ExactOperator {
 
 impl ExactOperator {
     /// The memory the operator needs (kernels plus per-worker scratch), from sizes alone.
-    pub fn memory_estimate(model: &FactoredModel, config: &OperatorConfig) -> Result<MemoryEstimate> {
+    pub fn memory_estimate(
+        model: &FactoredModel,
+        config: &OperatorConfig,
+    ) -> Result<MemoryEstimate> {
         let g = input_group(model)?;
         let grid = model.grid();
         let d = grid.dim();
         let mut e = MemoryEstimate::new();
         let mut kb = 0u64;
         for a in 0..d {
-            let copies = if a < g && model.is_input_dependent(a) { model.n_inputs() as u64 } else { 1 };
+            let copies =
+                if a < g && model.is_input_dependent(a) { model.n_inputs() as u64 } else { 1 };
             kb = kb.saturating_add(kernel_bytes(model, a).saturating_mul(copies));
         }
         e.add("per-axis kernels", kb);
@@ -236,7 +241,9 @@ fn subtract_outside(w: &mut [f64], w_outside: f64, par: Par) {
     }
     match par {
         Par::Seq => w.iter_mut().for_each(|v| *v -= w_outside),
-        Par::Rayon => w.par_chunks_mut(1 << 16).for_each(|c| c.iter_mut().for_each(|v| *v -= w_outside)),
+        Par::Rayon => {
+            w.par_chunks_mut(1 << 16).for_each(|c| c.iter_mut().for_each(|v| *v -= w_outside))
+        }
     }
 }
 
@@ -313,7 +320,11 @@ impl BellmanOperator for ExactOperator {
                     if const_delta {
                         bufs.delta.fill(const_deltas[u]);
                     } else {
-                        delta.fill(InputId::new(u), StateId::new(ia * m_size + r0), &mut bufs.delta);
+                        delta.fill(
+                            InputId::new(u),
+                            StateId::new(ia * m_size + r0),
+                            &mut bufs.delta,
+                        );
                     }
                     let row = &bufs.work[ia * wb..(ia + 1) * wb];
                     let best = &mut bufs.best[ia * wb..(ia + 1) * wb];
@@ -350,9 +361,9 @@ impl BellmanOperator for ExactOperator {
                 }
             }
             Par::Rayon => {
-                (0..n_blocks).into_par_iter().for_each_init(BlockBuffers::default, |bufs, b| {
-                    block_task(bufs, b)
-                });
+                (0..n_blocks)
+                    .into_par_iter()
+                    .for_each_init(BlockBuffers::default, |bufs, b| block_task(bufs, b));
             }
         }
     }
@@ -472,18 +483,23 @@ impl CompatibleOperator {
         2.0 * self.model.grid().n_cells() as f64 * c.iter().map(|&k| k as f64).sum::<f64>()
     }
 
-    /// The snapped successor cell of `(multi, input)`, `None` when it leaves the grid.
+    /// The part of the snapped successor's flat index from the input-independent axes
+    /// (`input = None`) or from the input-dependent axes at `input`; `None` when the snapped
+    /// mean leaves the grid on one of those axes.
     #[inline]
-    fn snapped(&self, multi: &[usize], input: usize) -> Option<usize> {
+    fn partial_offset(&self, multi: &[usize], input: Option<usize>) -> Option<usize> {
         let grid = self.model.grid();
         let mut flat = 0usize;
         for a in 0..grid.dim() {
+            if self.snap_by_input[a] != input.is_some() {
+                continue;
+            }
             let n = grid.counts()[a];
             let (n_sel, sel) = match self.model.axes()[a].parent {
                 Some((p, _)) => (grid.counts()[p], multi[p]),
                 None => (1, 0),
             };
-            let u = if self.snap_by_input[a] { input } else { 0 };
+            let u = input.unwrap_or(0);
             let k = self.snap[a][(u * n_sel + sel) * n + multi[a]];
             if k < 0 || k >= n as i64 {
                 return None;
@@ -525,7 +541,10 @@ impl BellmanOperator for CompatibleOperator {
         let const_delta = delta.is_state_independent();
         let const_deltas: Vec<f64> =
             (0..n_inputs).map(|u| delta.delta(StateId::new(0), InputId::new(u))).collect();
-        let chunk_task = |dbuf: &mut Vec<f64>, c: usize, vals: &mut [f64], args: Option<&mut [ArgmaxIndex]>| {
+        let chunk_task = |dbuf: &mut Vec<f64>,
+                          c: usize,
+                          vals: &mut [f64],
+                          args: Option<&mut [ArgmaxIndex]>| {
             let first = c * GATHER_CHUNK;
             let len = vals.len();
             dbuf.resize(n_inputs * len, 0.0);
@@ -540,13 +559,21 @@ impl BellmanOperator for CompatibleOperator {
             let mut multi = vec![0usize; grid.dim()];
             grid.multi_index(StateId::new(first), &mut multi);
             let mut args = args;
+            let mut offsets = vec![0usize; n_inputs];
             for k in 0..len {
+                // The input-independent axes once per cell, the others per input.
+                let base = self.partial_offset(&multi, None);
                 let mut best = f64::NEG_INFINITY;
                 let mut arg: ArgmaxIndex = 0;
+                if let Some(base) = base {
+                    for (u, o) in offsets.iter_mut().enumerate() {
+                        *o = self.partial_offset(&multi, Some(u)).map_or(usize::MAX, |x| x + base);
+                    }
+                }
                 for u in 0..n_inputs {
-                    let e = match self.snapped(&multi, u) {
-                        Some(s) => w[s] + w_outside,
-                        None => w_outside,
+                    let e = match base {
+                        Some(_) if offsets[u] != usize::MAX => w[offsets[u]] + w_outside,
+                        _ => w_outside,
                     };
                     let v = e - dbuf[u * len + k];
                     if v > best {
@@ -591,7 +618,9 @@ impl BellmanOperator for CompatibleOperator {
                     .par_chunks_mut(GATHER_CHUNK)
                     .zip(argmax.par_chunks_mut(GATHER_CHUNK))
                     .enumerate()
-                    .for_each_init(Vec::new, |dbuf, (c, (vals, args))| chunk_task(dbuf, c, vals, Some(args)));
+                    .for_each_init(Vec::new, |dbuf, (c, (vals, args))| {
+                        chunk_task(dbuf, c, vals, Some(args))
+                    });
             }
             (Par::Rayon, None) => {
                 value
@@ -629,46 +658,56 @@ pub(crate) mod tests {
 
     /// A random factored model whose input-dependent group is a prefix `0..g`.
     pub(crate) fn arb_model() -> impl Strategy<Value = FactoredModel> {
-        (2usize..=3, 0usize..=3, 1usize..=3).prop_flat_map(|(d, g, n_u)| {
-            let g = g.min(d);
-            (
-                proptest::collection::vec(2usize..=6, d),
-                proptest::collection::vec((-1.0f64..1.0, 0.5f64..3.0), d),
-                proptest::collection::vec(
-                    (-1.2f64..1.2, 0.0f64..1.0, -1.0f64..1.0, -0.5f64..0.5, 0.03f64..0.6, -1.0f64..1.0),
-                    d,
-                ),
-                proptest::collection::vec(-1.0f64..1.0, n_u),
-                Just(g),
-            )
-        })
-        .prop_map(|(counts, boxes, axes, inputs, g)| {
-            let d = counts.len();
-            let lower: Vec<f64> = boxes.iter().map(|b| b.0).collect();
-            let upper: Vec<f64> = boxes.iter().map(|b| b.0 + b.1).collect();
-            let grid = Grid::new(AxisBox::new(lower, upper).unwrap(), counts).unwrap();
-            let inputs = InputGrid::from_points(1, inputs.into_iter().map(|u| vec![u]).collect()).unwrap();
-            let axes = (0..d)
-                .map(|i| {
-                    let (a, pick, ap, c, sd_frac, b) = axes[i];
-                    // Parents stay within the group of the axis.
-                    let group: Vec<usize> = (0..i).filter(|&p| (p < g) == (i < g)).collect();
-                    let parent = if group.is_empty() || pick < 0.3 {
-                        None
-                    } else {
-                        Some((group[(pick * group.len() as f64) as usize % group.len()], ap))
-                    };
-                    AxisDynamics {
-                        self_coeff: a,
-                        parent,
-                        input_coeffs: vec![if i < g { b } else { 0.0 }],
-                        offset: c,
-                        std_dev: sd_frac * grid.domain().width(i),
-                    }
-                })
-                .collect();
-            FactoredModel::new(grid, inputs, axes).unwrap()
-        })
+        (2usize..=3, 0usize..=3, 1usize..=3)
+            .prop_flat_map(|(d, g, n_u)| {
+                let g = g.min(d);
+                (
+                    proptest::collection::vec(2usize..=6, d),
+                    proptest::collection::vec((-1.0f64..1.0, 0.5f64..3.0), d),
+                    proptest::collection::vec(
+                        (
+                            -1.2f64..1.2,
+                            0.0f64..1.0,
+                            -1.0f64..1.0,
+                            -0.5f64..0.5,
+                            0.03f64..0.6,
+                            -1.0f64..1.0,
+                        ),
+                        d,
+                    ),
+                    proptest::collection::vec(-1.0f64..1.0, n_u),
+                    Just(g),
+                )
+            })
+            .prop_map(|(counts, boxes, axes, inputs, g)| {
+                let d = counts.len();
+                let lower: Vec<f64> = boxes.iter().map(|b| b.0).collect();
+                let upper: Vec<f64> = boxes.iter().map(|b| b.0 + b.1).collect();
+                let grid = Grid::new(AxisBox::new(lower, upper).unwrap(), counts).unwrap();
+                let inputs =
+                    InputGrid::from_points(1, inputs.into_iter().map(|u| vec![u]).collect())
+                        .unwrap();
+                let axes = (0..d)
+                    .map(|i| {
+                        let (a, pick, ap, c, sd_frac, b) = axes[i];
+                        // Parents stay within the group of the axis.
+                        let group: Vec<usize> = (0..i).filter(|&p| (p < g) == (i < g)).collect();
+                        let parent = if group.is_empty() || pick < 0.3 {
+                            None
+                        } else {
+                            Some((group[(pick * group.len() as f64) as usize % group.len()], ap))
+                        };
+                        AxisDynamics {
+                            self_coeff: a,
+                            parent,
+                            input_coeffs: vec![if i < g { b } else { 0.0 }],
+                            offset: c,
+                            std_dev: sd_frac * grid.domain().width(i),
+                        }
+                    })
+                    .collect();
+                FactoredModel::new(grid, inputs, axes).unwrap()
+            })
     }
 
     fn pseudo(i: usize, salt: u64) -> f64 {
@@ -694,10 +733,16 @@ pub(crate) mod tests {
             assert_eq!(v2, v3, "sequential equals parallel bitwise");
             assert_eq!(a1, a2);
             for s in 0..n {
-                assert!((v1[s] - v2[s]).abs() <= 1e-12, "cell {s}: oracle {} operator {}", v1[s], v2[s]);
+                assert!(
+                    (v1[s] - v2[s]).abs() <= 1e-12,
+                    "cell {s}: oracle {} operator {}",
+                    v1[s],
+                    v2[s]
+                );
                 // The operator's argmax attains the maximum (ties may pick either index).
-                let e = oracle.expectation(&w, w_out, StateId::new(s), InputId::new(a1[s] as usize))
-                    - delta.delta(StateId::new(s), InputId::new(a1[s] as usize));
+                let e =
+                    oracle.expectation(&w, w_out, StateId::new(s), InputId::new(a1[s] as usize))
+                        - delta.delta(StateId::new(s), InputId::new(a1[s] as usize));
                 assert!((e - v1[s]).abs() <= 1e-12);
                 let e2 = op.expectation(&w, w_out, StateId::new(s), InputId::new(a1[s] as usize))
                     - delta.delta(StateId::new(s), InputId::new(a1[s] as usize));
@@ -767,14 +812,28 @@ pub(crate) mod tests {
     fn exact_masses_agree_with_monte_carlo() {
         use rand::SeedableRng;
         use rand_chacha::ChaCha8Rng;
-        let grid = Grid::new(AxisBox::new(vec![0.0, 0.0], vec![3.0, 3.5]).unwrap(), vec![6, 7]).unwrap();
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0, 0.0], vec![3.0, 3.5]).unwrap(), vec![6, 7]).unwrap();
         let inputs = InputGrid::from_points(1, vec![vec![-1.0], vec![2.0]]).unwrap();
         let axes = vec![
-            AxisDynamics { self_coeff: 0.8, parent: None, input_coeffs: vec![0.5], offset: 0.0, std_dev: 0.45 },
-            AxisDynamics { self_coeff: 1.0, parent: Some((0, 0.5)), input_coeffs: vec![0.0], offset: 0.0, std_dev: 0.3 },
+            AxisDynamics {
+                self_coeff: 0.8,
+                parent: None,
+                input_coeffs: vec![0.5],
+                offset: 0.0,
+                std_dev: 0.45,
+            },
+            AxisDynamics {
+                self_coeff: 1.0,
+                parent: Some((0, 0.5)),
+                input_coeffs: vec![0.0],
+                offset: 0.0,
+                std_dev: 0.3,
+            },
         ];
         let model = FactoredModel::new(grid.clone(), inputs, axes).unwrap();
-        let oracle = build_sparse(&model, GriddingMode::Exact, 0.0, MemoryLimit::UNLIMITED).unwrap();
+        let oracle =
+            build_sparse(&model, GriddingMode::Exact, 0.0, MemoryLimit::UNLIMITED).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(2024);
         let samples = 200_000;
         for (cell, u) in [(0usize, 1usize), (17, 0), (41, 1)] {
@@ -809,7 +868,9 @@ pub(crate) mod tests {
     #[test]
     fn memory_limit_refuses_before_allocating() {
         // 2^31 cells would need far more than 1 MiB of scratch; the check happens first.
-        let grid = Grid::new(AxisBox::new(vec![0.0; 3], vec![1.0; 3]).unwrap(), vec![1024, 1024, 2048]).unwrap();
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0; 3], vec![1.0; 3]).unwrap(), vec![1024, 1024, 2048])
+                .unwrap();
         let inputs = InputGrid::from_points(1, vec![vec![0.0], vec![1.0]]).unwrap();
         let axes = (0..3)
             .map(|i| AxisDynamics {
@@ -830,16 +891,39 @@ pub(crate) mod tests {
     #[test]
     fn structure_errors_name_the_axes() {
         // Axis 1 depends on the input but axis 0 does not: the group {1} is not a prefix.
-        let grid = Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![3, 3]).unwrap();
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![3, 3]).unwrap();
         let inputs = InputGrid::from_points(1, vec![vec![0.0], vec![1.0]]).unwrap();
         let axes = vec![
-            AxisDynamics { self_coeff: 1.0, parent: None, input_coeffs: vec![0.0], offset: 0.0, std_dev: 0.1 },
-            AxisDynamics { self_coeff: 1.0, parent: None, input_coeffs: vec![0.3], offset: 0.0, std_dev: 0.1 },
+            AxisDynamics {
+                self_coeff: 1.0,
+                parent: None,
+                input_coeffs: vec![0.0],
+                offset: 0.0,
+                std_dev: 0.1,
+            },
+            AxisDynamics {
+                self_coeff: 1.0,
+                parent: None,
+                input_coeffs: vec![0.3],
+                offset: 0.0,
+                std_dev: 0.1,
+            },
         ];
         let model = FactoredModel::new(grid, inputs, axes).unwrap();
-        let e = ExactOperator::new(model.clone(), &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)).err().unwrap();
+        let e =
+            ExactOperator::new(model.clone(), &OperatorConfig::with_limit(MemoryLimit::UNLIMITED))
+                .err()
+                .unwrap();
         assert!(e.to_string().contains("[1]"), "{e}");
         // The compatible operator needs no grouping.
-        assert!(CompatibleOperator::new(model, 1e-6, &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)).is_ok());
+        assert!(
+            CompatibleOperator::new(
+                model,
+                1e-6,
+                &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)
+            )
+            .is_ok()
+        );
     }
 }

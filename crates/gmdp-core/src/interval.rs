@@ -169,7 +169,7 @@ impl Interval {
         match n {
             0 => Interval::point(1.0),
             1 => self,
-            _ if n % 2 == 0 => self.sqr().powi(n / 2),
+            _ if n.is_multiple_of(2) => self.sqr().powi(n / 2),
             _ => self * self.powi(n - 1),
         }
     }
@@ -206,12 +206,28 @@ impl Interval {
 
     /// `cos x`.
     pub fn cos(self) -> Interval {
-        trig_enclosure(self, f64::cos, |k| if k.rem_euclid(4) == 0 { Some(1.0) } else if k.rem_euclid(4) == 2 { Some(-1.0) } else { None })
+        trig_enclosure(self, f64::cos, |k| {
+            if k.rem_euclid(4) == 0 {
+                Some(1.0)
+            } else if k.rem_euclid(4) == 2 {
+                Some(-1.0)
+            } else {
+                None
+            }
+        })
     }
 
     /// `sin x`.
     pub fn sin(self) -> Interval {
-        trig_enclosure(self, f64::sin, |k| if k.rem_euclid(4) == 1 { Some(1.0) } else if k.rem_euclid(4) == 3 { Some(-1.0) } else { None })
+        trig_enclosure(self, f64::sin, |k| {
+            if k.rem_euclid(4) == 1 {
+                Some(1.0)
+            } else if k.rem_euclid(4) == 3 {
+                Some(-1.0)
+            } else {
+                None
+            }
+        })
     }
 }
 
@@ -249,7 +265,10 @@ impl Add for Interval {
         let (hi, hi_exact) = sum_is_exact(self.hi, rhs.hi);
         let lo = if lo.is_nan() { f64::NEG_INFINITY } else { lo };
         let hi = if hi.is_nan() { f64::INFINITY } else { hi };
-        Interval { lo: if lo_exact { lo } else { down(lo) }, hi: if hi_exact { hi } else { up(hi) } }
+        Interval {
+            lo: if lo_exact { lo } else { down(lo) },
+            hi: if hi_exact { hi } else { up(hi) },
+        }
     }
 }
 

@@ -85,6 +85,7 @@ pub mod interval;
 pub mod noise;
 pub mod normal;
 pub mod region;
+pub mod rng;
 pub mod sim;
 
 pub use adversary::{Adversary, AdversaryFamily, AmbiguitySet, FnAdversaryFamily};

@@ -68,7 +68,8 @@ impl DeltaNorm {
             DeltaNorm::Mahalanobis => true,
             DeltaNorm::Euclidean => {
                 let m = cov.matrix();
-                (0..m.nrows()).all(|i| (0..m.ncols()).all(|j| m[(i, j)] == if i == j { 1.0 } else { 0.0 }))
+                (0..m.nrows())
+                    .all(|i| (0..m.ncols()).all(|j| m[(i, j)] == if i == j { 1.0 } else { 0.0 }))
             }
             DeltaNorm::AppendixSum => false,
         }
@@ -194,7 +195,9 @@ impl AmbiguityCompensation {
                     return Err(RelationError::Unsupported {
                         model: "ambiguity family".into(),
                         what: "a variable outside the declared spaces",
-                        reason: format!("{v} is not a state, input, parameter or hidden variable of the problem"),
+                        reason: format!(
+                            "{v} is not a state, input, parameter or hidden variable of the problem"
+                        ),
                     });
                 }
             }
@@ -263,7 +266,11 @@ impl AmbiguityCompensation {
         self.truncation_slack
     }
 
-    fn env<'a>(&'a self, state: &'a AxisBox, input: &'a [Interval]) -> impl Fn(Var) -> Interval + 'a {
+    fn env<'a>(
+        &'a self,
+        state: &'a AxisBox,
+        input: &'a [Interval],
+    ) -> impl Fn(Var) -> Interval + 'a {
         move |v: Var| {
             let (lo, hi) = match v.slot {
                 Slot::State => state.interval(v.idx()),
@@ -333,7 +340,9 @@ impl DeltaField for AmbiguityCompensation {
     fn sup(&self) -> f64 {
         let input: Vec<Interval> = match &self.input_space {
             None => vec![],
-            Some(u) => (0..u.dim()).map(|i| Interval::new(u.interval(i).0, u.interval(i).1)).collect(),
+            Some(u) => {
+                (0..u.dim()).map(|i| Interval::new(u.interval(i).0, u.interval(i).1)).collect()
+            }
         };
         self.delta_over(&self.state_space, &input)
     }

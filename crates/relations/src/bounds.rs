@@ -29,11 +29,40 @@ pub fn normal_mass_lower(mean: f64, std_dev: f64, lo: f64, hi: f64) -> f64 {
 /// An upper bound of `P(X ∉ [lo, hi])` for `X ~ N(0, std_dev²)`, never 0 for finite bounds
 /// (the exact tail is positive even where it underflows).
 pub fn normal_tail_upper(std_dev: f64, lo: f64, hi: f64) -> f64 {
+    normal_leave_upper(0.0, std_dev, lo, hi)
+}
+
+/// libm's erfc keeps its relative accuracy down to about Φ(−37) ≈ 5.7·10⁻³⁰¹; below, results
+/// are subnormal and lose it. Any tail computed below this floor is replaced by the floor,
+/// which bounds every tail whose computed value is that small.
+const TAIL_FLOOR: f64 = 1e-299;
+
+fn tail_up(t: f64) -> f64 {
+    if t < TAIL_FLOOR { TAIL_FLOOR } else { (t * (1.0 + NORMAL_MASS_REL_ERR)).next_up().min(1.0) }
+}
+
+/// An upper bound of `P(X ∉ [lo, hi])` for `X ~ N(mean, std_dev²)`, computed from the two
+/// tails directly (accurate when the mass inside is close to 1); never below `10⁻²⁹⁹` for
+/// finite bounds.
+pub fn normal_leave_upper(mean: f64, std_dev: f64, lo: f64, hi: f64) -> f64 {
     use gmdp_core::normal::{std_normal_cdf, std_normal_sf};
-    let below = if lo.is_finite() { std_normal_cdf(lo / std_dev) } else { 0.0 };
-    let above = if hi.is_finite() { std_normal_sf(hi / std_dev) } else { 0.0 };
-    let t = (below + above) * (1.0 + NORMAL_MASS_REL_ERR);
-    if lo.is_finite() || hi.is_finite() { t.next_up().min(1.0) } else { 0.0 }
+    let below = if lo.is_finite() { std_normal_cdf((lo - mean) / std_dev) } else { 0.0 };
+    let above = if hi.is_finite() { std_normal_sf((hi - mean) / std_dev) } else { 0.0 };
+    // The standardisation (x − m)/σ rounds by a relative 2⁻⁵³, which moves a tail near
+    // Φ(−40) by a relative 40²·2⁻⁵³ < 10⁻¹²: covered by the relative margin.
+    if lo.is_finite() || hi.is_finite() { tail_up(below + above) } else { 0.0 }
+}
+
+/// An upper bound of `1 − Πᵢ (1 − lossᵢ)` for independent losses given as upper bounds:
+/// the smaller of the union bound `Σ lossᵢ` and the product form (the union bound keeps tiny
+/// losses from being swallowed by rounding `1 − loss` to 1).
+pub fn independent_loss_upper(losses: &[f64]) -> f64 {
+    let mut sum = 0.0;
+    for &l in losses {
+        sum = add_up(sum, l);
+    }
+    let keeps: Vec<f64> = losses.iter().map(|l| keep_lower(l.clamp(0.0, 1.0))).collect();
+    sum.min(loss_upper(&keeps))
 }
 
 /// An upper bound of `1 − Πᵢ keepᵢ` for keep probabilities given as lower bounds in [0, 1].
@@ -87,6 +116,13 @@ mod tests {
         assert!(add_up(0.1, 0.2) >= 0.30000000000000004);
         assert_eq!(add_up(0.7, 0.6), 1.0);
         assert_eq!(keep_lower(0.25), 0.75);
+        let leave = normal_leave_upper(0.015, 1e-3, -0.05, 0.05);
+        assert!(leave > 0.0 && leave < 1e-200);
+        assert!(independent_loss_upper(&[1e-300, 0.0]) < 1e-299);
+        assert!(
+            independent_loss_upper(&[0.5, 0.5]) >= 0.75
+                && independent_loss_upper(&[0.5, 0.5]) < 0.75 + 1e-15
+        );
         assert!(keep_lower(1e-20) < 1.0);
     }
 }

@@ -39,7 +39,7 @@ pub struct ShiftCompensator {
     ssr: Ssr,
 }
 
-fn linear<'a>(model: &'a Gmdp) -> Result<&'a LinearDynamics> {
+fn linear(model: &Gmdp) -> Result<&LinearDynamics> {
     model.dynamics().as_linear().ok_or_else(|| RelationError::Unsupported {
         model: model.name().to_string(),
         what: "non-linear dynamics",
@@ -62,7 +62,11 @@ impl ShiftCompensator {
     /// The compensator for `abstract_model ⪯ concrete_model` with whitened radius `radius`.
     pub fn new(abstract_model: &Gmdp, concrete_model: &Gmdp, radius: f64) -> Result<Self> {
         if !(radius >= 0.0) || !radius.is_finite() {
-            return Err(RelationError::OutOfRange { field: "radius", value: radius, range: "[0, ∞)" });
+            return Err(RelationError::OutOfRange {
+                field: "radius",
+                value: radius,
+                range: "[0, ∞)",
+            });
         }
         let la = linear(abstract_model)?;
         let lc = linear(concrete_model)?;
@@ -78,7 +82,8 @@ impl ShiftCompensator {
                 });
             }
         }
-        if la.base_state_matrix() != lc.base_state_matrix() || la.param_terms() != lc.param_terms() {
+        if la.base_state_matrix() != lc.base_state_matrix() || la.param_terms() != lc.param_terms()
+        {
             return Err(RelationError::Mismatch {
                 what: "the state matrices of a shift compensator",
                 reason: "A(θ) must agree (a difference (A − Â) x̂ is unbounded)".into(),
@@ -219,8 +224,24 @@ impl ShiftCompensator {
         let n = abstract_state.len();
         let mut mu_hat = vec![0.0; n];
         let mut mu = vec![0.0; n];
-        gmdp_core::Dynamics::eval(&self.abstract_dynamics, abstract_state, input, &[], &[], theta, &mut mu_hat);
-        gmdp_core::Dynamics::eval(&self.concrete_dynamics, concrete_state, input, &[], &[], theta, &mut mu);
+        gmdp_core::Dynamics::eval(
+            &self.abstract_dynamics,
+            abstract_state,
+            input,
+            &[],
+            &[],
+            theta,
+            &mut mu_hat,
+        );
+        gmdp_core::Dynamics::eval(
+            &self.concrete_dynamics,
+            concrete_state,
+            input,
+            &[],
+            &[],
+            theta,
+            &mut mu,
+        );
         let e_pre: Vec<f64> = mu.iter().zip(&mu_hat).map(|(a, b)| a - b).collect();
         let white = self.cov.whiten(&e_pre);
         let norm = white.iter().map(|z| z * z).sum::<f64>().sqrt();
@@ -245,11 +266,15 @@ mod tests {
             .unwrap()
             .with_offset(nalgebra::DVector::from_element(1, c))
             .unwrap();
-        Gmdp::builder(name, Arc::new(dynamics), Noise::Gaussian(Covariance::from_variances(&[1.0]).unwrap()))
-            .state_space(AxisBox::new(vec![-10.0], vec![10.0]).unwrap())
-            .input_space(AxisBox::new(vec![-1.0], vec![1.0]).unwrap())
-            .build()
-            .unwrap()
+        Gmdp::builder(
+            name,
+            Arc::new(dynamics),
+            Noise::Gaussian(Covariance::from_variances(&[1.0]).unwrap()),
+        )
+        .state_space(AxisBox::new(vec![-10.0], vec![10.0]).unwrap())
+        .input_space(AxisBox::new(vec![-1.0], vec![1.0]).unwrap())
+        .build()
+        .unwrap()
     }
 
     /// The closed form of the isotropic case (syscore-semantics §5): r* = max(0, g − (1 − a) ε).

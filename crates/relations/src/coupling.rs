@@ -150,7 +150,10 @@ impl FiniteCoupling {
             }
         }
         if total < 1.0 - delta - tol {
-            return Ok(Err(CouplingViolation::InsufficientMass { mass: total, required: 1.0 - delta }));
+            return Ok(Err(CouplingViolation::InsufficientMass {
+                mass: total,
+                required: 1.0 - delta,
+            }));
         }
         Ok(Ok(total))
     }
@@ -179,7 +182,12 @@ impl GaussianShiftCoupling {
         tv_shifted_unit_gaussians(self.cov.mahalanobis_norm(&diff))
     }
 
-    fn log_density_ratio(&self, y: &[f64], numerator_mean: &[f64], denominator_mean: &[f64]) -> f64 {
+    fn log_density_ratio(
+        &self,
+        y: &[f64],
+        numerator_mean: &[f64],
+        denominator_mean: &[f64],
+    ) -> f64 {
         let d1: Vec<f64> = y.iter().zip(numerator_mean).map(|(p, q)| p - q).collect();
         let d2: Vec<f64> = y.iter().zip(denominator_mean).map(|(p, q)| p - q).collect();
         let n1 = self.cov.mahalanobis_norm(&d1);
@@ -223,7 +231,12 @@ impl GaussianShiftCoupling {
     }
 
     /// Draws `y ~ N(a, Σ)` and `z ~ N(b, Σ)` from the maximal coupling.
-    pub fn sample_pair<R: Rng + ?Sized>(&self, rng: &mut R, a: &[f64], b: &[f64]) -> (Vec<f64>, Vec<f64>, bool) {
+    pub fn sample_pair<R: Rng + ?Sized>(
+        &self,
+        rng: &mut R,
+        a: &[f64],
+        b: &[f64],
+    ) -> (Vec<f64>, Vec<f64>, bool) {
         let y = self.sample_gaussian(rng, a);
         let (z, same) = self.sample_second_given_first(rng, a, b, &y);
         (y, z, same)

@@ -349,6 +349,24 @@ fn signature(noise: &Noise) -> NoiseSignature {
     }
 }
 
+/// A short description of a noise law, e.g. `N(0, diag(0.2, 0.1)) truncated to [-1000, 1000] × [-1000, 1000]`.
+pub fn describe_noise(noise: &Noise) -> String {
+    let cov = |c: &gmdp_core::Covariance| {
+        if c.is_diagonal() {
+            let v: Vec<String> = c.variances().iter().map(|x| format!("{x}")).collect();
+            format!("diag({})", v.join(", "))
+        } else {
+            format!("{:?}", c.matrix().as_slice())
+        }
+    };
+    match noise {
+        Noise::Zero(n) => format!("δ₀ (no noise, dimension {n})"),
+        Noise::Gaussian(c) => format!("N(0, {})", cov(c)),
+        Noise::Truncated(t) => format!("N(0, {}) truncated to {}", cov(t.cov()), t.support()),
+        Noise::Product(blocks) => blocks.iter().map(describe_noise).collect::<Vec<_>>().join(" ⊗ "),
+    }
+}
+
 /// First axis on which box `a` pokes out of box `b`: (axis, value outside).
 fn first_excess(a: &AxisBox, b: &AxisBox) -> Option<(usize, f64)> {
     (0..a.dim()).find_map(|k| {
@@ -378,7 +396,10 @@ struct Prepared<'a> {
 }
 
 impl Prepared<'_> {
-    fn split_point(&self, values: &[f64]) -> (Option<Vec<f64>>, Option<Vec<f64>>, Option<Vec<f64>>) {
+    fn split_point(
+        &self,
+        values: &[f64],
+    ) -> (Option<Vec<f64>>, Option<Vec<f64>>, Option<Vec<f64>>) {
         let pick = |slot: Slot| -> Option<Vec<f64>> {
             let v: Vec<f64> = self
                 .domain
@@ -394,7 +415,13 @@ impl Prepared<'_> {
     }
 
     /// Interval refutation at a point over the free choices `choices` (Aux 0..k).
-    fn refute(&self, residual: &[Expr], values: &[f64], choices: Vec<Interval>, what: &str) -> Option<Refutation> {
+    fn refute(
+        &self,
+        residual: &[Expr],
+        values: &[f64],
+        choices: Vec<Interval>,
+        what: &str,
+    ) -> Option<Refutation> {
         let lookup = point_lookup(&self.domain.vars, values);
         let mut stack = vec![choices];
         let mut boxes = 0usize;
@@ -407,11 +434,13 @@ impl Prepared<'_> {
                 Slot::Aux => b[v.idx()],
                 _ => Interval::point(lookup(v)),
             };
-            let excluded = residual.iter().any(|r| r.eval_interval(&env).is_ok_and(|iv| !iv.contains_zero()));
+            let excluded =
+                residual.iter().any(|r| r.eval_interval(&env).is_ok_and(|iv| !iv.contains_zero()));
             if excluded {
                 continue;
             }
-            let (k, iv) = b.iter().enumerate().max_by(|x, y| x.1.width().total_cmp(&y.1.width()))?;
+            let (k, iv) =
+                b.iter().enumerate().max_by(|x, y| x.1.width().total_cmp(&y.1.width()))?;
             if !(iv.width() > 0.0) {
                 return None;
             }
@@ -454,7 +483,13 @@ impl Prepared<'_> {
         }
         let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed);
         for _ in 0..self.config.search_samples {
-            pts.push(self.domain.ivs.iter().map(|i| i.lo() + (i.hi() - i.lo()) * rng.random::<f64>()).collect());
+            pts.push(
+                self.domain
+                    .ivs
+                    .iter()
+                    .map(|i| i.lo() + (i.hi() - i.lo()) * rng.random::<f64>())
+                    .collect(),
+            );
         }
         pts
     }
@@ -467,7 +502,8 @@ impl Prepared<'_> {
         for (l, w) in self.problem.witness.iter().enumerate() {
             let eta = w.eval(&lookup);
             let (lo, hi) = h.interval(l);
-            let excess = if eta.is_nan() { f64::INFINITY } else { (lo - eta).max(eta - hi).max(0.0) };
+            let excess =
+                if eta.is_nan() { f64::INFINITY } else { (lo - eta).max(eta - hi).max(0.0) };
             if excess > worst.0 {
                 worst = (excess, format!("η*_{l} = {eta} lies outside H_{l} = [{lo}, {hi}]"));
             }
@@ -498,7 +534,10 @@ fn exact_refutation(statement: impl Into<String>) -> Option<Refutation> {
 
 /// Checks `S(N) ⊒ E` (see the module docs). Errors mean the problem is malformed; a
 /// relation that does not hold is a verdict.
-pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig) -> Result<Inclusion> {
+pub fn check_inclusion(
+    problem: &InclusionProblem<'_>,
+    config: &InclusionConfig,
+) -> Result<Inclusion> {
     let e = problem.concrete;
     let s = problem.simulator;
     let (p, f) = (problem.state_map, problem.observation_map);
@@ -538,9 +577,17 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
                  ExprAdversaryFamily)"
             .into(),
     };
-    let fe = e.dynamics().exprs().ok_or_else(|| not_symbolic(e.name(), "dynamics without expressions"))?;
-    let fs = s.dynamics().exprs().ok_or_else(|| not_symbolic(s.name(), "dynamics without expressions"))?;
-    let fam = family.exprs().ok_or_else(|| not_symbolic("adversary family", "a family without expressions"))?;
+    let fe = e
+        .dynamics()
+        .exprs()
+        .ok_or_else(|| not_symbolic(e.name(), "dynamics without expressions"))?;
+    let fs = s
+        .dynamics()
+        .exprs()
+        .ok_or_else(|| not_symbolic(s.name(), "dynamics without expressions"))?;
+    let fam = family
+        .exprs()
+        .ok_or_else(|| not_symbolic("adversary family", "a family without expressions"))?;
     for w in problem.witness {
         for v in w.vars() {
             let ok = match v.slot {
@@ -553,7 +600,9 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
                 return Err(RelationError::Unsupported {
                     model: e.name().to_string(),
                     what: "a witness variable",
-                    reason: format!("{v} is not a state, observation or parameter of the environment"),
+                    reason: format!(
+                        "{v} is not a state, observation or parameter of the environment"
+                    ),
                 });
             }
         }
@@ -609,7 +658,10 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
                 state: Some(x),
                 observation: None,
                 theta: None,
-                detail: format!("P(x) has component {k} = {value}, outside X̂ = {}", s.state_space()),
+                detail: format!(
+                    "P(x) has component {k} = {value}, outside X̂ = {}",
+                    s.state_space()
+                ),
                 refutation: exact_refutation("exact box comparison: P(x) ∉ X̂"),
             },
             proved,
@@ -621,22 +673,22 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
     let ce = e.output().matrix();
     let cs_p = s.output().matrix() * p.matrix();
     if ce.shape() != cs_p.shape() || ce != &cs_p {
-        let corner = e
-            .state_space()
-            .corners()
-            .into_iter()
-            .find(|x| ce.nrows() != cs_p.nrows() || (0..ce.nrows()).any(|i| {
-                let a: f64 = (0..x.len()).map(|j| ce[(i, j)] * x[j]).sum();
-                let b: f64 = (0..x.len()).map(|j| cs_p[(i, j)] * x[j]).sum();
-                a != b
-            }));
+        let corner = e.state_space().corners().into_iter().find(|x| {
+            ce.nrows() != cs_p.nrows()
+                || (0..ce.nrows()).any(|i| {
+                    let a: f64 = (0..x.len()).map(|j| ce[(i, j)] * x[j]).sum();
+                    let b: f64 = (0..x.len()).map(|j| cs_p[(i, j)] * x[j]).sum();
+                    a != b
+                })
+        });
         return fails(
             Counterexample {
                 condition: Condition::Output,
                 state: corner.clone(),
                 observation: None,
                 theta: None,
-                detail: "the output matrix of E differs from the simulator's composed with P".into(),
+                detail: "the output matrix of E differs from the simulator's composed with P"
+                    .into(),
                 refutation: corner.map(|_| Refutation {
                     statement: "h^E(x) ≠ h^S(P x) at this state (exact matrix comparison)".into(),
                     boxes: 0,
@@ -661,7 +713,11 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
                 state: None,
                 observation: None,
                 theta: None,
-                detail: format!("law(P w^E) = {marginal:?} differs from law(w^S) = {:?}", s.noise()),
+                detail: format!(
+                    "law(P w^E) = {} differs from law(w^S) = {}",
+                    describe_noise(&marginal),
+                    describe_noise(s.noise())
+                ),
                 refutation: exact_refutation(
                     "both laws are centred Gaussians truncated to boxes, which are determined by \
                      covariance and support and are translates of one another only if equal: no \
@@ -671,7 +727,10 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
             proved,
         );
     }
-    proved.push(format!("(b) law(P w^E) = law(w^S) (covariance and support compared exactly): {marginal:?}"));
+    proved.push(format!(
+        "(b) law(P w^E) = law(w^S) = {} (covariance and support compared exactly)",
+        describe_noise(&marginal)
+    ));
 
     // Parameters: S(θ^E, N) must be a member of the simulator family.
     let theta_box = match (e.params(), s.params()) {
@@ -753,14 +812,20 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
             let mut theta = te.centre();
             theta[k] = value;
             let mut choices = prep.hidden_choices();
-            choices.extend((0..ts.dim()).map(|i| Interval::new(ts.interval(i).0, ts.interval(i).1)));
+            choices
+                .extend((0..ts.dim()).map(|i| Interval::new(ts.interval(i).0, ts.interval(i).1)));
             // Pin θ^E and look for a state where every simulator member fails.
             let n_theta = te.dim();
             let first_param = prep.domain.vars.len() - n_theta;
             let mut best: Option<(Vec<f64>, Option<Refutation>)> = None;
             for mut pt in prep.candidates(&[]).into_iter().take(64) {
                 pt[first_param..].copy_from_slice(&theta);
-                let r = prep.refute(&prep.residual_free_all, &pt, choices.clone(), "θ^S ∈ Θ^S and η ∈ H");
+                let r = prep.refute(
+                    &prep.residual_free_all,
+                    &pt,
+                    choices.clone(),
+                    "θ^S ∈ Θ^S and η ∈ H",
+                );
                 let done = r.is_some();
                 if best.is_none() || done {
                     best = Some((pt, r));
@@ -817,7 +882,8 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
             break;
         }
         let env = |v: Var| b.get(v);
-        let ivs: Vec<Option<Interval>> = problem.witness.iter().map(|w| w.eval_interval(&env).ok()).collect();
+        let ivs: Vec<Option<Interval>> =
+            problem.witness.iter().map(|w| w.eval_interval(&env).ok()).collect();
         let mut inside = true;
         let mut surely_outside = false;
         for (l, iv) in ivs.iter().enumerate() {
@@ -857,7 +923,11 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
     if range_ok && identity {
         proved.push(format!(
             "(b) η*(X × O × Θ) ⊆ H = {hidden} by interval arithmetic ({boxes} boxes), enclosure {}",
-            enclosure.iter().map(|i| i.map_or("∅".into(), |i| i.to_string())).collect::<Vec<_>>().join(" × ")
+            enclosure
+                .iter()
+                .map(|i| i.map_or("∅".into(), |i| i.to_string()))
+                .collect::<Vec<_>>()
+                .join(" × ")
         ));
         proved.push(
             "(b) P f^E(x, o; θ) − f^S(P x, F o, n_η*(P x, F o); θ) normalises to the zero polynomial \
@@ -874,7 +944,10 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
             family: format!("{family:?}"),
             params: e.params().cloned(),
             witness: problem.witness.to_vec(),
-            witness_enclosure: enclosure.into_iter().map(|i| i.expect("non-empty domain")).collect(),
+            witness_enclosure: enclosure
+                .into_iter()
+                .map(|i| i.expect("non-empty domain"))
+                .collect(),
             witness_boxes: boxes,
             proved,
         }));
@@ -888,10 +961,19 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
         .collect();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     for (_, condition, detail, pt) in scored.iter().take(32) {
-        if let Some(refutation) = prep.refute(&prep.residual_free_eta, pt, prep.hidden_choices(), "η ∈ H") {
+        if let Some(refutation) =
+            prep.refute(&prep.residual_free_eta, pt, prep.hidden_choices(), "η ∈ H")
+        {
             let (state, observation, theta) = prep.split_point(pt);
             return fails(
-                Counterexample { condition: *condition, state, observation, theta, detail: detail.clone(), refutation: Some(refutation) },
+                Counterexample {
+                    condition: *condition,
+                    state,
+                    observation,
+                    theta,
+                    detail: detail.clone(),
+                    refutation: Some(refutation),
+                },
                 proved,
             );
         }
@@ -904,7 +986,9 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
                 state,
                 observation,
                 theta,
-                detail: format!("{detail} (the supplied witness fails here; no refutation over H was found)"),
+                detail: format!(
+                    "{detail} (the supplied witness fails here; no refutation over H was found)"
+                ),
                 refutation: None,
             },
             proved,
@@ -934,7 +1018,9 @@ pub fn check_inclusion(problem: &InclusionProblem<'_>, config: &InclusionConfig)
 mod tests {
     use super::*;
     use gmdp_core::dynamics::Dims;
-    use gmdp_core::{Covariance, ExprAdversaryFamily, ExprDynamics, LinearDynamics, TruncatedGaussian};
+    use gmdp_core::{
+        Covariance, ExprAdversaryFamily, ExprDynamics, LinearDynamics, TruncatedGaussian,
+    };
     use std::sync::Arc;
 
     /// A toy: E = (angle a, speed v, position s) with s⁺ = s + v cos(a), S = (v, s) with
@@ -954,12 +1040,16 @@ mod tests {
         let env_dyn = ExprDynamics::new("toy E", dims, exprs).unwrap();
         let cov = Covariance::from_variances(&[0.01, env_noise_var, 0.1]).unwrap();
         let support = AxisBox::new(vec![-0.1, -1e3, -1e3], vec![0.1, 1e3, 1e3]).unwrap();
-        let env = Gmdp::builder("E", Arc::new(env_dyn), Noise::Truncated(TruncatedGaussian::new(cov, support).unwrap()))
-            .state_space(AxisBox::new(vec![-0.2, 0.5, 0.0], vec![0.2, 2.0, 5.0]).unwrap())
-            .params(AxisBox::new(vec![0.7], vec![0.9]).unwrap())
-            .output(gmdp_core::OutputMap::select(3, &[1, 2]))
-            .build()
-            .unwrap();
+        let env = Gmdp::builder(
+            "E",
+            Arc::new(env_dyn),
+            Noise::Truncated(TruncatedGaussian::new(cov, support).unwrap()),
+        )
+        .state_space(AxisBox::new(vec![-0.2, 0.5, 0.0], vec![0.2, 2.0, 5.0]).unwrap())
+        .params(AxisBox::new(vec![0.7], vec![0.9]).unwrap())
+        .output(gmdp_core::OutputMap::select(3, &[1, 2]))
+        .build()
+        .unwrap();
         let mut theta = DMatrix::zeros(2, 2);
         theta[(0, 0)] = 1.0;
         let sim_dyn = LinearDynamics::new(DMatrix::from_row_slice(2, 2, &[0.0, 0.0, 0.0, 1.0]))
@@ -970,14 +1060,35 @@ mod tests {
             .unwrap();
         let sim_cov = Covariance::from_variances(&[0.2, 0.1]).unwrap();
         let sim_support = AxisBox::new(vec![-1e3, -1e3], vec![1e3, 1e3]).unwrap();
-        let sim = Gmdp::builder("S", Arc::new(sim_dyn), Noise::Truncated(TruncatedGaussian::new(sim_cov, sim_support).unwrap()))
-            .state_space(AxisBox::new(vec![0.5, 0.0], vec![2.0, 5.0]).unwrap())
-            .params(AxisBox::new(vec![0.7], vec![0.9]).unwrap())
-            .build()
-            .unwrap();
-        let family = ExprAdversaryFamily::new("v cos η", 2, 0, 1, vec![Expr::state(0) * Expr::hidden(0).cos()]).unwrap();
-        let set = AmbiguitySet::new(Arc::new(family), AxisBox::new(vec![hidden.0], vec![hidden.1]).unwrap()).unwrap();
-        Toy { env, sim, set, p: Projection::new("P", 3, vec![1, 2]).unwrap(), f: Projection::identity(0) }
+        let sim = Gmdp::builder(
+            "S",
+            Arc::new(sim_dyn),
+            Noise::Truncated(TruncatedGaussian::new(sim_cov, sim_support).unwrap()),
+        )
+        .state_space(AxisBox::new(vec![0.5, 0.0], vec![2.0, 5.0]).unwrap())
+        .params(AxisBox::new(vec![0.7], vec![0.9]).unwrap())
+        .build()
+        .unwrap();
+        let family = ExprAdversaryFamily::new(
+            "v cos η",
+            2,
+            0,
+            1,
+            vec![Expr::state(0) * Expr::hidden(0).cos()],
+        )
+        .unwrap();
+        let set = AmbiguitySet::new(
+            Arc::new(family),
+            AxisBox::new(vec![hidden.0], vec![hidden.1]).unwrap(),
+        )
+        .unwrap();
+        Toy {
+            env,
+            sim,
+            set,
+            p: Projection::new("P", 3, vec![1, 2]).unwrap(),
+            f: Projection::identity(0),
+        }
     }
 
     fn run(t: &Toy, witness: &[Expr]) -> Inclusion {
@@ -990,7 +1101,8 @@ mod tests {
             observation_map: &t.f,
             witness,
         };
-        check_inclusion(&problem, &InclusionConfig { max_boxes: 4096, search_samples: 64, seed: 1 }).unwrap()
+        check_inclusion(&problem, &InclusionConfig { max_boxes: 4096, search_samples: 64, seed: 1 })
+            .unwrap()
     }
 
     #[test]

@@ -62,7 +62,12 @@ pub(crate) fn spectral_norm_upper(m: &DMatrix<f64>) -> f64 {
 }
 
 /// `A(θ)ᵢⱼ = A₀ᵢⱼ + Σₖ θₖ Aₖᵢⱼ` as an interval (θ a point).
-pub(crate) fn state_entry(dynamics: &LinearDynamics, theta: &[f64], i: usize, j: usize) -> Interval {
+pub(crate) fn state_entry(
+    dynamics: &LinearDynamics,
+    theta: &[f64],
+    i: usize,
+    j: usize,
+) -> Interval {
     let mut a = Interval::point(dynamics.base_state_matrix()[(i, j)]);
     for (t, ak) in theta.iter().zip(dynamics.param_terms()) {
         let c = ak[(i, j)];
@@ -74,7 +79,13 @@ pub(crate) fn state_entry(dynamics: &LinearDynamics, theta: &[f64], i: usize, j:
 }
 
 /// Row `i` of `A(θ) x + B u + c` as an interval (all arguments points).
-pub(crate) fn mean_row(dynamics: &LinearDynamics, theta: &[f64], x: &[f64], u: &[f64], i: usize) -> Interval {
+pub(crate) fn mean_row(
+    dynamics: &LinearDynamics,
+    theta: &[f64],
+    x: &[f64],
+    u: &[f64],
+    i: usize,
+) -> Interval {
     let mut s = Interval::point(dynamics.offset()[i]);
     for (j, xj) in x.iter().enumerate() {
         let a = state_entry(dynamics, theta, i, j);

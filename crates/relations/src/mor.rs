@@ -33,10 +33,12 @@
 
 use std::sync::Arc;
 
-use gmdp_core::{AmbiguitySet, AxisBox, Delta, DeltaField, EpsDelta, Gmdp, Interval, LinearDynamics, Noise};
+use gmdp_core::{
+    AmbiguitySet, AxisBox, Delta, DeltaField, EpsDelta, Gmdp, Interval, LinearDynamics, Noise,
+};
 use nalgebra::DMatrix;
 
-use crate::bounds::{keep_lower, loss_upper, normal_mass_lower, tv_upper};
+use crate::bounds::{independent_loss_upper, normal_leave_upper, tv_upper};
 use crate::error::{RelationError, Result, check_dim};
 use crate::linalg::{mean_row, norm_upper, vertices, whitened_norm_upper};
 use crate::projection::Projection;
@@ -63,8 +65,8 @@ pub struct MorBound {
     pub shift_upper: f64,
     /// Per dropped axis: the range of the successor mean `m_d` (an enclosure).
     pub dropped_mean: Vec<Interval>,
-    /// Per dropped axis: a lower bound of the probability of staying in `X_d`.
-    pub dropped_keep_lower: Vec<f64>,
+    /// Per dropped axis: an upper bound of the probability of leaving `X_d`.
+    pub dropped_leave_upper: Vec<f64>,
     /// The resulting δ (rounded up).
     pub delta: f64,
 }
@@ -125,18 +127,24 @@ impl MorData {
         }
         let dropped_mean: Vec<Interval> =
             dropped_mean.into_iter().map(|m| m.expect("a vertex")).collect();
-        let dropped_keep_lower: Vec<f64> = dropped_mean
+        // m ↦ N(X_d | m, σ²) is log-concave, so the worst mean is an endpoint of the range.
+        let dropped_leave_upper: Vec<f64> = dropped_mean
             .iter()
             .zip(&self.dropped)
             .zip(&self.dropped_std)
             .map(|((m, &d), &s)| {
                 let (lo, hi) = self.full_space.interval(d);
-                normal_mass_lower(m.lo(), s, lo, hi).min(normal_mass_lower(m.hi(), s, lo, hi))
+                normal_leave_upper(m.lo(), s, lo, hi).max(normal_leave_upper(m.hi(), s, lo, hi))
             })
             .collect();
-        let mut keep = vec![keep_lower(tv_upper(shift_upper))];
-        keep.extend(&dropped_keep_lower);
-        MorBound { shift_upper, dropped_mean, dropped_keep_lower, delta: loss_upper(&keep) }
+        let mut losses = vec![tv_upper(shift_upper)];
+        losses.extend(&dropped_leave_upper);
+        MorBound {
+            shift_upper,
+            dropped_mean,
+            dropped_leave_upper,
+            delta: independent_loss_upper(&losses),
+        }
     }
 
     fn bound(&self, kept_region: &AxisBox, input_region: Option<&AxisBox>) -> Option<MorBound> {
@@ -167,7 +175,11 @@ impl DeltaField for MorDelta {
         self.sup_over_box(&region, input)
     }
     fn sup_over_box(&self, region: &AxisBox, input: &[f64]) -> f64 {
-        let u = if input.is_empty() { None } else { Some(AxisBox::point(input).expect("finite input")) };
+        let u = if input.is_empty() {
+            None
+        } else {
+            Some(AxisBox::point(input).expect("finite input"))
+        };
         self.0.bound(region, u.as_ref()).map_or(0.0, |b| b.delta)
     }
     fn sup(&self) -> f64 {
@@ -185,7 +197,7 @@ pub struct PartialMor {
     ssr: Ssr,
 }
 
-fn linear<'a>(model: &'a Gmdp) -> Result<&'a LinearDynamics> {
+fn linear(model: &Gmdp) -> Result<&LinearDynamics> {
     let d = model.dynamics().dims();
     if d.observation != 0 || d.disturbance != 0 {
         return Err(RelationError::Unsupported {
@@ -323,7 +335,9 @@ impl PartialMor {
                 .map(|x| {
                     let row: Vec<Interval> = (0..c_diff.nrows())
                         .map(|i| {
-                            (0..x.len()).fold(Interval::point(0.0), |s, j| s + Interval::point(c_diff[(i, j)]) * x[j])
+                            (0..x.len()).fold(Interval::point(0.0), |s, j| {
+                                s + Interval::point(c_diff[(i, j)]) * x[j]
+                            })
                         })
                         .collect();
                     norm_upper(&row)
@@ -381,7 +395,11 @@ impl PartialMor {
 
     /// `sup_{x ∈ X} δ_r(x, u_r)` with its details (the case study's δ₁(u)).
     pub fn bound_for_input(&self, input: &[f64]) -> MorBound {
-        let u = if input.is_empty() { None } else { Some(AxisBox::point(input).expect("finite input")) };
+        let u = if input.is_empty() {
+            None
+        } else {
+            Some(AxisBox::point(input).expect("finite input"))
+        };
         self.data.bound(&self.data.reduced_region_all(), u.as_ref()).expect("the domain is related")
     }
 
@@ -404,6 +422,8 @@ impl PartialMor {
 #[derive(Clone, Debug)]
 pub struct UniformSsr {
     ssr: Ssr,
+    agent: String,
+    reduced_agent: String,
     proxy_relation: Relation,
     agent_map: Projection,
     simulator_name: String,
@@ -440,7 +460,8 @@ impl UniformSsr {
         )?;
         let ssr = compose_local(agents.ssr(), &identity)?;
         let n_r = agents.map.target_dim();
-        let proxy_relation = Relation::Product(vec![Relation::identity(n_r), Relation::identity(n_s)]);
+        let proxy_relation =
+            Relation::Product(vec![Relation::identity(n_r), Relation::identity(n_s)]);
         let ssr = Ssr::new(
             format!("({}×{})(N)", agents.reduced_name, simulator.name()),
             format!("({}×_a{})(N)", agents.full_name, simulator.name()),
@@ -452,6 +473,8 @@ impl UniformSsr {
         )?;
         Ok(Self {
             ssr,
+            agent: agents.full_name.clone(),
+            reduced_agent: agents.reduced_name.clone(),
             proxy_relation,
             agent_map: agents.map.clone(),
             simulator_name: simulator.name().to_string(),
@@ -464,6 +487,14 @@ impl UniformSsr {
     /// The SSR `(A_r × S)(n) ⪯ (A ×_a S)(n)` with relation `R_a`.
     pub fn ssr(&self) -> &Ssr {
         &self.ssr
+    }
+    /// The full agent's name (A).
+    pub fn agent(&self) -> &str {
+        &self.agent
+    }
+    /// The reduced agent's name (A_r).
+    pub fn reduced_agent(&self) -> &str {
+        &self.reduced_agent
     }
     /// The relation R on the proxy space with `R_a = R ∘ ×_a`.
     pub fn proxy_relation(&self) -> &Relation {
@@ -512,13 +543,17 @@ mod tests {
             .unwrap()
             .with_input(DMatrix::from_row_slice(3, 1, &[0.001, tau, 0.0]))
             .unwrap();
-        let full = Gmdp::builder("A", Arc::new(full), Noise::Gaussian(Covariance::from_variances(&[var_xi, 0.2, 0.1]).unwrap()))
-            .state_space(AxisBox::new(vec![-0.05, 0.0, 0.0], vec![0.05, 3.0, 3.5]).unwrap())
-            .input_space(AxisBox::new(vec![-5.0], vec![5.0]).unwrap())
-            .params(AxisBox::new(vec![0.79], vec![0.81]).unwrap())
-            .output(gmdp_core::OutputMap::select(3, &[1, 2]))
-            .build()
-            .unwrap();
+        let full = Gmdp::builder(
+            "A",
+            Arc::new(full),
+            Noise::Gaussian(Covariance::from_variances(&[var_xi, 0.2, 0.1]).unwrap()),
+        )
+        .state_space(AxisBox::new(vec![-0.05, 0.0, 0.0], vec![0.05, 3.0, 3.5]).unwrap())
+        .input_space(AxisBox::new(vec![-5.0], vec![5.0]).unwrap())
+        .params(AxisBox::new(vec![0.79], vec![0.81]).unwrap())
+        .output(gmdp_core::OutputMap::select(3, &[1, 2]))
+        .build()
+        .unwrap();
         let mut theta_r = DMatrix::zeros(2, 2);
         theta_r[(0, 0)] = 1.0;
         let red = LinearDynamics::new(DMatrix::from_row_slice(2, 2, &[0.0, 0.0, tau_reduced, 1.0]))
@@ -527,12 +562,16 @@ mod tests {
             .unwrap()
             .with_input(DMatrix::from_row_slice(2, 1, &[tau, 0.0]))
             .unwrap();
-        let red = Gmdp::builder("A_r", Arc::new(red), Noise::Gaussian(Covariance::from_variances(&[0.2, 0.1]).unwrap()))
-            .state_space(AxisBox::new(vec![0.0, 0.0], vec![3.0, 3.5]).unwrap())
-            .input_space(AxisBox::new(vec![-5.0], vec![5.0]).unwrap())
-            .params(AxisBox::new(vec![0.79], vec![0.81]).unwrap())
-            .build()
-            .unwrap();
+        let red = Gmdp::builder(
+            "A_r",
+            Arc::new(red),
+            Noise::Gaussian(Covariance::from_variances(&[0.2, 0.1]).unwrap()),
+        )
+        .state_space(AxisBox::new(vec![0.0, 0.0], vec![3.0, 3.5]).unwrap())
+        .input_space(AxisBox::new(vec![-5.0], vec![5.0]).unwrap())
+        .params(AxisBox::new(vec![0.79], vec![0.81]).unwrap())
+        .build()
+        .unwrap();
         (full, red)
     }
 

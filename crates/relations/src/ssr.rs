@@ -37,7 +37,7 @@ use std::sync::Arc;
 use gmdp_core::{AxisBox, Covariance, Delta, DeltaField, EpsDelta};
 use nalgebra::DMatrix;
 
-use crate::bounds::{add_up, keep_lower, loss_upper};
+use crate::bounds::{add_up, independent_loss_upper};
 use crate::error::{RelationError, Result, check_dim};
 use crate::projection::Projection;
 
@@ -204,7 +204,10 @@ impl Relation {
             Relation::Product(fs) => {
                 check_dim("precomposition blocks", fs.len(), maps.len())?;
                 Ok(Relation::Product(
-                    fs.iter().zip(maps).map(|(f, m)| f.precompose(std::slice::from_ref(m))).collect::<Result<_>>()?,
+                    fs.iter()
+                        .zip(maps)
+                        .map(|(f, m)| f.precompose(std::slice::from_ref(m)))
+                        .collect::<Result<_>>()?,
                 ))
             }
             Relation::Composed { upper, lower } => Ok(Relation::Composed {
@@ -372,7 +375,11 @@ impl Ssr {
 
     /// The same relation between other models (used by Theorem 1, which transports an SSR
     /// to a consequent with a precomposed relation).
-    pub fn with_concrete(&self, concrete_model: impl Into<String>, relation: Relation) -> Result<Ssr> {
+    pub fn with_concrete(
+        &self,
+        concrete_model: impl Into<String>,
+        relation: Relation,
+    ) -> Result<Ssr> {
         check_dim("relation abstract side", self.relation.abstract_dim(), relation.abstract_dim())?;
         Ssr::new(
             self.abstract_model.clone(),
@@ -389,10 +396,17 @@ impl Ssr {
 impl fmt::Display for Ssr {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let delta = match self.delta() {
-            Delta::Const(d) => format!("{d}"),
-            Delta::Field(field) => format!("field (sup {})", field.sup()),
+            Delta::Const(d) => format!("{d:.6e}"),
+            Delta::Field(field) => format!("field (sup {:.6e})", field.sup()),
         };
-        write!(f, "{} ⪯ {} with ε = {}, δ = {}", self.abstract_model, self.concrete_model, self.epsilon(), delta)
+        write!(
+            f,
+            "{} ⪯ {} with ε = {}, δ = {}",
+            self.abstract_model,
+            self.concrete_model,
+            self.epsilon(),
+            delta
+        )
     }
 }
 
@@ -439,7 +453,7 @@ pub struct ProductDelta {
 }
 
 fn product_loss(d1: f64, d2: f64) -> f64 {
-    loss_upper(&[keep_lower(d1.clamp(0.0, 1.0)), keep_lower(d2.clamp(0.0, 1.0))])
+    independent_loss_upper(&[d1.clamp(0.0, 1.0), d2.clamp(0.0, 1.0)])
 }
 
 impl DeltaField for ProductDelta {
@@ -502,7 +516,10 @@ pub fn compose_transitive(upper: &Ssr, lower: &Ssr) -> Result<Ssr> {
         lower.concrete_model.clone(),
         upper.abstract_domain.clone(),
         upper.abstract_input_dim,
-        Relation::Composed { upper: Box::new(upper.relation.clone()), lower: Box::new(lower.relation.clone()) },
+        Relation::Composed {
+            upper: Box::new(upper.relation.clone()),
+            lower: Box::new(lower.relation.clone()),
+        },
         interface,
         EpsDelta::new(epsilon, delta)?,
     )
@@ -632,7 +649,8 @@ mod tests {
             let at = |u: f64| -> f64 {
                 (0..spec.n)
                     .map(|i| {
-                        ((spec.b[link + 1][i] - spec.b[link][i]) * u + spec.c[link + 1][i] - spec.c[link][i])
+                        ((spec.b[link + 1][i] - spec.b[link][i]) * u + spec.c[link + 1][i]
+                            - spec.c[link][i])
                             .powi(2)
                     })
                     .sum::<f64>()
@@ -661,8 +679,10 @@ mod tests {
                 let ([x1, x2, x3], u) = start(&mut rng);
                 let mut x3n = vec![0.0; n];
                 models[2].sample_next(&x3, &[u], &[], &[], &[], &mut rng, &mut x3n);
-                let (x2n, _) = c23.sample_abstract_given_concrete(&mut rng, &x2, &x3, &[u], &[], &x3n);
-                let (x1n, _) = c12.sample_abstract_given_concrete(&mut rng, &x1, &x2, &[u], &[], &x2n);
+                let (x2n, _) =
+                    c23.sample_abstract_given_concrete(&mut rng, &x2, &x3, &[u], &[], &x3n);
+                let (x1n, _) =
+                    c12.sample_abstract_given_concrete(&mut rng, &x1, &x2, &[u], &[], &x2n);
                 let related = composed.contains_via(&x1n, &[&x2n], &x3n).expect("witness given");
                 let dist = x1n.iter().zip(&x3n).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
                 if related && dist <= epsilon * (1.0 + 1e-12) {
@@ -681,7 +701,7 @@ mod tests {
         }
 
         proptest! {
-            #![proptest_config(Config { cases: 12, rng_seed: RngSeed::Fixed(0x5eed_3), failure_persistence: None, ..Config::default() })]
+            #![proptest_config(Config { cases: 12, rng_seed: RngSeed::Fixed(0x0005_eed3), failure_persistence: None, ..Config::default() })]
 
             #[test]
             fn composed_relation_holds_by_monte_carlo(spec in stable_chain()) {
@@ -755,7 +775,6 @@ mod tests {
                 };
                 let bad = simulate(&models, &c12_small, &c23, claim.relation(), claim.epsilon(), spec.seed ^ 1, &worst);
                 let bad_freq = bad.kept as f64 / SAMPLES as f64;
-                eprintln!("n={} d=({d1:.4},{d2:.4}) freq={freq:.4} hard={hard_freq:.4} (1-d1)(1-d2)={:.4} need>={:.4} bad={bad_freq:.4}", spec.n, (1.0-d1)*(1.0-d2), 1.0-delta-margin());
                 prop_assert!(bad_freq < 1.0 - delta - margin(),
                     "the too-small ε was not detected: kept {bad_freq} ≥ {}", 1.0 - delta - margin());
                 // The honest δ for the small radius does cover what happened.

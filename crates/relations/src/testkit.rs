@@ -95,7 +95,8 @@ pub fn stable_chain() -> impl Strategy<Value = ChainSpec> {
                     let db: Vec<f64> = (0..n).map(|i| b[k][i] - b[k - 1][i]).collect();
                     let dc: Vec<f64> = (0..n).map(|i| c[k][i] - c[k - 1][i]).collect();
                     let at = |u: f64, scale: f64| -> f64 {
-                        (0..n).map(|i| (scale * db[i] * u + dc[i]).powi(2)).sum::<f64>().sqrt() / std_dev
+                        (0..n).map(|i| (scale * db[i] * u + dc[i]).powi(2)).sum::<f64>().sqrt()
+                            / std_dev
                     };
                     // Find the scale with max(at(1), at(−1)) = g by bisection (monotone).
                     let (mut lo, mut hi) = (0.0f64, 1.0f64);

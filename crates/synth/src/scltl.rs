@@ -410,7 +410,11 @@ fn lex(text: &str) -> Result<Vec<(Tok, usize)>, ParseError> {
                 toks.push((if c == '|' { Tok::Or } else { Tok::And }, i));
             }
             '□' => {
-                return Err(ParseError::new(text, i, "'□' (always) is not co-safe: scLTL has no G"));
+                return Err(ParseError::new(
+                    text,
+                    i,
+                    "'□' (always) is not co-safe: scLTL has no G",
+                ));
             }
             '→' | '↔' | '⇒' | '⇔' => {
                 return Err(ParseError::new(

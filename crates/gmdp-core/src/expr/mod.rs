@@ -237,7 +237,8 @@ impl Expr {
             Node::Neg(a) => -a.eval_interval(value)?,
             Node::Recip(a) => {
                 let arg = a.eval_interval(value)?;
-                arg.recip().ok_or_else(|| DomainError { expression: self.to_string(), argument: arg })?
+                arg.recip()
+                    .ok_or_else(|| DomainError { expression: self.to_string(), argument: arg })?
             }
             Node::Cos(a) => a.eval_interval(value)?.cos(),
             Node::Sin(a) => a.eval_interval(value)?.sin(),
@@ -482,6 +483,8 @@ impl Sub for Expr {
 
 impl Div for Expr {
     type Output = Expr;
+    // a / b is represented as a · (1/b).
+    #[allow(clippy::suspicious_arithmetic_impl)]
     fn div(self, rhs: Expr) -> Expr {
         self * rhs.recip()
     }

@@ -310,7 +310,8 @@ impl Poly {
         value: &dyn Fn(Var) -> Interval,
         order: &[Var],
     ) -> Result<Interval, DomainError> {
-        let terms: Vec<(Monomial, f64)> = self.terms.iter().map(|(m, c)| (m.clone(), c.0)).collect();
+        let terms: Vec<(Monomial, f64)> =
+            self.terms.iter().map(|(m, c)| (m.clone(), c.0)).collect();
         eval_grouped(&terms, value, order)
     }
 
@@ -388,10 +389,8 @@ impl Atom {
             Atom::Var(v) => value(*v),
             Atom::Recip(p) => {
                 let arg = p.eval_interval(value, order)?;
-                arg.recip().ok_or_else(|| DomainError {
-                    expression: format!("1/({p})"),
-                    argument: arg,
-                })?
+                arg.recip()
+                    .ok_or_else(|| DomainError { expression: format!("1/({p})"), argument: arg })?
             }
             Atom::Cos(p) => p.eval_interval(value, order)?.cos(),
             Atom::Sin(p) => p.eval_interval(value, order)?.sin(),
@@ -486,7 +485,9 @@ mod tests {
         let naive = e.eval_interval(&env).unwrap();
         let grouped = e.canonical().poly.eval_interval(&env, &[Var::new(Slot::State, 0)]).unwrap();
         assert!(naive.width() > 0.1);
-        assert!(grouped.mag() <= 0.0310000001 && grouped.contains(-0.031) && grouped.contains(0.031));
+        assert!(
+            grouped.mag() <= 0.0310000001 && grouped.contains(-0.031) && grouped.contains(0.031)
+        );
         assert_eq!(e.canonical().poly.render(&|v| v.to_string()), "−0.8·x0 + x0·θ0");
     }
 

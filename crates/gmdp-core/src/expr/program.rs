@@ -319,8 +319,12 @@ impl LinearDynamics {
     pub fn exprs(&self) -> Vec<Expr> {
         let n = self.base_state_matrix().nrows();
         let a = self.base_state_matrix();
-        let (b, e, g, c) =
-            (self.input_matrix(), self.observation_matrix(), self.disturbance_matrix(), self.offset());
+        let (b, e, g, c) = (
+            self.input_matrix(),
+            self.observation_matrix(),
+            self.disturbance_matrix(),
+            self.offset(),
+        );
         (0..n)
             .map(|i| {
                 let mut terms = Vec::new();

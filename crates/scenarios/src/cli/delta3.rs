@@ -31,7 +31,7 @@ pub struct Args {
     /// Scenario name (intersection).
     #[arg(long)]
     pub scenario: String,
-    /// Cells per axis `a,b,c,d` (default: the paper-size grid 130,134,114,165).
+    /// Cells per axis `a,b,c,d` (default: the paper-size grid 125,105,125,200).
     #[arg(long, value_parser = common::parse_count_list)]
     pub cells: Option<CellCounts>,
     /// Gridding error: `exact` (±h/2, cell integrals) or `compatible` (±h, snapped mean).
@@ -56,12 +56,18 @@ pub fn parse_gridding(text: &str) -> anyhow::Result<GriddingMode> {
     match text {
         "exact" => Ok(GriddingMode::Exact),
         "compatible" => Ok(GriddingMode::COMPATIBLE_DEFAULT),
-        other => Err(bad_input(format!("--gridding: unknown mode '{other}' (expected exact or compatible)"))),
+        other => Err(bad_input(format!(
+            "--gridding: unknown mode '{other}' (expected exact or compatible)"
+        ))),
     }
 }
 
 fn matrix_json(m: &DMatrix<f64>) -> serde_json::Value {
-    json!((0..m.nrows()).map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect::<Vec<f64>>()).collect::<Vec<_>>())
+    json!(
+        (0..m.nrows())
+            .map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect::<Vec<f64>>())
+            .collect::<Vec<_>>()
+    )
 }
 
 /// The JSON object of a relation (public keys first).
@@ -89,7 +95,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     #[allow(unreachable_patterns)]
     let case = match scenario {
         ScenarioName::Intersection => Intersection::builtin(args.reading),
-        other => return Err(bad_input(format!("--scenario: {other} has no gridding relation yet"))),
+        other => {
+            return Err(bad_input(format!("--scenario: {other} has no gridding relation yet")));
+        }
     };
     if !(args.eps > 0.0) {
         return Err(bad_input("--eps: ε₃ must be > 0"));
@@ -104,7 +112,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let p = gridding::gridding_problem(&case, &grid, mode, args.eps)?;
             norm_bound_relation(&p).map_err(|e| bad_input(format!("{e}")))?
         }
-        other => return Err(bad_input(format!("--route: unknown route '{other}' (expected auto or norm-bound)"))),
+        other => {
+            return Err(bad_input(format!(
+                "--route: unknown route '{other}' (expected auto or norm-bound)"
+            )));
+        }
     };
     let wall = start.elapsed().as_secs_f64();
     let paper = case.params().paper.delta3;
@@ -141,4 +153,53 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::BadInput;
+
+    fn args(cells: Option<Vec<usize>>, gridding: &str, eps: f64) -> Args {
+        Args {
+            scenario: "intersection".into(),
+            cells,
+            gridding: gridding.into(),
+            reading: NoiseReading::StdDev,
+            eps,
+            route: "auto".into(),
+            json: true,
+        }
+    }
+
+    fn is_bad_input(e: &anyhow::Error) -> bool {
+        e.chain().any(|c| c.is::<BadInput>())
+    }
+
+    #[test]
+    fn bad_input_is_reported_as_such() {
+        let e = run(args(Some(vec![10, 10, 10]), "exact", 0.2)).unwrap_err();
+        assert!(is_bad_input(&e) && format!("{e:#}").contains("4 axes"), "{e:#}");
+        let e = run(args(Some(vec![10; 4]), "tensor", 0.2)).unwrap_err();
+        assert!(is_bad_input(&e) && format!("{e:#}").contains("--gridding"), "{e:#}");
+        let e = run(args(Some(vec![10; 4]), "exact", 0.0)).unwrap_err();
+        assert!(is_bad_input(&e), "{e:#}");
+        // A grid far too coarse for ε: the relation cannot be established.
+        let e = run(args(Some(vec![2, 2, 2, 2]), "compatible", 0.2)).unwrap_err();
+        assert!(is_bad_input(&e) && format!("{e:#}").contains("β"), "{e:#}");
+    }
+
+    #[test]
+    fn json_has_the_public_keys() {
+        let case = Intersection::builtin(NoiseReading::Variance);
+        let quick = abstraction::relation::LmiSettings { lambda_grid: 8, refine_steps: 8, tighten: 1e-6 };
+        let rel =
+            gridding::delta3_with(&case, &[60, 60, 60, 100], GriddingMode::Exact, 0.2, &quick).unwrap();
+        let v = relation_json(&rel);
+        for key in ["delta3", "r", "lambda", "D", "G", "verified"] {
+            assert!(v.get(key).is_some(), "missing {key}");
+        }
+        assert_eq!(v["D"].as_array().unwrap().len(), 4);
+        assert_eq!(v["verified"], json!(true));
+    }
 }

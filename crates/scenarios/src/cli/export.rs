@@ -77,23 +77,32 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let scenario = ScenarioName::parse(&args.scenario)?;
     if args.format != "drn" {
-        return Err(bad_input(format!("--format: unknown format '{}' (expected drn)", args.format)));
+        return Err(bad_input(format!(
+            "--format: unknown format '{}' (expected drn)",
+            args.format
+        )));
     }
     #[allow(unreachable_patterns)]
     let case = match scenario {
         ScenarioName::Intersection => Intersection::builtin(args.reading),
-        other => return Err(bad_input(format!("--scenario: {other} has no grid abstraction to export yet"))),
+        other => {
+            return Err(bad_input(format!(
+                "--scenario: {other} has no grid abstraction to export yet"
+            )));
+        }
     };
     let mode = parse_gridding(&args.gridding)?;
     let counts = args.cells.clone().unwrap_or_else(|| vec![6, 6, 6, 6]);
     let grid = gridding::proxy_grid(&case, &counts)?;
     let x0 = parse_x0(&case, &args.init)?;
-    let init = grid
-        .containing_cell(&x0)
-        .ok_or_else(|| bad_input(format!("--init: {x0:?} lies on the upper boundary of the grid")))?;
+    let init = grid.containing_cell(&x0).ok_or_else(|| {
+        bad_input(format!("--init: {x0:?} lies on the upper boundary of the grid"))
+    })?;
     let model = gridding::factored_model(&case, grid.clone())?;
     let mdp = build_sparse(&model, mode, args.min_entry, MemoryLimit::gib(args.memory_limit_gib))
-        .map_err(|e| bad_input(format!("{e} (use fewer --cells or a larger --memory-limit-gib)")))?;
+        .map_err(|e| {
+        bad_input(format!("{e} (use fewer --cells or a larger --memory-limit-gib)"))
+    })?;
     let labelling = gridding::labelling(&case, &grid, args.eps, LabelNorm::Inf, LabelFaces::All)?;
     let gname = match mode {
         GriddingMode::Exact => "exact".to_string(),
@@ -106,7 +115,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         format!("min_entry: {:e}", args.min_entry),
     ];
     meta.extend(grid_metadata(&grid, model.inputs(), &gname));
-    let file = File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let file =
+        File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut w = BufWriter::new(file);
     write_drn(&mut w, &mdp, &|s| labels_of(&labelling, s), &[init], &meta)
         .with_context(|| format!("writing {}", args.out.display()))?;
@@ -135,4 +145,59 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use abstraction::drn::read_drn;
+
+    #[test]
+    fn export_writes_a_drn_file_that_reads_back() {
+        let path =
+            std::env::temp_dir().join(format!("surrogate-export-test-{}.drn", std::process::id()));
+        let args = Args {
+            scenario: "intersection".into(),
+            cells: Some(vec![3, 3, 3, 4]),
+            gridding: "compatible".into(),
+            format: "drn".into(),
+            out: path.clone(),
+            reading: NoiseReading::StdDev,
+            eps: 0.0,
+            init: "1".into(),
+            min_entry: 1e-12,
+            memory_limit_gib: 1.0,
+            json: true,
+        };
+        run(args).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        let m = read_drn(&text).unwrap();
+        assert_eq!(m.labels.len(), 3 * 3 * 3 * 4 + 1);
+        assert_eq!(m.states_with_label("init").len(), 1);
+        assert!(!m.states_with_label("target").is_empty());
+        assert!(m.metadata.iter().any(|l| l.starts_with("axis 3: lower")));
+        assert!(m.choices[0].len() == 5);
+    }
+
+    #[test]
+    fn bad_format_and_oversized_exports_are_refused() {
+        let base = |format: &str, cells: Vec<usize>| Args {
+            scenario: "intersection".into(),
+            cells: Some(cells),
+            gridding: "exact".into(),
+            format: format.into(),
+            out: std::env::temp_dir().join("never-written.drn"),
+            reading: NoiseReading::Variance,
+            eps: 0.0,
+            init: "1".into(),
+            min_entry: 0.0,
+            memory_limit_gib: 0.001,
+            json: false,
+        };
+        let e = run(base("prism", vec![3; 4])).unwrap_err();
+        assert!(format!("{e:#}").contains("--format"));
+        let e = run(base("drn", vec![30; 4])).unwrap_err();
+        assert!(format!("{e:#}").contains("exceeds the limit"), "{e:#}");
+    }
 }

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 
 pub mod common;
 pub mod delta3;
+pub mod deltas;
 pub mod export;
 pub mod simulate;
 pub mod synth;
@@ -35,6 +36,8 @@ pub enum Command {
     Synth(synth::Args),
     /// The gridding relation (ε₃, δ₃) of a scenario's grid abstraction.
     Delta3(delta3::Args),
+    /// The behavioural inclusion, δ₁ and δ₂ of a scenario.
+    Deltas(deltas::Args),
     /// Export a scenario's finite abstraction (Storm DRN).
     Export(export::Args),
 }
@@ -71,6 +74,7 @@ pub fn main() -> i32 {
         Command::Simulate(args) => simulate::run(args),
         Command::Synth(args) => synth::run(args),
         Command::Delta3(args) => delta3::run(args),
+        Command::Deltas(args) => deltas::run(args),
         Command::Export(args) => export::run(args),
     };
     match result {

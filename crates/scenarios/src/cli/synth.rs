@@ -29,6 +29,9 @@ use crate::intersection::Intersection;
 use crate::intersection::synthesis::{self as glue, SaveInfo};
 use crate::registry::ScenarioName;
 
+/// Per-axis cell counts (an alias so that clap parses `a,b,c,d` as one value).
+pub type Counts = Vec<usize>;
+
 /// Arguments of `surrogate synth`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -37,7 +40,7 @@ pub struct Args {
     pub scenario: String,
     /// Cells per axis, `a,b,c,d` (overrides the scenario's grid).
     #[arg(long, value_parser = common::parse_count_list)]
-    pub cells: Option<Vec<usize>>,
+    pub cells: Option<Counts>,
     /// How the paper's N(·|0, c) is read.
     #[arg(long, default_value = "variance", value_parser = common::parse_reading)]
     pub reading: NoiseReading,
@@ -55,6 +58,10 @@ pub struct Args {
     /// or `const:X`.
     #[arg(long, default_value = "computed")]
     pub delta: String,
+    /// The norm of Theorem 2's offset in δ₂ (with `--delta computed`): `mahalanobis` (sound),
+    /// `euclidean` or `appendix` (the paper's formulas, for comparison).
+    #[arg(long, default_value = "mahalanobis")]
+    pub delta2_norm: relations::ambiguity::DeltaNorm,
     /// Initial abstract state: `containing` cell or `best-in-eps` (value-maximising within ε).
     #[arg(long, default_value = "best-in-eps")]
     pub initial: String,
@@ -139,14 +146,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let choice = parse_initial(&args.initial)?;
     let delta_choice = parse_delta(&args.delta)?;
     let case = Intersection::builtin(args.reading);
-    let setup = glue::AbstractionSetup::parse(&case, &args.cells, &args.gridding, &args.labels, args.eps, args.memory_limit_gib)?;
+    let setup = glue::AbstractionSetup::parse(
+        &case,
+        &args.cells,
+        &args.gridding,
+        &args.labels,
+        args.eps,
+        args.memory_limit_gib,
+    )?;
     let abs = glue::build_abstraction(&case, &setup).context("building the abstraction")?;
     let dfa = Dfa::from_formula_text(&case.params().spec.formula, abs.labels.propositions())
         .with_context(|| format!("the specification '{}'", case.params().spec.formula))?;
-    let delta: Box<dyn CellDelta> = match delta_choice {
-        DeltaChoice::None => Box::new(ConstCellDelta(0.0)),
-        DeltaChoice::Const(x) => Box::new(ConstCellDelta(x)),
-        DeltaChoice::Computed => glue::computed_delta(&case, &setup, &abs)?,
+    let (delta, delta_parts): (Box<dyn CellDelta>, Value) = match delta_choice {
+        DeltaChoice::None => (Box::new(ConstCellDelta(0.0)), Value::Null),
+        DeltaChoice::Const(x) => (Box::new(ConstCellDelta(x)), Value::Null),
+        DeltaChoice::Computed => glue::computed_delta(&case, &setup, &abs, args.delta2_norm)?,
     };
     let build_s = start.elapsed().as_secs_f64();
     let stopping = match args.sweeps {
@@ -155,8 +169,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let config = SynthConfig { stopping, upper_bound: args.upper_bound, par: Par::Rayon };
     let n_active = dfa.sweep_order().iter().map(|s| s.states.len()).sum();
-    let memory_bytes = synth::memory_estimate(abs.grid.n_cells(), abs.inputs.len(), n_active, args.upper_bound)
-        + abs.operator.scratch_bytes();
+    let memory_bytes =
+        synth::memory_estimate(abs.grid.n_cells(), abs.inputs.len(), n_active, args.upper_bound)
+            + abs.operator.scratch_bytes();
     let limit_bytes = (args.memory_limit_gib * (1u64 << 30) as f64) as u64;
     if memory_bytes > limit_bytes {
         return Err(bad_input(format!(
@@ -193,7 +208,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             &s.proxy,
         );
         let up = result.upper.as_ref().and_then(|u| {
-            initial_value(&dfa, abs.labels.as_ref(), u, &result.policy, &abs.grid, &ball, choice, &s.proxy)
+            initial_value(
+                &dfa,
+                abs.labels.as_ref(),
+                u,
+                &result.policy,
+                &abs.grid,
+                &ball,
+                choice,
+                &s.proxy,
+            )
         });
         let u = iv.and_then(|v| v.input).map(|i| abs.inputs[i.index()].clone());
         p_robust.push(iv.map(|v| v.value));
@@ -209,6 +233,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "dfa_state": iv.map(|v| v.dfa_state.index()),
             "first_input": u,
         }));
+    }
+    // Both initial-cell conventions, for reports (`p_robust` follows `--initial`).
+    let mut by_convention = serde_json::Map::new();
+    for c in [CellChoice::Containing, CellChoice::BestInEps] {
+        let values: Vec<Option<f64>> = case
+            .params()
+            .initial_states
+            .iter()
+            .map(|s| {
+                initial_value(
+                    &dfa,
+                    abs.labels.as_ref(),
+                    &result.lower,
+                    &result.policy,
+                    &abs.grid,
+                    &ball,
+                    c,
+                    &s.proxy,
+                )
+                .map(|v| v.value)
+            })
+            .collect();
+        by_convention.insert(c.as_str().to_string(), json!(values));
     }
     let sccs: Vec<Value> = result
         .lower_sccs
@@ -229,6 +276,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "labels": args.labels,
         "eps": args.eps,
         "delta": delta_choice.describe(),
+        "delta_parts": delta_parts,
         "initial": choice.as_str(),
         "delta_range": [delta.min(), delta.max()],
     });
@@ -251,6 +299,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "stop_reason": result.stop.as_str(),
             "delta_range": [delta.min(), delta.max()],
             "wall_s": wall_s,
+            "delta_parts": delta_parts,
+            "p_robust_by_initial": by_convention,
             "scenario": args.scenario,
             "reading": args.reading.as_str(),
             "gridding": args.gridding,
@@ -305,7 +355,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     p_upper[k].map(|x| format!(" (upper {x:.4})")).unwrap_or_default(),
                     u.map(|u| format!("{u}")).unwrap_or_else(|| "none (decided)".into())
                 )),
-                (None, _) => out(format!("{}: no cell is related to {:?} under ε = {}", s.name, s.proxy, args.eps)),
+                (None, _) => out(format!(
+                    "{}: no cell is related to {:?} under ε = {}",
+                    s.name, s.proxy, args.eps
+                )),
             }
         }
         if let Some(dir) = &args.save {

@@ -19,16 +19,19 @@ use nalgebra::DMatrix;
 
 use super::Intersection;
 
-/// The paper-size grid: 130 × 134 × 114 × 165 = 3.277·10⁸ cells (the paper: 327·10⁶).
+/// The paper-size grid: 125 × 105 × 125 × 200 = 3.281·10⁸ cells (the paper: 327·10⁶, not
+/// given per axis).
 ///
-/// Chosen to make δ₃ small for this total: the ε-ellipsoid of the LMI route is stretched
-/// along the velocity axes, so the gridding error there costs less than on the positions;
-/// among the shapes with ≈3.27·10⁸ cells we tried (docs/gridding.md), this one gave the
-/// smallest δ₃ under both noise readings and both gridding modes.
-pub const PAPER_COUNTS: [usize; 4] = [130, 134, 114, 165];
+/// Chosen to make δ₃ small for this total: among the shapes with ≈3.27·10⁸ cells compared in
+/// docs/gridding.md it has the smallest sum of δ₃ over the two noise readings and the two
+/// gridding modes (cell widths 0.024, 0.033, 0.024, 0.0275 on v_A, s_A, v_S, s_S: the
+/// position of the agent tolerates the coarsest cells, the simulator's position the finest).
+pub const PAPER_COUNTS: [usize; 4] = [125, 105, 125, 200];
 
-/// A coarse grid for quick runs: 24 × 28 × 24 × 44 = 7.1·10⁵ cells.
-pub const COARSE_COUNTS: [usize; 4] = [24, 28, 24, 44];
+/// A coarse grid for quick runs: 40 × 34 × 40 × 64 = 3.5·10⁶ cells, the coarsest of that
+/// shape on which the gridding relation at ε = 0.2 exists in both gridding modes
+/// (‖±h‖ < ε for the compatible mode).
+pub const COARSE_COUNTS: [usize; 4] = [40, 34, 40, 64];
 
 /// Names of the proxy axes in grid order.
 pub const AXIS_NAMES: [&str; 4] = ["v_A", "s_A", "v_S", "s_S"];
@@ -89,7 +92,12 @@ pub fn labelling(
 /// The gridding-relation problem of the proxy on `grid`: `B_w = diag(σ)` (standard deviations
 /// under the reading), `C = I` (the output is the proxy state), error box `±h/2` (exact) or
 /// `±h` (compatible).
-pub fn gridding_problem(case: &Intersection, grid: &Grid, mode: GriddingMode, eps: f64) -> anyhow::Result<GriddingProblem> {
+pub fn gridding_problem(
+    case: &Intersection,
+    grid: &Grid,
+    mode: GriddingMode,
+    eps: f64,
+) -> anyhow::Result<GriddingProblem> {
     let proxy = case.proxy_nominal()?;
     let linear = proxy.dynamics().as_linear().context("the nominal proxy is linear")?;
     let sd = proxy_std_devs(case);
@@ -103,11 +111,27 @@ pub fn gridding_problem(case: &Intersection, grid: &Grid, mode: GriddingMode, ep
     })
 }
 
-/// (ε₃, δ₃) of the proxy on a grid with `counts` cells per axis.
-pub fn delta3(case: &Intersection, counts: &[usize], mode: GriddingMode, eps: f64) -> anyhow::Result<GriddingRelation> {
+/// (ε₃, δ₃) of the proxy on a grid with `counts` cells per axis (default line search).
+pub fn delta3(
+    case: &Intersection,
+    counts: &[usize],
+    mode: GriddingMode,
+    eps: f64,
+) -> anyhow::Result<GriddingRelation> {
+    delta3_with(case, counts, mode, eps, &LmiSettings::DEFAULT)
+}
+
+/// [`delta3`] with explicit line-search settings.
+pub fn delta3_with(
+    case: &Intersection,
+    counts: &[usize],
+    mode: GriddingMode,
+    eps: f64,
+    settings: &LmiSettings,
+) -> anyhow::Result<GriddingRelation> {
     let grid = proxy_grid(case, counts)?;
     let problem = gridding_problem(case, &grid, mode, eps)?;
-    gridding_relation(&problem, &LmiSettings::DEFAULT).map_err(|e| crate::cli::bad_input(format!("{e}")))
+    gridding_relation(&problem, settings).map_err(|e| crate::cli::bad_input(format!("{e}")))
 }
 
 #[cfg(test)]
@@ -121,7 +145,7 @@ mod tests {
         let n: usize = PAPER_COUNTS.iter().product();
         assert!((n as f64 / 327e6 - 1.0).abs() < 0.005, "{n}");
         let c: usize = COARSE_COUNTS.iter().product();
-        assert!(c < 1_000_000);
+        assert!(c < 4_000_000);
     }
 
     #[test]
@@ -139,7 +163,8 @@ mod tests {
     #[test]
     fn delta3_on_a_coarse_grid_verifies() {
         let case = Intersection::builtin(NoiseReading::StdDev);
-        let rel = delta3(&case, &[60, 70, 60, 110], GriddingMode::Exact, 0.2).unwrap();
+        let quick = LmiSettings { lambda_grid: 8, refine_steps: 8, tighten: 1e-6 };
+        let rel = delta3_with(&case, &[60, 70, 60, 110], GriddingMode::Exact, 0.2, &quick).unwrap();
         assert!(rel.verification.verified);
         assert!(rel.delta > 0.0 && rel.delta < 1.0);
         if rel.route == Route::Lmi {

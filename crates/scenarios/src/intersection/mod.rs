@@ -12,6 +12,7 @@
 //! Maps: `F(x^A) = (v, s)`, `P(x^E) = (v, s_x)`. Regions `P_C`, `P_T` live over the output
 //! `(v_A, s_A, v_E, s_E)`; `P_S = X^A × X^E`.
 
+pub mod deltas;
 pub mod gridding;
 pub mod params;
 pub mod synthesis;
@@ -21,7 +22,7 @@ use std::sync::Arc;
 use anyhow::{Context, bail};
 use gmdp_core::dynamics::Dims;
 use gmdp_core::{
-    Adversary, AmbiguitySet, AxisBox, EnvDisturbance, ExitAction, FnAdversaryFamily, FnDynamics,
+    Adversary, AmbiguitySet, AxisBox, EnvDisturbance, ExitAction, ExprDynamics, FnAdversaryFamily,
     Gmdp, Interconnection, LinearDynamics, Noise, OutputMap, ReachAvoid, TruncatedGaussian,
     ValidityAxis, ValidityRegion, interconnect,
 };
@@ -128,31 +129,20 @@ impl Intersection {
     }
 
     /// The environment E (single-track model, truncated noise), `o^E = x^A`, `y = (v, s_x)`.
+    ///
+    /// The dynamics are the expressions of [`deltas::environment_exprs`], compiled into an
+    /// `ExprDynamics`, so that the behavioural-inclusion proof of `deltas` covers the map
+    /// that simulates.
     pub fn environment(&self) -> anyhow::Result<Gmdp> {
-        let e = self.params.environment.clone();
-        let tau = self.params.tau;
-        let k_beta = e.cornering * e.gravity * e.friction;
-        let k_psi = e.cornering * e.gravity * e.wheelbase * e.friction * e.mass / e.yaw_inertia;
-        let (a4, a5) = (e.a4, e.a5);
-        let f =
-            move |x: &[f64], _u: &[f64], o: &[f64], _d: &[f64], theta: &[f64], out: &mut [f64]| {
-                let (beta, dpsi, psi, v, sx, sy) = (x[0], x[1], x[2], x[3], x[4], x[5]);
-                let xi_a = o[0];
-                let beta_dot = -k_beta * beta / v - dpsi;
-                let psi_ddot = -k_psi * dpsi / v;
-                out[0] = beta + tau * beta_dot;
-                out[1] = dpsi + tau * psi_ddot;
-                out[2] = psi + tau * dpsi;
-                out[3] = theta[0] * v + a4 * xi_a;
-                out[4] = sx + tau * v * (beta + psi).cos() + a5 * xi_a;
-                out[5] = sy + tau * v * (beta + psi).sin();
-            };
+        let e = &self.params.environment;
         let dims = Dims { state: 6, input: 0, observation: 3, disturbance: 0, param: 1 };
+        let dynamics =
+            ExprDynamics::new("single-track", dims, deltas::environment_exprs(&self.params))?;
         let cov = self.reading.covariance(&e.noise_c).context("environment.noise_c")?;
         let support = iv_box("environment.noise_support", &e.noise_support)?;
         let noise =
             Noise::Truncated(TruncatedGaussian::new(cov, support).context("environment noise")?);
-        Ok(Gmdp::builder("E", Arc::new(FnDynamics::new("single-track", dims, Arc::new(f))), noise)
+        Ok(Gmdp::builder("E", Arc::new(dynamics), noise)
             .state_space(self.env_state_space())
             .params(AxisBox::new(vec![e.theta[0]], vec![e.theta[1]])?)
             .output(OutputMap::select(6, &[3, 4]))

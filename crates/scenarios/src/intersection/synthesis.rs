@@ -18,13 +18,14 @@ use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use abstraction::delta::GridCellDelta;
 use abstraction::grid::Grid;
 use anyhow::{Context, bail};
 use gmdp_core::{AxisBox, CellLocator, DfaStateId, Labelling, Letter, StateId};
 use serde_json::{Value, json};
 use synth::{Dfa, PackedInputs, Policy, StateKind, Synthesis, ValueField};
 
-use super::Intersection;
+use super::{Intersection, gridding};
 
 /// The format tag of saved folders.
 pub const SAVE_FORMAT: &str = "surrogate-synth/1";
@@ -74,14 +75,21 @@ fn tmp_path(path: &Path) -> PathBuf {
 }
 
 /// Writes a file atomically: into a temporary sibling, flushed and synced, then renamed.
-pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> anyhow::Result<()> {
+pub fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> anyhow::Result<()> {
     let tmp = tmp_path(path);
     let file = File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
     let mut w = BufWriter::with_capacity(1 << 20, file);
     write(&mut w).with_context(|| format!("writing {}", tmp.display()))?;
-    let file = w.into_inner().map_err(|e| e.into_error()).with_context(|| format!("flushing {}", tmp.display()))?;
+    let file = w
+        .into_inner()
+        .map_err(|e| e.into_error())
+        .with_context(|| format!("flushing {}", tmp.display()))?;
     file.sync_all().with_context(|| format!("syncing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
     Ok(())
 }
 
@@ -111,7 +119,13 @@ fn read_le_words(path: &Path, expected: usize) -> anyhow::Result<Vec<[u8; 8]>> {
     let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
     let len = file.metadata()?.len();
     if len != expected as u64 * 8 {
-        bail!("{}: {} bytes, expected {} ({} words of 8 bytes)", path.display(), len, expected * 8, expected);
+        bail!(
+            "{}: {} bytes, expected {} ({} words of 8 bytes)",
+            path.display(),
+            len,
+            expected * 8,
+            expected
+        );
     }
     let mut r = BufReader::with_capacity(1 << 20, file);
     let mut out = Vec::with_capacity(expected);
@@ -236,8 +250,10 @@ fn f64_list(v: &Value, what: &str) -> anyhow::Result<Vec<f64>> {
 /// Loads a folder written by [`save`]; checks the format, sizes and the automaton.
 pub fn load(dir: &Path) -> anyhow::Result<SavedController> {
     let header_path = dir.join("header.json");
-    let text = std::fs::read_to_string(&header_path).with_context(|| format!("reading {}", header_path.display()))?;
-    let header: Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", header_path.display()))?;
+    let text = std::fs::read_to_string(&header_path)
+        .with_context(|| format!("reading {}", header_path.display()))?;
+    let header: Value = serde_json::from_str(&text)
+        .with_context(|| format!("parsing {}", header_path.display()))?;
     let format = field(&header, "format", &header_path)?.as_str().unwrap_or("");
     if format != SAVE_FORMAT {
         bail!("{}: format '{format}', expected '{SAVE_FORMAT}'", header_path.display());
@@ -245,8 +261,10 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedController> {
     let g = field(&header, "grid", &header_path)?;
     let lower = f64_list(&g["lower"], "grid.lower")?;
     let upper = f64_list(&g["upper"], "grid.upper")?;
-    let counts: Vec<usize> = f64_list(&g["counts"], "grid.counts")?.into_iter().map(|c| c as usize).collect();
-    let grid = Grid::new(AxisBox::new(lower, upper)?, counts).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let counts: Vec<usize> =
+        f64_list(&g["counts"], "grid.counts")?.into_iter().map(|c| c as usize).collect();
+    let grid =
+        Grid::new(AxisBox::new(lower, upper)?, counts).map_err(|e| anyhow::anyhow!("{e}"))?;
     let n = grid.n_cells();
     let n_cells = field(&header, "n_cells", &header_path)?.as_u64().unwrap_or(0) as usize;
     if n_cells != n {
@@ -264,7 +282,8 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedController> {
         .iter()
         .map(|p| p.as_str().map(str::to_string).context("a proposition is not a string"))
         .collect::<anyhow::Result<_>>()?;
-    let formula = field(&header, "formula", &header_path)?.as_str().context("formula is not a string")?;
+    let formula =
+        field(&header, "formula", &header_path)?.as_str().context("formula is not a string")?;
     let dfa = Dfa::from_formula_text(formula, &propositions)?;
     let dfa_states = header["dfa"]["n_states"].as_u64().unwrap_or(0) as usize;
     if dfa_states != dfa.n_states() {
@@ -311,9 +330,9 @@ pub fn centre_of(grid: &Grid, cell: StateId) -> Vec<f64> {
     c
 }
 
-/// The default grid of `surrogate synth` when `--cells` is not given: a coarse grid for quick
-/// runs (4.1·10⁵ cells), over (v_A, s_A, v_S, s_S).
-pub const DEFAULT_CELLS: [usize; 4] = [20, 32, 20, 32];
+/// The default grid of `surrogate synth` when `--cells` is not given: the coarse grid of
+/// [`gridding::COARSE_COUNTS`] (7.1·10⁵ cells) over (v_A, s_A, v_S, s_S).
+pub const DEFAULT_CELLS: [usize; 4] = gridding::COARSE_COUNTS;
 
 /// The abstraction settings of a synthesis, validated.
 #[derive(Clone, Debug)]
@@ -382,32 +401,20 @@ pub struct Abstraction {
     pub labels: Box<dyn Labelling>,
 }
 
-/// Builds the abstraction of `(A_r × S)(θ̂, n̂)` on the grid of `setup`.
-pub fn build_abstraction(case: &Intersection, setup: &AbstractionSetup) -> anyhow::Result<Abstraction> {
-    use abstraction::grid::InputGrid;
-    use abstraction::labels::{EpsLabelling, LabelNorm};
+/// Builds the abstraction of `(A_r × S)(θ̂, n̂)` on the grid of `setup`, from the grid,
+/// model and labels of [`super::gridding`] (labels grown and shrunk by the ∞-norm box, as
+/// the reference toolbox does).
+pub fn build_abstraction(
+    case: &Intersection,
+    setup: &AbstractionSetup,
+) -> anyhow::Result<Abstraction> {
+    use abstraction::labels::LabelNorm;
     use abstraction::memory::MemoryLimit;
-    use abstraction::model::FactoredModel;
     use abstraction::tensor::{CompatibleOperator, ExactOperator, OperatorConfig};
 
-    let grid = Grid::new(case.proxy_state_space(), setup.counts.clone())
-        .map_err(|e| crate::cli::bad_input(format!("--cells {:?}: {e}", setup.counts)))?;
-    let points: Vec<Vec<f64>> = case.input_points().into_iter().map(|u| vec![u]).collect();
-    let inputs = InputGrid::from_points(1, points.clone())?;
-    let proxy = case.proxy_nominal()?;
-    let linear = proxy
-        .dynamics()
-        .as_linear()
-        .context("the nominal proxy is linear")?;
-    let std_devs: Vec<f64> = case.proxy_noise_c().iter().map(|&c| case.reading().std_dev(c)).collect();
-    let model = FactoredModel::from_linear(
-        grid.clone(),
-        inputs,
-        linear.base_state_matrix(),
-        linear.input_matrix(),
-        Some(linear.offset()),
-        &std_devs,
-    )?;
+    let grid = gridding::proxy_grid(case, &setup.counts)?;
+    let inputs: Vec<Vec<f64>> = gridding::proxy_inputs(case)?.points().to_vec();
+    let model = gridding::factored_model(case, grid.clone())?;
     let config = OperatorConfig::with_limit(MemoryLimit::gib(setup.memory_limit_gib));
     let operator: Box<dyn gmdp_core::BellmanOperator> = match setup.mode {
         abstraction::kernel::GriddingMode::Exact => Box::new(ExactOperator::new(model, &config)?),
@@ -415,29 +422,121 @@ pub fn build_abstraction(case: &Intersection, setup: &AbstractionSetup) -> anyho
             Box::new(CompatibleOperator::new(model, tolerance, &config)?)
         }
     };
-    let regions = vec![
-        (PROPOSITIONS[0].to_string(), case.proxy_state_space()),
-        (PROPOSITIONS[1].to_string(), case.collision_region()),
-        (PROPOSITIONS[2].to_string(), case.target_region()),
-    ];
-    let labels = EpsLabelling::new(&grid, vec![0, 1, 2, 3], regions, setup.eps, LabelNorm::Inf, setup.faces)?;
-    Ok(Abstraction { grid, inputs: points, operator, labels: Box::new(labels) })
+    let labels = gridding::labelling(case, &grid, setup.eps, LabelNorm::Inf, setup.faces)?;
+    Ok(Abstraction { grid, inputs, operator, labels: Box::new(labels) })
 }
 
-/// δ(x̂, û) = δ₁(û) + δ₂(x̂) + δ₃ of the case study on the abstraction's grid.
+/// Lifts the parts of δ to the cells of `grid` as a [`GridCellDelta`]:
+/// `δ(x̂, û) = δ₃ + δ₁(û) + sup { δ₂(x, û′) : x ∈ B(x̂), û′ ∈ U }`.
+///
+/// δ₂ is a field over the continuous proxy state and is evaluated where the chain of relations
+/// evaluates it: at the nominal proxy state `x` related to the cell centre `x̂` by the gridding
+/// relation, `‖x − x̂‖_D ≤ ε₃`. The box `B(x̂)` is the bounding box of that ellipsoid,
+/// `x̂_i ± ε₃ √((D⁻¹)_ii)`, enlarged to contain the cell itself; only the axes `delta2_axes`
+/// on which δ₂ depends are tabulated (the others are taken over the whole domain), and the
+/// supremum is [`DeltaField::sup_over_box`], a sound upper bound.
+///
+/// # Errors
+/// If `d` is not positive definite or a part lies outside [0, 1].
+pub fn lift_delta(
+    grid: &Grid,
+    d: &nalgebra::DMatrix<f64>,
+    eps3: f64,
+    delta3: f64,
+    delta1: &[f64],
+    delta2: &dyn gmdp_core::DeltaField,
+    delta2_axes: &[usize],
+    inputs: &[Vec<f64>],
+) -> anyhow::Result<GridCellDelta> {
+    let d_inv = d.clone().try_inverse().context("the gridding relation's D is not invertible")?;
+    let dim = grid.dim();
+    let mut reach = Vec::with_capacity(dim);
+    for i in 0..dim {
+        let v = d_inv[(i, i)];
+        if !(v > 0.0) {
+            bail!("the gridding relation's D is not positive definite (D⁻¹[{i}][{i}] = {v})");
+        }
+        reach.push((eps3 * v.sqrt()).max(0.5 * grid.widths()[i]));
+    }
+    let domain = grid.domain();
+    let counts: Vec<usize> = delta2_axes.iter().map(|&a| grid.counts()[a]).collect();
+    let n_table: usize = counts.iter().product();
+    let mut table = Vec::with_capacity(n_table);
+    let mut multi = vec![0usize; delta2_axes.len()];
+    for _ in 0..n_table {
+        let mut lower = domain.lower().to_vec();
+        let mut upper = domain.upper().to_vec();
+        for (t, &a) in delta2_axes.iter().enumerate() {
+            let c = grid.axis_centre(a, multi[t]);
+            lower[a] = c - reach[a];
+            upper[a] = c + reach[a];
+        }
+        let region = AxisBox::new(lower, upper)?;
+        let sup = inputs.iter().map(|u| delta2.sup_over_box(&region, u)).fold(0.0, f64::max);
+        table.push(sup.min(1.0));
+        // Next multi-index, last table axis fastest.
+        for t in (0..multi.len()).rev() {
+            multi[t] += 1;
+            if multi[t] < counts[t] {
+                break;
+            }
+            multi[t] = 0;
+        }
+    }
+    Ok(GridCellDelta::new(grid, delta3, delta1.to_vec(), delta2_axes.to_vec(), table)?)
+}
+
+/// δ(x̂, û) = δ₁(û) + δ₂(x̂) + δ₃ of the case study on the abstraction's grid: δ₃ and D from
+/// the gridding relation at the labels' ε ([`gridding::delta3`]: ε = ε₁ + ε₂ + ε₃ with
+/// ε₁ = ε₂ = 0), δ₁ per input and the δ₂ field under `norm` from [`super::deltas`], lifted by
+/// [`lift_delta`] (δ₂ depends on v_A and v_S, grid axes 0 and 2).
+///
+/// Returns the field and a JSON record of its parts.
 pub fn computed_delta(
-    _case: &Intersection,
-    _setup: &AbstractionSetup,
-    _abs: &Abstraction,
-) -> anyhow::Result<Box<dyn gmdp_core::CellDelta>> {
-    Err(crate::cli::bad_input("--delta computed: PENDING-GLUE"))
+    case: &Intersection,
+    setup: &AbstractionSetup,
+    abs: &Abstraction,
+    norm: relations::ambiguity::DeltaNorm,
+) -> anyhow::Result<(Box<dyn gmdp_core::CellDelta>, Value)> {
+    let relation = gridding::delta3(case, &setup.counts, setup.mode, setup.eps)
+        .context("δ₃ (gridding relation)")?;
+    let delta1: Vec<f64> = super::deltas::delta1_per_input(case)
+        .context("δ₁ (model-order reduction)")?
+        .iter()
+        .map(|r| r.delta1)
+        .collect();
+    let field =
+        super::deltas::delta2_field(case, norm, None).context("δ₂ (ambiguity compensation)")?;
+    let lifted = lift_delta(
+        &abs.grid,
+        &relation.d,
+        relation.epsilon,
+        relation.delta,
+        &delta1,
+        &field,
+        &[0, 2],
+        &abs.inputs,
+    )?;
+    let parts = json!({
+        "delta1_per_input": delta1,
+        "delta2_norm": norm.as_str(),
+        "delta2_max_lifted": gmdp_core::CellDelta::max(&lifted) - relation.delta - delta1.iter().copied().fold(0.0, f64::max),
+        "delta3": relation.delta,
+        "delta3_r": relation.r,
+        "delta3_route": relation.route.name(),
+        "delta3_verified": relation.verification.verified,
+    });
+    Ok((Box::new(lifted), parts))
 }
 
 /// The refined controller of a saved folder for the 9-D closed loop `A × E`: the concrete
 /// state maps to `(F x^A, P x^E) = (v_A, s_A, v_E, s_x)`, the cell is chosen under the saved
 /// `initial` convention and ε, the DFA follows the concrete outputs, and the fallback (no
 /// related cell, or the DFA already decided) is the input closest to 0.
-pub fn refined_controller(case: &Intersection, dir: &Path) -> anyhow::Result<synth::RefinedController> {
+pub fn refined_controller(
+    case: &Intersection,
+    dir: &Path,
+) -> anyhow::Result<synth::RefinedController> {
     let saved = load(dir)?;
     let settings = &saved.header["settings"];
     let eps = settings["eps"].as_f64().context("header settings.eps")?;
@@ -484,7 +583,9 @@ mod tests {
 
     fn small() -> (Intersection, Abstraction) {
         let case = Intersection::builtin(NoiseReading::Variance);
-        let setup = AbstractionSetup::parse(&case, &Some(vec![4, 6, 4, 6]), "exact", "interior", 0.2, 1.0).unwrap();
+        let setup =
+            AbstractionSetup::parse(&case, &Some(vec![4, 6, 4, 6]), "exact", "interior", 0.2, 1.0)
+                .unwrap();
         let abs = build_abstraction(&case, &setup).unwrap();
         (case, abs)
     }
@@ -492,13 +593,22 @@ mod tests {
     #[test]
     fn save_and_load_round_trip() {
         let (case, abs) = small();
-        let dfa = Dfa::from_formula_text(&case.params().spec.formula, abs.labels.propositions()).unwrap();
+        let dfa =
+            Dfa::from_formula_text(&case.params().spec.formula, abs.labels.propositions()).unwrap();
         let cfg = SynthConfig {
             stopping: Stopping::Converge { threshold: 1e-10, max_sweeps: 1000 },
             upper_bound: false,
             par: Par::Seq,
         };
-        let result = synthesize(abs.operator.as_ref(), abs.labels.as_ref(), &dfa, &ConstCellDelta(0.01), &cfg, &mut NoObserver).unwrap();
+        let result = synthesize(
+            abs.operator.as_ref(),
+            abs.labels.as_ref(),
+            &dfa,
+            &ConstCellDelta(0.01),
+            &cfg,
+            &mut NoObserver,
+        )
+        .unwrap();
         let dir = std::env::temp_dir().join(format!("synth-save-{}", std::process::id()));
         let info = SaveInfo {
             scenario: "intersection".into(),
@@ -519,13 +629,76 @@ mod tests {
         assert_eq!(got, expected);
         assert!(got.iter().any(|&v| v > 0.0) && got.iter().all(|&v| (0.0..=1.0).contains(&v)));
         // No temporary file is left behind.
-        assert!(std::fs::read_dir(&dir).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
+        assert!(
+            std::fs::read_dir(&dir).unwrap().all(|e| !e
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .ends_with(".tmp"))
+        );
         // The refined controller builds from the folder; a damaged folder is an error.
         refined_controller(&case, &dir).unwrap();
         std::fs::write(dir.join("value_q0.f64"), [0u8; 12]).unwrap();
         let err = load(&dir).err().unwrap();
         assert!(format!("{err:#}").contains("12 bytes"), "{err:#}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// δ₂(x) = 0.01 |x₀| + 0.02 |x₂| (monotone in |x₀|, |x₂|), with an exact box supremum.
+    #[derive(Debug)]
+    struct Linear2;
+
+    impl gmdp_core::DeltaField for Linear2 {
+        fn at(&self, x: &[f64], _u: &[f64]) -> f64 {
+            0.01 * x[0].abs() + 0.02 * x[2].abs()
+        }
+        fn sup_over_box(&self, b: &AxisBox, _u: &[f64]) -> f64 {
+            let m = |a: usize| b.interval(a).0.abs().max(b.interval(a).1.abs());
+            0.01 * m(0) + 0.02 * m(2)
+        }
+        fn sup(&self) -> f64 {
+            1.0
+        }
+    }
+
+    #[test]
+    fn lifted_delta_bounds_the_field_on_the_related_ellipsoid() {
+        use gmdp_core::{CellDelta, DeltaField, InputId};
+        let case = Intersection::builtin(NoiseReading::Variance);
+        let grid = gridding::proxy_grid(&case, &[4, 3, 5, 3]).unwrap();
+        let d = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&[
+            4.0, 1.0, 1.0, 2.0,
+        ]));
+        let eps = 0.3;
+        let inputs = vec![vec![-1.0], vec![1.0]];
+        let lifted =
+            lift_delta(&grid, &d, eps, 0.05, &[0.0, 0.02], &Linear2, &[0, 2], &inputs).unwrap();
+        let mut centre = vec![0.0; 4];
+        for cell in 0..grid.n_cells() {
+            grid.cell_centre(StateId::new(cell), &mut centre);
+            // Points of the ε-ellipsoid along each axis: x = c ± ε / √D_ii e_i.
+            for axis in 0..4 {
+                for sign in [-1.0, 1.0] {
+                    let mut x = centre.clone();
+                    x[axis] += sign * eps / d[(axis, axis)].sqrt();
+                    for (u, du) in [(0, 0.0), (1, 0.02)] {
+                        let lifted_value = lifted.delta(StateId::new(cell), InputId::new(u));
+                        let point = 0.05 + du + Linear2.at(&x, &inputs[u]);
+                        assert!(
+                            lifted_value >= point - 1e-15,
+                            "cell {cell}: {lifted_value} < {point}"
+                        );
+                    }
+                }
+            }
+        }
+        // The lowest cell: v_A box [0, 0.75] (the cell is wider than the ellipsoid), v_S box
+        // [0.75, 1.35]; no input part.
+        assert!(
+            (lifted.min() - (0.05 + 0.01 * 0.75 + 0.02 * 1.35)).abs() < 1e-12,
+            "{}",
+            lifted.min()
+        );
     }
 
     #[test]
@@ -543,7 +716,8 @@ mod tests {
     #[test]
     fn bad_settings_are_rejected_with_the_flag() {
         let case = Intersection::builtin(NoiseReading::Variance);
-        let e = AbstractionSetup::parse(&case, &Some(vec![4, 4]), "exact", "interior", 0.2, 1.0).unwrap_err();
+        let e = AbstractionSetup::parse(&case, &Some(vec![4, 4]), "exact", "interior", 0.2, 1.0)
+            .unwrap_err();
         assert!(e.to_string().contains("--cells"), "{e}");
         let e = AbstractionSetup::parse(&case, &None, "tensor", "interior", 0.2, 1.0).unwrap_err();
         assert!(e.to_string().contains("--gridding"), "{e}");
