@@ -1105,6 +1105,55 @@ mod tests {
             .unwrap()
     }
 
+    fn linear_model(name: &str, a: &[f64], n: usize, var: &[f64]) -> Gmdp {
+        let dynamics = LinearDynamics::new(DMatrix::from_row_slice(n, n, a)).unwrap();
+        Gmdp::builder(
+            name,
+            Arc::new(dynamics),
+            Noise::Gaussian(Covariance::from_variances(var).unwrap()),
+        )
+        .state_space(AxisBox::new(vec![-1.0; n], vec![1.0; n]).unwrap())
+        .build()
+        .unwrap()
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config { cases: 32, ..Default::default() })]
+
+        /// The identity map is a behavioural inclusion of any model in itself (with a
+        /// trivial adversary), and a perturbed copy is refuted at a state where the means
+        /// differ.
+        #[test]
+        fn identity_is_an_inclusion_and_perturbations_are_refuted(
+            n in 1usize..=3,
+            a in proptest::collection::vec(-1.0f64..1.0, 9),
+            var in proptest::collection::vec(0.1f64..2.0, 3),
+            bump in 0.05f64..0.5,
+            k in 0usize..9,
+        ) {
+            let a = &a[..n * n];
+            let m = linear_model("M", a, n, &var[..n]);
+            let family = ExprAdversaryFamily::new("none", n, 0, 1, vec![]).unwrap();
+            let set = AmbiguitySet::new(Arc::new(family), AxisBox::new(vec![0.0], vec![0.0]).unwrap()).unwrap();
+            let (p, f) = (Projection::identity(n), Projection::identity(0));
+            let witness = [Expr::constant(0.0)];
+            let config = InclusionConfig { max_boxes: 256, search_samples: 32, seed: 7 };
+            let problem = InclusionProblem {
+                concrete: &m, observation_space: None, simulator: &m, ambiguity: &set,
+                state_map: &p, observation_map: &f, witness: &witness,
+            };
+            proptest::prop_assert!(check_inclusion(&problem, &config).unwrap().holds());
+            let mut b = a.to_vec();
+            b[k % (n * n)] += bump;
+            let perturbed = linear_model("M'", &b, n, &var[..n]);
+            let problem = InclusionProblem { simulator: &perturbed, ..problem };
+            let verdict = check_inclusion(&problem, &config).unwrap();
+            let cx = verdict.counterexample().expect("a perturbed copy does not include M");
+            proptest::prop_assert_eq!(cx.condition, Condition::Dynamics);
+            proptest::prop_assert!(cx.refutation.is_some());
+        }
+    }
+
     #[test]
     fn toy_inclusion_holds_and_fails_with_proofs() {
         let t = toy((-0.2, 0.2), 0.2);

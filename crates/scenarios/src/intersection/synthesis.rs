@@ -434,7 +434,7 @@ pub fn build_abstraction(
 /// relation, `‖x − x̂‖_D ≤ ε₃`. The box `B(x̂)` is the bounding box of that ellipsoid,
 /// `x̂_i ± ε₃ √((D⁻¹)_ii)`, enlarged to contain the cell itself; only the axes `delta2_axes`
 /// on which δ₂ depends are tabulated (the others are taken over the whole domain), and the
-/// supremum is [`DeltaField::sup_over_box`], a sound upper bound.
+/// supremum is [`gmdp_core::DeltaField::sup_over_box`], a sound upper bound.
 ///
 /// # Errors
 /// If `d` is not positive definite or a part lies outside [0, 1].
