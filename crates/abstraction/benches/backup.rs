@@ -37,8 +37,11 @@ fn proxy(counts: &[usize]) -> FactoredModel {
 
 /// 10⁶ and 10⁷ cells shaped like the paper grid, and a 10⁷-cell slab with the paper grid's
 /// agent axes (125 × 105) to show the kernel efficiency at the real per-axis sizes.
-const SHAPES: [(&str, [usize; 4]); 3] =
-    [("1e6", [24, 28, 24, 62]), ("1e7", [40, 48, 40, 130]), ("1e7-paper-agent", [125, 105, 20, 40])];
+const SHAPES: [(&str, [usize; 4]); 3] = [
+    ("1e6", [24, 28, 24, 62]),
+    ("1e7", [40, 48, 40, 130]),
+    ("1e7-paper-agent", [125, 105, 20, 40]),
+];
 
 fn run_case(c: &mut Criterion, name: &str, op: &dyn BellmanOperator, flops: f64) {
     let n = op.n_states();

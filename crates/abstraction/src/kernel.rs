@@ -8,9 +8,12 @@
 //!   zero (grid error ±h). When the snapped mean lies outside the grid the whole row is lost,
 //!   exactly as the toolbox drops such transitions.
 //!
-//! Every entry is multiplied by `1 − NORMAL_MASS_REL_ERR`, so the computed mass never exceeds
-//! the true one; zeroed entries only remove mass. With the shift `W − w_outside` used by the
-//! operators this keeps lower bounds lower (and upper bounds upper).
+//! Every entry is multiplied by `1 − 2·NORMAL_MASS_REL_ERR`: one `NORMAL_MASS_REL_ERR` covers
+//! the error of the Gaussian interval mass, the other the rounding of the non-negative sums of
+//! the contractions (below `4 (n + 1) u ≈ 10⁻¹³` relative for the grids used here), so the
+//! computed expectation of a non-negative W never exceeds the true one; zeroed entries only
+//! remove mass. With the shift `W − w_outside` used by the operators this keeps lower bounds
+//! lower (and upper bounds upper, up to one rounding of the final `+ w_outside`).
 
 use gmdp_core::normal::{NORMAL_MASS_REL_ERR, normal_interval, std_normal_interval};
 
@@ -50,8 +53,8 @@ impl GriddingMode {
     }
 }
 
-/// Factor applied to every kernel entry (rounds Gaussian masses down).
-pub const ROUND_DOWN: f64 = 1.0 - NORMAL_MASS_REL_ERR;
+/// Factor applied to every kernel entry (rounds Gaussian masses down; see the module docs).
+pub const ROUND_DOWN: f64 = 1.0 - 2.0 * NORMAL_MASS_REL_ERR;
 
 /// Exact masses `k(j | mean)` of every cell `j` of `axis`, rounded down.
 pub fn exact_row(grid: &Grid, axis: usize, mean: f64, std_dev: f64, out: &mut [f64]) {
@@ -105,7 +108,7 @@ mod tests {
             let s: f64 = row.iter().sum();
             let inside = normal_interval(mean, sd, 0.0, 3.0);
             prop_assert!(s <= inside + 1e-15);
-            prop_assert!((s - inside).abs() <= 1e-12 * (1.0 + n as f64 * 1e-3));
+            prop_assert!((s - inside).abs() <= 3e-12 * (1.0 + n as f64 * 1e-3));
             prop_assert!(row.iter().all(|p| *p >= 0.0));
         }
     }

@@ -51,6 +51,12 @@ pub struct EpsLabelling {
     /// Whether the shrunk region is empty (then every cell may be outside).
     shrunk_empty: Vec<bool>,
     letter_sets: Vec<Vec<Letter>>,
+    /// Per grid axis and index: bit p = "within ε of region p on this axis" (∞-norm) and
+    /// bit p = "inside the shrunk region p on this axis"; all ones on non-output axes.
+    grown_bits: Vec<Vec<u32>>,
+    shrunk_bits: Vec<Vec<u32>>,
+    /// Letter-set code of `(grown, shrunk)` masks, indexed `grown | shrunk << n_props`.
+    code_table: Vec<LetterSetId>,
 }
 
 impl EpsLabelling {
@@ -79,8 +85,8 @@ impl EpsLabelling {
             ));
         }
         let out_domain = grid.domain().project(&output_axes);
-        let mut dist = Vec::new();
-        let mut inside_shrunk = Vec::new();
+        let mut dist: Vec<Vec<Vec<f64>>> = Vec::new();
+        let mut inside_shrunk: Vec<Vec<Vec<bool>>> = Vec::new();
         let mut shrunk_empty = Vec::new();
         let mut propositions = Vec::new();
         for (name, region) in regions {
@@ -98,7 +104,7 @@ impl EpsLabelling {
                 LabelFaces::All => region.shrink(epsilon, Faces::All),
                 LabelFaces::Interior => region.shrink(epsilon, Faces::Interior(&out_domain)),
             };
-            let mut dp = Vec::new();
+            let mut dp: Vec<Vec<f64>> = Vec::new();
             let mut sp = Vec::new();
             for (k, &axis) in output_axes.iter().enumerate() {
                 let (lo, hi) = region.interval(k);
@@ -120,6 +126,39 @@ impl EpsLabelling {
         let n_props = propositions.len();
         let n_codes = 3usize.pow(n_props as u32);
         let letter_sets = (0..n_codes).map(|code| letters_of_code(code, n_props)).collect();
+        let all = if n_props == 0 { 0 } else { u32::MAX >> (32 - n_props) };
+        let mut grown_bits: Vec<Vec<u32>> = grid.counts().iter().map(|&n| vec![all; n]).collect();
+        let mut shrunk_bits = grown_bits.clone();
+        for (k, &axis) in output_axes.iter().enumerate() {
+            for i in 0..grid.counts()[axis] {
+                let (mut g, mut sh) = (0u32, 0u32);
+                for p in 0..n_props {
+                    if dist[p][k][i] <= epsilon {
+                        g |= 1 << p;
+                    }
+                    if !shrunk_empty[p] && inside_shrunk[p][k][i] {
+                        sh |= 1 << p;
+                    }
+                }
+                grown_bits[axis][i] &= g;
+                shrunk_bits[axis][i] &= sh;
+            }
+        }
+        let code_table = (0..(1usize << (2 * n_props)))
+            .map(|m| {
+                let (grown, shrunk) = (m & ((1 << n_props) - 1), m >> n_props);
+                let mut code = 0usize;
+                for p in (0..n_props).rev() {
+                    let digit = match (grown >> p & 1 == 1, shrunk >> p & 1 == 1) {
+                        (true, true) => 0,
+                        (false, _) => 1,
+                        (true, false) => 2,
+                    };
+                    code = code * 3 + digit;
+                }
+                code as LetterSetId
+            })
+            .collect();
         Ok(Self {
             grid: grid.clone(),
             output_axes,
@@ -130,6 +169,9 @@ impl EpsLabelling {
             inside_shrunk,
             shrunk_empty,
             letter_sets,
+            grown_bits,
+            shrunk_bits,
+            code_table,
         })
     }
 
@@ -169,17 +211,43 @@ impl EpsLabelling {
         (can_in, !in_shrunk)
     }
 
-    fn code(&self, multi: &[usize]) -> usize {
-        let mut code = 0;
-        for p in (0..self.propositions.len()).rev() {
-            let digit = match self.status(p, multi) {
-                (true, false) => 0,
-                (false, _) => 1,
-                (true, true) => 2,
-            };
-            code = code * 3 + digit;
+    /// `(grown, shrunk)` masks of a cell; the Euclidean norm recomputes `grown`.
+    #[inline]
+    fn masks(&self, multi: &[usize]) -> (u32, u32) {
+        let mut shrunk = u32::MAX;
+        for (a, &i) in multi.iter().enumerate() {
+            shrunk &= self.shrunk_bits[a][i];
         }
-        code
+        let grown = match self.norm {
+            LabelNorm::Inf => {
+                let mut g = u32::MAX;
+                for (a, &i) in multi.iter().enumerate() {
+                    g &= self.grown_bits[a][i];
+                }
+                g
+            }
+            LabelNorm::Euclidean => {
+                let mut g = 0u32;
+                for p in 0..self.propositions.len() {
+                    if self.status(p, multi).0 {
+                        g |= 1 << p;
+                    }
+                }
+                g
+            }
+        };
+        let all = if self.propositions.is_empty() {
+            0
+        } else {
+            u32::MAX >> (32 - self.propositions.len())
+        };
+        (grown & all, shrunk & all)
+    }
+
+    #[inline]
+    fn code(&self, multi: &[usize]) -> usize {
+        let (g, s) = self.masks(multi);
+        self.code_table[(g | s << self.propositions.len()) as usize] as usize
     }
 
     /// The possible letters at `cell`.
@@ -237,6 +305,37 @@ impl Labelling for EpsLabelling {
         let d = self.grid.dim();
         let mut multi = vec![0; d];
         self.grid.multi_index(first, &mut multi);
+        let np = self.propositions.len();
+        if self.norm == LabelNorm::Inf {
+            // The masks of all but the last axis are constant along a run of the last axis.
+            let last = d - 1;
+            let mut k = 0;
+            while k < out.len() {
+                let (mut g, mut s) = (u32::MAX, u32::MAX);
+                for a in 0..last {
+                    g &= self.grown_bits[a][multi[a]];
+                    s &= self.shrunk_bits[a][multi[a]];
+                }
+                let run = (self.grid.counts()[last] - multi[last]).min(out.len() - k);
+                let (gl, sl) = (&self.grown_bits[last], &self.shrunk_bits[last]);
+                let all = if np == 0 { 0 } else { u32::MAX >> (32 - np) };
+                for r in 0..run {
+                    let i = multi[last] + r;
+                    let m = ((g & gl[i]) & all) | (((s & sl[i]) & all) << np);
+                    out[k + r] = self.code_table[m as usize];
+                }
+                k += run;
+                // Advance to the next run.
+                multi[last] += run;
+                let mut a = last;
+                while a > 0 && multi[a] >= self.grid.counts()[a] {
+                    multi[a] = 0;
+                    a -= 1;
+                    multi[a] += 1;
+                }
+            }
+            return;
+        }
         for o in out.iter_mut() {
             *o = self.code(&multi) as LetterSetId;
             let mut a = d;
@@ -310,6 +409,35 @@ mod tests {
     }
 
     proptest! {
+        /// The run-wise `fill_letter_sets` equals the per-cell definition (`status`), on a grid
+        /// with an axis that is not an output.
+        #[test]
+        fn fill_matches_definition(first in 0usize..150, len in 0usize..150, eps in 0.0f64..0.8, two in proptest::bool::ANY) {
+            let grid = Grid::new(AxisBox::new(vec![0.0, 0.0, -1.0], vec![4.0, 4.0, 1.0]).unwrap(), vec![5, 6, 5]).unwrap();
+            let regions = vec![
+                ("a".to_string(), AxisBox::new(vec![1.0, 1.0], vec![2.0, 2.5]).unwrap()),
+                ("b".to_string(), AxisBox::new(vec![0.0, 0.0], vec![4.0, 1.0]).unwrap()),
+                ("c".to_string(), AxisBox::new(vec![3.0, 3.0], vec![3.2, 3.1]).unwrap()),
+            ];
+            let norm = if two { LabelNorm::Euclidean } else { LabelNorm::Inf };
+            let l = EpsLabelling::new(&grid, vec![1, 0], regions, eps, norm, LabelFaces::Interior).unwrap();
+            let len = len.min(150 - first);
+            let mut out = vec![0; len];
+            l.fill_letter_sets(StateId::new(first), &mut out);
+            let mut multi = [0; 3];
+            for k in 0..len {
+                let s = StateId::new(first + k);
+                prop_assert_eq!(out[k], l.letter_set_of(s));
+                grid.multi_index(s, &mut multi);
+                let letters = &l.letter_sets()[out[k] as usize];
+                for p in 0..3 {
+                    let (can_in, can_out) = l.status(p, &multi);
+                    prop_assert_eq!(letters.iter().any(|x| x >> p & 1 == 1), can_in);
+                    prop_assert_eq!(letters.iter().any(|x| x >> p & 1 == 0), can_out);
+                }
+            }
+        }
+
         /// Growing ε never removes a possible letter; every cell has at least one letter.
         #[test]
         fn letters_grow_with_epsilon(e1 in 0.0f64..1.0, de in 0.0f64..1.0, s in 0usize..64) {

@@ -174,11 +174,7 @@ impl GriddingProblem {
             return bad("epsilon", format!("{} is not > 0", self.epsilon));
         }
         // Necessary for any relation: e = 0 must map into the ellipsoid, and ‖β‖_D ≥ ‖C β‖.
-        let worst_output = self
-            .vertices()
-            .iter()
-            .map(|b| (&self.c * b).norm())
-            .fold(0.0, f64::max);
+        let worst_output = self.vertices().iter().map(|b| (&self.c * b).norm()).fold(0.0, f64::max);
         if worst_output > self.epsilon {
             return Err(AbstractionError::Relation {
                 reason: format!(

@@ -130,7 +130,7 @@ pub fn build_sparse_from_fn(
     mode: GriddingMode,
     min_entry: f64,
     limit: MemoryLimit,
-    mean: impl Fn(&[usize], usize, &mut [f64]),
+    mut mean: impl FnMut(&[usize], usize, &mut [f64]),
 ) -> Result<FiniteMdp> {
     if std_devs.len() != grid.dim() || std_devs.iter().any(|s| !(*s > 0.0)) {
         return Err(crate::error::invalid(

@@ -349,6 +349,18 @@ fn signature(noise: &Noise) -> NoiseSignature {
     }
 }
 
+/// A fingerprint of an adversary family: its debug description and, when it has them, its
+/// expressions (used to check that two premises speak about the same family).
+pub fn family_fingerprint(family: &dyn gmdp_core::AdversaryFamily) -> String {
+    match family.exprs() {
+        Some(e) => format!(
+            "{family:?} [{}]",
+            e.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(", ")
+        ),
+        None => format!("{family:?}"),
+    }
+}
+
 /// A short description of a noise law, e.g. `N(0, diag(0.2, 0.1)) truncated to [-1000, 1000] × [-1000, 1000]`.
 pub fn describe_noise(noise: &Noise) -> String {
     let cov = |c: &gmdp_core::Covariance| {
@@ -866,7 +878,18 @@ pub fn check_inclusion(
             });
         }
     }
-    proved.push("f^E is defined on X × O × Θ (interval evaluation)".into());
+    for (k, r) in prep.residual_witness.iter().enumerate() {
+        if let Err(err) = r.eval_interval(&env) {
+            return Ok(Inclusion::Unproved {
+                condition: Condition::WellDefined,
+                reason: format!("component {k} of f^S(P x, F o, n_η*(P x, F o)): {err}"),
+                candidate: None,
+                proved,
+            });
+        }
+    }
+    proved
+        .push("f^E and f^S(P x, F o, n_η*) are defined on X × O × Θ (interval evaluation)".into());
 
     // Witness range by bisection.
     let witness_vars: BTreeSet<Var> = problem.witness.iter().flat_map(|w| w.vars()).collect();
@@ -941,7 +964,7 @@ pub fn check_inclusion(
             state_map: p.clone(),
             observation_map: f.clone(),
             hidden: hidden.clone(),
-            family: format!("{family:?}"),
+            family: family_fingerprint(&**family),
             params: e.params().cloned(),
             witness: problem.witness.to_vec(),
             witness_enclosure: enclosure

@@ -480,7 +480,7 @@ impl UniformSsr {
             simulator_name: simulator.name().to_string(),
             simulator_state_dim: n_s,
             hidden: ambiguity.hidden().clone(),
-            family: format!("{:?}", family),
+            family: crate::inclusion::family_fingerprint(&**family),
         })
     }
 

@@ -11,6 +11,7 @@ pub mod intersection;
 pub mod modelfile;
 pub mod registry;
 pub mod report;
+pub mod reproduce;
 
 pub use conventions::{DiscardRule, NoiseReading};
 pub use intersection::{Intersection, IntersectionParams};

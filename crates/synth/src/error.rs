@@ -65,6 +65,18 @@ pub enum SynthError {
         /// Number of propositions of the automaton.
         n_props: usize,
     },
+    /// A checkpoint given to resume from does not fit the synthesis.
+    #[error("cannot resume: {reason}")]
+    BadResume {
+        /// What does not fit.
+        reason: String,
+    },
+    /// The observer could not take a checkpoint (e.g. writing it failed).
+    #[error("checkpoint failed: {reason}")]
+    Checkpoint {
+        /// The observer's message.
+        reason: String,
+    },
     /// A configuration value is out of range.
     #[error("{field} = {value} is out of range (expected {range})")]
     OutOfRange {

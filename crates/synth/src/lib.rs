@@ -87,6 +87,6 @@ pub use refine::{
 };
 pub use scltl::{Formula, ParseError};
 pub use value::{
-    Bound, NoObserver, Observer, SccReport, StopReason, Stopping, SweepEvent, SynthConfig,
-    Synthesis, ValueField, memory_estimate, synthesize,
+    Bound, Checkpoint, NoObserver, Observer, SccReport, StopReason, Stopping, SweepEvent,
+    SynthConfig, SynthState, Synthesis, ValueField, memory_estimate, synthesize, synthesize_from,
 };

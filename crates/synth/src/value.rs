@@ -150,9 +150,26 @@ pub struct SweepEvent {
 }
 
 /// Receives progress; synthesis itself never prints.
+///
+/// An observer may also take checkpoints: when [`Observer::checkpoint_every`] returns
+/// `Some(n)`, [`Observer::on_checkpoint`] receives the complete iteration state after every
+/// `n`-th sweep of a bound that does not end its SCC (counted over all SCCs of the bound),
+/// and [`synthesize_from`] continues from such a state bit-identically.
 pub trait Observer {
     /// Called after every sweep.
     fn on_sweep(&mut self, event: &SweepEvent);
+
+    /// Take a checkpoint every this many sweeps (`None`: never, the default).
+    fn checkpoint_every(&self) -> Option<usize> {
+        None
+    }
+
+    /// Receives a checkpoint; an `Err` aborts the synthesis with
+    /// [`SynthError::Checkpoint`] (e.g. the checkpoint could not be written).
+    fn on_checkpoint(&mut self, checkpoint: &Checkpoint<'_>) -> Result<(), String> {
+        let _ = checkpoint;
+        Ok(())
+    }
 }
 
 /// An observer that ignores everything.
@@ -250,6 +267,73 @@ impl ValueField {
     }
 }
 
+/// The state of a value iteration between two sweeps, borrowed (what
+/// [`Observer::on_checkpoint`] receives); [`Checkpoint::to_state`] makes the owned
+/// [`SynthState`] that [`synthesize_from`] resumes from.
+///
+/// Everything that influences later sweeps is here: the value arrays of every active DFA
+/// state, the policy, which SCC is being iterated and how many of its sweeps are done, the
+/// reports of the finished SCCs and, during the upper-bound iteration, the finished lower
+/// one. Scratch buffers (W, the backup output, the argmax) are rewritten before they are
+/// read and are not part of the state.
+#[derive(Clone, Copy, Debug)]
+pub struct Checkpoint<'a> {
+    /// The bound being iterated.
+    pub bound: Bound,
+    /// The active DFA states in sweep order; `values[k]` belongs to `slots[k]`.
+    pub slots: &'a [DfaStateId],
+    /// Index (in [`Dfa::sweep_order`]) of the SCC in progress.
+    pub scc: usize,
+    /// Sweeps completed in that SCC (≥ 1; it has not stopped yet).
+    pub sweep: usize,
+    /// The value arrays of the bound being iterated, one per slot.
+    pub values: &'a [Vec<f64>],
+    /// Reports of the SCCs of this bound finished so far (`scc` of them).
+    pub reports: &'a [SccReport],
+    /// The policy (final once the lower iteration is done).
+    pub policy: &'a Policy,
+    /// During the upper iteration: the finished lower iteration's arrays and reports.
+    pub lower: Option<(&'a [Vec<f64>], &'a [SccReport])>,
+}
+
+impl Checkpoint<'_> {
+    /// An owned copy.
+    pub fn to_state(&self) -> SynthState {
+        SynthState {
+            bound: self.bound,
+            slots: self.slots.to_vec(),
+            scc: self.scc,
+            sweep: self.sweep,
+            values: self.values.to_vec(),
+            reports: self.reports.to_vec(),
+            policy: self.policy.clone(),
+            lower: self.lower.map(|(v, r)| (v.to_vec(), r.to_vec())),
+        }
+    }
+}
+
+/// An owned [`Checkpoint`]: the state [`synthesize_from`] continues from (e.g. read back from
+/// disk; the fields are public so that callers can serialise them).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SynthState {
+    /// See [`Checkpoint::bound`].
+    pub bound: Bound,
+    /// See [`Checkpoint::slots`].
+    pub slots: Vec<DfaStateId>,
+    /// See [`Checkpoint::scc`].
+    pub scc: usize,
+    /// See [`Checkpoint::sweep`].
+    pub sweep: usize,
+    /// See [`Checkpoint::values`].
+    pub values: Vec<Vec<f64>>,
+    /// See [`Checkpoint::reports`].
+    pub reports: Vec<SccReport>,
+    /// See [`Checkpoint::policy`].
+    pub policy: Policy,
+    /// See [`Checkpoint::lower`].
+    pub lower: Option<(Vec<Vec<f64>>, Vec<SccReport>)>,
+}
+
 /// The result of a synthesis.
 #[derive(Clone, Debug)]
 pub struct Synthesis {
@@ -314,6 +398,34 @@ pub fn synthesize<O, L>(
     delta: &dyn CellDelta,
     config: &SynthConfig,
     observer: &mut dyn Observer,
+) -> Result<Synthesis, SynthError>
+where
+    O: BellmanOperator + ?Sized,
+    L: Labelling + ?Sized,
+{
+    synthesize_from(op, labels, dfa, delta, config, observer, None)
+}
+
+/// [`synthesize`], continued from a checkpoint when `resume` is given.
+///
+/// With the same operator, labelling, automaton, δ and configuration as the interrupted
+/// run, the result is bitwise identical to that of an uninterrupted [`synthesize`] (the
+/// sweeps, their order and every sum are the same); the caller makes sure the inputs are
+/// the same (e.g. by a fingerprint stored with the checkpoint). Checkpoints are taken
+/// through the observer ([`Observer::checkpoint_every`]).
+///
+/// # Errors
+/// Those of [`synthesize`]; [`SynthError::BadResume`] when the state does not fit the
+/// inputs (slots, sizes, SCC position, bound); [`SynthError::Checkpoint`] when the observer
+/// refuses a checkpoint.
+pub fn synthesize_from<O, L>(
+    op: &O,
+    labels: &L,
+    dfa: &Dfa,
+    delta: &dyn CellDelta,
+    config: &SynthConfig,
+    observer: &mut dyn Observer,
+    resume: Option<SynthState>,
 ) -> Result<Synthesis, SynthError>
 where
     O: BellmanOperator + ?Sized,
@@ -410,12 +522,52 @@ where
         .collect();
 
     let has_table: Vec<bool> = (0..dfa.n_states()).map(|q| slot_of[q] != usize::MAX).collect();
-    let mut policy = Policy::zeros(n, op.n_inputs(), &has_table);
+    if let Some(state) = &resume {
+        check_resume(state, &slots, &sccs, &has_table, n, op.n_inputs(), config)?;
+    }
     let ctx =
         Ctx { op, labels, delta, targets: &targets, sccs: &sccs, slots: &slots, config, start };
-    let (lower_arrays, lower_sccs) = ctx.run(Bound::Lower, Some(&mut policy), observer);
+    let (mut policy, lower_resume, upper_resume, lower_done) = match resume {
+        None => (Policy::zeros(n, op.n_inputs(), &has_table), None, None, None),
+        Some(state) => match state.bound {
+            Bound::Lower => (
+                state.policy,
+                Some(Resume {
+                    scc: state.scc,
+                    sweep: state.sweep,
+                    values: state.values,
+                    reports: state.reports,
+                }),
+                None,
+                None,
+            ),
+            Bound::Upper => (
+                state.policy,
+                None,
+                Some(Resume {
+                    scc: state.scc,
+                    sweep: state.sweep,
+                    values: state.values,
+                    reports: state.reports,
+                }),
+                state.lower,
+            ),
+        },
+    };
+    let (lower_arrays, lower_sccs) = match lower_done {
+        Some(done) => done,
+        None => {
+            ctx.run(Bound::Lower, PolicyUse::Update(&mut policy), None, lower_resume, observer)?
+        }
+    };
     let (upper, upper_sccs) = if config.upper_bound {
-        let (arrays, reports) = ctx.run(Bound::Upper, None, observer);
+        let (arrays, reports) = ctx.run(
+            Bound::Upper,
+            PolicyUse::Fixed(&policy),
+            Some((&lower_arrays, &lower_sccs)),
+            upper_resume,
+            observer,
+        )?;
         (Some(field(dfa, n, &slot_of, arrays, 1.0)), reports)
     } else {
         (None, Vec::new())
@@ -463,43 +615,152 @@ struct Ctx<'a, O: ?Sized, L: ?Sized> {
     start: Instant,
 }
 
+/// Where an interrupted iteration of one bound continues.
+struct Resume {
+    scc: usize,
+    sweep: usize,
+    values: Vec<Vec<f64>>,
+    reports: Vec<SccReport>,
+}
+
+/// The policy during an iteration: updated (lower bound) or fixed (upper bound).
+enum PolicyUse<'p> {
+    Update(&'p mut Policy),
+    Fixed(&'p Policy),
+}
+
+/// Checks that a resume state fits the synthesis it is given to.
+fn check_resume(
+    state: &SynthState,
+    slots: &[DfaStateId],
+    sccs: &[Scc],
+    has_table: &[bool],
+    n: usize,
+    n_inputs: usize,
+    config: &SynthConfig,
+) -> Result<(), SynthError> {
+    let bad = |reason: String| Err(SynthError::BadResume { reason });
+    if state.slots != slots {
+        return bad(format!(
+            "the checkpoint's active DFA states {:?} differ from the automaton's {:?}",
+            state.slots, slots
+        ));
+    }
+    let check_arrays = |what: &str, arrays: &[Vec<f64>]| -> Result<(), SynthError> {
+        if arrays.len() != slots.len() {
+            return bad(format!("{what}: {} value arrays, expected {}", arrays.len(), slots.len()));
+        }
+        if let Some(a) = arrays.iter().find(|a| a.len() != n) {
+            return bad(format!("{what}: a value array has {} cells, expected {n}", a.len()));
+        }
+        Ok(())
+    };
+    check_arrays("values", &state.values)?;
+    let p = &state.policy;
+    let pattern: Vec<bool> =
+        (0..p.n_dfa_states()).map(|q| p.table(DfaStateId::new(q)).is_some()).collect();
+    if p.n_cells() != n || p.n_inputs() != n_inputs || pattern != has_table {
+        return bad(format!(
+            "the policy has {} cells, {} inputs and tables {:?}; expected {n}, {n_inputs} and {:?}",
+            p.n_cells(),
+            p.n_inputs(),
+            pattern,
+            has_table
+        ));
+    }
+    if state.scc >= sccs.len() || state.reports.len() != state.scc {
+        return bad(format!(
+            "SCC {} with {} finished reports, but the automaton has {} SCCs",
+            state.scc,
+            state.reports.len(),
+            sccs.len()
+        ));
+    }
+    if !sccs[state.scc].cyclic || state.sweep == 0 {
+        return bad(format!(
+            "SCC {} after {} sweeps is not a point where an iteration is interrupted",
+            state.scc, state.sweep
+        ));
+    }
+    match (state.bound, &state.lower) {
+        (Bound::Lower, None) => {}
+        (Bound::Upper, Some((arrays, reports))) if config.upper_bound => {
+            check_arrays("lower values", arrays)?;
+            if reports.len() != sccs.len() {
+                return bad(format!(
+                    "{} finished lower reports, expected {}",
+                    reports.len(),
+                    sccs.len()
+                ));
+            }
+        }
+        (Bound::Upper, _) => {
+            return bad("an upper-bound checkpoint needs the finished lower iteration and upper_bound = true".into());
+        }
+        (Bound::Lower, Some(_)) => {
+            return bad("a lower-bound checkpoint carries no finished lower iteration".into());
+        }
+    }
+    Ok(())
+}
+
 impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
     fn run(
         &self,
         bound: Bound,
-        mut policy: Option<&mut Policy>,
+        mut policy_use: PolicyUse<'_>,
+        lower: Option<(&[Vec<f64>], &[SccReport])>,
+        resume: Option<Resume>,
         observer: &mut dyn Observer,
-    ) -> (Vec<Vec<f64>>, Vec<SccReport>) {
+    ) -> Result<(Vec<Vec<f64>>, Vec<SccReport>), SynthError> {
         let n = self.op.n_states();
         let init = match bound {
             Bound::Lower => 0.0,
             Bound::Upper => 1.0,
         };
         let w_outside = init;
-        let mut values: Vec<Vec<f64>> = self.slots.iter().map(|_| vec![init; n]).collect();
+        let updating = matches!(policy_use, PolicyUse::Update(_));
+        let every = observer.checkpoint_every().filter(|&e| e > 0);
+        let (first_scc, first_sweep, mut values, mut reports) = match resume {
+            Some(r) => (r.scc, r.sweep, r.values, r.reports),
+            None => (
+                0,
+                0,
+                self.slots.iter().map(|_| vec![init; n]).collect(),
+                Vec::with_capacity(self.sccs.len()),
+            ),
+        };
         let mut w = vec![0.0; n];
         let mut out = vec![0.0; n];
-        let mut argmax: Vec<ArgmaxIndex> = if policy.is_some() { vec![0; n] } else { Vec::new() };
-        let mut reports = Vec::with_capacity(self.sccs.len());
+        let mut argmax: Vec<ArgmaxIndex> = if updating { vec![0; n] } else { Vec::new() };
+        // Sweeps of this bound so far (decides when checkpoints are taken).
+        let mut total: usize = reports.iter().map(|r| r.sweeps).sum::<usize>() + first_sweep;
         let mut slot = 0;
         for (k, scc) in self.sccs.iter().enumerate() {
             let first_slot = slot;
             slot += scc.states.len();
+            if k < first_scc {
+                continue;
+            }
             let cap = match self.config.stopping {
                 _ if !scc.cyclic => 1,
                 Stopping::Converge { max_sweeps, .. } => max_sweeps,
                 Stopping::Sweeps(count) => count,
             };
-            let mut sweep = 0;
+            let mut sweep = if k == first_scc { first_sweep } else { 0 };
             let stop = loop {
                 sweep += 1;
+                total += 1;
                 let mut residual: f64 = 0.0;
                 for (j, &q) in scc.states.iter().enumerate() {
                     let s = first_slot + j;
                     self.fill_w(&mut w, s, &values);
-                    let arg = policy.is_some().then_some(argmax.as_mut_slice());
+                    let arg = updating.then_some(argmax.as_mut_slice());
                     self.op.backup(&mut w, w_outside, self.delta, self.config.par, &mut out, arg);
-                    let table = policy.as_deref_mut().and_then(|p| p.table_mut(q));
+                    let table = match &mut policy_use {
+                        PolicyUse::Update(p) => p.table_mut(q),
+                        PolicyUse::Fixed(_) => None,
+                    };
                     let pol = table.map(|t| (&argmax[..], t.bits(), t.words_mut()));
                     let r = finish(bound, &mut out, &values[s], pol, self.config.par);
                     residual = residual.max(r);
@@ -529,6 +790,27 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                     }
                     _ => {}
                 }
+                if let Some(every) = every
+                    && total % every == 0
+                {
+                    let policy = match &policy_use {
+                        PolicyUse::Update(p) => &**p,
+                        PolicyUse::Fixed(p) => *p,
+                    };
+                    let checkpoint = Checkpoint {
+                        bound,
+                        slots: self.slots,
+                        scc: k,
+                        sweep,
+                        values: &values,
+                        reports: &reports,
+                        policy,
+                        lower,
+                    };
+                    observer
+                        .on_checkpoint(&checkpoint)
+                        .map_err(|reason| SynthError::Checkpoint { reason })?;
+                }
             };
             reports.push(SccReport {
                 states: scc.states.clone(),
@@ -537,7 +819,7 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                 stop,
             });
         }
-        (values, reports)
+        Ok((values, reports))
     }
 
     /// `W_q(x̂′) = min_{a ∈ L(x̂′)} V(τ(q, a), x̂′)` for the DFA state in `slot`.
@@ -976,6 +1258,116 @@ mod tests {
         let q = dfa.initial();
         assert_eq!(syn.lower.get(q, StateId::new(0)), 0.5);
         assert_eq!(syn.policy.input(q, StateId::new(0)), Some(InputId::new(1)));
+    }
+
+    /// Records every checkpoint.
+    struct Recorder {
+        every: usize,
+        states: Vec<SynthState>,
+    }
+
+    impl Observer for Recorder {
+        fn on_sweep(&mut self, _event: &SweepEvent) {}
+        fn checkpoint_every(&self) -> Option<usize> {
+            Some(self.every)
+        }
+        fn on_checkpoint(&mut self, checkpoint: &Checkpoint<'_>) -> Result<(), String> {
+            self.states.push(checkpoint.to_state());
+            Ok(())
+        }
+    }
+
+    fn assert_same(a: &Synthesis, b: &Synthesis) {
+        assert_eq!(a.lower, b.lower);
+        assert_eq!(a.upper, b.upper);
+        assert_eq!(a.policy, b.policy);
+        assert_eq!(a.lower_sccs, b.lower_sccs);
+        assert_eq!(a.upper_sccs, b.upper_sccs);
+        assert_eq!(a.sweeps, b.sweeps);
+        assert_eq!(a.stop, b.stop);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+        /// Resuming from any checkpoint (lower or upper iteration, two cyclic SCCs in
+        /// sequence) gives bitwise the result of the uninterrupted run.
+        #[test]
+        fn resume_from_any_checkpoint_is_bit_identical((mdp, letters) in arb_mdp(5, 3), every in 1usize..4, fixed in any::<bool>()) {
+            let dfa = Dfa::from_formula_text("F (a & X F b)", &ab()).unwrap();
+            let labels = single_letter_labels(&letters);
+            let stopping = if fixed {
+                Stopping::Sweeps(7)
+            } else {
+                Stopping::Converge { threshold: 1e-9, max_sweeps: 40 }
+            };
+            let cfg = SynthConfig { stopping, upper_bound: true, par: Par::Seq };
+            let delta = ConstCellDelta(0.01);
+            let plain = run(&mdp, &labels, &dfa, &delta, &cfg);
+            let mut rec = Recorder { every, states: Vec::new() };
+            let observed = synthesize(&mdp, &labels, &dfa, &delta, &cfg, &mut rec).unwrap();
+            assert_same(&plain, &observed);
+            let total = plain.sweeps + plain.upper_sccs.iter().map(|r| r.sweeps).sum::<usize>();
+            prop_assert!(rec.states.len() <= total / every);
+            for state in rec.states {
+                let resumed = synthesize_from(&mdp, &labels, &dfa, &delta, &cfg, &mut NoObserver, Some(state)).unwrap();
+                assert_same(&plain, &resumed);
+            }
+        }
+    }
+
+    #[test]
+    fn checkpoints_are_taken_and_bad_resumes_refused() {
+        let props = vec!["target".to_string()];
+        let dfa = Dfa::from_formula_text("F target", &props).unwrap();
+        let labels = LabelTable::from_cells(props.clone(), vec![vec![0], vec![0], vec![1]]);
+        let cfg = SynthConfig { stopping: Stopping::Sweeps(10), upper_bound: false, par: Par::Seq };
+        let mut rec = Recorder { every: 3, states: Vec::new() };
+        let syn =
+            synthesize(&line3(), &labels, &dfa, &ConstCellDelta(0.0), &cfg, &mut rec).unwrap();
+        assert_eq!(syn.sweeps, 10);
+        // After sweeps 3, 6 and 9 (sweep 10 ends the SCC: no checkpoint).
+        let sweeps: Vec<usize> = rec.states.iter().map(|s| s.sweep).collect();
+        assert_eq!(sweeps, vec![3, 6, 9]);
+        let good = rec.states[1].clone();
+        let resume = |state: SynthState| {
+            synthesize_from(
+                &line3(),
+                &labels,
+                &dfa,
+                &ConstCellDelta(0.0),
+                &cfg,
+                &mut NoObserver,
+                Some(state),
+            )
+        };
+        let mut short = good.clone();
+        short.values[0].pop();
+        assert!(matches!(resume(short), Err(SynthError::BadResume { .. })));
+        let mut upper = good.clone();
+        upper.bound = Bound::Upper;
+        let e = resume(upper).unwrap_err();
+        assert!(e.to_string().contains("upper"), "{e}");
+        let mut slots = good.clone();
+        slots.slots = vec![DfaStateId::new(7)];
+        assert!(resume(slots).unwrap_err().to_string().contains("active DFA states"));
+        let mut zero = good.clone();
+        zero.sweep = 0;
+        assert!(matches!(resume(zero), Err(SynthError::BadResume { .. })));
+        // A refused checkpoint aborts with the observer's message.
+        struct Refuse;
+        impl Observer for Refuse {
+            fn on_sweep(&mut self, _e: &SweepEvent) {}
+            fn checkpoint_every(&self) -> Option<usize> {
+                Some(2)
+            }
+            fn on_checkpoint(&mut self, _c: &Checkpoint<'_>) -> Result<(), String> {
+                Err("disk full".into())
+            }
+        }
+        let e = synthesize(&line3(), &labels, &dfa, &ConstCellDelta(0.0), &cfg, &mut Refuse)
+            .unwrap_err();
+        assert_eq!(e, SynthError::Checkpoint { reason: "disk full".into() });
     }
 
     #[test]

@@ -115,6 +115,7 @@ enum Node {
     Var(Var),
     Add(Expr, Expr),
     Mul(Expr, Expr),
+    Div(Expr, Expr),
     Neg(Expr),
     Recip(Expr),
     Cos(Expr),
@@ -213,6 +214,7 @@ impl Expr {
             Node::Var(v) => value(*v),
             Node::Add(a, b) => a.eval(value) + b.eval(value),
             Node::Mul(a, b) => a.eval(value) * b.eval(value),
+            Node::Div(a, b) => a.eval(value) / b.eval(value),
             Node::Neg(a) => -a.eval(value),
             Node::Recip(a) => 1.0 / a.eval(value),
             Node::Cos(a) => a.eval(value).cos(),
@@ -234,6 +236,13 @@ impl Expr {
                     a.eval_interval(value)? * b.eval_interval(value)?
                 }
             }
+            Node::Div(a, b) => {
+                let den = b.eval_interval(value)?;
+                let inv = den
+                    .recip()
+                    .ok_or_else(|| DomainError { expression: self.to_string(), argument: den })?;
+                a.eval_interval(value)? * inv
+            }
             Node::Neg(a) => -a.eval_interval(value)?,
             Node::Recip(a) => {
                 let arg = a.eval_interval(value)?;
@@ -252,6 +261,7 @@ impl Expr {
             Node::Var(v) => map(*v).unwrap_or_else(|| self.clone()),
             Node::Add(a, b) => a.substitute(map) + b.substitute(map),
             Node::Mul(a, b) => a.substitute(map) * b.substitute(map),
+            Node::Div(a, b) => a.substitute(map) / b.substitute(map),
             Node::Neg(a) => -a.substitute(map),
             Node::Recip(a) => a.substitute(map).recip(),
             Node::Cos(a) => a.substitute(map).cos(),
@@ -272,7 +282,7 @@ impl Expr {
             Node::Var(v) => {
                 out.insert(*v);
             }
-            Node::Add(a, b) | Node::Mul(a, b) => {
+            Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) => {
                 a.collect_vars(out);
                 b.collect_vars(out);
             }
@@ -330,6 +340,17 @@ impl Expr {
                     out.push(')');
                 }
             }
+            Node::Div(a, b) => {
+                if parent > 1 {
+                    out.push('(');
+                }
+                a.render_into(names, out, 1);
+                out.push('/');
+                b.render_into(names, out, 2);
+                if parent > 1 {
+                    out.push(')');
+                }
+            }
             Node::Neg(a) => {
                 out.push('−');
                 a.render_into(names, out, 2);
@@ -365,6 +386,11 @@ impl Expr {
                 b.visit_postfix(f);
                 f(&ExprView::Mul);
             }
+            Node::Div(a, b) => {
+                a.visit_postfix(f);
+                b.visit_postfix(f);
+                f(&ExprView::Div);
+            }
             Node::Neg(a) => {
                 a.visit_postfix(f);
                 f(&ExprView::Neg);
@@ -390,6 +416,7 @@ impl Expr {
             Node::Var(v) => NodeView::Var(*v),
             Node::Add(a, b) => NodeView::Add(a, b),
             Node::Mul(a, b) => NodeView::Mul(a, b),
+            Node::Div(a, b) => NodeView::Div(a, b),
             Node::Neg(a) => NodeView::Neg(a),
             Node::Recip(a) => NodeView::Recip(a),
             Node::Cos(a) => NodeView::Cos(a),
@@ -404,6 +431,7 @@ pub(crate) enum ExprView {
     Var(Var),
     Add,
     Mul,
+    Div,
     Neg,
     Recip,
     Cos,
@@ -416,6 +444,7 @@ pub(crate) enum NodeView<'a> {
     Var(Var),
     Add(&'a Expr, &'a Expr),
     Mul(&'a Expr, &'a Expr),
+    Div(&'a Expr, &'a Expr),
     Neg(&'a Expr),
     Recip(&'a Expr),
     Cos(&'a Expr),
@@ -483,10 +512,11 @@ impl Sub for Expr {
 
 impl Div for Expr {
     type Output = Expr;
-    // a / b is represented as a · (1/b).
-    #[allow(clippy::suspicious_arithmetic_impl)]
     fn div(self, rhs: Expr) -> Expr {
-        self * rhs.recip()
+        if rhs.as_const() == Some(1.0) {
+            return self;
+        }
+        Expr::node(Node::Div(self, rhs))
     }
 }
 
@@ -553,6 +583,7 @@ mod tests {
         let s = e.substitute(&|var| (var.slot == Slot::Hidden).then(|| Expr::constant(0.0)));
         assert_eq!(s.eval(&|_| 3.0), 0.5 * 3.0 * 1.0 + 3.0);
         assert_eq!(e.vars().len(), 4);
+        assert_eq!((&v / Expr::state(1)).to_string(), "x0/x1");
         let r = (1.0 / &v).eval_interval(&|_| Interval::new(-1.0, 1.0));
         assert!(r.is_err());
         let r = (1.0 / &v).eval_interval(&|_| Interval::new(0.75, 3.75)).unwrap();

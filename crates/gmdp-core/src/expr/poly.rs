@@ -154,17 +154,13 @@ impl Poly {
             NodeView::Mul(a, b) => {
                 Self::normalise(a, exact).times(&Self::normalise(b, exact), exact)
             }
-            NodeView::Neg(a) => Self::normalise(a, exact).negated(),
-            NodeView::Recip(a) => {
-                let p = Self::normalise(a, exact);
-                if let Some(c) = p.as_constant() {
-                    let r = 1.0 / c;
-                    if c != 0.0 && r.is_finite() && r.mul_add(c, -1.0) == 0.0 {
-                        return Poly::constant(r);
-                    }
-                }
-                Poly::atom(Atom::Recip(Box::new(p)))
+            NodeView::Div(a, b) => {
+                let num = Self::normalise(a, exact);
+                let den = Self::normalise(b, exact);
+                num.times(&Self::reciprocal(den), exact)
             }
+            NodeView::Neg(a) => Self::normalise(a, exact).negated(),
+            NodeView::Recip(a) => Self::reciprocal(Self::normalise(a, exact)),
             NodeView::Cos(a) => {
                 let mut p = Self::normalise(a, exact);
                 if p.is_zero() {
@@ -187,6 +183,17 @@ impl Poly {
                 }
             }
         }
+    }
+
+    /// `1/p`: a constant when the reciprocal is exact, else the atom `1/p`.
+    fn reciprocal(p: Poly) -> Poly {
+        if let Some(c) = p.as_constant() {
+            let r = 1.0 / c;
+            if c != 0.0 && r.is_finite() && r.mul_add(c, -1.0) == 0.0 {
+                return Poly::constant(r);
+            }
+        }
+        Poly::atom(Atom::Recip(Box::new(p)))
     }
 
     fn leading_negative(&self) -> bool {

@@ -19,6 +19,7 @@ enum Op {
     Load(Slot, u32),
     Add,
     Mul,
+    Div,
     Neg,
     Recip,
     Cos,
@@ -46,6 +47,7 @@ impl Program {
                 ExprView::Var(var) => Op::Load(var.slot, var.index),
                 ExprView::Add => Op::Add,
                 ExprView::Mul => Op::Mul,
+                ExprView::Div => Op::Div,
                 ExprView::Neg => Op::Neg,
                 ExprView::Recip => Op::Recip,
                 ExprView::Cos => Op::Cos,
@@ -53,7 +55,7 @@ impl Program {
             };
             match op {
                 Op::Const(_) | Op::Load(..) => depth += 1,
-                Op::Add | Op::Mul => depth -= 1,
+                Op::Add | Op::Mul | Op::Div => depth -= 1,
                 _ => {}
             }
             max_depth = max_depth.max(depth);
@@ -93,6 +95,10 @@ impl Program {
                 Op::Mul => {
                     top -= 1;
                     stack[top - 1] *= stack[top];
+                }
+                Op::Div => {
+                    top -= 1;
+                    stack[top - 1] /= stack[top];
                 }
                 Op::Neg => stack[top - 1] = -stack[top - 1],
                 Op::Recip => stack[top - 1] = 1.0 / stack[top - 1],

@@ -192,9 +192,11 @@ mod tests {
     #[test]
     fn json_has_the_public_keys() {
         let case = Intersection::builtin(NoiseReading::Variance);
-        let quick = abstraction::relation::LmiSettings { lambda_grid: 8, refine_steps: 8, tighten: 1e-6 };
+        let quick =
+            abstraction::relation::LmiSettings { lambda_grid: 8, refine_steps: 8, tighten: 1e-6 };
         let rel =
-            gridding::delta3_with(&case, &[60, 60, 60, 100], GriddingMode::Exact, 0.2, &quick).unwrap();
+            gridding::delta3_with(&case, &[60, 60, 60, 100], GriddingMode::Exact, 0.2, &quick)
+                .unwrap();
         let v = relation_json(&rel);
         for key in ["delta3", "r", "lambda", "D", "G", "verified"] {
             assert!(v.get(key).is_some(), "missing {key}");

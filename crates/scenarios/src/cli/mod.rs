@@ -10,6 +10,7 @@ pub mod common;
 pub mod delta3;
 pub mod deltas;
 pub mod export;
+pub mod reproduce;
 pub mod simulate;
 pub mod synth;
 
@@ -40,6 +41,8 @@ pub enum Command {
     Deltas(deltas::Args),
     /// Export a scenario's finite abstraction (Storm DRN).
     Export(export::Args),
+    /// The paper's case study end to end (report, JSON, figures, manifest).
+    Reproduce(reproduce::Args),
 }
 
 /// Parses the command line, runs it and returns the process exit code.
@@ -76,6 +79,7 @@ pub fn main() -> i32 {
         Command::Delta3(args) => delta3::run(args),
         Command::Deltas(args) => deltas::run(args),
         Command::Export(args) => export::run(args),
+        Command::Reproduce(args) => reproduce::run(args),
     };
     match result {
         Ok(()) => 0,

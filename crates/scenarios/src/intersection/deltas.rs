@@ -40,9 +40,10 @@ pub fn environment_exprs(params: &IntersectionParams) -> Vec<Expr> {
     let (beta, dpsi, psi, v, sx, sy) = (x(0), x(1), x(2), x(3), x(4), x(5));
     let xi_a = Expr::observation(0);
     let theta = Expr::param(0);
-    let inv_v = v.recip();
-    let beta_dot = -k_beta * &beta * &inv_v - &dpsi;
-    let psi_ddot = -k_psi * &dpsi * &inv_v;
+    // Written in the operation order of the paper's formulas (and of the closure this
+    // replaced), so that the compiled map rounds exactly as before.
+    let beta_dot = -k_beta * &beta / &v - &dpsi;
+    let psi_ddot = -k_psi * &dpsi / &v;
     let heading = &beta + &psi;
     vec![
         &beta + tau * beta_dot,
@@ -436,6 +437,39 @@ mod tests {
             gmdp_core::AdversaryFamily::disturbance(&exprs, &x, &[1.0, 2.0], &eta, &mut a);
             gmdp_core::AdversaryFamily::disturbance(&*closure, &x, &[1.0, 2.0], &eta, &mut b);
             assert_eq!(a, b);
+        }
+    }
+
+    /// The compiled environment equals, bitwise, the single-track equations of appendix C.2
+    /// evaluated directly (so Monte-Carlo counts are those of a hand-written map).
+    #[test]
+    fn compiled_environment_is_bitwise_the_direct_formula() {
+        let case = Intersection::builtin(NoiseReading::Variance);
+        let env = case.environment().unwrap();
+        let e = &case.params().environment;
+        let tau = case.tau();
+        let k_beta = e.cornering * e.gravity * e.friction;
+        let k_psi = e.cornering * e.gravity * e.wheelbase * e.friction * e.mass / e.yaw_inertia;
+        let mut rng = seeded(4, 0);
+        for _ in 0..1000 {
+            let x: Vec<f64> =
+                e.state_space.iter().map(|iv| uniform(&mut rng, iv[0], iv[1])).collect();
+            let o = [uniform(&mut rng, -0.05, 0.05), 1.0, 2.0];
+            let theta = uniform(&mut rng, 0.79, 0.81);
+            let (beta, dpsi, psi, v, sx, sy) = (x[0], x[1], x[2], x[3], x[4], x[5]);
+            let beta_dot = -k_beta * beta / v - dpsi;
+            let psi_ddot = -k_psi * dpsi / v;
+            let direct = [
+                beta + tau * beta_dot,
+                dpsi + tau * psi_ddot,
+                psi + tau * dpsi,
+                theta * v + e.a4 * o[0],
+                sx + tau * v * (beta + psi).cos() + e.a5 * o[0],
+                sy + tau * v * (beta + psi).sin(),
+            ];
+            let mut out = [0.0; 6];
+            env.mean(&x, &[], &o, &[], &[theta], &mut out);
+            assert_eq!(out, direct);
         }
     }
 

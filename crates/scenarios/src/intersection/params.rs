@@ -161,7 +161,7 @@ impl IntersectionParams {
         Ok(p)
     }
 
-    fn validate(&self) -> anyhow::Result<()> {
+    pub(crate) fn validate(&self) -> anyhow::Result<()> {
         fn interval(field: &str, iv: [f64; 2]) -> anyhow::Result<()> {
             if !iv[0].is_finite() || !iv[1].is_finite() {
                 bail!("{field} = [{}, {}] has a non-finite bound", iv[0], iv[1]);

@@ -9,8 +9,14 @@
 //!
 //! Validation happens once, here: every error names the file, the line and the field.
 
+pub mod checkpoint;
+pub mod guard;
+pub mod intersection;
+pub mod pipeline;
 mod schema;
+pub mod saved;
 
+use std::collections::BTreeMap;
 use std::fmt;
 use std::path::Path;
 
@@ -217,6 +223,9 @@ pub struct SimulationSpec {
 pub struct ModelFile {
     /// Where it came from (for messages).
     pub origin: String,
+    /// The line of each main field (`model.noise`, `abstraction.cells`, …), so that checks
+    /// after validation (the pipeline's) can still name the line.
+    pub field_lines: BTreeMap<String, usize>,
     /// Name.
     pub name: String,
     /// Description.
@@ -290,6 +299,66 @@ impl ModelFile {
     /// Names of the atomic propositions.
     pub fn proposition_names(&self) -> Vec<String> {
         self.regions.iter().map(|r| r.0.clone()).collect()
+    }
+
+    /// An error about `field` of this file, with the line of the field (or of its closest
+    /// recorded parent, e.g. `model.noise` for `model.noise.std_devs`).
+    pub fn error(&self, field: &str, message: impl Into<String>) -> ModelFileError {
+        let mut key = field;
+        let line = loop {
+            if let Some(l) = self.field_lines.get(key) {
+                break Some(*l);
+            }
+            match key.rfind(['.', '[']) {
+                Some(i) => key = &key[..i],
+                None => break None,
+            }
+        };
+        ModelFileError {
+            file: self.origin.clone(),
+            line,
+            field: field.to_string(),
+            message: message.into(),
+        }
+    }
+}
+
+/// A model file of any template: linear (`kind = "linear"`) or the intersection case study
+/// (`kind = "intersection"`).
+#[derive(Clone, Debug)]
+pub enum AnyModelFile {
+    /// A linear-Gaussian system.
+    Linear(Box<ModelFile>),
+    /// The intersection template.
+    Intersection(Box<intersection::IntersectionFile>),
+}
+
+impl AnyModelFile {
+    /// Reads and validates a file of any template.
+    pub fn load(path: &Path) -> Result<(Self, String), ModelFileError> {
+        let origin = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|e| ModelFileError {
+            file: origin.clone(),
+            line: None,
+            field: "file".into(),
+            message: format!("cannot read: {e}"),
+        })?;
+        let text = String::from_utf8(bytes).map_err(|e| ModelFileError {
+            file: origin.clone(),
+            line: None,
+            field: "file".into(),
+            message: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+        })?;
+        Ok((Self::parse(&text, &origin)?, text))
+    }
+
+    /// Parses text of any template; `model.kind` decides.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ModelFileError> {
+        if schema::kind_of(text).as_deref() == Some("intersection") {
+            Ok(Self::Intersection(Box::new(intersection::parse(text, origin)?)))
+        } else {
+            Ok(Self::Linear(Box::new(ModelFile::parse(text, origin)?)))
+        }
     }
 }
 

@@ -292,6 +292,12 @@ pub(crate) fn identifiers(text: &str) -> Vec<String> {
     out
 }
 
+/// `model.kind` of a text, when it is TOML with such a string.
+pub(crate) fn kind_of(text: &str) -> Option<String> {
+    let v: toml::Table = toml::from_str(text).ok()?;
+    v.get("model")?.get("kind")?.as_str().map(str::to_string)
+}
+
 pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileError> {
     let raw: RawModelFile = toml::from_str(text).map_err(|e| {
         let line = e
@@ -325,7 +331,10 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         return Err(cx.err(
             &m.kind.span(),
             "model.kind",
-            format!("unknown model kind '{}' (this format supports 'linear')", m.kind.get_ref()),
+            format!(
+                "unknown model kind '{}' (this format supports 'linear' and the 'intersection' template)",
+                m.kind.get_ref()
+            ),
         ));
     }
     let a = cx.matrix(&m.a, "model.A", None, None)?;
@@ -502,6 +511,18 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                     format!("unknown proposition '{bad}' (regions: {})", names(&regions)),
                 ));
             }
+            if let Err(e) = synth::Formula::parse(f.get_ref()) {
+                return Err(cx.err(
+                    &f.span(),
+                    "spec.formula",
+                    format!(
+                        "'{}' is not an scLTL formula: {} at column {}",
+                        f.get_ref(),
+                        e.message(),
+                        e.column()
+                    ),
+                ));
+            }
             SpecSource::Formula(f.get_ref().clone())
         }
         (None, Some(d)) => {
@@ -541,6 +562,9 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                         format!("unknown proposition '{bad}' (regions: {})", names(&regions)),
                     ));
                 }
+                if let Err(why) = super::guard::parse_guard(&tt.when) {
+                    return Err(cx.err(&t.span(), format!("{f}.when"), why));
+                }
                 transitions.push((from, tt.when.clone(), to));
             }
             SpecSource::Dfa(HandDfa { n_states, initial, accepting, transitions })
@@ -560,6 +584,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         ));
     }
     let mut cells = Vec::new();
+    let mut total: u128 = 1;
     for (i, c) in ab.cells.get_ref().iter().enumerate() {
         if *c < 1 {
             return Err(cx.err(
@@ -568,7 +593,15 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                 format!("must be ≥ 1, got {c}"),
             ));
         }
+        total = total.saturating_mul(*c as u128);
         cells.push(*c as usize);
+    }
+    if total > u32::MAX as u128 {
+        return Err(cx.err(
+            &ab.cells.span(),
+            "abstraction.cells",
+            format!("{total} cells in all; a grid addresses at most 4294967295 cells"),
+        ));
     }
     if ab.inputs_per_axis.get_ref().len() != n_in {
         return Err(cx.err(
@@ -784,8 +817,53 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         None => 0,
     };
 
+    let mut field_lines = BTreeMap::new();
+    let mut put = |field: &str, span: Range<usize>| {
+        field_lines.insert(field.to_string(), cx.line(&span));
+    };
+    put("model", raw.model.span());
+    put("model.A", m.a.span());
+    put("model.B", m.b.span());
+    if let Some(c) = &m.c {
+        put("model.C", c.span());
+    }
+    put("model.state_space", m.state_space.span());
+    put("model.input_space", m.input_space.span());
+    put("model.noise", nspan.clone());
+    if let Some(v) = &noise_raw.cov {
+        put("model.noise.cov", v.span());
+    }
+    if let Some(v) = &noise_raw.support {
+        put("model.noise.support", v.span());
+    }
+    if let Some(v) = &m.params {
+        put("model.params", v.span());
+    }
+    put("regions", raw.regions.span());
+    for (name, b) in raw.regions.get_ref() {
+        put(&format!("regions.{name}"), b.span());
+    }
+    put("spec", raw.spec.span());
+    if let Some(f) = &raw.spec.get_ref().formula {
+        put("spec.formula", f.span());
+    }
+    if let Some(d) = &raw.spec.get_ref().dfa {
+        put("spec.dfa", d.span());
+    }
+    put("abstraction", raw.abstraction.span());
+    put("abstraction.cells", ab.cells.span());
+    put("abstraction.inputs_per_axis", ab.inputs_per_axis.span());
+    if let Some(q) = &ab.quirk_grid_std_devs {
+        put("abstraction.quirk_grid_std_devs", q.span());
+    }
+    put("relation", raw.relation.span());
+    put("relation.epsilon", rel.epsilon.span());
+    put("relation.delta", rel.delta.span());
+    put("initial_states", raw.initial_states.span());
+
     Ok(ModelFile {
         origin: origin.to_string(),
+        field_lines,
         name: raw.name.get_ref().clone(),
         description: raw.description,
         model,

@@ -1,0 +1,88 @@
+//! `surrogate reproduce`: the paper's case study end to end (called by `cargo xtask reproduce`).
+//!
+//! ```text
+//! surrogate reproduce [--full] [--cells a,b,c,d] [--gridding exact|compatible] [--results DIR]
+//!                     [--name NAME] [--force] [--quiet] [--runs N] [--seed S]
+//! ```
+
+use std::path::PathBuf;
+
+use super::common::{self, bad_input, out};
+use crate::intersection::gridding::{COARSE_COUNTS, PAPER_COUNTS};
+use crate::reproduce::{self, Options};
+
+/// Arguments of `surrogate reproduce`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The paper-size grid (≈3.28·10⁸ cells) instead of the quick one.
+    #[arg(long)]
+    pub full: bool,
+    /// Cells per axis of (v_A, s_A, v_S, s_S); overrides --full.
+    #[arg(long, value_parser = common::parse_count_list)]
+    pub cells: Option<Vec<usize>>,
+    /// Gridding of the transition probabilities.
+    #[arg(long, default_value = "exact")]
+    pub gridding: String,
+    /// Folder holding one sub-folder per run.
+    #[arg(long, default_value = "results")]
+    pub results: PathBuf,
+    /// Name of this run's folder (default: a UTC timestamp).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Overwrite an existing run folder of the same name.
+    #[arg(long)]
+    pub force: bool,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Monte-Carlo episodes per initial state.
+    #[arg(long, default_value = "1000", value_parser = common::parse_positive_u64)]
+    pub runs: u64,
+    /// Seed of the Monte Carlo.
+    #[arg(long, default_value = "0")]
+    pub seed: u64,
+    /// Memory limit of abstraction and synthesis, GiB.
+    #[arg(long, default_value = "16")]
+    pub memory_limit_gib: f64,
+}
+
+/// Runs `surrogate reproduce`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let cells = match (&args.cells, args.full) {
+        (Some(c), _) => c.clone(),
+        (None, true) => PAPER_COUNTS.to_vec(),
+        (None, false) => COARSE_COUNTS.to_vec(),
+    };
+    if cells.len() != 4 {
+        return Err(bad_input(format!("--cells: the proxy has 4 axes, got {} count(s)", cells.len())));
+    }
+    let gridding = match args.gridding.as_str() {
+        "exact" => abstraction::kernel::GriddingMode::Exact,
+        "compatible" => abstraction::kernel::GriddingMode::COMPATIBLE_DEFAULT,
+        other => return Err(bad_input(format!("--gridding: unknown mode '{other}' (expected exact or compatible)"))),
+    };
+    if !(args.memory_limit_gib > 0.0) || !args.memory_limit_gib.is_finite() {
+        return Err(bad_input(format!("--memory-limit-gib: {} must be > 0", args.memory_limit_gib)));
+    }
+    let opts = Options {
+        results_root: args.results.clone(),
+        name: args.name.clone(),
+        force: args.force,
+        quiet: args.quiet,
+        cells,
+        runs: args.runs,
+        seed: args.seed,
+        gridding,
+        memory_limit_gib: args.memory_limit_gib,
+        command: std::env::args().collect(),
+    };
+    let (dir, results) = reproduce::run(&opts)?;
+    out(format!("wrote {}", dir.display()));
+    for (key, r) in &results.readings {
+        out(format!(
+            "{key:9} δ₁ {:.4}  δ₂ {:.4}  δ₃ {:.4}  δ max {:.4}  p {:?}  p_empirical {:?}  discarded {:?}",
+            r.delta1_max, r.delta2_max, r.delta3, r.delta_max, r.p_robust, r.p_empirical, r.discarded
+        ));
+    }
+    Ok(())
+}

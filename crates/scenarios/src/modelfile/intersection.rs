@@ -1,0 +1,388 @@
+//! The `kind = "intersection"` template of model files: the paper's case study (agent,
+//! single-track environment, simulator, nominal proxy) with every number in the file.
+//!
+//! The template's `[model]` table holds the noise-reading convention and the tables of
+//! `data/intersection.toml` (`tau`, `[model.agent]`, `[model.environment]`,
+//! `[model.proxy]`, optionally `[model.paper]`); `[regions]` holds `collision` and `target`
+//! over `(v_A, s_A, v_E, s_E)` (`safe` is the proxy domain, implicit); the formula is over
+//! `safe`, `collision`, `target`; initial states are proxy points. `[abstraction]`,
+//! `[relation]`, `[synthesis]` and `[simulation]` are those of linear files except that the
+//! compatible kernels use the reference tolerance 1e-6 and δ is the case study's
+//! `δ₁ + δ₂ + δ₃` when computed. `data/intersection-model.toml` is the case study in this
+//! form.
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use super::{DeltaSource, GriddingMode, InitialCell, LabelFaces, ModelFileError};
+use crate::conventions::NoiseReading;
+use crate::intersection::params::{
+    AgentParams, EnvParams, InitialState, IntersectionParams, PaperNumbers, ProxyParams, Regions,
+    SpecParams,
+};
+use crate::intersection::synthesis::PROPOSITIONS;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFile {
+    format: Spanned<i64>,
+    name: Spanned<String>,
+    #[serde(default)]
+    description: String,
+    model: Spanned<RawModel>,
+    regions: Spanned<Regions>,
+    spec: Spanned<SpecParams>,
+    abstraction: Spanned<RawAbstraction>,
+    relation: Spanned<RawRelation>,
+    #[serde(default)]
+    synthesis: RawSynthesis,
+    initial_states: Spanned<Vec<Spanned<RawInitial>>>,
+    #[serde(default)]
+    simulation: RawSimulation,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawModel {
+    #[allow(dead_code)]
+    kind: String,
+    reading: Spanned<String>,
+    tau: f64,
+    agent: AgentParams,
+    environment: EnvParams,
+    proxy: ProxyParams,
+    paper: Option<PaperNumbers>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAbstraction {
+    cells: Spanned<Vec<i64>>,
+    gridding: Option<Spanned<String>>,
+    labels: Option<Spanned<String>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRelation {
+    epsilon: Spanned<f64>,
+    delta: Spanned<toml::Value>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSynthesis {
+    max_sweeps: Option<Spanned<i64>>,
+    threshold: Option<Spanned<f64>>,
+    fixed_sweeps: Option<Spanned<i64>>,
+    initial_cell: Option<Spanned<String>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawInitial {
+    name: String,
+    state: Spanned<Vec<f64>>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSimulation {
+    runs: Option<Spanned<i64>>,
+    horizon: Option<Spanned<i64>>,
+    seed: Option<Spanned<i64>>,
+}
+
+/// A validated intersection-template file.
+#[derive(Clone, Debug)]
+pub struct IntersectionFile {
+    /// Where it came from.
+    pub origin: String,
+    /// Name.
+    pub name: String,
+    /// Description.
+    pub description: String,
+    /// The case study's parameters.
+    pub params: IntersectionParams,
+    /// The noise reading.
+    pub reading: NoiseReading,
+    /// Cells per proxy axis (v_A, s_A, v_S, s_S).
+    pub cells: Vec<usize>,
+    /// Gridding mode.
+    pub gridding: GriddingMode,
+    /// Label faces.
+    pub labels: LabelFaces,
+    /// ε.
+    pub epsilon: f64,
+    /// δ source (`computed`: δ₁ + δ₂ + δ₃ of the case study).
+    pub delta: DeltaSource,
+    /// Sweep cap.
+    pub max_sweeps: usize,
+    /// Threshold.
+    pub threshold: f64,
+    /// Fixed sweep count.
+    pub fixed_sweeps: Option<usize>,
+    /// Initial-cell rule.
+    pub initial_cell: InitialCell,
+    /// Monte-Carlo runs.
+    pub runs: u64,
+    /// Horizon.
+    pub horizon: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Lines of the main fields.
+    pub field_lines: BTreeMap<String, usize>,
+}
+
+fn line_of(text: &str, at: usize) -> usize {
+    text[..at.min(text.len())].bytes().filter(|b| *b == b'\n').count() + 1
+}
+
+/// Parses and validates an intersection-template file.
+pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileError> {
+    let raw: RawFile = toml::from_str(text).map_err(|e| ModelFileError {
+        file: origin.to_string(),
+        line: e.span().map(|s| line_of(text, s.start)),
+        field: "toml".into(),
+        message: e.message().trim().to_string(),
+    })?;
+    let err = |span: std::ops::Range<usize>, field: &str, message: String| ModelFileError {
+        file: origin.to_string(),
+        line: Some(line_of(text, span.start)),
+        field: field.to_string(),
+        message,
+    };
+    if *raw.format.get_ref() != super::schema::FORMAT {
+        return Err(err(
+            raw.format.span(),
+            "format",
+            format!("unsupported format {} (this build reads format {})", raw.format.get_ref(), super::schema::FORMAT),
+        ));
+    }
+    if raw.name.get_ref().trim().is_empty() {
+        return Err(err(raw.name.span(), "name", "must not be empty".into()));
+    }
+    let model_span = raw.model.span();
+    let m = raw.model.into_inner();
+    let reading = m.reading.get_ref().parse::<NoiseReading>().map_err(|e| {
+        err(m.reading.span(), "model.reading", e)
+    })?;
+    let spec = raw.spec.get_ref().clone();
+    let known: Vec<String> = PROPOSITIONS.iter().map(|s| s.to_string()).collect();
+    if let Some(bad) = super::schema::identifiers(&spec.formula).into_iter().find(|id| !known.contains(id)) {
+        return Err(err(
+            raw.spec.span(),
+            "spec.formula",
+            format!("unknown proposition '{bad}' (the intersection template knows {})", known.join(", ")),
+        ));
+    }
+    if let Err(e) = synth::Formula::parse(&spec.formula) {
+        return Err(err(
+            raw.spec.span(),
+            "spec.formula",
+            format!("'{}' is not an scLTL formula: {} at column {}", spec.formula, e.message(), e.column()),
+        ));
+    }
+    let mut initial_states = Vec::new();
+    for (i, s) in raw.initial_states.get_ref().iter().enumerate() {
+        let st = &s.get_ref().state;
+        let v = st.get_ref();
+        if v.len() != 4 {
+            return Err(err(
+                st.span(),
+                &format!("initial_states[{i}].state"),
+                format!("has {} entries, expected 4 (v_A, s_A, v_E, s_E)", v.len()),
+            ));
+        }
+        initial_states.push(InitialState { name: s.get_ref().name.clone(), proxy: [v[0], v[1], v[2], v[3]] });
+    }
+    let params = IntersectionParams {
+        name: raw.name.get_ref().clone(),
+        tau: m.tau,
+        agent: m.agent,
+        environment: m.environment,
+        proxy: m.proxy,
+        regions: raw.regions.get_ref().clone(),
+        spec,
+        initial_states,
+        paper: m.paper.unwrap_or_else(|| IntersectionParams::builtin().paper),
+    };
+    params.validate().map_err(|e| err(model_span.clone(), "model", format!("{e:#}")))?;
+    for (i, s) in params.initial_states.iter().enumerate() {
+        let domain = crate::intersection::Intersection::new(params.clone(), reading).proxy_state_space();
+        if let Some(axis) = domain.first_violation(&s.proxy) {
+            return Err(err(
+                raw.initial_states.get_ref()[i].get_ref().state.span(),
+                &format!("initial_states[{i}].state"),
+                format!("coordinate {axis} = {} lies outside the proxy domain", s.proxy[axis]),
+            ));
+        }
+    }
+    if params.initial_states.is_empty() {
+        return Err(err(raw.initial_states.span(), "initial_states", "no initial state".into()));
+    }
+
+    let ab = raw.abstraction.get_ref();
+    let cells_v = ab.cells.get_ref();
+    if cells_v.len() != 4 {
+        return Err(err(
+            ab.cells.span(),
+            "abstraction.cells",
+            format!("has {} entries, expected 4 (v_A, s_A, v_S, s_S)", cells_v.len()),
+        ));
+    }
+    let mut cells = Vec::new();
+    for (i, c) in cells_v.iter().enumerate() {
+        if *c < 1 || *c > u32::MAX as i64 {
+            return Err(err(ab.cells.span(), &format!("abstraction.cells[{i}]"), format!("must be in 1..=4294967295, got {c}")));
+        }
+        cells.push(*c as usize);
+    }
+    let gridding = match ab.gridding.as_ref().map(|s| s.get_ref().as_str()) {
+        None | Some("exact") => GriddingMode::Exact,
+        Some("compatible") => GriddingMode::Compatible,
+        Some(other) => {
+            return Err(err(
+                ab.gridding.as_ref().expect("some").span(),
+                "abstraction.gridding",
+                format!("unknown gridding '{other}' (exact or compatible)"),
+            ));
+        }
+    };
+    let labels = match ab.labels.as_ref().map(|s| s.get_ref().as_str()) {
+        None | Some("all-faces") => LabelFaces::AllFaces,
+        Some("interior") => LabelFaces::Interior,
+        Some(other) => {
+            return Err(err(
+                ab.labels.as_ref().expect("some").span(),
+                "abstraction.labels",
+                format!("unknown label rule '{other}' (all-faces or interior)"),
+            ));
+        }
+    };
+    let rel = raw.relation.get_ref();
+    let epsilon = *rel.epsilon.get_ref();
+    if !(epsilon >= 0.0) || !epsilon.is_finite() {
+        return Err(err(rel.epsilon.span(), "relation.epsilon", format!("must be finite and ≥ 0, got {epsilon}")));
+    }
+    let delta = match rel.delta.get_ref() {
+        toml::Value::String(s) if s == "computed" => DeltaSource::Computed,
+        toml::Value::String(s) if s == "none" => DeltaSource::None,
+        toml::Value::Float(v) if (0.0..=1.0).contains(v) => DeltaSource::Const(*v),
+        toml::Value::Integer(v) if (0..=1).contains(v) => DeltaSource::Const(*v as f64),
+        other => {
+            return Err(err(
+                rel.delta.span(),
+                "relation.delta",
+                format!("expected \"computed\", \"none\" or a number in [0, 1], got {other}"),
+            ));
+        }
+    };
+    let pos = |v: &Spanned<i64>, field: &str| -> Result<usize, ModelFileError> {
+        let x = *v.get_ref();
+        if x < 1 {
+            return Err(err(v.span(), field, format!("must be ≥ 1, got {x}")));
+        }
+        Ok(x as usize)
+    };
+    let sy = &raw.synthesis;
+    let max_sweeps = sy.max_sweeps.as_ref().map(|v| pos(v, "synthesis.max_sweeps")).transpose()?.unwrap_or(10_000);
+    let threshold = match &sy.threshold {
+        Some(t) if !(*t.get_ref() > 0.0 && *t.get_ref() < 1.0) => {
+            return Err(err(t.span(), "synthesis.threshold", format!("must lie in (0, 1), got {}", t.get_ref())));
+        }
+        Some(t) => *t.get_ref(),
+        None => 1e-6,
+    };
+    let fixed_sweeps = sy.fixed_sweeps.as_ref().map(|v| pos(v, "synthesis.fixed_sweeps")).transpose()?;
+    let initial_cell = match sy.initial_cell.as_ref().map(|s| s.get_ref().as_str()) {
+        None | Some("best-in-eps") => InitialCell::BestInEps,
+        Some("containing") => InitialCell::Containing,
+        Some(other) => {
+            return Err(err(
+                sy.initial_cell.as_ref().expect("some").span(),
+                "synthesis.initial_cell",
+                format!("unknown initial-cell rule '{other}' (containing or best-in-eps)"),
+            ));
+        }
+    };
+    let si = &raw.simulation;
+    let runs = si.runs.as_ref().map(|v| pos(v, "simulation.runs")).transpose()?.unwrap_or(1000) as u64;
+    let horizon = si.horizon.as_ref().map(|v| pos(v, "simulation.horizon")).transpose()?.unwrap_or(200);
+    let seed = match &si.seed {
+        Some(v) if *v.get_ref() < 0 => {
+            return Err(err(v.span(), "simulation.seed", format!("must be ≥ 0, got {}", v.get_ref())));
+        }
+        Some(v) => *v.get_ref() as u64,
+        None => 0,
+    };
+    let mut field_lines = BTreeMap::new();
+    field_lines.insert("model".to_string(), line_of(text, model_span.start));
+    field_lines.insert("abstraction.cells".to_string(), line_of(text, ab.cells.span().start));
+    field_lines.insert("relation.epsilon".to_string(), line_of(text, rel.epsilon.span().start));
+    Ok(IntersectionFile {
+        origin: origin.to_string(),
+        name: raw.name.get_ref().clone(),
+        description: raw.description,
+        params,
+        reading,
+        cells,
+        gridding,
+        labels,
+        epsilon,
+        delta,
+        max_sweeps,
+        threshold,
+        fixed_sweeps,
+        initial_cell,
+        runs,
+        horizon,
+        seed,
+        field_lines,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TEXT: &str = include_str!("../../data/intersection-model.toml");
+
+    #[test]
+    fn the_case_study_as_a_model_file_matches_the_parameter_file() {
+        let f = parse(TEXT, "intersection-model.toml").unwrap();
+        let builtin = IntersectionParams::builtin();
+        // Every model number is the parameter file's.
+        assert_eq!(format!("{:?}", f.params.agent), format!("{:?}", builtin.agent));
+        assert_eq!(format!("{:?}", f.params.environment), format!("{:?}", builtin.environment));
+        assert_eq!(format!("{:?}", f.params.regions), format!("{:?}", builtin.regions));
+        assert_eq!(f.params.tau, builtin.tau);
+        assert_eq!(f.params.spec.formula, builtin.spec.formula);
+        assert_eq!(f.params.proxy.n_inputs, builtin.proxy.n_inputs);
+        let x0: Vec<[f64; 4]> = f.params.initial_states.iter().map(|s| s.proxy).collect();
+        let b0: Vec<[f64; 4]> = builtin.initial_states.iter().map(|s| s.proxy).collect();
+        assert_eq!(x0, b0);
+        assert_eq!(f.reading, NoiseReading::Variance);
+    }
+
+    #[test]
+    fn bad_template_inputs_name_the_field() {
+        let cases: &[(&str, &str, &str)] = &[
+            ("reading = \"variance\"", "reading = \"sigma\"", "model.reading"),
+            ("cells = [40, 34, 40, 64]", "cells = [40, 34]", "abstraction.cells"),
+            ("formula = \"(safe & !collision) U target\"", "formula = \"G safe\"", "spec.formula"),
+            ("formula = \"(safe & !collision) U target\"", "formula = \"goal\"", "spec.formula"),
+            ("epsilon = 0.2", "epsilon = -1.0", "relation.epsilon"),
+            ("state = [2.960, 1.387, 2.296, 0.014]", "state = [9.0, 1.387, 2.296, 0.014]", "initial_states[0].state"),
+            ("theta_nominal = 0.8", "theta_nominal = 0.9", "model"),
+        ];
+        for (from, to, field) in cases {
+            assert!(TEXT.contains(from), "test setup: {from}");
+            let e = parse(&TEXT.replacen(from, to, 1), "bad.toml").unwrap_err();
+            assert_eq!(e.field, *field, "{to}: {e}");
+            assert!(e.line.is_some(), "{e}");
+        }
+    }
+}

@@ -1,0 +1,351 @@
+//! Issue 6: the reference toolbox's tutorials end to end, checked for structure (no typed-in
+//! numbers). Grids are shrunk through [`Overrides::cells`] and sweeps bounded through
+//! [`Overrides::sweeps`], so the tests stay fast; docs/validation.md has the full-size runs.
+//!
+//! Per scenario and gridding mode: δ of the gridding relation in (0, 1) (compatible; the
+//! exact mode's may be 0 when the grid error ±h/2 is absorbed by the contraction) and never
+//! larger in the exact mode than in the compatible one on the same grid; every value at an
+//! initial state in [0, 1] with best-in-ε ≥ containing; the policy defined on every
+//! reachable product state and attaining the value it is credited with; a handful of closed-
+//! loop runs of the continuous model whose outcomes add up.
+
+use std::collections::BTreeSet;
+use std::sync::Arc;
+
+use abstraction::memory::MemoryLimit;
+use abstraction::sparse::build_sparse_from_fn;
+use gmdp_core::{
+    BellmanOperator, DfaStateId, InputId, Labelling, McConfig, Par, StateId,
+};
+use synth::{CellChoice, NoObserver, StateKind};
+
+use super::pipeline::{self, Overrides, Run, Settings};
+use super::{GriddingMode, ModelFile};
+
+fn load(name: &str) -> ModelFile {
+    let text = match name {
+        "carpark1d" => include_str!("../../data/carpark1d.toml"),
+        "carpark2d" => include_str!("../../data/carpark2d.toml"),
+        "carpark2d-36" => include_str!("../../data/carpark2d-36.toml"),
+        "package-delivery" => include_str!("../../data/package-delivery.toml"),
+        "my-robot" => include_str!("../../data/my-robot.toml"),
+        other => panic!("no scenario {other}"),
+    };
+    ModelFile::parse(text, name).unwrap()
+}
+
+fn settings(file: &ModelFile, mode: GriddingMode, cells: Option<Vec<usize>>, sweeps: Option<usize>) -> Settings {
+    let o = Overrides { cells, gridding: Some(mode), sweeps, ..Overrides::default() };
+    Settings::resolve(file, &o).unwrap()
+}
+
+fn run(file: &ModelFile, s: Settings) -> Run {
+    pipeline::run(file, s, MemoryLimit::gib(2.0), &mut NoObserver, None).unwrap()
+}
+
+/// The value-consistency of the policy: where `V_q(x̂) > 0`, the policy's input `u` has
+/// `E[W_q | x̂, u] − δ ≥ V_q(x̂)` (the value is backed by the input the controller applies),
+/// checked with the operator's independent brute-force expectation on every `stride`-th cell.
+fn check_policy_attains_values(r: &Run, stride: usize) {
+    let dfa = &r.dfa;
+    let labels = &r.abstraction.labels;
+    let n = r.abstraction.grid.n_cells();
+    let sets = labels.letter_sets();
+    for q in 0..dfa.n_states() {
+        let q = DfaStateId::new(q);
+        let Some(values) = r.synthesis.lower.array(q) else { continue };
+        let w: Vec<f64> = (0..n)
+            .map(|c| {
+                let cell = StateId::new(c);
+                r.synthesis.lower.before_reading(dfa, q, &sets[labels.letter_set_of(cell) as usize], cell)
+            })
+            .collect();
+        for c in (0..n).step_by(stride) {
+            let cell = StateId::new(c);
+            let u = r.synthesis.policy.input(q, cell).expect("an active DFA state has a policy table");
+            assert!(u.index() < r.abstraction.inputs.len());
+            if values[c] > 0.0 {
+                let e = r.abstraction.operator.expectation(&w, 0.0, cell, u);
+                assert!(
+                    e - r.delta.delta >= values[c] - 1e-9,
+                    "q{} cell {c}: input {} gives {} − δ {} < V {}",
+                    q.index(),
+                    u.index(),
+                    e,
+                    r.delta.delta,
+                    values[c]
+                );
+            }
+        }
+    }
+}
+
+/// Every product state reachable from the initial states under the policy, on the explicit
+/// abstraction (the sparse oracle of the same kernels), has a policy input.
+fn check_policy_on_reachable(file: &ModelFile, r: &Run) {
+    let grid = &r.abstraction.grid;
+    let a = file.model.nominal_a();
+    let b = file.model.b.clone();
+    let points = r.abstraction.inputs.points().to_vec();
+    let n = grid.dim();
+    let mdp = build_sparse_from_fn(
+        grid,
+        points.len(),
+        &r.abstraction.grid_std_devs,
+        r.settings.kernel(),
+        0.0,
+        MemoryLimit::gib(1.0),
+        |multi, input, out| {
+            for i in 0..n {
+                let mut v = file.model.offset[i];
+                for j in 0..n {
+                    v += a[(i, j)] * grid.axis_centre(j, multi[j]);
+                }
+                for (k, uk) in points[input].iter().enumerate() {
+                    v += b[(i, k)] * uk;
+                }
+                out[i] = v;
+            }
+        },
+    )
+    .unwrap();
+    let dfa = &r.dfa;
+    let labels = &r.abstraction.labels;
+    let sets = labels.letter_sets();
+    let mut seen: BTreeSet<(usize, usize)> = BTreeSet::new();
+    let mut stack = Vec::new();
+    for init in &r.initial {
+        let Some(iv) = init.containing else { continue };
+        for &a in &sets[labels.letter_set_of(iv.cell) as usize] {
+            let q = dfa.next(dfa.initial(), a);
+            if dfa.kind(q) == StateKind::Active && seen.insert((q.index(), iv.cell.index())) {
+                stack.push((q, iv.cell));
+            }
+        }
+    }
+    assert!(!stack.is_empty(), "no initial product state is active");
+    while let Some((q, cell)) = stack.pop() {
+        let u = r.synthesis.policy.input(q, cell).unwrap_or_else(|| {
+            panic!("no policy at reachable (q{}, cell {})", q.index(), cell.index())
+        });
+        assert!(u.index() < points.len());
+        let (cols, probs) = mdp.row(cell, InputId::new(u.index()));
+        for (&c, &p) in cols.iter().zip(probs) {
+            if p <= 0.0 {
+                continue;
+            }
+            let next = StateId::new(c as usize);
+            for &a in &sets[labels.letter_set_of(next) as usize] {
+                let q2 = dfa.next(q, a);
+                if dfa.kind(q2) == StateKind::Active && seen.insert((q2.index(), next.index())) {
+                    stack.push((q2, next));
+                }
+            }
+        }
+    }
+    assert!(seen.len() > 1, "the reachable set is trivial");
+}
+
+/// A handful of closed-loop runs of the continuous model under the refined controller.
+fn check_monte_carlo(file: &ModelFile, r: &Run, runs: u64) -> gmdp_core::McSummary {
+    let controller = pipeline::refined_controller(
+        file,
+        Arc::new(r.abstraction.grid.clone()),
+        Arc::new(r.dfa.clone()),
+        Arc::new(r.synthesis.lower.clone()),
+        Arc::new(r.synthesis.policy.clone()),
+        r.abstraction.inputs.points().to_vec(),
+        r.ball.clone(),
+        pipeline::cell_choice(r.settings.initial_cell),
+    );
+    let config = McConfig {
+        runs,
+        seed: 7,
+        horizon: file.simulation.horizon,
+        par: Par::Rayon,
+        params: pipeline::params_choice(file, false),
+    };
+    let (_, x0) = &file.initial_states[0];
+    let s = pipeline::monte_carlo(file, &controller, Arc::new(r.dfa.clone()), x0, &config).unwrap();
+    assert_eq!(s.success + s.failure + s.discarded, runs);
+    assert_eq!(s.discarded, 0, "leaving X is a failure, never a discard");
+    assert!(s.p_empirical.is_some_and(|p| (0.0..=1.0).contains(&p)));
+    s
+}
+
+fn check_values(r: &Run) {
+    for init in &r.initial {
+        for v in [init.containing, init.best_in_eps].into_iter().flatten() {
+            assert!((0.0..=1.0).contains(&v.value), "{}: {}", init.name, v.value);
+        }
+        let c = init.containing.expect("x₀ lies in the grid");
+        if let Some(b) = init.best_in_eps {
+            assert!(b.value >= c.value, "{}: best-in-ε {} < containing {}", init.name, b.value, c.value);
+        }
+    }
+}
+
+/// Both modes on the same grid: δ_compatible ∈ (0, 1), δ_exact ∈ [0, δ_compatible].
+fn check_delta_order(file: &ModelFile, cells: &[usize]) -> (f64, f64) {
+    let mut deltas = Vec::new();
+    for mode in [GriddingMode::Exact, GriddingMode::Compatible] {
+        let s = settings(file, mode, Some(cells.to_vec()), None);
+        let (grid, _) = pipeline::grid_and_inputs(file, &s).unwrap();
+        let rel = pipeline::relation(file, &s, &grid).unwrap();
+        assert!(rel.verification.verified);
+        deltas.push(rel.delta);
+    }
+    let (exact, compatible) = (deltas[0], deltas[1]);
+    assert!(compatible > 0.0 && compatible < 1.0, "compatible δ {compatible}");
+    assert!((0.0..1.0).contains(&exact), "exact δ {exact}");
+    assert!(exact <= compatible, "exact δ {exact} > compatible δ {compatible}");
+    (exact, compatible)
+}
+
+#[test]
+fn carpark1d_end_to_end() {
+    let file = load("carpark1d");
+    check_delta_order(&file, &file.abstraction.cells.clone());
+    for mode in [GriddingMode::Exact, GriddingMode::Compatible] {
+        let r = run(&file, settings(&file, mode, None, None));
+        assert!(r.delta.delta > 0.0 && r.delta.delta < 1.0, "{mode:?}: δ {}", r.delta.delta);
+        assert_eq!(r.synthesis.stop.as_str(), "converged");
+        check_values(&r);
+        check_policy_attains_values(&r, 1);
+        check_policy_on_reachable(&file, &r);
+        let s = check_monte_carlo(&file, &r, 200);
+        // Soundness, statistically: the 95 % interval of the empirical probability reaches
+        // the lower bound (computed δ, no quirk: the guarantee applies).
+        let p = r.initial[0].under(r.settings.initial_cell).unwrap().value;
+        assert!(s.ci95.unwrap().1 >= p, "{mode:?}: empirical {:?} below the bound {p}", s.ci95);
+    }
+}
+
+#[test]
+fn carpark2d_end_to_end_and_the_fixed_sweep_count() {
+    let file = load("carpark2d");
+    let cells = vec![40, 40];
+    check_delta_order(&file, &cells);
+    for mode in [GriddingMode::Exact, GriddingMode::Compatible] {
+        let r = run(&file, settings(&file, mode, Some(cells.clone()), None));
+        assert!(r.delta.delta > 0.0 && r.delta.delta < 1.0);
+        check_values(&r);
+        check_policy_attains_values(&r, 3);
+        check_policy_on_reachable(&file, &r);
+        check_monte_carlo(&file, &r, 20);
+    }
+    // The tutorial's fixed sweep count: exactly that many sweeps, reported as such, and
+    // a lower bound that grows with more sweeps.
+    let r60 = run(&file, settings(&file, GriddingMode::Compatible, Some(cells.clone()), Some(60)));
+    assert_eq!(r60.synthesis.sweeps, 60);
+    assert_eq!(r60.synthesis.stop.as_str(), "sweep-count");
+    let r5 = run(&file, settings(&file, GriddingMode::Compatible, Some(cells), Some(5)));
+    let q = r5.dfa.initial();
+    let cell = r5.initial[0].containing.unwrap().cell;
+    assert!(r5.synthesis.lower.get(q, cell) <= r60.synthesis.lower.get(q, cell));
+}
+
+#[test]
+fn carpark2d_36_inputs_end_to_end() {
+    let file = load("carpark2d-36");
+    assert_eq!(file.input_points().len(), 36);
+    check_delta_order(&file, &[40, 40]);
+    // ε = 0.15 needs cells of width ≤ 0.21 for a centre within ε of x₀.
+    for mode in [GriddingMode::Exact, GriddingMode::Compatible] {
+        let r = run(&file, settings(&file, mode, Some(vec![100, 100]), Some(25)));
+        assert!(r.delta.delta > 0.0 && r.delta.delta < 1.0);
+        check_values(&r);
+        assert!(r.initial[0].best_in_eps.is_some(), "{mode:?}: no cell within ε of x₀");
+        check_policy_attains_values(&r, 37);
+        check_monte_carlo(&file, &r, 10);
+    }
+    let small = run(&file, settings(&file, GriddingMode::Compatible, Some(vec![40, 40]), None));
+    check_policy_on_reachable(&file, &small);
+}
+
+#[test]
+fn package_delivery_end_to_end() {
+    let file = load("package-delivery");
+    // The compatible relation needs ‖±h‖ ≤ ε = 0.075: at least 227 cells per axis.
+    let cells = vec![240, 240];
+    check_delta_order(&file, &cells);
+    // Compatible with the recorded run's quirk: reported, and no guarantee.
+    let quirk = settings(&file, GriddingMode::Compatible, Some(cells.clone()), Some(15));
+    assert!(quirk.quirk_grid_std_devs.is_some() && !quirk.guarantee());
+    assert!(quirk.notes.iter().any(|n| n.starts_with("QUIRK")));
+    let r = run(&file, quirk);
+    assert_eq!(r.abstraction.grid_std_devs, vec![0.2, 0.2]);
+    check_values(&r);
+    check_policy_attains_values(&r, 97);
+    check_monte_carlo(&file, &r, 10);
+    // Both active DFA states (empty-handed, carrying) have values and policies.
+    for q in 0..2 {
+        assert!(r.synthesis.lower.array(DfaStateId::new(q)).is_some());
+        assert!(r.synthesis.policy.table(DfaStateId::new(q)).is_some());
+    }
+    // The exact mode drops the quirk (it is compatible-only) and is sound.
+    let exact = settings(&file, GriddingMode::Exact, Some(vec![120, 120]), Some(4));
+    assert!(exact.quirk_grid_std_devs.is_none() && exact.guarantee());
+    let r = run(&file, exact);
+    assert_eq!(r.abstraction.grid_std_devs, vec![1.0, 1.0]);
+    check_values(&r);
+    check_policy_attains_values(&r, 61);
+    // Sound compatible mode: --ignore-quirks.
+    let o = Overrides { cells: Some(cells), ignore_quirks: true, sweeps: Some(3), ..Overrides::default() };
+    let s = Settings::resolve(&file, &o).unwrap();
+    assert!(s.guarantee());
+    let r = run(&file, s);
+    assert_eq!(r.abstraction.grid_std_devs, vec![1.0, 1.0]);
+    check_values(&r);
+}
+
+#[test]
+fn the_readme_walk_through_model_runs() {
+    let file = load("my-robot");
+    let r = run(&file, settings(&file, file.abstraction.gridding, None, None));
+    assert!(r.settings.guarantee());
+    assert!(r.delta.delta > 0.0 && r.delta.delta < 1.0);
+    check_values(&r);
+    check_policy_attains_values(&r, 7);
+    check_monte_carlo(&file, &r, 20);
+    assert!(r.initial.iter().all(|i| i.best_in_eps.is_some()));
+}
+
+#[test]
+fn coupled_dynamics_take_the_sparse_route_and_agree_with_the_tensor_route() {
+    // carpark1d's dynamics embedded in a 2-D model whose second axis drives the first
+    // (a coupling to a higher axis: no per-axis structure for the tensor operators).
+    let text = include_str!("../../data/carpark2d.toml")
+        .replace("A = [[0.9, 0.0], [0.0, 0.9]]", "A = [[0.9, 0.05], [0.0, 0.9]]");
+    let coupled = ModelFile::parse(&text, "coupled").unwrap();
+    let s = settings(&coupled, GriddingMode::Compatible, Some(vec![24, 24]), Some(20));
+    let r = run(&coupled, s);
+    assert_eq!(r.abstraction.route, "sparse");
+    check_values(&r);
+    check_policy_attains_values(&r, 1);
+    // Without the coupling both routes exist; their values agree to rounding.
+    let plain = load("carpark2d");
+    let s = settings(&plain, GriddingMode::Exact, Some(vec![16, 16]), Some(20));
+    let tensor = run(&plain, s.clone());
+    assert_eq!(tensor.abstraction.route, "tensor");
+    let text = include_str!("../../data/carpark2d.toml")
+        .replace("A = [[0.9, 0.0], [0.0, 0.9]]", "A = [[0.9, 1e-300], [0.0, 0.9]]");
+    let sparse = run(&ModelFile::parse(&text, "nearly-plain").unwrap(), s);
+    assert_eq!(sparse.abstraction.route, "sparse");
+    let q = tensor.dfa.initial();
+    for c in 0..256 {
+        let (a, b) = (tensor.synthesis.lower.get(q, StateId::new(c)), sparse.synthesis.lower.get(q, StateId::new(c)));
+        assert!((a - b).abs() <= 1e-12, "cell {c}: tensor {a}, sparse {b}");
+    }
+}
+
+#[test]
+fn containing_and_best_in_eps_choices_follow_the_settings() {
+    let file = load("carpark2d");
+    let mut s = settings(&file, GriddingMode::Compatible, Some(vec![30, 30]), Some(10));
+    s.initial_cell = super::InitialCell::Containing;
+    assert_eq!(pipeline::cell_choice(s.initial_cell), CellChoice::Containing);
+    let r = run(&file, s);
+    let i = &r.initial[0];
+    assert_eq!(i.under(super::InitialCell::Containing), i.containing);
+}

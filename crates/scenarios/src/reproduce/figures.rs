@@ -1,0 +1,226 @@
+//! The reproduction's figures (analogues of the paper's Fig. 4 and Fig. 5) and its report.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use abstraction::grid::Grid;
+use gmdp_core::Trajectory;
+use plotters::style::{BLACK, RGBColor, WHITE};
+
+use super::results::Results;
+use crate::conventions::NoiseReading;
+use crate::intersection::{Intersection, deltas::Delta2Grid};
+use crate::report::plot::{Heatmap, Marker, Outline, Polyline};
+
+const MAGENTA: RGBColor = RGBColor(230, 0, 200);
+const BLUE: RGBColor = RGBColor(40, 110, 255);
+
+/// The robust satisfaction probability over initial positions (s_A, s_E) at fixed velocities,
+/// with simulated trajectories (Fig. 5 of the paper).
+#[derive(Clone, Debug)]
+pub struct ValueSlice {
+    /// The initial state whose velocities are fixed (v_A, s_A, v_E, s_E).
+    pub x0: [f64; 4],
+    /// s_A pixel centres.
+    pub s_a: Vec<f64>,
+    /// s_E pixel centres.
+    pub s_e: Vec<f64>,
+    /// Values, row-major with s_E outer (`values[j * s_a.len() + i]`).
+    pub values: Vec<f64>,
+    /// Trajectories as (s_A, s_E) polylines, with whether they satisfied ψ.
+    pub trajectories: Vec<(Vec<(f64, f64)>, bool)>,
+    /// Domain of s_A.
+    pub range_a: (f64, f64),
+    /// Domain of s_E.
+    pub range_e: (f64, f64),
+}
+
+impl ValueSlice {
+    /// Evaluates `value` (the robust value at a proxy point) on at most `max_pixels` pixels per
+    /// axis over the proxy domain's (s_A, s_E) at the velocities of `x0`.
+    pub fn compute(
+        case: &Intersection,
+        grid: &Grid,
+        value: &dyn Fn(&[f64; 4]) -> f64,
+        x0: [f64; 4],
+        trajectories: &[Trajectory],
+        max_pixels: usize,
+    ) -> Self {
+        let d = case.proxy_state_space();
+        let range_a = d.interval(1);
+        let range_e = d.interval(3);
+        let na = grid.counts()[1].min(max_pixels);
+        let ne = grid.counts()[3].min(max_pixels);
+        let centre = |(lo, hi): (f64, f64), n: usize, i: usize| lo + (hi - lo) * (i as f64 + 0.5) / n as f64;
+        let s_a: Vec<f64> = (0..na).map(|i| centre(range_a, na, i)).collect();
+        let s_e: Vec<f64> = (0..ne).map(|j| centre(range_e, ne, j)).collect();
+        let mut values = Vec::with_capacity(na * ne);
+        for &se in &s_e {
+            for &sa in &s_a {
+                values.push(value(&[x0[0], sa, x0[2], se]));
+            }
+        }
+        let trajectories = trajectories
+            .iter()
+            .map(|t| {
+                let pts = t.outputs.iter().map(|y| (y[1], y[3])).collect();
+                (pts, matches!(t.outcome, gmdp_core::Outcome::Satisfied { .. }))
+            })
+            .collect();
+        Self { x0, s_a, s_e, values, trajectories, range_a, range_e }
+    }
+
+    /// Writes `<stem>.png` and `<stem>.svg`.
+    pub fn render(&self, case: &Intersection, stem: &Path, reading: NoiseReading) -> anyhow::Result<()> {
+        let c = case.collision_region();
+        let t = case.target_region();
+        let mut polylines: Vec<Polyline> = self
+            .trajectories
+            .iter()
+            .map(|(pts, ok)| Polyline {
+                points: pts.clone(),
+                colour: if *ok { BLACK } else { RGBColor(120, 120, 120) },
+                label: Some(if *ok { "simulated run (satisfied)".into() } else { "simulated run (not satisfied)".into() }),
+            })
+            .collect();
+        polylines.sort_by_key(|p| p.label.clone());
+        Heatmap {
+            title: format!(
+                "Robust satisfaction probability, (v_A, v_E) = ({:.3}, {:.3}) m/s, {} reading",
+                self.x0[0],
+                self.x0[2],
+                reading.as_str()
+            ),
+            x_label: "initial position of the agent s_A [m]".into(),
+            y_label: "initial position of the environment s_E [m]".into(),
+            x_range: self.range_a,
+            y_range: self.range_e,
+            nx: self.s_a.len(),
+            ny: self.s_e.len(),
+            values: self.values.clone(),
+            value_range: (0.0, 1.0),
+            colorbar_label: "robust satisfaction probability p".into(),
+            outlines: vec![
+                Outline { x: c.interval(1), y: c.interval(3), colour: MAGENTA, label: "collision P_C".into() },
+                Outline { x: t.interval(1), y: t.interval(3), colour: BLUE, label: "target P_T".into() },
+            ],
+            polylines,
+            markers: vec![Marker {
+                at: (self.x0[1], self.x0[3]),
+                colour: WHITE,
+                label: format!("x0 = ({:.3}, {:.3})", self.x0[1], self.x0[3]),
+            }],
+        }
+        .render(stem)
+    }
+}
+
+/// δ₂ over (v̂_A, v̂_E) (Fig. 4 of the paper).
+pub fn render_delta2(grid: &Delta2Grid, stem: &Path, reading: NoiseReading) -> anyhow::Result<()> {
+    let (na, ns) = (grid.v_a.len(), grid.v_s.len());
+    // Delta2Grid is row-major with v̂_A outer; the heat map wants y (v̂_E) outer.
+    let mut values = vec![0.0; na * ns];
+    for i in 0..na {
+        for j in 0..ns {
+            values[j * na + i] = grid.values[i * ns + j];
+        }
+    }
+    let max = values.iter().copied().fold(0.0, f64::max);
+    let (a0, a1) = (grid.v_a[0], grid.v_a[na - 1]);
+    let (s0, s1) = (grid.v_s[0], grid.v_s[ns - 1]);
+    let half_a = (a1 - a0) / (2.0 * (na - 1) as f64);
+    let half_s = (s1 - s0) / (2.0 * (ns - 1) as f64);
+    Heatmap {
+        title: format!("δ₂ of Theorem 2 (Mahalanobis norm), {} reading", reading.as_str()),
+        x_label: "agent velocity v̂_A [m/s]".into(),
+        y_label: "environment velocity v̂_E [m/s]".into(),
+        x_range: (a0 - half_a, a1 + half_a),
+        y_range: (s0 - half_s, s1 + half_s),
+        nx: na,
+        ny: ns,
+        values,
+        value_range: (0.0, if max > 0.0 { max } else { 1.0 }),
+        colorbar_label: "δ₂ (probability)".into(),
+        outlines: vec![],
+        polylines: vec![],
+        markers: vec![],
+    }
+    .render(stem)
+}
+
+/// The Markdown report: the table, conventions, gap explanations and the figures.
+pub fn report_markdown(results: &Results, figures: &[(NoiseReading, usize)]) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "# Reproduction of the intersection case study\n");
+    let _ = writeln!(
+        md,
+        "Schön, Haesaert, Soudjani, *Formal Control for Uncertain Systems via Contract-Based Probabilistic \
+         Surrogates* (extended version), §6 and appendix C. Every number below was computed by this run \
+         (see `results.json` and `manifest.json`); the paper's numbers are quoted for comparison only.\n"
+    );
+    let _ = writeln!(
+        md,
+        "Grid: {} cells ({:?} over v_A, s_A, v_S, s_S), {} inputs, {} gridding, labels with {} faces, \
+         initial cell: {}.\n",
+        results.grid.cells, results.grid.per_axis, results.grid.n_inputs, results.grid.gridding, results.grid.labels, results.grid.initial
+    );
+    let _ = writeln!(md, "## Paper versus ours\n");
+    md.push_str(&results.table());
+    let _ = writeln!(md, "\np_real cells give the empirical probability over non-discarded runs with its 95 % Wilson interval.\n");
+    let _ = writeln!(md, "## Conventions\n");
+    for (k, v) in &results.conventions {
+        let _ = writeln!(md, "- **{k}**: {v}");
+    }
+    let _ = writeln!(md, "\n## The gaps, explained\n");
+    md.push_str(&results.gaps());
+    let _ = writeln!(md, "\n## The guarantee against the simulation\n");
+    for (key, r) in &results.readings {
+        for k in 0..2 {
+            let verdict = match r.bound_check[k] {
+                Some(true) => "holds",
+                Some(false) => "VIOLATED (a bug: please report it)",
+                None => "not checked (no bound or no decided run)",
+            };
+            let _ = writeln!(
+                md,
+                "- {key}, x₀{}: p_robust {} ≤ p_empirical {} + margin: {verdict}.",
+                ["¹", "²"][k],
+                r.p_robust[k].map_or("—".into(), |p| format!("{p:.4}")),
+                r.p_empirical[k].map_or("—".into(), |p| format!("{p:.4}")),
+            );
+        }
+        let _ = writeln!(
+            md,
+            "- {key}: value iteration {} after {} sweeps (residual {:.2e}); δ ∈ [{:.4}, {:.4}]; inclusion {} {}; δ₃ by {} ({}).",
+            r.stop_reason,
+            r.sweeps,
+            r.residual,
+            r.delta_min,
+            r.delta_max,
+            if r.bi_holds { "proved" } else { "NOT proved" },
+            r.bi_witness.clone().unwrap_or_default(),
+            r.delta3_route,
+            if r.delta3_verified { "re-verified" } else { "not verified" },
+        );
+    }
+    let _ = writeln!(md, "\n## Figures\n");
+    for (reading, n) in figures {
+        for k in 0..*n {
+            let _ = writeln!(
+                md,
+                "![robust satisfaction probability at x0_{} ({} reading)](fig5_{}_x0_{}.png)\n",
+                k + 1,
+                reading.as_str(),
+                reading.json_key(),
+                k + 1
+            );
+        }
+        let _ = writeln!(
+            md,
+            "![δ₂ over the velocities ({} reading)](fig4_delta2_{}.png)\n",
+            reading.as_str(),
+            reading.json_key()
+        );
+    }
+    md
+}

@@ -1,0 +1,426 @@
+//! The numbers of a reproduction run, their JSON form and the Markdown report.
+//!
+//! `results.json` keys (public): top level `grid` (with `cells`), `paper`, and
+//! `readings.variance` / `readings.std_dev`, each with `delta1_max, delta2_max, eps, delta3,
+//! delta_max, p_robust[2], first_input[2], p_empirical[2], discarded[2]`; further keys are
+//! additions.
+
+use std::fmt::Write as _;
+
+use serde::Serialize;
+
+use crate::intersection::params::PaperNumbers;
+
+/// The grid of the run.
+#[derive(Clone, Debug, Serialize)]
+pub struct GridInfo {
+    /// Number of cells.
+    pub cells: u64,
+    /// Cells per axis of (v_A, s_A, v_S, s_S).
+    pub per_axis: Vec<usize>,
+    /// Gridded inputs.
+    pub n_inputs: usize,
+    /// Gridding mode (`exact` or `compatible`).
+    pub gridding: String,
+    /// Label faces (`interior` or `all-faces`).
+    pub labels: String,
+    /// Initial-cell convention of `p_robust` (`best-in-eps` or `containing`).
+    pub initial: String,
+}
+
+/// The Monte-Carlo record of one initial state.
+#[derive(Clone, Debug, Serialize)]
+pub struct McRecord {
+    /// Episodes.
+    pub runs: u64,
+    /// Successes.
+    pub success: u64,
+    /// Failures (including horizon).
+    pub failure: u64,
+    /// Discarded episodes.
+    pub discarded: u64,
+    /// Discards that left laterally.
+    pub discarded_lateral: u64,
+    /// Discards that left longitudinally.
+    pub discarded_longitudinal: u64,
+    /// `success / (success + failure)`.
+    pub p_empirical: Option<f64>,
+    /// 95 % Wilson interval.
+    pub ci95: Option<(f64, f64)>,
+    /// The Monte-Carlo margin used in the bound check: half-width of the interval below p.
+    pub margin: Option<f64>,
+}
+
+/// Everything computed under one noise reading.
+#[derive(Clone, Debug, Serialize)]
+pub struct ReadingResults {
+    /// Behavioural inclusion S ⊒ E proved.
+    pub bi_holds: bool,
+    /// The witness of the inclusion, rendered (e.g. `η = (β, Ψ)`).
+    pub bi_witness: Option<String>,
+    /// max δ₁ over the inputs.
+    pub delta1_max: f64,
+    /// δ₁ per input.
+    pub delta1_per_input: Vec<f64>,
+    /// max δ₂ over the proxy domain (the field, not lifted).
+    pub delta2_max: f64,
+    /// Where δ₂ is largest, (v̂_A, v̂_S).
+    pub delta2_argmax: [f64; 2],
+    /// max δ₂ after lifting to cells (sup over each cell's relation box).
+    pub delta2_max_lifted: f64,
+    /// The δ₂ norm convention.
+    pub delta2_norm: String,
+    /// max δ₂ under every norm convention (for the gap explanation).
+    pub delta2_max_by_norm: std::collections::BTreeMap<String, f64>,
+    /// ε of the whole chain (ε₁ + ε₂ + ε₃).
+    pub eps: f64,
+    /// δ₃ of the gridding relation.
+    pub delta3: f64,
+    /// The route that computed δ₃ and whether it was re-verified.
+    pub delta3_route: String,
+    /// Whether the gridding relation was re-verified after solving.
+    pub delta3_verified: bool,
+    /// max over cells and inputs of the total δ subtracted in synthesis.
+    pub delta_max: f64,
+    /// min of the total δ.
+    pub delta_min: f64,
+    /// Robust satisfaction probability at the two initial states (the report's convention).
+    pub p_robust: [Option<f64>; 2],
+    /// The same at the containing cell.
+    pub p_robust_containing: [Option<f64>; 2],
+    /// The same at the best cell within ε.
+    pub p_robust_best_in_eps: [Option<f64>; 2],
+    /// The controller's first input at the two initial states.
+    pub first_input: [Option<f64>; 2],
+    /// Empirical satisfaction probability (non-discarded runs).
+    pub p_empirical: [Option<f64>; 2],
+    /// Discarded runs.
+    pub discarded: [u64; 2],
+    /// The full Monte-Carlo records.
+    pub monte_carlo: [McRecord; 2],
+    /// Sweeps of the value iteration.
+    pub sweeps: usize,
+    /// Residual of the last sweep.
+    pub residual: f64,
+    /// Why it stopped.
+    pub stop_reason: String,
+    /// Whether every empirical probability is at least its bound minus the margin.
+    pub bound_check: [Option<bool>; 2],
+}
+
+/// A whole reproduction.
+#[derive(Clone, Debug, Serialize)]
+pub struct Results {
+    /// The grid.
+    pub grid: GridInfo,
+    /// The paper's numbers.
+    pub paper: PaperJson,
+    /// Per reading (`variance`, `std_dev`).
+    pub readings: std::collections::BTreeMap<String, ReadingResults>,
+    /// Names and values of the conventions used.
+    pub conventions: std::collections::BTreeMap<String, String>,
+}
+
+/// The paper's numbers in the JSON layout of the readings.
+#[derive(Clone, Debug, Serialize)]
+pub struct PaperJson {
+    /// Grid cells.
+    pub grid_cells: f64,
+    /// Gridded inputs.
+    pub n_inputs: usize,
+    /// δ₁.
+    pub delta1_max: f64,
+    /// max δ₂.
+    pub delta2_max: f64,
+    /// ε.
+    pub eps: f64,
+    /// δ₃.
+    pub delta3: f64,
+    /// max δ.
+    pub delta_max: f64,
+    /// p at x₀¹, x₀².
+    pub p_robust: [f64; 2],
+    /// p_real at x₀¹, x₀².
+    pub p_empirical: [f64; 2],
+}
+
+impl From<&PaperNumbers> for PaperJson {
+    fn from(p: &PaperNumbers) -> Self {
+        Self {
+            grid_cells: p.grid_cells,
+            n_inputs: p.n_inputs,
+            delta1_max: p.delta1,
+            delta2_max: p.delta2_max,
+            eps: p.eps3,
+            delta3: p.delta3,
+            delta_max: p.delta_max,
+            p_robust: p.p_robust,
+            p_empirical: p.p_real,
+        }
+    }
+}
+
+fn pct(v: f64) -> String {
+    format!("{:.2} %", 100.0 * v)
+}
+
+fn opt_pct(v: Option<f64>) -> String {
+    v.map(pct).unwrap_or_else(|| "—".into())
+}
+
+/// Whether two probabilities agree to within half a percentage point.
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 0.005
+}
+
+impl Results {
+    /// The readings in report order.
+    fn pair(&self) -> (&ReadingResults, &ReadingResults) {
+        (&self.readings["variance"], &self.readings["std_dev"])
+    }
+
+    /// The Markdown table of every number the paper states.
+    pub fn table(&self) -> String {
+        let (v, s) = self.pair();
+        let p = &self.paper;
+        let mut t = String::new();
+        t.push_str("| quantity | paper | ours (variance reading) | ours (std-dev reading) |\n");
+        t.push_str("| --- | --- | --- | --- |\n");
+        let mut row = |name: &str, paper: String, a: String, b: String| {
+            let _ = writeln!(t, "| {name} | {paper} | {a} | {b} |");
+        };
+        row(
+            "grid cells",
+            format!("{:.3e}", p.grid_cells),
+            format!("{:.3e} ({:?})", self.grid.cells as f64, self.grid.per_axis),
+            format!("{:.3e} ({:?})", self.grid.cells as f64, self.grid.per_axis),
+        );
+        row("inputs", p.n_inputs.to_string(), self.grid.n_inputs.to_string(), self.grid.n_inputs.to_string());
+        row("δ₁ (max over inputs)", pct(p.delta1_max), pct(v.delta1_max), pct(s.delta1_max));
+        row("δ₂ max", pct(p.delta2_max), pct(v.delta2_max), pct(s.delta2_max));
+        row("δ₂ max lifted to cells", "—".into(), pct(v.delta2_max_lifted), pct(s.delta2_max_lifted));
+        row("ε (= ε₃)", format!("{}", p.eps), format!("{}", v.eps), format!("{}", s.eps));
+        row("δ₃", pct(p.delta3), pct(v.delta3), pct(s.delta3));
+        row("δ max", pct(p.delta_max), pct(v.delta_max), pct(s.delta_max));
+        for k in 0..2 {
+            row(
+                &format!("p at x₀{}", ["¹", "²"][k]),
+                pct(p.p_robust[k]),
+                opt_pct(v.p_robust[k]),
+                opt_pct(s.p_robust[k]),
+            );
+        }
+        for k in 0..2 {
+            row(
+                &format!("p_real at x₀{}", ["¹", "²"][k]),
+                pct(p.p_empirical[k]),
+                mc_cell(&v.monte_carlo[k]),
+                mc_cell(&s.monte_carlo[k]),
+            );
+        }
+        t
+    }
+
+    /// Explanations of each gap, derived from the computed numbers.
+    pub fn gaps(&self) -> String {
+        let (v, s) = self.pair();
+        let p = &self.paper;
+        let mut out = String::new();
+        let mut say = |line: String| {
+            let _ = writeln!(out, "- {line}");
+        };
+        let fits = |name: &str, paper: f64, a: f64, b: f64| -> String {
+            match (close(paper, a), close(paper, b)) {
+                (true, true) => format!("{name}: both readings give the paper's value."),
+                (true, false) => format!("{name}: the variance reading gives the paper's value; the std-dev reading does not."),
+                (false, true) => format!("{name}: the std-dev reading gives the paper's value; the variance reading does not."),
+                (false, false) => format!("{name}: neither reading gives the paper's value."),
+            }
+        };
+        say(format!(
+            "{} δ₁ = 1 − inf over ξ ∈ X_ξ of the Gaussian mass of X_ξ around a₁ξ + b·u (appendix C.3): \
+             with σ_ξ² = 10⁻³ read as a variance (σ_ξ ≈ 0.032) ξ leaves [−0.05, 0.05] with {} per step; \
+             read as a standard deviation (σ_ξ = 10⁻³) with {}.",
+            fits("δ₁", p.delta1_max, v.delta1_max, s.delta1_max),
+            pct(v.delta1_max),
+            pct(s.delta1_max)
+        ));
+        let norm_fit = |r: &ReadingResults| -> String {
+            let hits: Vec<String> = r
+                .delta2_max_by_norm
+                .iter()
+                .filter(|(_, d)| close(p.delta2_max, **d))
+                .map(|(n, d)| format!("{n} ({})", pct(*d)))
+                .collect();
+            if hits.is_empty() {
+                format!(
+                    "no norm convention reproduces it ({})",
+                    r.delta2_max_by_norm.iter().map(|(n, d)| format!("{n} {}", pct(*d))).collect::<Vec<_>>().join(", ")
+                )
+            } else {
+                format!("it is reproduced by {}", hits.join(", "))
+            }
+        };
+        say(format!(
+            "{} Ours uses the {} norm of the offset vector Δ of Theorem 2 (weighting by Σ^(-1/2) is the valid \
+             total-variation bound for non-unit noise). Against the paper's {}: variance reading — {}; std-dev reading — {}.",
+            fits("δ₂ max", p.delta2_max, v.delta2_max, s.delta2_max),
+            v.delta2_norm,
+            pct(p.delta2_max),
+            norm_fit(v),
+            norm_fit(s)
+        ));
+        say(format!(
+            "{} δ₃ depends on the grid (the paper does not give its per-axis counts) and on the gridding \
+             error box (exact ±h/2 here: `{}`).",
+            fits("δ₃", p.delta3, v.delta3, s.delta3),
+            self.grid.gridding
+        ));
+        say(format!(
+            "δ max is δ₁ + max δ₂ (lifted) + δ₃ through the contract of Theorem 1 and transitivity: {} (variance), {} (std-dev) against the paper's {}.",
+            pct(v.delta_max),
+            pct(s.delta_max),
+            pct(p.delta_max)
+        ));
+        for k in 0..2 {
+            let name = format!("x₀{}", ["¹", "²"][k]);
+            say(format!(
+                "p at {name}: paper {}, ours {} (variance) and {} (std-dev), at the {} cell. \
+                 Differences follow from the δ's above, the grid, and the initial-cell convention \
+                 (containing cell: {} and {}).",
+                pct(p.p_robust[k]),
+                opt_pct(v.p_robust[k]),
+                opt_pct(s.p_robust[k]),
+                self.grid.initial,
+                opt_pct(v.p_robust_containing[k]),
+                opt_pct(s.p_robust_containing[k]),
+            ));
+        }
+        for k in 0..2 {
+            let name = format!("x₀{}", ["¹", "²"][k]);
+            let (mv, ms) = (&v.monte_carlo[k], &s.monte_carlo[k]);
+            say(format!(
+                "p_real at {name}: paper {}, ours {} and {} over the non-discarded runs; {} and {} of {} runs were \
+                 discarded because the environment left its region of validity (lateral {} / {}, longitudinal {} / {}). \
+                 The paper does not report its discards.",
+                pct(p.p_empirical[k]),
+                opt_pct(mv.p_empirical),
+                opt_pct(ms.p_empirical),
+                mv.discarded,
+                ms.discarded,
+                mv.runs,
+                mv.discarded_lateral,
+                ms.discarded_lateral,
+                mv.discarded_longitudinal,
+                ms.discarded_longitudinal,
+            ));
+        }
+        out
+    }
+}
+
+fn mc_cell(m: &McRecord) -> String {
+    match (m.p_empirical, m.ci95) {
+        (Some(p), Some((lo, hi))) => format!(
+            "{} [{:.1}, {:.1}] ({} of {} discarded)",
+            pct(p),
+            100.0 * lo,
+            100.0 * hi,
+            m.discarded,
+            m.runs
+        ),
+        _ => format!("— (all {} discarded)", m.runs),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mc(p: f64) -> McRecord {
+        McRecord {
+            runs: 1000,
+            success: (p * 900.0) as u64,
+            failure: 900 - (p * 900.0) as u64,
+            discarded: 100,
+            discarded_lateral: 70,
+            discarded_longitudinal: 30,
+            p_empirical: Some(p),
+            ci95: Some((p - 0.03, p + 0.03)),
+            margin: Some(0.03),
+        }
+    }
+
+    fn reading(d1: f64) -> ReadingResults {
+        ReadingResults {
+            bi_holds: true,
+            bi_witness: Some("(β, Ψ)".into()),
+            delta1_max: d1,
+            delta1_per_input: vec![d1; 5],
+            delta2_max: 0.05,
+            delta2_argmax: [3.0, 3.75],
+            delta2_max_lifted: 0.06,
+            delta2_norm: "mahalanobis".into(),
+            delta2_max_by_norm: [("appendix".to_string(), 0.0307), ("mahalanobis".to_string(), 0.05)].into_iter().collect(),
+            eps: 0.2,
+            delta3: 0.15,
+            delta3_route: "lmi".into(),
+            delta3_verified: true,
+            delta_max: d1 + 0.21,
+            delta_min: 0.15,
+            p_robust: [Some(0.5), Some(0.1)],
+            p_robust_containing: [Some(0.4), Some(0.05)],
+            p_robust_best_in_eps: [Some(0.5), Some(0.1)],
+            first_input: [Some(-2.5), Some(2.5)],
+            p_empirical: [Some(0.7), Some(0.4)],
+            discarded: [100, 100],
+            monte_carlo: [mc(0.7), mc(0.4)],
+            sweeps: 7,
+            residual: 0.0,
+            stop_reason: "converged".into(),
+            bound_check: [Some(true), Some(true)],
+        }
+    }
+
+    #[test]
+    fn table_and_gaps_mention_every_quantity() {
+        let paper = PaperNumbers {
+            grid_cells: 327e6,
+            n_inputs: 5,
+            delta1: 0.0,
+            delta2_max: 0.0364,
+            eps3: 0.2,
+            delta3: 0.1496,
+            delta_max: 0.186,
+            p_robust: [0.58, 0.19],
+            p_real: [0.67, 0.41],
+        };
+        let results = Results {
+            grid: GridInfo {
+                cells: 100,
+                per_axis: vec![1, 2, 5, 10],
+                n_inputs: 5,
+                gridding: "exact".into(),
+                labels: "interior".into(),
+                initial: "best-in-eps".into(),
+            },
+            paper: (&paper).into(),
+            readings: [("variance".to_string(), reading(0.154)), ("std_dev".to_string(), reading(0.0))]
+                .into_iter()
+                .collect(),
+            conventions: Default::default(),
+        };
+        let t = results.table();
+        for q in ["grid cells", "δ₁", "δ₂ max", "ε", "δ₃", "δ max", "p at x₀¹", "p at x₀²", "p_real at x₀¹", "p_real at x₀²"] {
+            assert!(t.contains(q), "{q} missing from\n{t}");
+        }
+        let g = results.gaps();
+        assert!(g.contains("the std-dev reading gives the paper's value"), "{g}");
+        let json = serde_json::to_value(&results).unwrap();
+        for key in ["delta1_max", "delta2_max", "eps", "delta3", "delta_max", "p_robust", "first_input", "p_empirical", "discarded"] {
+            assert!(json["readings"]["variance"].get(key).is_some(), "{key}");
+            assert!(json["readings"]["std_dev"].get(key).is_some(), "{key}");
+        }
+        assert_eq!(json["grid"]["cells"], 100);
+    }
+}

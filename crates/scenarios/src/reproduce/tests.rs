@@ -1,0 +1,62 @@
+//! The pipeline on a tiny grid: report and JSON agree, and the guarantee holds in simulation.
+
+use super::*;
+
+#[test]
+fn tiny_pipeline_report_matches_json_and_bounds_hold() {
+    let root = std::env::temp_dir().join(format!("surrogate-reproduce-{}", std::process::id()));
+    let opts = Options {
+        results_root: root.clone(),
+        name: Some("tiny".into()),
+        force: true,
+        quiet: true,
+        cells: vec![20, 24, 20, 36],
+        runs: 300,
+        seed: 7,
+        gridding: abstraction::kernel::GriddingMode::Exact,
+        memory_limit_gib: 2.0,
+        command: vec!["test".into()],
+    };
+    let (dir, results) = run(&opts).unwrap();
+    for f in ["report.md", "results.json", "manifest.json"] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    for key in ["variance", "std_dev"] {
+        for k in 1..=2 {
+            for ext in ["png", "svg"] {
+                assert!(dir.join(format!("fig5_{key}_x0_{k}.{ext}")).is_file());
+            }
+        }
+        assert!(dir.join(format!("fig4_delta2_{key}.png")).is_file());
+    }
+    // The JSON on disk is the results, and the report prints the same numbers.
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
+    assert_eq!(json, serde_json::to_value(&results).unwrap());
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    for (key, r) in &results.readings {
+        assert!(r.bi_holds, "{key}: inclusion not proved");
+        for v in [r.delta1_max, r.delta2_max, r.delta3, r.delta_max] {
+            assert!(report.contains(&format!("{:.2} %", 100.0 * v)), "{key}: {v} not in the report");
+        }
+        for k in 0..2 {
+            if let Some(p) = r.p_robust[k] {
+                assert!((0.0..=1.0).contains(&p));
+                assert!(report.contains(&format!("{:.2} %", 100.0 * p)), "{key}: p {p} not in the report");
+            }
+            // The guarantee is a lower bound: the empirical probability may not fall below it
+            // by more than the Monte-Carlo margin.
+            if let (Some(p), Some(e), Some(m)) =
+                (r.p_robust[k], r.monte_carlo[k].p_empirical, r.monte_carlo[k].margin)
+            {
+                assert!(e + m >= p, "{key} x0_{}: empirical {e} + margin {m} < bound {p}", k + 1);
+            }
+            assert_eq!(r.bound_check[k], r.p_robust[k].and(r.monte_carlo[k].p_empirical).map(|_| true));
+        }
+    }
+    // A second run with the same name refuses without --force.
+    let again = Options { force: false, ..opts };
+    let err = run(&again).unwrap_err();
+    assert!(format!("{err:#}").contains("--force"), "{err:#}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
