@@ -93,31 +93,50 @@ pub(crate) fn run_step(what: &str, cmd: &mut Command) -> Result {
     }
 }
 
+/// The Debian packages that provide the LAPACK clarabel's PSD cones link against.
+pub(crate) const LAPACK_PACKAGES: [&str; 3] =
+    ["libopenblas-dev", "liblapack-dev", "libgfortran-12-dev"];
+
 /// Whether the system LAPACK that clarabel's SDP cones need is installed.
 pub(crate) fn have_system_lapack() -> bool {
-    [
-        "/usr/lib/x86_64-linux-gnu/libopenblas.so",
-        "/usr/lib/x86_64-linux-gnu/liblapack.so",
-        "/usr/lib/libopenblas.so",
-    ]
-    .iter()
-    .any(|p| Path::new(p).exists())
-        && Path::new("/usr/lib/x86_64-linux-gnu/libgfortran.so.5").exists()
+    let lib = ["/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib"];
+    let has = |name: &str| lib.iter().any(|d| Path::new(d).join(name).exists());
+    has("libopenblas.so")
+        && has("liblapack.so")
+        && (has("libgfortran.so.5") || has("libgfortran.so"))
 }
 
-/// `--features` for the scenarios crate: the SDP route of δ₃ when LAPACK is installed.
+/// Makes sure the system LAPACK is there, installing the Debian packages when we are root and
+/// apt-get exists. Returns the cargo arguments for the build: none (the default `sdp` feature,
+/// the LMI route of δ₃) or `--no-default-features` (the sound norm-bound route), and says so.
 pub(crate) fn scenario_features() -> Vec<String> {
-    if have_system_lapack() && abstraction_has_sdp_feature() {
-        vec!["--features".into(), "scenarios/sdp".into()]
-    } else {
-        Vec::new()
+    if have_system_lapack() {
+        return Vec::new();
     }
-}
-
-fn abstraction_has_sdp_feature() -> bool {
-    std::fs::read_to_string(root().join("crates/scenarios/Cargo.toml"))
-        .map(|s| s.lines().any(|l| l.trim_start().starts_with("sdp =")))
-        .unwrap_or(false)
+    let is_root =
+        Command::new("id").arg("-u").output().map(|o| o.stdout.starts_with(b"0")).unwrap_or(false);
+    let has_apt = Path::new("/usr/bin/apt-get").exists();
+    if is_root && has_apt {
+        eprintln!(
+            "xtask: installing {} (LAPACK for the SDP route of δ₃)",
+            LAPACK_PACKAGES.join(" ")
+        );
+        let _ = Command::new("apt-get").args(["update", "-qq"]).status();
+        let _ = Command::new("apt-get")
+            .env("DEBIAN_FRONTEND", "noninteractive")
+            .args(["install", "-y", "-qq"])
+            .args(LAPACK_PACKAGES)
+            .status();
+        if have_system_lapack() {
+            return Vec::new();
+        }
+    }
+    eprintln!(
+        "xtask: no system LAPACK ({}): building without the `sdp` feature; δ₃ comes from the \
+         norm-bound route (sound, looser) and the reports say so",
+        LAPACK_PACKAGES.join(" ")
+    );
+    vec!["--no-default-features".into()]
 }
 
 fn ci(args: &[String]) -> Result {

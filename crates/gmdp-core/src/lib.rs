@@ -25,7 +25,7 @@
 //! | `f(x, u, o, d; θ)` | [`Dynamics`], [`LinearDynamics`], [`FnDynamics`] |
 //! | `n ∈ N` | [`Adversary`], [`AmbiguitySet`] |
 //! | gMDP | [`Gmdp`] |
-//! | `A × E`, `A ×_a S` | [`interconnect`], [`Interconnection`] |
+//! | `A × E`, `A ×_a S` | [`interconnect()`], [`Interconnection`] |
 //! | `(ε, δ)` | [`EpsDelta`], [`Delta`], [`DeltaField`], [`CellDelta`] |
 //! | Bellman backup `max_u E[W] − δ` | [`BellmanOperator`] |
 //! | labels `L(x̂)` under ε, cell lookup | [`Labelling`], [`CellLocator`] |

@@ -45,6 +45,10 @@ pub fn out(line: impl AsRef<str>) {
     }
 }
 
+/// Cells per grid axis (`a,b,c,d`). An alias, so that clap's derive treats the parsed list as
+/// one value rather than as repeated occurrences.
+pub type CellCounts = Vec<usize>;
+
 /// `usize ≥ 1`.
 pub fn parse_positive_usize(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {

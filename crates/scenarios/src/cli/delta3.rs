@@ -22,9 +22,6 @@ use crate::intersection::Intersection;
 use crate::intersection::gridding::{self, PAPER_COUNTS};
 use crate::registry::ScenarioName;
 
-/// Per-axis cell counts (an alias so that clap parses `a,b,c,d` as one value).
-pub type CellCounts = Vec<usize>;
-
 /// Arguments of `surrogate delta3`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -33,7 +30,7 @@ pub struct Args {
     pub scenario: String,
     /// Cells per axis `a,b,c,d` (default: the paper-size grid 125,105,125,200).
     #[arg(long, value_parser = common::parse_count_list)]
-    pub cells: Option<CellCounts>,
+    pub cells: Option<common::CellCounts>,
     /// Gridding error: `exact` (±h/2, cell integrals) or `compatible` (±h, snapped mean).
     #[arg(long, default_value = "exact")]
     pub gridding: String,

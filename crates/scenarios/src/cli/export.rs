@@ -32,9 +32,6 @@ use crate::intersection::Intersection;
 use crate::intersection::gridding;
 use crate::registry::ScenarioName;
 
-/// Per-axis cell counts (an alias so that clap parses `a,b,c,d` as one value).
-pub type CellCounts = Vec<usize>;
-
 /// Arguments of `surrogate export`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -43,7 +40,7 @@ pub struct Args {
     pub scenario: String,
     /// Cells per axis (default 6,6,6,6: explicit rows are dense, keep exports small).
     #[arg(long, value_parser = common::parse_count_list)]
-    pub cells: Option<CellCounts>,
+    pub cells: Option<common::CellCounts>,
     /// `exact` (cell integrals) or `compatible` (snapped mean, Toeplitz, tolerance 1e-6).
     #[arg(long, default_value = "exact")]
     pub gridding: String,

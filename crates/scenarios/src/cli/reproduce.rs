@@ -8,18 +8,22 @@
 use std::path::PathBuf;
 
 use super::common::{self, bad_input, out};
-use crate::intersection::gridding::{COARSE_COUNTS, PAPER_COUNTS};
+use crate::intersection::gridding::PAPER_COUNTS;
 use crate::reproduce::{self, Options};
+
+/// The quick grid of the default run: the paper-size shape [`PAPER_COUNTS`] halved per axis,
+/// 62 × 52 × 62 × 100 ≈ 2.0·10⁷ cells (1/16 of the paper's), half a minute on 2 cores.
+pub const QUICK_COUNTS: [usize; 4] = [62, 52, 62, 100];
 
 /// Arguments of `surrogate reproduce`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The paper-size grid (≈3.28·10⁸ cells) instead of the quick one.
+    /// The paper-size grid (125 × 105 × 125 × 200 ≈ 3.28·10⁸ cells) instead of the quick one.
     #[arg(long)]
     pub full: bool,
     /// Cells per axis of (v_A, s_A, v_S, s_S); overrides --full.
     #[arg(long, value_parser = common::parse_count_list)]
-    pub cells: Option<Vec<usize>>,
+    pub cells: Option<common::CellCounts>,
     /// Gridding of the transition probabilities.
     #[arg(long, default_value = "exact")]
     pub gridding: String,
@@ -51,18 +55,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cells = match (&args.cells, args.full) {
         (Some(c), _) => c.clone(),
         (None, true) => PAPER_COUNTS.to_vec(),
-        (None, false) => COARSE_COUNTS.to_vec(),
+        (None, false) => QUICK_COUNTS.to_vec(),
     };
     if cells.len() != 4 {
-        return Err(bad_input(format!("--cells: the proxy has 4 axes, got {} count(s)", cells.len())));
+        return Err(bad_input(format!(
+            "--cells: the proxy has 4 axes, got {} count(s)",
+            cells.len()
+        )));
     }
     let gridding = match args.gridding.as_str() {
         "exact" => abstraction::kernel::GriddingMode::Exact,
         "compatible" => abstraction::kernel::GriddingMode::COMPATIBLE_DEFAULT,
-        other => return Err(bad_input(format!("--gridding: unknown mode '{other}' (expected exact or compatible)"))),
+        other => {
+            return Err(bad_input(format!(
+                "--gridding: unknown mode '{other}' (expected exact or compatible)"
+            )));
+        }
     };
     if !(args.memory_limit_gib > 0.0) || !args.memory_limit_gib.is_finite() {
-        return Err(bad_input(format!("--memory-limit-gib: {} must be > 0", args.memory_limit_gib)));
+        return Err(bad_input(format!(
+            "--memory-limit-gib: {} must be > 0",
+            args.memory_limit_gib
+        )));
     }
     let opts = Options {
         results_root: args.results.clone(),
@@ -81,7 +95,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for (key, r) in &results.readings {
         out(format!(
             "{key:9} δ₁ {:.4}  δ₂ {:.4}  δ₃ {:.4}  δ max {:.4}  p {:?}  p_empirical {:?}  discarded {:?}",
-            r.delta1_max, r.delta2_max, r.delta3, r.delta_max, r.p_robust, r.p_empirical, r.discarded
+            r.delta1_max,
+            r.delta2_max,
+            r.delta3,
+            r.delta_max,
+            r.p_robust,
+            r.p_empirical,
+            r.discarded
         ));
     }
     Ok(())

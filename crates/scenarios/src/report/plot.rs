@@ -211,7 +211,7 @@ impl Heatmap {
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
                 .label_font(("sans-serif", 15))
-                .position(SeriesLabelPosition::UpperRight)
+                .position(SeriesLabelPosition::UpperLeft)
                 .draw()
                 .map_err(|e| anyhow!("{e}"))?;
         }

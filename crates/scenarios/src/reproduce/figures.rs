@@ -51,7 +51,8 @@ impl ValueSlice {
         let range_e = d.interval(3);
         let na = grid.counts()[1].min(max_pixels);
         let ne = grid.counts()[3].min(max_pixels);
-        let centre = |(lo, hi): (f64, f64), n: usize, i: usize| lo + (hi - lo) * (i as f64 + 0.5) / n as f64;
+        let centre =
+            |(lo, hi): (f64, f64), n: usize, i: usize| lo + (hi - lo) * (i as f64 + 0.5) / n as f64;
         let s_a: Vec<f64> = (0..na).map(|i| centre(range_a, na, i)).collect();
         let s_e: Vec<f64> = (0..ne).map(|j| centre(range_e, ne, j)).collect();
         let mut values = Vec::with_capacity(na * ne);
@@ -71,7 +72,12 @@ impl ValueSlice {
     }
 
     /// Writes `<stem>.png` and `<stem>.svg`.
-    pub fn render(&self, case: &Intersection, stem: &Path, reading: NoiseReading) -> anyhow::Result<()> {
+    pub fn render(
+        &self,
+        case: &Intersection,
+        stem: &Path,
+        reading: NoiseReading,
+    ) -> anyhow::Result<()> {
         let c = case.collision_region();
         let t = case.target_region();
         let mut polylines: Vec<Polyline> = self
@@ -80,7 +86,11 @@ impl ValueSlice {
             .map(|(pts, ok)| Polyline {
                 points: pts.clone(),
                 colour: if *ok { BLACK } else { RGBColor(120, 120, 120) },
-                label: Some(if *ok { "simulated run (satisfied)".into() } else { "simulated run (not satisfied)".into() }),
+                label: Some(if *ok {
+                    "simulated run (satisfied)".into()
+                } else {
+                    "simulated run (not satisfied)".into()
+                }),
             })
             .collect();
         polylines.sort_by_key(|p| p.label.clone());
@@ -101,8 +111,18 @@ impl ValueSlice {
             value_range: (0.0, 1.0),
             colorbar_label: "robust satisfaction probability p".into(),
             outlines: vec![
-                Outline { x: c.interval(1), y: c.interval(3), colour: MAGENTA, label: "collision P_C".into() },
-                Outline { x: t.interval(1), y: t.interval(3), colour: BLUE, label: "target P_T".into() },
+                Outline {
+                    x: c.interval(1),
+                    y: c.interval(3),
+                    colour: MAGENTA,
+                    label: "collision P_C".into(),
+                },
+                Outline {
+                    x: t.interval(1),
+                    y: t.interval(3),
+                    colour: BLUE,
+                    label: "target P_T".into(),
+                },
             ],
             polylines,
             markers: vec![Marker {
@@ -162,11 +182,19 @@ pub fn report_markdown(results: &Results, figures: &[(NoiseReading, usize)]) -> 
         md,
         "Grid: {} cells ({:?} over v_A, s_A, v_S, s_S), {} inputs, {} gridding, labels with {} faces, \
          initial cell: {}.\n",
-        results.grid.cells, results.grid.per_axis, results.grid.n_inputs, results.grid.gridding, results.grid.labels, results.grid.initial
+        results.grid.cells,
+        results.grid.per_axis,
+        results.grid.n_inputs,
+        results.grid.gridding,
+        results.grid.labels,
+        results.grid.initial
     );
     let _ = writeln!(md, "## Paper versus ours\n");
     md.push_str(&results.table());
-    let _ = writeln!(md, "\np_real cells give the empirical probability over non-discarded runs with its 95 % Wilson interval.\n");
+    let _ = writeln!(
+        md,
+        "\np_real cells give the empirical probability over non-discarded runs with its 95 % Wilson interval.\n"
+    );
     let _ = writeln!(md, "## Conventions\n");
     for (k, v) in &results.conventions {
         let _ = writeln!(md, "- **{k}**: {v}");

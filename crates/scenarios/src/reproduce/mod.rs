@@ -25,12 +25,16 @@ use anyhow::{Context, bail};
 use gmdp_core::{CellDelta, McConfig, Par, ParamChoice, run_monte_carlo, simulate_trajectory};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use relations::ambiguity::DeltaNorm;
-use synth::{CellChoice, Dfa, DfaMonitor, EpsBall, Stopping, SynthConfig, initial_value, synthesize};
+use synth::{
+    CellChoice, Dfa, DfaMonitor, EpsBall, Stopping, SynthConfig, initial_value, synthesize,
+};
 
 use crate::cli::bad_input;
 use crate::conventions::{DiscardRule, NoiseReading};
 use crate::intersection::{Intersection, deltas, gridding, synthesis as glue};
-use crate::report::manifest::{Manifest, StageClock, git_commit, peak_rss_bytes, utc_now_rfc3339, utc_stamp};
+use crate::report::manifest::{
+    Manifest, StageClock, git_commit, peak_rss_bytes, utc_now_rfc3339, utc_stamp,
+};
 use results::{GridInfo, McRecord, ReadingResults, Results};
 
 /// Settings of a reproduction.
@@ -135,7 +139,8 @@ fn run_reading(
     let inclusion = clock.time(&format!("{tag}: behavioural inclusion"), || setup.check())?;
     let bi_holds = inclusion.holds();
     let bi_witness = inclusion.certificate().map(|c| {
-        let names: Vec<String> = c.witness().iter().map(|e| e.render(&deltas::env_var_name)).collect();
+        let names: Vec<String> =
+            c.witness().iter().map(|e| e.render(&deltas::env_var_name)).collect();
         format!("η* = ({})", names.join(", "))
     });
     let contract = clock
@@ -173,10 +178,14 @@ fn run_reading(
         gridding::delta3(&case, &opts.cells, opts.gridding, EPSILON - eps1)
     })?;
     if !relation.verification.verified {
-        bail!("{tag}: the gridding relation could not be verified on {:?} at ε = {EPSILON}", opts.cells);
+        bail!(
+            "{tag}: the gridding relation could not be verified on {:?} at ε = {EPSILON}",
+            opts.cells
+        );
     }
     let eps = eps1 + 0.0 + relation.epsilon;
-    let abs = clock.time(&format!("{tag}: abstraction"), || glue::build_abstraction(&case, &abs_setup))?;
+    let abs = clock
+        .time(&format!("{tag}: abstraction"), || glue::build_abstraction(&case, &abs_setup))?;
 
     // 6: transitivity, δ lifted to the cells.
     let lifted = glue::lift_delta(
@@ -192,7 +201,8 @@ fn run_reading(
     let delta2_max_lifted = lifted.max() - relation.delta - delta1_max;
 
     // 7: synthesis.
-    let dfa = Arc::new(Dfa::from_formula_text(&case.params().spec.formula, abs.labels.propositions())?);
+    let dfa =
+        Arc::new(Dfa::from_formula_text(&case.params().spec.formula, abs.labels.propositions())?);
     let config = SynthConfig {
         stopping: Stopping::Converge { threshold: 1e-6, max_sweeps: 10_000 },
         upper_bound: false,
@@ -200,7 +210,14 @@ fn run_reading(
     };
     let bar = progress.bar(100, &format!("{tag}: synthesis"));
     let result = clock.time(&format!("{tag}: synthesis"), || {
-        synthesize(abs.operator.as_ref(), abs.labels.as_ref(), &dfa, &lifted, &config, &mut SweepBar(&bar))
+        synthesize(
+            abs.operator.as_ref(),
+            abs.labels.as_ref(),
+            &dfa,
+            &lifted,
+            &config,
+            &mut SweepBar(&bar),
+        )
     })?;
     bar.finish_and_clear();
 
@@ -214,7 +231,16 @@ fn run_reading(
         bail!("the scenario needs two initial states, it has {}", x0s.len());
     }
     let value_at = |choice: CellChoice, x0: &[f64; 4]| {
-        initial_value(&dfa, abs.labels.as_ref(), &result.lower, &result.policy, &abs.grid, &ball, choice, x0)
+        initial_value(
+            &dfa,
+            abs.labels.as_ref(),
+            &result.lower,
+            &result.policy,
+            &abs.grid,
+            &ball,
+            choice,
+            x0,
+        )
     };
     let mut p_best = [None, None];
     let mut p_cont = [None, None];
@@ -259,7 +285,13 @@ fn run_reading(
     let system = case.closed_loop()?;
     let validity = case.validity_region(DiscardRule::AllExits);
     let params = ParamChoice::Fixed(case.theta_nominal());
-    let mc_config = McConfig { runs: opts.runs, seed: opts.seed, horizon: 200, par: Par::Rayon, params: params.clone() };
+    let mc_config = McConfig {
+        runs: opts.runs,
+        seed: opts.seed,
+        horizon: 200,
+        par: Par::Rayon,
+        params: params.clone(),
+    };
     let mut monte_carlo = Vec::new();
     let mut trajectories = Vec::new();
     for (k, x0) in x0s.iter().take(2).enumerate() {
@@ -288,7 +320,15 @@ fn run_reading(
         let mut runs = Vec::new();
         for run in 0..TRAJECTORIES {
             let t = simulate_trajectory(
-                &system, &x9, &controller, &monitor, Some(&validity), 200, &params, opts.seed, run,
+                &system,
+                &x9,
+                &controller,
+                &monitor,
+                Some(&validity),
+                200,
+                &params,
+                opts.seed,
+                run,
             )?;
             runs.push(t);
         }
@@ -304,17 +344,20 @@ fn run_reading(
         .collect();
 
     // 10: the figure data.
-    let mut slices = Vec::new();
-    for (k, x0) in x0s.iter().take(2).enumerate() {
-        slices.push(figures::ValueSlice::compute(
-            &case,
-            &abs.grid,
-            &|p: &[f64; 4]| value_at(CellChoice::BestInEps, p).map_or(0.0, |v| v.value),
-            *x0,
-            &trajectories[k],
-            60,
-        ));
-    }
+    let slices = clock.time(&format!("{tag}: figure data"), || {
+        (0..2)
+            .map(|k| {
+                figures::ValueSlice::compute(
+                    &case,
+                    &abs.grid,
+                    &|p: &[f64; 4]| value_at(CellChoice::BestInEps, p).map_or(0.0, |v| v.value),
+                    x0s[k],
+                    &trajectories[k],
+                    60,
+                )
+            })
+            .collect::<Vec<_>>()
+    });
     let mc: [McRecord; 2] = [monte_carlo[0].clone(), monte_carlo[1].clone()];
     Ok(ReadingArtefacts {
         results: ReadingResults {
@@ -367,16 +410,31 @@ pub fn run(opts: &Options) -> anyhow::Result<(PathBuf, Results)> {
     let case = Intersection::builtin(NoiseReading::Variance);
     let cells: u64 = opts.cells.iter().map(|&c| c as u64).product();
     let mut conventions = BTreeMap::new();
-    conventions.insert("noise_reading".into(), "both: variance and std-dev, every N(·|0, c) alike".into());
+    conventions
+        .insert("noise_reading".into(), "both: variance and std-dev, every N(·|0, c) alike".into());
     conventions.insert("state_order".into(), "(v_A, s_A, v_S, s_S)".into());
     conventions.insert("delta2_norm".into(), "mahalanobis (Σ^(-1/2)-weighted 2-norm of Δ)".into());
     conventions.insert(
         "gridding".into(),
-        format!("{} ({})", gridding_name(opts.gridding), if matches!(opts.gridding, abstraction::kernel::GriddingMode::Exact) { "error ±h/2" } else { "error ±h" }),
+        format!(
+            "{} ({})",
+            gridding_name(opts.gridding),
+            if matches!(opts.gridding, abstraction::kernel::GriddingMode::Exact) {
+                "error ±h/2"
+            } else {
+                "error ±h"
+            }
+        ),
     );
     conventions.insert("labels".into(), "∞-norm box, interior faces (domain faces stay)".into());
-    conventions.insert("initial_cell".into(), "best-in-eps (value-maximising cell in the D-ellipsoid of the relation)".into());
-    conventions.insert("discard".into(), "all exits of X^E discard (the paper's rule); leaving X^A fails".into());
+    conventions.insert(
+        "initial_cell".into(),
+        "best-in-eps (value-maximising cell in the D-ellipsoid of the relation)".into(),
+    );
+    conventions.insert(
+        "discard".into(),
+        "all exits of X^E discard (the paper's rule); leaving X^A fails".into(),
+    );
     conventions.insert("lateral_initial_state".into(), "ξ = β = dΨ = Ψ = s_y = 0".into());
     conventions.insert("theta_in_simulation".into(), "nominal (0.8, 0.8)".into());
     let results = Results {
@@ -395,20 +453,33 @@ pub fn run(opts: &Options) -> anyhow::Result<(PathBuf, Results)> {
     clock.time("figures", || -> anyhow::Result<()> {
         for (reading, a) in &artefacts {
             for (k, slice) in a.figures.iter().enumerate() {
-                slice.render(&case, &dir.join(format!("fig5_{}_x0_{}", reading.json_key(), k + 1)), *reading)?;
+                slice.render(
+                    &case,
+                    &dir.join(format!("fig5_{}_x0_{}", reading.json_key(), k + 1)),
+                    *reading,
+                )?;
             }
-            figures::render_delta2(&a.delta2, &dir.join(format!("fig4_delta2_{}", reading.json_key())), *reading)?;
+            figures::render_delta2(
+                &a.delta2,
+                &dir.join(format!("fig4_delta2_{}", reading.json_key())),
+                *reading,
+            )?;
         }
         Ok(())
     })?;
     let json = serde_json::to_string_pretty(&results)?;
     std::fs::write(dir.join("results.json"), json + "\n")?;
-    std::fs::write(dir.join("report.md"), figures::report_markdown(&results, &artefacts_names(&artefacts)))?;
+    std::fs::write(
+        dir.join("report.md"),
+        figures::report_markdown(&results, &artefacts_names(&artefacts)),
+    )?;
     let manifest = Manifest {
         commit: git_commit(),
         rustc: crate::report::manifest::RUSTC_VERSION.into(),
         command: opts.command.clone(),
-        seeds: [("monte_carlo".to_string(), opts.seed), ("inclusion_search".to_string(), 0)].into_iter().collect(),
+        seeds: [("monte_carlo".to_string(), opts.seed), ("inclusion_search".to_string(), 0)]
+            .into_iter()
+            .collect(),
         threads: rayon::current_num_threads(),
         wall_s: clock.stages().to_vec(),
         wall_total_s: clock.total(),

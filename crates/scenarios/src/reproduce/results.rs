@@ -195,10 +195,20 @@ impl Results {
             format!("{:.3e} ({:?})", self.grid.cells as f64, self.grid.per_axis),
             format!("{:.3e} ({:?})", self.grid.cells as f64, self.grid.per_axis),
         );
-        row("inputs", p.n_inputs.to_string(), self.grid.n_inputs.to_string(), self.grid.n_inputs.to_string());
+        row(
+            "inputs",
+            p.n_inputs.to_string(),
+            self.grid.n_inputs.to_string(),
+            self.grid.n_inputs.to_string(),
+        );
         row("δ₁ (max over inputs)", pct(p.delta1_max), pct(v.delta1_max), pct(s.delta1_max));
         row("δ₂ max", pct(p.delta2_max), pct(v.delta2_max), pct(s.delta2_max));
-        row("δ₂ max lifted to cells", "—".into(), pct(v.delta2_max_lifted), pct(s.delta2_max_lifted));
+        row(
+            "δ₂ max lifted to cells",
+            "—".into(),
+            pct(v.delta2_max_lifted),
+            pct(s.delta2_max_lifted),
+        );
         row("ε (= ε₃)", format!("{}", p.eps), format!("{}", v.eps), format!("{}", s.eps));
         row("δ₃", pct(p.delta3), pct(v.delta3), pct(s.delta3));
         row("δ max", pct(p.delta_max), pct(v.delta_max), pct(s.delta_max));
@@ -232,8 +242,12 @@ impl Results {
         let fits = |name: &str, paper: f64, a: f64, b: f64| -> String {
             match (close(paper, a), close(paper, b)) {
                 (true, true) => format!("{name}: both readings give the paper's value."),
-                (true, false) => format!("{name}: the variance reading gives the paper's value; the std-dev reading does not."),
-                (false, true) => format!("{name}: the std-dev reading gives the paper's value; the variance reading does not."),
+                (true, false) => format!(
+                    "{name}: the variance reading gives the paper's value; the std-dev reading does not."
+                ),
+                (false, true) => format!(
+                    "{name}: the std-dev reading gives the paper's value; the variance reading does not."
+                ),
                 (false, false) => format!("{name}: neither reading gives the paper's value."),
             }
         };
@@ -255,7 +269,11 @@ impl Results {
             if hits.is_empty() {
                 format!(
                     "no norm convention reproduces it ({})",
-                    r.delta2_max_by_norm.iter().map(|(n, d)| format!("{n} {}", pct(*d))).collect::<Vec<_>>().join(", ")
+                    r.delta2_max_by_norm
+                        .iter()
+                        .map(|(n, d)| format!("{n} {}", pct(*d)))
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 )
             } else {
                 format!("it is reproduced by {}", hits.join(", "))
@@ -361,7 +379,12 @@ mod tests {
             delta2_argmax: [3.0, 3.75],
             delta2_max_lifted: 0.06,
             delta2_norm: "mahalanobis".into(),
-            delta2_max_by_norm: [("appendix".to_string(), 0.0307), ("mahalanobis".to_string(), 0.05)].into_iter().collect(),
+            delta2_max_by_norm: [
+                ("appendix".to_string(), 0.0307),
+                ("mahalanobis".to_string(), 0.05),
+            ]
+            .into_iter()
+            .collect(),
             eps: 0.2,
             delta3: 0.15,
             delta3_route: "lmi".into(),
@@ -405,19 +428,43 @@ mod tests {
                 initial: "best-in-eps".into(),
             },
             paper: (&paper).into(),
-            readings: [("variance".to_string(), reading(0.154)), ("std_dev".to_string(), reading(0.0))]
-                .into_iter()
-                .collect(),
+            readings: [
+                ("variance".to_string(), reading(0.154)),
+                ("std_dev".to_string(), reading(0.0)),
+            ]
+            .into_iter()
+            .collect(),
             conventions: Default::default(),
         };
         let t = results.table();
-        for q in ["grid cells", "δ₁", "δ₂ max", "ε", "δ₃", "δ max", "p at x₀¹", "p at x₀²", "p_real at x₀¹", "p_real at x₀²"] {
+        for q in [
+            "grid cells",
+            "δ₁",
+            "δ₂ max",
+            "ε",
+            "δ₃",
+            "δ max",
+            "p at x₀¹",
+            "p at x₀²",
+            "p_real at x₀¹",
+            "p_real at x₀²",
+        ] {
             assert!(t.contains(q), "{q} missing from\n{t}");
         }
         let g = results.gaps();
         assert!(g.contains("the std-dev reading gives the paper's value"), "{g}");
         let json = serde_json::to_value(&results).unwrap();
-        for key in ["delta1_max", "delta2_max", "eps", "delta3", "delta_max", "p_robust", "first_input", "p_empirical", "discarded"] {
+        for key in [
+            "delta1_max",
+            "delta2_max",
+            "eps",
+            "delta3",
+            "delta_max",
+            "p_robust",
+            "first_input",
+            "p_empirical",
+            "discarded",
+        ] {
             assert!(json["readings"]["variance"].get(key).is_some(), "{key}");
             assert!(json["readings"]["std_dev"].get(key).is_some(), "{key}");
         }

@@ -37,12 +37,18 @@ fn tiny_pipeline_report_matches_json_and_bounds_hold() {
     for (key, r) in &results.readings {
         assert!(r.bi_holds, "{key}: inclusion not proved");
         for v in [r.delta1_max, r.delta2_max, r.delta3, r.delta_max] {
-            assert!(report.contains(&format!("{:.2} %", 100.0 * v)), "{key}: {v} not in the report");
+            assert!(
+                report.contains(&format!("{:.2} %", 100.0 * v)),
+                "{key}: {v} not in the report"
+            );
         }
         for k in 0..2 {
             if let Some(p) = r.p_robust[k] {
                 assert!((0.0..=1.0).contains(&p));
-                assert!(report.contains(&format!("{:.2} %", 100.0 * p)), "{key}: p {p} not in the report");
+                assert!(
+                    report.contains(&format!("{:.2} %", 100.0 * p)),
+                    "{key}: p {p} not in the report"
+                );
             }
             // The guarantee is a lower bound: the empirical probability may not fall below it
             // by more than the Monte-Carlo margin.
@@ -51,7 +57,10 @@ fn tiny_pipeline_report_matches_json_and_bounds_hold() {
             {
                 assert!(e + m >= p, "{key} x0_{}: empirical {e} + margin {m} < bound {p}", k + 1);
             }
-            assert_eq!(r.bound_check[k], r.p_robust[k].and(r.monte_carlo[k].p_empirical).map(|_| true));
+            assert_eq!(
+                r.bound_check[k],
+                r.p_robust[k].and(r.monte_carlo[k].p_empirical).map(|_| true)
+            );
         }
     }
     // A second run with the same name refuses without --force.
