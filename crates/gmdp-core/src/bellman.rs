@@ -70,6 +70,36 @@ pub trait BellmanOperator: Sync {
 
     /// Bytes the backup allocates beyond the caller's buffers (for memory estimates).
     fn scratch_bytes(&self) -> u64;
+
+    /// [`BellmanOperator::backup`] whose result `max_u (E[W] − δ)` replaces `w` itself.
+    ///
+    /// Same arguments and results as `backup` with `value = w` (the input W is read before
+    /// any of it is overwritten). An operator that can do this without a second state-sized
+    /// buffer overrides it and returns `true` from
+    /// [`BellmanOperator::in_place_is_free`]; the default allocates one output array, runs
+    /// `backup` and copies it back (correct, but no memory saved). Results are bitwise those
+    /// of `backup`.
+    ///
+    /// # Panics
+    /// If a buffer has the wrong length (caller bug).
+    fn backup_in_place(
+        &self,
+        w: &mut [f64],
+        w_outside: f64,
+        delta: &dyn CellDelta,
+        par: Par,
+        argmax: Option<&mut [ArgmaxIndex]>,
+    ) {
+        let mut value = vec![0.0; w.len()];
+        self.backup(w, w_outside, delta, par, &mut value, argmax);
+        w.copy_from_slice(&value);
+    }
+
+    /// Whether [`BellmanOperator::backup_in_place`] needs no state-sized buffer of its own
+    /// (then a caller saves one value array per backup by using it).
+    fn in_place_is_free(&self) -> bool {
+        false
+    }
 }
 
 /// Picks `max_u (e_u − δ_u)` with the first maximiser, from an iterator of `(e_u − δ_u)`.

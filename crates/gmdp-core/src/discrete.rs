@@ -55,7 +55,10 @@ impl LabelTable {
     /// # Panics
     /// If a cell has no possible letter, or there are more than 32 propositions or more than
     /// 65 536 distinct sets (caller bugs).
-    pub fn from_cells(propositions: Vec<String>, cells: impl IntoIterator<Item = Vec<Letter>>) -> Self {
+    pub fn from_cells(
+        propositions: Vec<String>,
+        cells: impl IntoIterator<Item = Vec<Letter>>,
+    ) -> Self {
         assert!(propositions.len() <= 32, "at most 32 atomic propositions");
         let mut letter_sets: Vec<Vec<Letter>> = Vec::new();
         let mut index = std::collections::BTreeMap::<Vec<Letter>, LetterSetId>::new();

@@ -1,24 +1,69 @@
-//! The scenarios the command line knows by name.
+//! The scenarios the command line knows by name, and the resolution of `--scenario NAME` /
+//! `--model FILE` into a model.
+//!
+//! Besides the paper's intersection case study, the reference toolbox's tutorials are
+//! shipped as model files (`data/*.toml`, compiled into the binary so that they resolve on
+//! any machine): `carpark1d`, `carpark2d`, `carpark2d-36`, `package-delivery`.
 
 use std::fmt;
+use std::path::Path;
 
 use crate::cli::bad_input;
+use crate::modelfile::intersection::IntersectionFile;
+use crate::modelfile::{AnyModelFile, ModelFile};
 
 /// A named scenario.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ScenarioName {
     /// The paper's intersection case study.
     Intersection,
+    /// SySCoRe's CarPark1D tutorial (`data/carpark1d.toml`).
+    CarPark1d,
+    /// SySCoRe's CarPark2D tutorial, 9 inputs (`data/carpark2d.toml`).
+    CarPark2d,
+    /// SySCoRe's CarPark2D tutorial, 36 inputs (`data/carpark2d-36.toml`).
+    CarPark2d36,
+    /// SySCoRe's PackageDelivery tutorial (`data/package-delivery.toml`).
+    PackageDelivery,
 }
 
 impl ScenarioName {
     /// Every known scenario, in listing order.
-    pub const ALL: [ScenarioName; 1] = [ScenarioName::Intersection];
+    pub const ALL: [ScenarioName; 5] = [
+        ScenarioName::Intersection,
+        ScenarioName::CarPark1d,
+        ScenarioName::CarPark2d,
+        ScenarioName::CarPark2d36,
+        ScenarioName::PackageDelivery,
+    ];
 
     /// The command-line name.
     pub fn as_str(self) -> &'static str {
         match self {
             ScenarioName::Intersection => "intersection",
+            ScenarioName::CarPark1d => "carpark1d",
+            ScenarioName::CarPark2d => "carpark2d",
+            ScenarioName::CarPark2d36 => "carpark2d-36",
+            ScenarioName::PackageDelivery => "package-delivery",
+        }
+    }
+
+    /// The shipped model file of a tutorial scenario: `(path in the repository, text)`.
+    pub fn model_file(self) -> Option<(&'static str, &'static str)> {
+        match self {
+            ScenarioName::Intersection => None,
+            ScenarioName::CarPark1d => {
+                Some(("data/carpark1d.toml", include_str!("../data/carpark1d.toml")))
+            }
+            ScenarioName::CarPark2d => {
+                Some(("data/carpark2d.toml", include_str!("../data/carpark2d.toml")))
+            }
+            ScenarioName::CarPark2d36 => {
+                Some(("data/carpark2d-36.toml", include_str!("../data/carpark2d-36.toml")))
+            }
+            ScenarioName::PackageDelivery => {
+                Some(("data/package-delivery.toml", include_str!("../data/package-delivery.toml")))
+            }
         }
     }
 
@@ -32,10 +77,88 @@ impl ScenarioName {
             ))
         })
     }
+
+    /// The error of a subcommand that only knows the intersection.
+    pub fn intersection_only(self, what: &str) -> anyhow::Error {
+        bad_input(format!(
+            "--scenario {self}: {what} exists for the intersection case study only (try `surrogate check --scenario {self}`)"
+        ))
+    }
 }
 
 impl fmt::Display for ScenarioName {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.as_str())
+    }
+}
+
+/// What `--scenario NAME` or `--model FILE` resolves to.
+#[derive(Clone, Debug)]
+pub enum Source {
+    /// The intersection case study: the built-in parameters (`--scenario intersection`) or
+    /// a `kind = "intersection"` model file.
+    Intersection(Option<Box<IntersectionFile>>),
+    /// A linear model file (shipped or the user's), with its text.
+    Linear {
+        /// The validated file.
+        file: Box<ModelFile>,
+        /// Its text (saved with controllers, fingerprinted by checkpoints).
+        text: String,
+    },
+}
+
+impl Source {
+    /// The scenario's name.
+    pub fn name(&self) -> String {
+        match self {
+            Source::Intersection(None) => "intersection".into(),
+            Source::Intersection(Some(f)) => f.name.clone(),
+            Source::Linear { file, .. } => file.name.clone(),
+        }
+    }
+}
+
+/// Resolves exactly one of `--scenario NAME` and `--model FILE`.
+pub fn resolve(scenario: Option<&str>, model: Option<&Path>) -> anyhow::Result<Source> {
+    match (scenario, model) {
+        (Some(_), Some(_)) => {
+            Err(bad_input("give either --scenario NAME or --model FILE, not both"))
+        }
+        (None, None) => Err(bad_input("give --scenario NAME or --model FILE")),
+        (Some(name), None) => {
+            let s = ScenarioName::parse(name)?;
+            match s.model_file() {
+                None => Ok(Source::Intersection(None)),
+                Some((path, text)) => {
+                    let file =
+                        ModelFile::parse(text, path).map_err(|e| bad_input(e.to_string()))?;
+                    Ok(Source::Linear { file: Box::new(file), text: text.to_string() })
+                }
+            }
+        }
+        (None, Some(path)) => {
+            let (any, text) = AnyModelFile::load(path).map_err(|e| bad_input(e.to_string()))?;
+            Ok(match any {
+                AnyModelFile::Linear(file) => Source::Linear { file, text },
+                AnyModelFile::Intersection(f) => Source::Intersection(Some(f)),
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_shipped_scenario_resolves() {
+        for s in ScenarioName::ALL {
+            let src = resolve(Some(s.as_str()), None).unwrap();
+            assert_eq!(src.name(), s.as_str());
+        }
+        let e = resolve(Some("carpark3d"), None).unwrap_err();
+        assert!(e.to_string().contains("known: intersection, carpark1d"), "{e}");
+        assert!(resolve(None, None).is_err());
+        assert!(resolve(Some("carpark2d"), Some(Path::new("x.toml"))).is_err());
     }
 }

@@ -89,12 +89,9 @@ pub fn relation_json(rel: &GriddingRelation) -> serde_json::Value {
 /// Runs `surrogate delta3`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let scenario = ScenarioName::parse(&args.scenario)?;
-    #[allow(unreachable_patterns)]
     let case = match scenario {
         ScenarioName::Intersection => Intersection::builtin(args.reading),
-        other => {
-            return Err(bad_input(format!("--scenario: {other} has no gridding relation yet")));
-        }
+        other => return Err(other.intersection_only("`surrogate delta3`")),
     };
     if !(args.eps > 0.0) {
         return Err(bad_input("--eps: ε₃ must be > 0"));

@@ -126,9 +126,16 @@ pub struct Computed {
 
 /// Computes the report (no output, no file).
 pub fn compute(args: &Args) -> anyhow::Result<Computed> {
-    match ScenarioName::parse(&args.scenario)? {
-        ScenarioName::Intersection => {}
+    let scenario = ScenarioName::parse(&args.scenario)?;
+    if scenario != ScenarioName::Intersection {
+        return Err(scenario.intersection_only("the behavioural inclusion with δ₁ and δ₂"));
     }
+    compute_for(&Intersection::builtin(args.reading), args)
+}
+
+/// [`compute`] for a given case (e.g. from an intersection-template model file);
+/// `args.scenario` and `args.reading` are not consulted.
+pub fn compute_for(case: &Intersection, args: &Args) -> anyhow::Result<Computed> {
     if args.grid < 2 {
         return Err(bad_input(format!(
             "--grid: need at least 2 points per axis, got {}",
@@ -136,7 +143,7 @@ pub fn compute(args: &Args) -> anyhow::Result<Computed> {
         )));
     }
     let hidden = args.hidden.as_deref().map(parse_hidden).transpose()?;
-    let case = Intersection::builtin(args.reading);
+    let case = case.clone();
     let paper = case.params().paper.clone();
     let mut setup = InclusionSetup::new(&case)?;
     if let Some(h) = &hidden {

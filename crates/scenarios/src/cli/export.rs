@@ -19,7 +19,7 @@ use abstraction::drn::{grid_metadata, labels_of, write_drn};
 use abstraction::kernel::GriddingMode;
 use abstraction::labels::{LabelFaces, LabelNorm};
 use abstraction::memory::MemoryLimit;
-use abstraction::sparse::build_sparse;
+use abstraction::sparse::{build_sparse, build_sparse_from_fn};
 use anyhow::Context;
 use gmdp_core::{BellmanOperator, CellLocator};
 use serde_json::json;
@@ -30,34 +30,43 @@ use super::simulate::parse_x0;
 use crate::conventions::NoiseReading;
 use crate::intersection::Intersection;
 use crate::intersection::gridding;
-use crate::registry::ScenarioName;
+use crate::modelfile::ModelFile;
+use crate::modelfile::pipeline::{self, Overrides, Settings};
+use crate::registry::{self, Source};
 
 /// Arguments of `surrogate export`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scenario name (intersection).
+    /// Scenario name: intersection, carpark1d, carpark2d, carpark2d-36, package-delivery.
     #[arg(long)]
-    pub scenario: String,
-    /// Cells per axis (default 6,6,6,6: explicit rows are dense, keep exports small).
+    pub scenario: Option<String>,
+    /// A model file (TOML, docs/model-files.md) instead of a named scenario.
+    #[arg(long)]
+    pub model: Option<std::path::PathBuf>,
+    /// Cells per axis (intersection default 6,6,6,6: explicit rows are dense, keep exports
+    /// small; model files: the file's grid).
     #[arg(long, value_parser = common::parse_count_list)]
     pub cells: Option<common::CellCounts>,
-    /// `exact` (cell integrals) or `compatible` (snapped mean, Toeplitz, tolerance 1e-6).
-    #[arg(long, default_value = "exact")]
-    pub gridding: String,
+    /// `exact` (cell integrals) or `compatible` (snapped mean, Toeplitz; tolerance 1e-6 for
+    /// the intersection, `abstraction.truncation` for model files). Default: exact, or the
+    /// model file's.
+    #[arg(long)]
+    pub gridding: Option<String>,
     /// Output format (drn).
     #[arg(long)]
     pub format: String,
     /// Output file.
     #[arg(long)]
     pub out: std::path::PathBuf,
-    /// How the paper's N(·|0, c) is read.
-    #[arg(long, default_value = "variance", value_parser = common::parse_reading)]
-    pub reading: NoiseReading,
+    /// How the paper's N(·|0, c) is read (intersection; default variance).
+    #[arg(long, value_parser = common::parse_reading)]
+    pub reading: Option<NoiseReading>,
     /// ε of the labels (0: plain labels).
     #[arg(long, default_value = "0", value_parser = common::parse_nonnegative)]
     pub eps: f64,
-    /// The initial state: 1, 2 or `vA,sA,vE,sE`; `init` labels the cell containing it.
-    #[arg(long, default_value = "1")]
+    /// The initial state: an index (1-based), a name of the model file's initial states, or
+    /// coordinates (intersection `vA,sA,vE,sE`); `init` labels the cell containing it.
+    #[arg(long, default_value = "1", allow_hyphen_values = true)]
     pub init: String,
     /// Transitions below this probability are dropped (lost mass goes to `outside`).
     #[arg(long, default_value = "1e-12", value_parser = common::parse_probability)]
@@ -72,23 +81,24 @@ pub struct Args {
 
 /// Runs `surrogate export`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let scenario = ScenarioName::parse(&args.scenario)?;
     if args.format != "drn" {
         return Err(bad_input(format!(
             "--format: unknown format '{}' (expected drn)",
             args.format
         )));
     }
-    #[allow(unreachable_patterns)]
-    let case = match scenario {
-        ScenarioName::Intersection => Intersection::builtin(args.reading),
-        other => {
-            return Err(bad_input(format!(
-                "--scenario: {other} has no grid abstraction to export yet"
-            )));
+    let case = match registry::resolve(args.scenario.as_deref(), args.model.as_deref())? {
+        Source::Intersection(None) => {
+            Intersection::builtin(args.reading.unwrap_or(NoiseReading::Variance))
         }
+        Source::Intersection(Some(f)) => {
+            Intersection::new(f.params.clone(), args.reading.unwrap_or(f.reading))
+        }
+        Source::Linear { file, .. } => return run_model(&args, &file),
     };
-    let mode = parse_gridding(&args.gridding)?;
+    let scenario_name = args.scenario.clone().unwrap_or_else(|| "intersection".into());
+    let reading = case.reading();
+    let mode = parse_gridding(args.gridding.as_deref().unwrap_or("exact"))?;
     let counts = args.cells.clone().unwrap_or_else(|| vec![6, 6, 6, 6]);
     let grid = gridding::proxy_grid(&case, &counts)?;
     let x0 = parse_x0(&case, &args.init)?;
@@ -106,8 +116,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         GriddingMode::Compatible { tolerance } => format!("compatible (tolerance {tolerance:e})"),
     };
     let mut meta = vec![
-        format!("scenario: {} (nominal proxy, state (v_A, s_A, v_S, s_S))", scenario.as_str()),
-        format!("reading: {}", args.reading),
+        format!("scenario: {scenario_name} (nominal proxy, state (v_A, s_A, v_S, s_S))"),
+        format!("reading: {reading}"),
         format!("labels: eps {} (inf-norm, all faces)", args.eps),
         format!("min_entry: {:e}", args.min_entry),
     ];
@@ -126,7 +136,107 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "transitions": mdp.n_transitions(),
         "cells": counts,
         "gridding": mode.name(),
-        "reading": args.reading.as_str(),
+        "reading": reading.as_str(),
+        "eps": args.eps,
+        "init_cell": init.index(),
+    });
+    if args.json {
+        out(serde_json::to_string(&summary)?);
+    } else {
+        out(format!(
+            "wrote {} ({} states, {} transitions, init cell {})",
+            args.out.display(),
+            grid.n_cells() + 1,
+            mdp.n_transitions(),
+            init.index()
+        ));
+    }
+    Ok(())
+}
+
+/// The export of a linear model file: the explicit abstraction of the nominal model with
+/// the file's kernels (the compatible mode truncated at `abstraction.truncation`, the
+/// reference quirk when the file has one), ε-labels of the regions at `--eps`.
+fn run_model(args: &Args, file: &ModelFile) -> anyhow::Result<()> {
+    if args.reading.is_some() {
+        return Err(bad_input(
+            "--reading: applies to the intersection case study; model files name their noise convention",
+        ));
+    }
+    let gridding = args
+        .gridding
+        .as_deref()
+        .map(|g| pipeline::parse_gridding(g).map_err(|e| bad_input(format!("--gridding: {e}"))))
+        .transpose()?;
+    let overrides = Overrides {
+        cells: args.cells.clone(),
+        gridding,
+        epsilon: Some(args.eps),
+        ..Overrides::default()
+    };
+    let settings = Settings::resolve(file, &overrides)?;
+    let (grid, inputs) = pipeline::grid_and_inputs(file, &settings)?;
+    let axes = pipeline::output_axes(file)?;
+    let std_devs = pipeline::grid_std_devs(file, &settings)?;
+    let x0 = super::simulate::parse_model_x0(file, &args.init).map_err(|e| {
+        bad_input(format!("--init: {}", e.to_string().trim_start_matches("--x0: ")))
+    })?;
+    let init = grid.containing_cell(&x0[0].1).ok_or_else(|| {
+        bad_input(format!("--init: {:?} lies on the upper boundary of the grid", x0[0].1))
+    })?;
+    let kernel = settings.kernel();
+    let a = file.model.nominal_a();
+    let b = &file.model.b;
+    let points = inputs.points().to_vec();
+    let n = grid.dim();
+    let g = &grid;
+    let mdp = build_sparse_from_fn(
+        &grid,
+        points.len(),
+        &std_devs,
+        kernel,
+        args.min_entry,
+        MemoryLimit::gib(args.memory_limit_gib),
+        |multi, input, out| {
+            for i in 0..n {
+                let mut v = file.model.offset[i];
+                for j in 0..n {
+                    v += a[(i, j)] * g.axis_centre(j, multi[j]);
+                }
+                for (k, uk) in points[input].iter().enumerate() {
+                    v += b[(i, k)] * uk;
+                }
+                out[i] = v;
+            }
+        },
+    )
+    .map_err(|e| bad_input(format!("{e} (use fewer --cells or a larger --memory-limit-gib)")))?;
+    let labelling = pipeline::labelling(file, &settings, &grid, &axes)?;
+    let gname = match kernel {
+        GriddingMode::Exact => "exact".to_string(),
+        GriddingMode::Compatible { tolerance } => format!("compatible (tolerance {tolerance:e})"),
+    };
+    let mut meta = vec![
+        format!("scenario: {} (model file {})", file.name, file.origin),
+        format!("labels: eps {} ({:?}, {:?})", args.eps, settings.label_norm, settings.labels),
+        format!("min_entry: {:e}", args.min_entry),
+    ];
+    meta.extend(settings.notes.iter().cloned());
+    meta.extend(grid_metadata(&grid, &inputs, &gname));
+    let f = File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut w = BufWriter::new(f);
+    write_drn(&mut w, &mdp, &|s| labels_of(&labelling, s), &[init], &meta)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    w.flush().with_context(|| format!("writing {}", args.out.display()))?;
+    let summary = json!({
+        "out": args.out.display().to_string(),
+        "format": "drn",
+        "states": grid.n_cells() + 1,
+        "choices": grid.n_cells() * mdp.n_inputs() + 1,
+        "transitions": mdp.n_transitions(),
+        "cells": grid.counts(),
+        "gridding": pipeline::gridding_name(settings.gridding),
+        "scenario": file.name,
         "eps": args.eps,
         "init_cell": init.index(),
     });
@@ -154,12 +264,13 @@ mod tests {
         let path =
             std::env::temp_dir().join(format!("surrogate-export-test-{}.drn", std::process::id()));
         let args = Args {
-            scenario: "intersection".into(),
+            scenario: Some("intersection".into()),
+            model: None,
             cells: Some(vec![3, 3, 3, 4]),
-            gridding: "compatible".into(),
+            gridding: Some("compatible".into()),
             format: "drn".into(),
             out: path.clone(),
-            reading: NoiseReading::StdDev,
+            reading: Some(NoiseReading::StdDev),
             eps: 0.0,
             init: "1".into(),
             min_entry: 1e-12,
@@ -178,14 +289,44 @@ mod tests {
     }
 
     #[test]
+    fn a_tutorial_exports_with_its_regions_as_labels() {
+        let path = std::env::temp_dir()
+            .join(format!("surrogate-export-carpark-{}.drn", std::process::id()));
+        let args = Args {
+            scenario: Some("carpark2d".into()),
+            model: None,
+            cells: Some(vec![8, 8]),
+            gridding: Some("compatible".into()),
+            format: "drn".into(),
+            out: path.clone(),
+            reading: None,
+            eps: 0.0,
+            init: "x0".into(),
+            min_entry: 0.0,
+            memory_limit_gib: 1.0,
+            json: true,
+        };
+        run(args).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        let m = read_drn(&text).unwrap();
+        assert_eq!(m.labels.len(), 8 * 8 + 1);
+        assert_eq!(m.choices[0].len(), 9);
+        // x₀ = (−4, −5): cell (2, 1) of the 8 × 8 grid over [−10, 10]².
+        assert_eq!(m.states_with_label("init"), vec![2 * 8 + 1]);
+        assert!(!m.states_with_label("p1").is_empty() && !m.states_with_label("p2").is_empty());
+    }
+
+    #[test]
     fn bad_format_and_oversized_exports_are_refused() {
         let base = |format: &str, cells: Vec<usize>| Args {
-            scenario: "intersection".into(),
+            scenario: Some("intersection".into()),
+            model: None,
             cells: Some(cells),
-            gridding: "exact".into(),
+            gridding: Some("exact".into()),
             format: format.into(),
             out: std::env::temp_dir().join("never-written.drn"),
-            reading: NoiseReading::Variance,
+            reading: Some(NoiseReading::Variance),
             eps: 0.0,
             init: "1".into(),
             min_entry: 0.0,

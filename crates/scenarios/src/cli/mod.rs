@@ -6,6 +6,7 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod check;
 pub mod common;
 pub mod delta3;
 pub mod deltas;
@@ -41,6 +42,8 @@ pub enum Command {
     Deltas(deltas::Args),
     /// Export a scenario's finite abstraction (Storm DRN).
     Export(export::Args),
+    /// Check a model file: grid, memory, DFA, labels, the relations it allows.
+    Check(check::Args),
     /// The paper's case study end to end (report, JSON, figures, manifest).
     Reproduce(reproduce::Args),
 }
@@ -79,6 +82,7 @@ pub fn main() -> i32 {
         Command::Delta3(args) => delta3::run(args),
         Command::Deltas(args) => deltas::run(args),
         Command::Export(args) => export::run(args),
+        Command::Check(args) => check::run(args),
         Command::Reproduce(args) => reproduce::run(args),
     };
     match result {

@@ -3,52 +3,93 @@
 //! ```text
 //! surrogate simulate --scenario intersection --x0 1|2|vA,sA,vE,sE --controller const:U|policy:DIR
 //!                    --runs N --seed S --reading variance|std-dev [--json]
+//! surrogate simulate (--scenario NAME | --model FILE) [--x0 K|NAME|x1,x2,…|all]
+//!                    [--controller synth|policy:DIR|const:u1,u2,…] [--runs N] [--seed S]
+//!                    [--horizon H] [--theta nominal|uniform] [--cells …] [--gridding …] [--json]
+//! surrogate simulate --controller policy:DIR        (a folder saved from a model file)
 //! ```
+//!
+//! For model files the continuous model `x⁺ = A(θ) x + B u + c + w` is simulated with its
+//! own noise (truncated when the file says so); leaving the state space counts as a
+//! failure (as lost mass does in the abstraction), so no run is discarded. The default
+//! controller `synth` runs the synthesis of the file first (its settings, `--cells` and
+//! `--gridding` overriding); `policy:DIR` loads a saved one (the folder holds its model file;
+//! with `--model` or `--scenario` the two must be the same). Runs, horizon and seed default
+//! to the file's `[simulation]`.
 //!
 //! JSON keys (public): `runs, success, failure, discarded, discarded_lateral,
 //! discarded_longitudinal, p_empirical, ci95`; also `horizon_reached, discarded_by_axis,
-//! scenario, reading, discard_rule, theta, x0, seed, horizon, controller`.
+//! scenario, reading, discard_rule, theta, x0, seed, horizon, controller`, and for model
+//! files `model_file, x0_name, p_robust` (the synthesis' lower bound at `x0` under its
+//! initial-cell rule, when the controller is a synthesised one), `p_robust_by_initial`,
+//! `guarantee`, `unrelated_steps`. With `--x0 all` the object is `{ "results": [ … ] }`, one
+//! entry per initial state.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use anyhow::Context;
 use gmdp_core::{ConstController, McConfig, McSummary, Par, ParamChoice, run_monte_carlo};
-use serde_json::json;
+use serde_json::{Value, json};
+use synth::{CellChoice, RefinedController, initial_value};
 
 use super::common::{self, bad_input, out};
 use crate::conventions::{DiscardRule, NoiseReading};
 use crate::intersection::Intersection;
-use crate::registry::ScenarioName;
+use crate::modelfile::intersection::IntersectionFile;
+use crate::modelfile::pipeline;
+use crate::modelfile::{ModelFile, saved};
+use crate::registry::{self, Source};
 
 /// Arguments of `surrogate simulate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scenario name (intersection).
+    /// Scenario name: intersection, carpark1d, carpark2d, carpark2d-36, package-delivery.
     #[arg(long)]
-    pub scenario: String,
-    /// Initial state: 1 or 2 (the paper's x₀¹, x₀²) or `vA,sA,vE,sE`.
-    #[arg(long, default_value = "1")]
-    pub x0: String,
-    /// Controller: `const:U` applies the input U at every step; `policy:DIR` the refined
-    /// controller saved by `surrogate synth --save DIR`.
-    #[arg(long, default_value = "const:0")]
-    pub controller: String,
-    /// Number of episodes.
-    #[arg(long, default_value = "1000", value_parser = common::parse_positive_u64)]
-    pub runs: u64,
-    /// Seed; episode i draws from stream i.
-    #[arg(long, default_value = "0")]
-    pub seed: u64,
-    /// How the paper's N(·|0, c) is read.
-    #[arg(long, default_value = "variance", value_parser = common::parse_reading)]
-    pub reading: NoiseReading,
-    /// Which exits of the environment's region of validity discard a run.
+    pub scenario: Option<String>,
+    /// A model file (TOML, docs/model-files.md) instead of a named scenario.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Initial state: an index into the scenario's initial states (1-based), a name, the
+    /// coordinates `x1,x2,…` (intersection: `vA,sA,vE,sE`), or `all` (model files).
+    #[arg(long, allow_hyphen_values = true)]
+    pub x0: Option<String>,
+    /// Controller: `const:U` applies the input U at every step (`u1,u2,…` for several
+    /// inputs); `policy:DIR` the refined controller saved by `surrogate synth --save DIR`;
+    /// `synth` (model files, the default) synthesises it first. Intersection default const:0.
+    #[arg(long, allow_hyphen_values = true)]
+    pub controller: Option<String>,
+    /// Number of episodes (default 1000, or the file's).
+    #[arg(long, value_parser = common::parse_positive_u64, allow_hyphen_values = true)]
+    pub runs: Option<u64>,
+    /// Seed; episode i draws from stream i (default 0, or the file's).
+    #[arg(long, allow_hyphen_values = true)]
+    pub seed: Option<u64>,
+    /// How the paper's N(·|0, c) is read (intersection; default variance, or the file's).
+    #[arg(long, value_parser = common::parse_reading)]
+    pub reading: Option<NoiseReading>,
+    /// Which exits of the environment's region of validity discard a run (intersection).
     #[arg(long, default_value = "all-exits", value_parser = common::parse_discard)]
     pub discard: DiscardRule,
-    /// Parameters θ of the concrete system: `nominal`, `uniform` (drawn per run) or `tA,tE`.
+    /// Parameters θ of the concrete system: `nominal`, `uniform` (drawn per run) or (the
+    /// intersection) `tA,tE`.
     #[arg(long, default_value = "nominal")]
     pub theta: String,
-    /// Step cap of an episode (undecided runs count as failures).
-    #[arg(long, default_value = "200", value_parser = common::parse_positive_usize)]
-    pub horizon: usize,
+    /// Step cap of an episode (undecided runs count as failures; default 200, or the file's).
+    #[arg(long, value_parser = common::parse_positive_usize, allow_hyphen_values = true)]
+    pub horizon: Option<usize>,
+    /// Cells per axis of the synthesis behind `--controller synth`.
+    #[arg(long, value_parser = common::parse_count_list)]
+    pub cells: Option<Vec<usize>>,
+    /// Gridding of the synthesis behind `--controller synth`.
+    #[arg(long)]
+    pub gridding: Option<String>,
+    /// A fixed sweep count for the synthesis behind `--controller synth`.
+    #[arg(long, value_parser = common::parse_positive_usize)]
+    pub sweeps: Option<usize>,
+    /// Memory limit of the synthesis behind `--controller synth`, in GiB.
+    #[arg(long, default_value = "8", value_parser = common::parse_nonnegative)]
+    pub memory_limit_gib: f64,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -139,33 +180,59 @@ pub fn summary_json(summary: &McSummary) -> serde_json::Value {
 
 /// Runs `surrogate simulate`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    match ScenarioName::parse(&args.scenario)? {
-        ScenarioName::Intersection => {}
+    let policy_dir =
+        args.controller.as_deref().and_then(|c| c.strip_prefix("policy:")).map(PathBuf::from);
+    let source = match (&args.scenario, &args.model, &policy_dir) {
+        (None, None, Some(dir)) if saved::is_model_folder(dir) => None,
+        _ => Some(registry::resolve(args.scenario.as_deref(), args.model.as_deref())?),
+    };
+    match source {
+        Some(Source::Intersection(file)) => run_intersection(&args, file.as_deref()),
+        Some(Source::Linear { file, text }) => run_model(&args, Some((&file, &text))),
+        None => run_model(&args, None),
     }
-    let case = Intersection::builtin(args.reading);
-    let x0 = parse_x0(&case, &args.x0)?;
-    let policy_dir = args.controller.strip_prefix("policy:").map(std::path::PathBuf::from);
+}
+
+fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Result<()> {
+    for (flag, given) in [
+        ("--cells", args.cells.is_some()),
+        ("--gridding", args.gridding.is_some()),
+        ("--sweeps", args.sweeps.is_some()),
+    ] {
+        if given {
+            return Err(bad_input(format!(
+                "{flag}: applies to `--controller synth` of model files; for the intersection run `surrogate synth --save DIR` and pass `--controller policy:DIR`"
+            )));
+        }
+    }
+    let reading = args.reading.or(file.map(|f| f.reading)).unwrap_or(NoiseReading::Variance);
+    let case = match file {
+        Some(f) => Intersection::new(f.params.clone(), reading),
+        None => Intersection::builtin(reading),
+    };
+    let scenario = file.map_or("intersection".to_string(), |f| f.name.clone());
+    let controller_text = args.controller.clone().unwrap_or_else(|| "const:0".into());
+    let runs = args.runs.or(file.map(|f| f.runs)).unwrap_or(1000);
+    let seed = args.seed.or(file.map(|f| f.seed)).unwrap_or(0);
+    let horizon = args.horizon.or(file.map(|f| f.horizon)).unwrap_or(200);
+    let x0 = parse_x0(&case, args.x0.as_deref().unwrap_or("1"))?;
+    let policy_dir = controller_text.strip_prefix("policy:").map(std::path::PathBuf::from);
     let refined = match &policy_dir {
         Some(dir) => Some(
-            crate::intersection::synthesis::refined_controller(&case, dir)
-                .with_context(|| format!("--controller policy:{}", dir.display()))?,
+            crate::intersection::synthesis::refined_controller(&case, dir).map_err(|e| {
+                bad_input(format!("--controller policy:{}: {e:#}", dir.display()))
+            })?,
         ),
         None => None,
     };
     let constant = match refined {
         Some(_) => None,
-        None => Some(parse_const_controller(&case, &args.controller)?),
+        None => Some(parse_const_controller(&case, &controller_text)?),
     };
     let theta = parse_theta(&case, &args.theta)?;
     let system = case.closed_loop().context("building A × E")?;
     let validity = case.validity_region(args.discard);
-    let config = McConfig {
-        runs: args.runs,
-        seed: args.seed,
-        horizon: args.horizon,
-        par: Par::Rayon,
-        params: theta,
-    };
+    let config = McConfig { runs, seed, horizon, par: Par::Rayon, params: theta };
     let summary = match &refined {
         Some(controller) => run_monte_carlo(
             &system,
@@ -187,19 +254,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.json {
         let mut v = summary_json(&summary);
         let obj = v.as_object_mut().expect("object");
-        obj.insert("scenario".into(), json!(args.scenario));
-        obj.insert("reading".into(), json!(args.reading.as_str()));
+        obj.insert("scenario".into(), json!(scenario));
+        obj.insert("reading".into(), json!(reading.as_str()));
         obj.insert("discard_rule".into(), json!(args.discard.as_str()));
         obj.insert("theta".into(), json!(args.theta));
         obj.insert("x0".into(), json!(x0));
-        obj.insert("seed".into(), json!(args.seed));
-        obj.insert("horizon".into(), json!(args.horizon));
-        obj.insert("controller".into(), json!(args.controller));
+        obj.insert("seed".into(), json!(seed));
+        obj.insert("horizon".into(), json!(horizon));
+        obj.insert("controller".into(), json!(controller_text));
         out(serde_json::to_string(&v)?);
     } else {
         out(format!(
             "scenario {} | reading {} | x0 {:?} | controller {} | {} runs (seed {})",
-            args.scenario, args.reading, x0, args.controller, summary.runs, args.seed
+            scenario, reading, x0, controller_text, summary.runs, seed
         ));
         out(format!(
             "success {}  failure {} (of which {} at the horizon)  discarded {} {:?}",
@@ -214,6 +281,297 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "p_empirical {p:.4}  95% Wilson [{lo:.4}, {hi:.4}] over non-discarded runs"
             )),
             _ => out("p_empirical undefined: every run was discarded"),
+        }
+    }
+    Ok(())
+}
+
+/// The controller of a model-file simulation.
+enum ModelController {
+    Refined {
+        controller: Box<RefinedController>,
+        /// The lower bound at a point under a convention.
+        at: Box<dyn Fn(&[f64], CellChoice) -> Option<f64>>,
+        rule: CellChoice,
+        guarantee: bool,
+    },
+    Const(Vec<f64>),
+}
+
+/// Parses `--x0` for a model file: `all`, a 1-based index, a name or coordinates.
+pub fn parse_model_x0(file: &ModelFile, text: &str) -> anyhow::Result<Vec<(String, Vec<f64>)>> {
+    let states = &file.initial_states;
+    if text == "all" {
+        return Ok(states.clone());
+    }
+    if let Ok(k) = text.parse::<usize>() {
+        return match k.checked_sub(1).and_then(|i| states.get(i)) {
+            Some(s) => Ok(vec![s.clone()]),
+            None => Err(bad_input(format!(
+                "--x0: initial state {k} does not exist (the model has 1..={})",
+                states.len()
+            ))),
+        };
+    }
+    if let Some(s) = states.iter().find(|s| s.0 == text) {
+        return Ok(vec![s.clone()]);
+    }
+    let v = common::parse_number_list(text).map_err(|_| {
+        let names: Vec<&str> = states.iter().map(|s| s.0.as_str()).collect();
+        bad_input(format!(
+            "--x0: '{text}' is neither all, an index, a name ({}) nor coordinates",
+            names.join(", ")
+        ))
+    })?;
+    let n = file.model.a.nrows();
+    if v.len() != n {
+        return Err(bad_input(format!(
+            "--x0: expected {n} coordinates, got {} in '{text}'",
+            v.len()
+        )));
+    }
+    if let Some(axis) = file.model.state_space.first_violation(&v) {
+        let (lo, hi) = file.model.state_space.interval(axis);
+        return Err(bad_input(format!(
+            "--x0: coordinate {axis} = {} lies outside the state space [{lo}, {hi}]",
+            v[axis]
+        )));
+    }
+    Ok(vec![("x0".into(), v)])
+}
+
+fn model_const(file: &ModelFile, text: &str) -> anyhow::Result<Vec<f64>> {
+    let u = common::parse_number_list(text).map_err(|e| bad_input(format!("--controller: {e}")))?;
+    let m = file.model.b.ncols();
+    if u.len() != m {
+        return Err(bad_input(format!(
+            "--controller: const needs {m} input value(s), got {}",
+            u.len()
+        )));
+    }
+    if let Some(axis) = file.model.input_space.first_violation(&u) {
+        let (lo, hi) = file.model.input_space.interval(axis);
+        return Err(bad_input(format!(
+            "--controller: input {axis} = {} lies outside U [{lo}, {hi}]",
+            u[axis]
+        )));
+    }
+    Ok(u)
+}
+
+fn load_folder(
+    dir: &Path,
+    given: Option<(&ModelFile, &str)>,
+) -> anyhow::Result<saved::SavedModelController> {
+    // A folder that does not load is the user's input (exit code 2).
+    let loaded = saved::load(dir)
+        .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?;
+    if let Some((file, text)) = given
+        && saved::fingerprint(text.as_bytes()) != saved::fingerprint(loaded.text.as_bytes())
+    {
+        return Err(bad_input(format!(
+            "--controller policy:{}: the controller was synthesised for another model file than {} (drop --model/--scenario to use the folder's own model.toml)",
+            dir.display(),
+            file.origin
+        )));
+    }
+    Ok(loaded)
+}
+
+fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<()> {
+    if args.reading.is_some() {
+        return Err(bad_input(
+            "--reading: applies to the intersection case study; model files name their noise convention",
+        ));
+    }
+    let text = args.controller.clone().unwrap_or_else(|| "synth".into());
+    let dir = text.strip_prefix("policy:").map(PathBuf::from);
+    if dir.is_some() && (args.cells.is_some() || args.gridding.is_some() || args.sweeps.is_some()) {
+        return Err(bad_input(
+            "--cells, --gridding and --sweeps apply to `--controller synth`, not to a saved policy",
+        ));
+    }
+    let loaded = match &dir {
+        Some(d) => Some(load_folder(d, given)?),
+        None => None,
+    };
+    let (file, model_text): (ModelFile, String) = match (&loaded, given) {
+        (_, Some((f, t))) => (f.clone(), t.to_string()),
+        (Some(l), None) => (l.file.clone(), l.text.clone()),
+        (None, None) => {
+            return Err(bad_input("give --scenario NAME or --model FILE"));
+        }
+    };
+    let uniform = match args.theta.as_str() {
+        "nominal" => false,
+        "uniform" if file.model.params.is_some() => true,
+        "uniform" => {
+            return Err(bad_input(format!(
+                "--theta uniform: the model {} has no parameters",
+                file.origin
+            )));
+        }
+        other => {
+            return Err(bad_input(format!(
+                "--theta: expected nominal or uniform for a model file, got '{other}'"
+            )));
+        }
+    };
+    let controller = match (loaded, text.as_str()) {
+        (Some(l), _) => {
+            let rule = l.choice;
+            let guarantee = l.header["settings"]["guarantee"].as_bool().unwrap_or(false);
+            let c = pipeline::refined_controller(
+                &l.file,
+                l.grid.clone(),
+                l.dfa.clone(),
+                l.values.clone(),
+                l.policy.clone(),
+                l.inputs.clone(),
+                l.ball.clone(),
+                rule,
+            );
+            let at = move |x: &[f64], choice: CellChoice| {
+                initial_value(
+                    &l.dfa,
+                    &l.labels,
+                    &l.values,
+                    &l.policy,
+                    l.grid.as_ref(),
+                    &l.ball,
+                    choice,
+                    x,
+                )
+                .map(|v| v.value)
+            };
+            ModelController::Refined { controller: Box::new(c), at: Box::new(at), rule, guarantee }
+        }
+        (None, "synth") => {
+            let mut sargs = super::synth::Args::for_source(None, None);
+            sargs.cells = args.cells.clone();
+            sargs.gridding = args.gridding.clone();
+            sargs.sweeps = args.sweeps;
+            sargs.memory_limit_gib = args.memory_limit_gib;
+            let (_, r) = super::synth::run_model(&sargs, &file, &model_text)?;
+            let rule = pipeline::cell_choice(r.settings.initial_cell);
+            let guarantee = r.settings.guarantee();
+            let grid = Arc::new(r.abstraction.grid.clone());
+            let dfa = Arc::new(r.dfa.clone());
+            let values = Arc::new(r.synthesis.lower.clone());
+            let policy = Arc::new(r.synthesis.policy.clone());
+            let c = pipeline::refined_controller(
+                &file,
+                grid.clone(),
+                dfa.clone(),
+                values.clone(),
+                policy.clone(),
+                r.abstraction.inputs.points().to_vec(),
+                r.ball.clone(),
+                rule,
+            );
+            let (labels, ball) = (r.abstraction.labels, r.ball);
+            let at = move |x: &[f64], choice: CellChoice| {
+                initial_value(&dfa, &labels, &values, &policy, grid.as_ref(), &ball, choice, x)
+                    .map(|v| v.value)
+            };
+            ModelController::Refined { controller: Box::new(c), at: Box::new(at), rule, guarantee }
+        }
+        (None, t) => match t.strip_prefix("const:") {
+            Some(u) => ModelController::Const(model_const(&file, u)?),
+            None => {
+                return Err(bad_input(format!(
+                    "--controller: unknown controller '{t}' (expected synth, policy:DIR or const:u1,u2,…)"
+                )));
+            }
+        },
+    };
+    let x0s = parse_model_x0(&file, args.x0.as_deref().unwrap_or("1"))?;
+    let config = McConfig {
+        runs: args.runs.unwrap_or(file.simulation.runs),
+        seed: args.seed.unwrap_or(file.simulation.seed),
+        horizon: args.horizon.unwrap_or(file.simulation.horizon),
+        par: Par::Rayon,
+        params: pipeline::params_choice(&file, uniform),
+    };
+    let dfa = Arc::new(pipeline::automaton(&file)?);
+    let mut results = Vec::new();
+    for (name, x0) in &x0s {
+        let summary = match &controller {
+            ModelController::Refined { controller, .. } => {
+                pipeline::monte_carlo(&file, controller.as_ref(), dfa.clone(), x0, &config)?
+            }
+            ModelController::Const(u) => {
+                pipeline::monte_carlo(&file, &ConstController(u.clone()), dfa.clone(), x0, &config)?
+            }
+        };
+        let mut v = summary_json(&summary);
+        let obj = v.as_object_mut().expect("object");
+        obj.insert("scenario".into(), json!(file.name));
+        obj.insert("model_file".into(), json!(file.origin));
+        obj.insert("x0".into(), json!(x0));
+        obj.insert("x0_name".into(), json!(name));
+        obj.insert("seed".into(), json!(config.seed));
+        obj.insert("horizon".into(), json!(config.horizon));
+        obj.insert("theta".into(), json!(args.theta));
+        obj.insert("controller".into(), json!(text));
+        if let ModelController::Refined { at, rule, guarantee, .. } = &controller {
+            obj.insert("p_robust".into(), json!(at(x0, *rule)));
+            obj.insert(
+                "p_robust_by_initial".into(),
+                json!({
+                    "containing": at(x0, CellChoice::Containing),
+                    "best-in-eps": at(x0, CellChoice::BestInEps),
+                }),
+            );
+            obj.insert("initial".into(), json!(rule.as_str()));
+            obj.insert("guarantee".into(), json!(guarantee));
+        }
+        results.push(v);
+    }
+    if args.json {
+        if args.x0.as_deref() == Some("all") {
+            out(serde_json::to_string(&json!({ "results": results }))?);
+        } else {
+            out(serde_json::to_string(&results[0])?);
+        }
+        return Ok(());
+    }
+    for v in &results {
+        out(format!(
+            "scenario {} | x0 {} {} | controller {} | {} runs (seed {}, horizon {})",
+            v["scenario"].as_str().unwrap_or("?"),
+            v["x0_name"].as_str().unwrap_or("?"),
+            v["x0"],
+            text,
+            v["runs"],
+            v["seed"],
+            v["horizon"]
+        ));
+        let failure = v["failure"].as_u64().unwrap_or(0);
+        let at_horizon = v["horizon_reached"].as_u64().unwrap_or(0);
+        out(format!(
+            "success {}  failure {failure} (of which {at_horizon} undecided at the horizon; the rest violated the specification or left the state space)",
+            v["success"]
+        ));
+        match (v["p_empirical"].as_f64(), v["ci95"].as_array()) {
+            (Some(p), Some(ci)) => out(format!(
+                "p_empirical {p:.4}  95% Wilson [{:.4}, {:.4}]",
+                ci[0].as_f64().unwrap_or(f64::NAN),
+                ci[1].as_f64().unwrap_or(f64::NAN)
+            )),
+            _ => out("p_empirical undefined"),
+        }
+        if let Some(p) = v.get("p_robust") {
+            out(format!(
+                "p_robust (the synthesis' lower bound at x0, {}) {}{}",
+                v["initial"].as_str().unwrap_or("?"),
+                p.as_f64().map_or("none (no related cell)".into(), |p| format!("{p:.4}")),
+                if v["guarantee"] == Value::Bool(true) {
+                    ""
+                } else {
+                    " — no guarantee (δ not computed or a quirk on)"
+                }
+            ));
         }
     }
     Ok(())

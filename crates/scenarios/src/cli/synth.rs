@@ -1,33 +1,59 @@
 //! `surrogate synth`: robust synthesis on a scenario's abstraction.
 //!
 //! ```text
-//! surrogate synth --scenario intersection --cells a,b,c,d --reading variance|std-dev
-//!                 --gridding exact|compatible --labels all-faces|interior --eps E
-//!                 --delta none|computed|const:X --initial containing|best-in-eps
+//! surrogate synth (--scenario NAME | --model FILE) [--cells a,b,…] [--gridding exact|compatible]
+//!                 [--eps E] [--delta none|computed|const:X] [--initial containing|best-in-eps]
 //!                 [--sweeps N | --threshold T --max-sweeps N] [--upper-bound]
-//!                 [--save DIR] [--json]
+//!                 [--memory-limit-gib G] [--save DIR] [--force]
+//!                 [--checkpoint DIR [--checkpoint-every N] [--resume]] [--json]
+//!   intersection only: [--reading variance|std-dev] [--labels all-faces|interior]
+//!                      [--delta2-norm mahalanobis|euclidean|appendix]
+//!   model files only:  [--ignore-quirks]
 //! ```
 //!
-//! JSON keys (public): `p_robust` (one entry per initial state of the scenario, the lower
-//! bound under `--initial`), `first_input` (the concrete input the policy applies there),
-//! `sweeps`, `residual`, `stop_reason` (`converged`, `iteration-cap`, `sweep-count`),
-//! `delta_range` (`[min, max]` of δ(x̂, û)), `wall_s`; also `scenario, reading, gridding,
-//! labels, eps, delta, initial, cells, n_cells, n_inputs, formula, initial_states,
-//! p_upper, memory_bytes, build_s, synth_s, sccs`.
+//! Settings not given on the command line come from the model file (for `--scenario
+//! intersection`: exact gridding, the coarse grid, ε = 0.2, δ computed, best-in-ε, a
+//! threshold of 1e-6 and at most 10000 sweeps).
+//!
+//! JSON keys (public): `p_robust` (one entry per initial state, the lower bound under
+//! `--initial`), `sweeps`, `residual`, `stop_reason` (`converged`, `iteration-cap`,
+//! `sweep-count`), `delta`, `wall_s`, `p_robust_by_initial`. For the intersection `delta` is
+//! the δ choice (`none`, `computed`, `const:X`) and the field's range is `delta_range`, with
+//! `first_input`, `scenario, reading, gridding, labels, eps, initial, cells, n_cells,
+//! n_inputs, formula, initial_states, p_upper, memory_bytes, build_s, synth_s, sccs`. For
+//! model files `delta` is the number subtracted in every backup (δ of the gridding relation
+//! when computed), with `delta_source`, `relation` (`r`, `route`, `verified`, …),
+//! `guarantee`, `notes`, `quirk_grid_std_devs`, `scenario, model_file, gridding, cells,
+//! n_cells, n_inputs, eps, initial, formula, propositions, initial_states, p_upper, route,
+//! memory_bytes, build_s, relation_s, synth_s, sccs`.
+//!
+//! Long runs: `--checkpoint DIR` writes the complete iteration state every
+//! `--checkpoint-every` sweeps (atomically: temporary file, then rename); `--resume`
+//! continues from it bit-identically. `--save DIR` and `--checkpoint DIR` refuse to write
+//! into an existing, non-empty folder without `--force` (`--resume` reuses its checkpoint
+//! folder by design).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use abstraction::memory::MemoryLimit;
 use anyhow::Context;
 use gmdp_core::{CellDelta, ConstCellDelta, Par};
 use serde_json::{Value, json};
-use synth::{CellChoice, Dfa, EpsBall, Stopping, SynthConfig, initial_value, synthesize};
+use synth::{
+    CellChoice, Dfa, EpsBall, Observer, Stopping, SynthConfig, SynthState, Synthesis,
+    initial_value, synthesize_from,
+};
 
 use super::common::{self, bad_input, out};
 use crate::conventions::NoiseReading;
 use crate::intersection::Intersection;
 use crate::intersection::synthesis::{self as glue, SaveInfo};
-use crate::registry::ScenarioName;
+use crate::modelfile::checkpoint::{self, CheckpointWriter};
+use crate::modelfile::intersection::IntersectionFile;
+use crate::modelfile::pipeline::{self, Overrides, Run, Settings};
+use crate::modelfile::{DeltaSource, InitialCell, LabelFaces, ModelFile, SpecSource, saved};
+use crate::registry::{self, Source};
 
 /// Per-axis cell counts (an alias so that clap parses `a,b,c,d` as one value).
 pub type Counts = Vec<usize>;
@@ -35,57 +61,107 @@ pub type Counts = Vec<usize>;
 /// Arguments of `surrogate synth`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scenario name (intersection).
+    /// Scenario name: intersection, carpark1d, carpark2d, carpark2d-36, package-delivery.
     #[arg(long)]
-    pub scenario: String,
-    /// Cells per axis, `a,b,c,d` (overrides the scenario's grid).
-    #[arg(long, value_parser = common::parse_count_list)]
+    pub scenario: Option<String>,
+    /// A model file (TOML, docs/model-files.md) instead of a named scenario.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Cells per state axis, `a,b,…` (overrides the scenario's grid).
+    #[arg(long, value_parser = common::parse_count_list, allow_hyphen_values = true)]
     pub cells: Option<Counts>,
-    /// How the paper's N(·|0, c) is read.
-    #[arg(long, default_value = "variance", value_parser = common::parse_reading)]
-    pub reading: NoiseReading,
+    /// How the paper's N(·|0, c) is read (intersection; default: variance, or the file's).
+    #[arg(long, value_parser = common::parse_reading)]
+    pub reading: Option<NoiseReading>,
     /// Transition probabilities: `exact` cell integrals (error ±h/2) or the reference
     /// toolbox's `compatible` snapped-mean kernels (error ±h).
-    #[arg(long, default_value = "exact")]
-    pub gridding: String,
-    /// Which region faces move by ε when labelling cells: `all-faces` or `interior`.
-    #[arg(long, default_value = "all-faces")]
-    pub labels: String,
+    #[arg(long)]
+    pub gridding: Option<String>,
+    /// Which region faces move by ε when labelling cells: `all-faces` or `interior`
+    /// (intersection).
+    #[arg(long)]
+    pub labels: Option<String>,
     /// The output error ε of the relation (labels and the best-in-ε initial cell).
-    #[arg(long, default_value = "0.2", value_parser = common::parse_nonnegative)]
-    pub eps: f64,
-    /// δ subtracted in every backup: `none`, `computed` (δ₁ + δ₂ + δ₃ of the case study)
-    /// or `const:X`.
-    #[arg(long, default_value = "computed")]
-    pub delta: String,
-    /// The norm of Theorem 2's offset in δ₂ (with `--delta computed`): `mahalanobis` (sound),
-    /// `euclidean` or `appendix` (the paper's formulas, for comparison).
+    #[arg(long, value_parser = common::parse_nonnegative, allow_hyphen_values = true)]
+    pub eps: Option<f64>,
+    /// δ subtracted in every backup: `none`, `computed` (intersection: δ₁ + δ₂ + δ₃; model
+    /// files: δ of the gridding relation) or `const:X`.
+    #[arg(long, allow_hyphen_values = true)]
+    pub delta: Option<String>,
+    /// The norm of Theorem 2's offset in δ₂ (intersection, `--delta computed`):
+    /// `mahalanobis` (sound), `euclidean` or `appendix` (the paper's formulas, comparison).
     #[arg(long, default_value = "mahalanobis")]
     pub delta2_norm: relations::ambiguity::DeltaNorm,
     /// Initial abstract state: `containing` cell or `best-in-eps` (value-maximising within ε).
-    #[arg(long, default_value = "best-in-eps")]
-    pub initial: String,
+    #[arg(long)]
+    pub initial: Option<String>,
     /// A fixed number of sweeps (the reference tutorials use 60) instead of a threshold.
-    #[arg(long, value_parser = common::parse_positive_usize)]
+    #[arg(long, value_parser = common::parse_positive_usize, allow_hyphen_values = true)]
     pub sweeps: Option<usize>,
     /// Convergence threshold on the sup-norm change of a sweep.
-    #[arg(long, default_value = "1e-6", value_parser = common::parse_nonnegative)]
-    pub threshold: f64,
+    #[arg(long, value_parser = common::parse_nonnegative, allow_hyphen_values = true)]
+    pub threshold: Option<f64>,
     /// Sweep cap when iterating to the threshold (reaching it is reported, never silent).
-    #[arg(long, default_value = "10000", value_parser = common::parse_positive_usize)]
-    pub max_sweeps: usize,
+    #[arg(long, value_parser = common::parse_positive_usize, allow_hyphen_values = true)]
+    pub max_sweeps: Option<usize>,
     /// Also compute an upper bound (interval iteration).
     #[arg(long)]
     pub upper_bound: bool,
-    /// Memory limit of the operator and synthesis, in GiB.
-    #[arg(long, default_value = "8", value_parser = common::parse_nonnegative)]
+    /// Memory limit of the operator and synthesis, in GiB (checked before allocating).
+    #[arg(long, default_value = "8", value_parser = common::parse_nonnegative, allow_hyphen_values = true)]
     pub memory_limit_gib: f64,
     /// Write the value field, the policy and grid metadata into this folder.
     #[arg(long)]
     pub save: Option<PathBuf>,
+    /// Allow `--save` and `--checkpoint` to write into existing, non-empty folders.
+    #[arg(long)]
+    pub force: bool,
+    /// Write checkpoints of the value iteration into this folder.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Sweeps between checkpoints.
+    #[arg(long, default_value = "25", value_parser = common::parse_positive_usize, requires = "checkpoint")]
+    pub checkpoint_every: usize,
+    /// Continue from the checkpoint in `--checkpoint DIR`.
+    #[arg(long, requires = "checkpoint")]
+    pub resume: bool,
+    /// Drop the file's reproduction quirks (`abstraction.quirk_grid_std_devs`): the sound
+    /// abstraction.
+    #[arg(long)]
+    pub ignore_quirks: bool,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+}
+
+impl Args {
+    /// Arguments with every option unset (for programmatic use and tests).
+    pub fn for_source(scenario: Option<&str>, model: Option<&Path>) -> Self {
+        Self {
+            scenario: scenario.map(str::to_string),
+            model: model.map(Path::to_path_buf),
+            cells: None,
+            reading: None,
+            gridding: None,
+            labels: None,
+            eps: None,
+            delta: None,
+            delta2_norm: relations::ambiguity::DeltaNorm::Mahalanobis,
+            initial: None,
+            sweeps: None,
+            threshold: None,
+            max_sweeps: None,
+            upper_bound: false,
+            memory_limit_gib: 8.0,
+            save: None,
+            force: false,
+            checkpoint: None,
+            checkpoint_every: 25,
+            resume: false,
+            ignore_quirks: false,
+            json: true,
+        }
+    }
 }
 
 /// Parses `--initial`.
@@ -104,7 +180,7 @@ pub fn parse_initial(text: &str) -> anyhow::Result<CellChoice> {
 pub enum DeltaChoice {
     /// δ = 0.
     None,
-    /// δ₁ + δ₂ + δ₃ of the case study.
+    /// Computed from the scenario's relations.
     Computed,
     /// A constant.
     Const(f64),
@@ -117,6 +193,22 @@ impl DeltaChoice {
             DeltaChoice::None => "none".into(),
             DeltaChoice::Computed => "computed".into(),
             DeltaChoice::Const(x) => format!("const:{x}"),
+        }
+    }
+
+    fn source(self) -> DeltaSource {
+        match self {
+            DeltaChoice::None => DeltaSource::None,
+            DeltaChoice::Computed => DeltaSource::Computed,
+            DeltaChoice::Const(x) => DeltaSource::Const(x),
+        }
+    }
+
+    fn of_source(d: DeltaSource) -> Self {
+        match d {
+            DeltaSource::None => DeltaChoice::None,
+            DeltaSource::Computed => DeltaChoice::Computed,
+            DeltaSource::Const(x) => DeltaChoice::Const(x),
         }
     }
 }
@@ -137,37 +229,449 @@ pub fn parse_delta(text: &str) -> anyhow::Result<DeltaChoice> {
     }
 }
 
+fn memory_limit(gib: f64) -> MemoryLimit {
+    MemoryLimit::gib(gib)
+}
+
+/// Checks `--save` and `--checkpoint` before any work, returns the state to resume from.
+fn prepare_outputs(args: &Args, fingerprint: &str) -> anyhow::Result<Option<SynthState>> {
+    if let Some(dir) = &args.save {
+        saved::check_output_dir(dir, "--save", args.force)?;
+        if args.checkpoint.as_deref() == Some(dir.as_path()) {
+            return Err(bad_input("--save and --checkpoint must name different folders"));
+        }
+    }
+    match &args.checkpoint {
+        Some(dir) => checkpoint::prepare(dir, args.resume, args.force, fingerprint),
+        None => Ok(None),
+    }
+}
+
+/// The observer of a run: counts the sweeps this process does and takes checkpoints when
+/// asked for.
+pub struct Progress {
+    writer: Option<CheckpointWriter>,
+    /// Sweeps done by this process (both bounds).
+    pub sweeps: usize,
+}
+
+impl Observer for Progress {
+    fn on_sweep(&mut self, event: &synth::SweepEvent) {
+        self.sweeps += 1;
+        if let Some(w) = &mut self.writer {
+            w.on_sweep(event);
+        }
+    }
+
+    fn checkpoint_every(&self) -> Option<usize> {
+        self.writer.as_ref().and_then(|w| w.checkpoint_every())
+    }
+
+    fn on_checkpoint(&mut self, checkpoint: &synth::Checkpoint<'_>) -> Result<(), String> {
+        match &mut self.writer {
+            Some(w) => w.on_checkpoint(checkpoint),
+            None => Ok(()),
+        }
+    }
+}
+
+fn observer(args: &Args, fingerprint: &str) -> anyhow::Result<Progress> {
+    let writer = match &args.checkpoint {
+        Some(dir) => {
+            Some(CheckpointWriter::new(dir, args.checkpoint_every, fingerprint.to_string())?)
+        }
+        None => None,
+    };
+    Ok(Progress { writer, sweeps: 0 })
+}
+
+/// Sweeps (both bounds) a resume state had done.
+fn sweeps_done(state: &SynthState) -> usize {
+    let own: usize = state.reports.iter().map(|r| r.sweeps).sum::<usize>() + state.sweep;
+    own + state.lower.as_ref().map_or(0, |(_, r)| r.iter().map(|r| r.sweeps).sum())
+}
+
 /// Runs `surrogate synth`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let start = Instant::now();
-    match ScenarioName::parse(&args.scenario)? {
-        ScenarioName::Intersection => {}
+    match registry::resolve(args.scenario.as_deref(), args.model.as_deref())? {
+        Source::Intersection(file) => run_intersection(&args, file.as_deref()),
+        Source::Linear { file, text } => {
+            let (summary, _) = run_model(&args, &file, &text)?;
+            if args.json {
+                out(serde_json::to_string(&summary)?);
+            } else {
+                print_model_summary(&summary);
+            }
+            Ok(())
+        }
     }
-    let choice = parse_initial(&args.initial)?;
-    let delta_choice = parse_delta(&args.delta)?;
-    let case = Intersection::builtin(args.reading);
+}
+
+/// The model-file overrides of the command line.
+pub fn model_overrides(args: &Args, file: &ModelFile) -> anyhow::Result<Overrides> {
+    if args.reading.is_some() {
+        return Err(bad_input(format!(
+            "--reading: applies to the intersection case study; the model file {} names its noise convention (std_devs, variances or cov)",
+            file.origin
+        )));
+    }
+    if args.labels.is_some() {
+        return Err(bad_input(format!(
+            "--labels: set abstraction.labels in the model file {} instead",
+            file.origin
+        )));
+    }
+    let gridding = args
+        .gridding
+        .as_deref()
+        .map(|g| pipeline::parse_gridding(g).map_err(|e| bad_input(format!("--gridding: {e}"))))
+        .transpose()?;
+    let initial_cell = match args.initial.as_deref().map(parse_initial).transpose()? {
+        None => None,
+        Some(CellChoice::Containing) => Some(InitialCell::Containing),
+        Some(CellChoice::BestInEps) => Some(InitialCell::BestInEps),
+    };
+    if let Some(t) = args.threshold
+        && !(t > 0.0 && t < 1.0)
+    {
+        return Err(bad_input(format!("--threshold: must lie in (0, 1), got {t}")));
+    }
+    Ok(Overrides {
+        cells: args.cells.clone(),
+        gridding,
+        epsilon: args.eps,
+        delta: args.delta.as_deref().map(parse_delta).transpose()?.map(DeltaChoice::source),
+        sweeps: args.sweeps,
+        threshold: args.threshold,
+        max_sweeps: args.max_sweeps,
+        initial_cell,
+        ignore_quirks: args.ignore_quirks,
+        upper_bound: args.upper_bound,
+    })
+}
+
+/// The checkpoint fingerprint of a model-file run: the file's text and the settings.
+pub fn model_fingerprint(text: &str, settings: &Settings) -> String {
+    format!("model {} | {}", saved::fingerprint(text.as_bytes()), settings.fingerprint())
+}
+
+fn value_json(v: Option<synth::InitialValue>) -> Value {
+    v.map_or(Value::Null, |v| json!(v.value))
+}
+
+/// The JSON summary of a model-file run (public keys first).
+pub fn model_summary(
+    file: &ModelFile,
+    run: &Run,
+    args: &Args,
+    resumed: bool,
+    wall_s: f64,
+) -> Value {
+    let s = &run.settings;
+    let inputs = run.abstraction.inputs.points();
+    let chosen: Vec<Value> =
+        run.initial.iter().map(|i| value_json(i.under(s.initial_cell))).collect();
+    let containing: Vec<Value> = run.initial.iter().map(|i| value_json(i.containing)).collect();
+    let best: Vec<Value> = run.initial.iter().map(|i| value_json(i.best_in_eps)).collect();
+    let first_input: Vec<Value> = run
+        .initial
+        .iter()
+        .map(|i| match i.under(s.initial_cell).and_then(|v| v.input) {
+            Some(u) => json!(inputs[u.index()]),
+            None => Value::Null,
+        })
+        .collect();
+    let initial_states: Vec<Value> = run
+        .initial
+        .iter()
+        .map(|i| {
+            let v = i.under(s.initial_cell);
+            json!({
+                "name": i.name,
+                "x0": i.x0,
+                "p_robust": value_json(v),
+                "p_containing": value_json(i.containing),
+                "p_best_in_eps": value_json(i.best_in_eps),
+                "cell": v.map(|v| v.cell.index()),
+                "cell_centre": v.map(|v| glue::centre_of(&run.abstraction.grid, v.cell)),
+                "dfa_state": v.map(|v| v.dfa_state.index()),
+                "first_input": v.and_then(|v| v.input).map(|u| inputs[u.index()].clone()),
+                "p_upper": i.upper,
+            })
+        })
+        .collect();
+    let relation = run.delta.relation.as_ref().map(|r| {
+        json!({
+            "delta": r.delta,
+            "r": r.r,
+            "route": r.route.name(),
+            "verified": r.verification.verified,
+            "invariance_ratio": r.verification.invariance_ratio,
+            "output_margin": r.verification.output_margin,
+            "lambda": r.lambda,
+            "D": pipeline::matrix_rows(&r.d),
+            "G": pipeline::matrix_rows(&r.g),
+        })
+    });
+    let sccs: Vec<Value> = run
+        .synthesis
+        .lower_sccs
+        .iter()
+        .map(|r| {
+            json!({
+                "states": r.states.iter().map(|q| q.index()).collect::<Vec<_>>(),
+                "cyclic": r.cyclic,
+                "sweeps": r.sweeps,
+                "stop_reason": r.stop.as_str(),
+                "residual": r.stop.residual(),
+            })
+        })
+        .collect();
+    json!({
+        "delta": run.delta.delta,
+        "p_robust": chosen,
+        "sweeps": run.synthesis.sweeps,
+        "residual": run.synthesis.stop.residual(),
+        "stop_reason": run.synthesis.stop.as_str(),
+        "wall_s": wall_s,
+        "p_robust_by_initial": { "containing": containing, "best-in-eps": best },
+        "first_input": first_input,
+        "delta_source": pipeline::delta_source_name(s.delta),
+        "relation": relation,
+        "guarantee": s.guarantee(),
+        "notes": s.notes,
+        "quirk_grid_std_devs": s.quirk_grid_std_devs,
+        "scenario": file.name,
+        "model_file": file.origin,
+        "gridding": pipeline::gridding_name(s.gridding),
+        "truncation": s.truncation,
+        "route": run.abstraction.route,
+        "cells": run.abstraction.grid.counts(),
+        "n_cells": run.abstraction.grid.n_cells(),
+        "n_inputs": inputs.len(),
+        "eps": s.epsilon,
+        "initial": pipeline::initial_cell_name(s.initial_cell),
+        "initial_ball": if run.delta.relation.is_some() { "relation ellipsoid ‖x − x̂‖_D ≤ ε" } else { "Euclidean ball ‖x − x̂‖ ≤ ε" },
+        "formula": match &file.spec { SpecSource::Formula(f) => json!(f), SpecSource::Dfa(_) => Value::Null },
+        "dfa_states": run.dfa.n_states(),
+        "propositions": run.dfa.propositions(),
+        "initial_states": initial_states,
+        "p_upper": if s.upper_bound { json!(run.initial.iter().map(|i| i.upper).collect::<Vec<_>>()) } else { Value::Null },
+        "memory_bytes": run.abstraction.memory.total(),
+        "build_s": run.timings.build_s,
+        "relation_s": run.timings.relation_s,
+        "synth_s": run.timings.synth_s,
+        "sccs": sccs,
+        "resumed": resumed,
+        "checkpoint": args.checkpoint.as_ref().map(|d| d.display().to_string()),
+        "saved": args.save.as_ref().map(|d| d.display().to_string()),
+    })
+}
+
+/// Runs the pipeline of a model file with the command line's overrides, saves when asked,
+/// and returns the JSON summary with the run.
+pub fn run_model(args: &Args, file: &ModelFile, text: &str) -> anyhow::Result<(Value, Run)> {
+    let start = Instant::now();
+    let overrides = model_overrides(args, file)?;
+    let settings = Settings::resolve(file, &overrides)?;
+    let fingerprint = model_fingerprint(text, &settings);
+    let resume = prepare_outputs(args, &fingerprint)?;
+    let resumed_at = resume.as_ref().map(sweeps_done);
+    let mut obs = observer(args, &fingerprint)?;
+    let run = pipeline::run(file, settings, memory_limit(args.memory_limit_gib), &mut obs, resume)?;
+    let mut summary =
+        model_summary(file, &run, args, resumed_at.is_some(), start.elapsed().as_secs_f64());
+    let obj = summary.as_object_mut().expect("object");
+    obj.insert("resumed_at_sweep".into(), json!(resumed_at));
+    obj.insert("sweeps_this_run".into(), json!(obs.sweeps));
+    obj.insert("checkpoints_written".into(), json!(obs.writer.as_ref().map(|w| w.written)));
+    if let Some(dir) = &args.save {
+        saved::save(dir, file, text, &run, &summary)
+            .with_context(|| format!("--save {}", dir.display()))?;
+    }
+    Ok((summary, run))
+}
+
+fn fmt_p(v: &Value) -> String {
+    v.as_f64().map_or("none (no related cell)".into(), |p| format!("{p:.4}"))
+}
+
+fn print_model_summary(v: &Value) {
+    let relation = match &v["relation"] {
+        Value::Null => String::new(),
+        r => format!(
+            ", {} r = {:.4}, verified {}",
+            r["route"].as_str().unwrap_or("?"),
+            r["r"].as_f64().unwrap_or(f64::NAN),
+            r["verified"]
+        ),
+    };
+    out(format!(
+        "scenario {} ({}) | gridding {} | ε {} | δ {:.6} ({}{}) | initial {}",
+        v["scenario"].as_str().unwrap_or("?"),
+        v["model_file"].as_str().unwrap_or("?"),
+        v["gridding"].as_str().unwrap_or("?"),
+        v["eps"],
+        v["delta"].as_f64().unwrap_or(f64::NAN),
+        v["delta_source"].as_str().unwrap_or("?"),
+        relation,
+        v["initial"].as_str().unwrap_or("?"),
+    ));
+    out(format!(
+        "grid {} = {} cells × {} inputs ({} operator) | {} sweeps, {} (residual {:.3e}) | build {:.2} s, relation {:.2} s, synthesis {:.2} s",
+        v["cells"],
+        v["n_cells"],
+        v["n_inputs"],
+        v["route"].as_str().unwrap_or("?"),
+        v["sweeps"],
+        v["stop_reason"].as_str().unwrap_or("?"),
+        v["residual"].as_f64().unwrap_or(f64::NAN),
+        v["build_s"].as_f64().unwrap_or(f64::NAN),
+        v["relation_s"].as_f64().unwrap_or(f64::NAN),
+        v["synth_s"].as_f64().unwrap_or(f64::NAN),
+    ));
+    for s in v["initial_states"].as_array().into_iter().flatten() {
+        out(format!(
+            "{} {}: p_robust {} (containing {}, best-in-ε {}) | first input {}",
+            s["name"].as_str().unwrap_or("?"),
+            s["x0"],
+            fmt_p(&s["p_robust"]),
+            fmt_p(&s["p_containing"]),
+            fmt_p(&s["p_best_in_eps"]),
+            if s["first_input"].is_null() {
+                "none (decided)".to_string()
+            } else {
+                s["first_input"].to_string()
+            },
+        ));
+    }
+    if v["guarantee"] == json!(false) {
+        out("no guarantee for the model: δ was not computed or a reproduction quirk is on");
+    }
+    for n in v["notes"].as_array().into_iter().flatten() {
+        out(format!("note: {}", n.as_str().unwrap_or("")));
+    }
+    if v["resumed"] == json!(true) {
+        out(format!("resumed from the checkpoint in {}", v["checkpoint"].as_str().unwrap_or("?")));
+    }
+    if let Some(dir) = v["saved"].as_str() {
+        out(format!("saved to {dir} (report: {dir}/report.md)"));
+    }
+}
+
+/// The intersection's settings: the command line over the file's (or the built-in defaults).
+struct IntersectionOpts {
+    case: Intersection,
+    label: String,
+    cells: Option<Vec<usize>>,
+    gridding: String,
+    labels: String,
+    eps: f64,
+    delta: DeltaChoice,
+    initial: CellChoice,
+    stopping: Stopping,
+}
+
+fn intersection_opts(
+    args: &Args,
+    file: Option<&IntersectionFile>,
+) -> anyhow::Result<IntersectionOpts> {
+    if args.ignore_quirks {
+        return Err(bad_input("--ignore-quirks: the intersection has no reproduction quirks"));
+    }
+    let reading = args.reading.or(file.map(|f| f.reading)).unwrap_or(NoiseReading::Variance);
+    let case = match file {
+        Some(f) => Intersection::new(f.params.clone(), reading),
+        None => Intersection::builtin(reading),
+    };
+    let gridding = args.gridding.clone().unwrap_or_else(|| {
+        file.map_or("exact", |f| pipeline::gridding_name(f.gridding)).to_string()
+    });
+    let labels = args.labels.clone().unwrap_or_else(|| {
+        match file.map(|f| f.labels) {
+            Some(LabelFaces::Interior) => "interior",
+            _ => "all-faces",
+        }
+        .to_string()
+    });
+    let delta = match args.delta.as_deref() {
+        Some(d) => parse_delta(d)?,
+        None => file.map_or(DeltaChoice::Computed, |f| DeltaChoice::of_source(f.delta)),
+    };
+    let initial = match args.initial.as_deref() {
+        Some(i) => parse_initial(i)?,
+        None => match file.map(|f| f.initial_cell) {
+            Some(InitialCell::Containing) => CellChoice::Containing,
+            _ => CellChoice::BestInEps,
+        },
+    };
+    let threshold = args.threshold.or(file.map(|f| f.threshold)).unwrap_or(1e-6);
+    let max_sweeps = args.max_sweeps.or(file.map(|f| f.max_sweeps)).unwrap_or(10_000);
+    let fixed = match args.sweeps {
+        Some(n) => Some(n),
+        None if args.threshold.is_some() || args.max_sweeps.is_some() => None,
+        None => file.and_then(|f| f.fixed_sweeps),
+    };
+    let stopping = match fixed {
+        Some(n) => Stopping::Sweeps(n),
+        None => Stopping::Converge { threshold, max_sweeps },
+    };
+    Ok(IntersectionOpts {
+        case,
+        label: file.map_or("intersection".to_string(), |f| f.name.clone()),
+        cells: args.cells.clone().or(file.map(|f| f.cells.clone())),
+        gridding,
+        labels,
+        eps: args.eps.or(file.map(|f| f.epsilon)).unwrap_or(0.2),
+        delta,
+        initial,
+        stopping,
+    })
+}
+
+fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Result<()> {
+    let start = Instant::now();
+    let o = intersection_opts(args, file)?;
+    let case = &o.case;
+    let choice = o.initial;
+    let delta_choice = o.delta;
     let setup = glue::AbstractionSetup::parse(
-        &case,
-        &args.cells,
-        &args.gridding,
-        &args.labels,
-        args.eps,
+        case,
+        &o.cells,
+        &o.gridding,
+        &o.labels,
+        o.eps,
         args.memory_limit_gib,
     )?;
-    let abs = glue::build_abstraction(&case, &setup).context("building the abstraction")?;
-    let dfa = Dfa::from_formula_text(&case.params().spec.formula, abs.labels.propositions())
-        .with_context(|| format!("the specification '{}'", case.params().spec.formula))?;
+    let config =
+        SynthConfig { stopping: o.stopping, upper_bound: args.upper_bound, par: Par::Rayon };
+    let fingerprint = format!(
+        "intersection {} | params {} | reading {} | cells {:?} | gridding {} | labels {} | eps {:e} | delta {} | delta2 {} | {:?} | upper {}",
+        o.label,
+        saved::fingerprint(format!("{:?}", case.params()).as_bytes()),
+        case.reading().as_str(),
+        setup.counts,
+        o.gridding,
+        o.labels,
+        o.eps,
+        delta_choice.describe(),
+        args.delta2_norm.as_str(),
+        o.stopping,
+        args.upper_bound
+    );
+    let resume = prepare_outputs(args, &fingerprint)?;
+    let resumed = resume.is_some();
+    let resumed_at = resume.as_ref().map(sweeps_done);
+    let abs = glue::build_abstraction(case, &setup).context("building the abstraction")?;
+    let formula = case.params().spec.formula.clone();
+    let dfa = Dfa::from_formula_text(&formula, abs.labels.propositions())
+        .with_context(|| format!("the specification '{formula}'"))?;
     let (delta, delta_parts): (Box<dyn CellDelta>, Value) = match delta_choice {
         DeltaChoice::None => (Box::new(ConstCellDelta(0.0)), Value::Null),
         DeltaChoice::Const(x) => (Box::new(ConstCellDelta(x)), Value::Null),
-        DeltaChoice::Computed => glue::computed_delta(&case, &setup, &abs, args.delta2_norm)?,
+        DeltaChoice::Computed => glue::computed_delta(case, &setup, &abs, args.delta2_norm)?,
     };
     let build_s = start.elapsed().as_secs_f64();
-    let stopping = match args.sweeps {
-        Some(n) => Stopping::Sweeps(n),
-        None => Stopping::Converge { threshold: args.threshold, max_sweeps: args.max_sweeps },
-    };
-    let config = SynthConfig { stopping, upper_bound: args.upper_bound, par: Par::Rayon };
     let n_active = dfa.sweep_order().iter().map(|s| s.states.len()).sum();
     let memory_bytes =
         synth::memory_estimate(abs.grid.n_cells(), abs.inputs.len(), n_active, args.upper_bound)
@@ -180,45 +684,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.memory_limit_gib
         )));
     }
+    let mut obs = observer(args, &fingerprint)?;
     let t_synth = Instant::now();
-    let result = synthesize(
+    let result: Synthesis = synthesize_from(
         abs.operator.as_ref(),
         abs.labels.as_ref(),
         &dfa,
         delta.as_ref(),
         &config,
-        &mut synth::NoObserver,
+        &mut obs,
+        resume,
     )?;
     let synth_s = t_synth.elapsed().as_secs_f64();
 
-    let ball = EpsBall::euclidean(abs.grid.dim(), args.eps);
+    let ball = EpsBall::euclidean(abs.grid.dim(), o.eps);
+    let value_at = |values: &synth::ValueField, c: CellChoice, x0: &[f64]| {
+        initial_value(&dfa, abs.labels.as_ref(), values, &result.policy, &abs.grid, &ball, c, x0)
+    };
     let mut initial_states = Vec::new();
     let mut p_robust = Vec::new();
     let mut p_upper = Vec::new();
     let mut first_input = Vec::new();
     for s in &case.params().initial_states {
-        let iv = initial_value(
-            &dfa,
-            abs.labels.as_ref(),
-            &result.lower,
-            &result.policy,
-            &abs.grid,
-            &ball,
-            choice,
-            &s.proxy,
-        );
-        let up = result.upper.as_ref().and_then(|u| {
-            initial_value(
-                &dfa,
-                abs.labels.as_ref(),
-                u,
-                &result.policy,
-                &abs.grid,
-                &ball,
-                choice,
-                &s.proxy,
-            )
-        });
+        let iv = value_at(&result.lower, choice, &s.proxy);
+        let up = result.upper.as_ref().and_then(|u| value_at(u, choice, &s.proxy));
         let u = iv.and_then(|v| v.input).map(|i| abs.inputs[i.index()].clone());
         p_robust.push(iv.map(|v| v.value));
         p_upper.push(up.map(|v| v.value));
@@ -241,19 +730,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .params()
             .initial_states
             .iter()
-            .map(|s| {
-                initial_value(
-                    &dfa,
-                    abs.labels.as_ref(),
-                    &result.lower,
-                    &result.policy,
-                    &abs.grid,
-                    &ball,
-                    c,
-                    &s.proxy,
-                )
-                .map(|v| v.value)
-            })
+            .map(|s| value_at(&result.lower, c, &s.proxy).map(|v| v.value))
             .collect();
         by_convention.insert(c.as_str().to_string(), json!(values));
     }
@@ -271,10 +748,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })
         .collect();
     let settings = json!({
-        "reading": args.reading.as_str(),
-        "gridding": args.gridding,
-        "labels": args.labels,
-        "eps": args.eps,
+        "reading": case.reading().as_str(),
+        "gridding": o.gridding,
+        "labels": o.labels,
+        "eps": o.eps,
         "delta": delta_choice.describe(),
         "delta_parts": delta_parts,
         "initial": choice.as_str(),
@@ -282,8 +759,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     });
     if let Some(dir) = &args.save {
         let info = SaveInfo {
-            scenario: args.scenario.clone(),
-            formula: case.params().spec.formula.clone(),
+            scenario: o.label.clone(),
+            formula: formula.clone(),
             settings: settings.clone(),
         };
         glue::save(dir, &info, &abs.grid, &abs.inputs, abs.labels.as_ref(), &dfa, &result)
@@ -301,17 +778,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "wall_s": wall_s,
             "delta_parts": delta_parts,
             "p_robust_by_initial": by_convention,
-            "scenario": args.scenario,
-            "reading": args.reading.as_str(),
-            "gridding": args.gridding,
-            "labels": args.labels,
-            "eps": args.eps,
+            "scenario": o.label,
+            "model_file": file.map(|f| f.origin.clone()),
+            "reading": case.reading().as_str(),
+            "gridding": o.gridding,
+            "labels": o.labels,
+            "eps": o.eps,
             "delta": delta_choice.describe(),
             "initial": choice.as_str(),
             "cells": abs.grid.counts(),
             "n_cells": abs.grid.n_cells(),
             "n_inputs": abs.inputs.len(),
-            "formula": case.params().spec.formula,
+            "formula": formula,
             "propositions": dfa.propositions(),
             "initial_states": initial_states,
             "p_upper": if args.upper_bound { json!(p_upper) } else { Value::Null },
@@ -319,17 +797,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "build_s": build_s,
             "synth_s": synth_s,
             "sccs": sccs,
+            "resumed": resumed,
+            "resumed_at_sweep": resumed_at,
+            "sweeps_this_run": obs.sweeps,
+            "checkpoint": args.checkpoint.as_ref().map(|d| d.display().to_string()),
             "saved": args.save.as_ref().map(|d| d.display().to_string()),
         });
         out(serde_json::to_string(&v)?);
     } else {
         out(format!(
             "scenario {} | reading {} | gridding {} | labels {} | ε {} | δ {} ∈ [{:.4}, {:.4}] | initial {}",
-            args.scenario,
-            args.reading,
-            args.gridding,
-            args.labels,
-            args.eps,
+            o.label,
+            case.reading(),
+            o.gridding,
+            o.labels,
+            o.eps,
             delta_choice.describe(),
             delta.min(),
             delta.max(),
@@ -357,9 +839,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 )),
                 (None, _) => out(format!(
                     "{}: no cell is related to {:?} under ε = {}",
-                    s.name, s.proxy, args.eps
+                    s.name, s.proxy, o.eps
                 )),
             }
+        }
+        if resumed {
+            out(format!(
+                "resumed from the checkpoint in {}",
+                args.checkpoint.as_ref().map_or(String::new(), |d| d.display().to_string())
+            ));
         }
         if let Some(dir) = &args.save {
             out(format!("saved to {}", dir.display()));
@@ -383,5 +871,43 @@ mod tests {
         let e = parse_delta("const:1.5").unwrap_err();
         assert!(e.to_string().contains("--delta") && e.to_string().contains("1.5"), "{e}");
         assert!(parse_delta("big").unwrap_err().to_string().contains("'big'"));
+    }
+
+    /// The public keys of issue 6 for every shipped tutorial (on a small grid).
+    #[test]
+    fn tutorial_summaries_have_the_public_keys() {
+        for (name, cells) in [("carpark1d", vec![200]), ("carpark2d", vec![30, 30])] {
+            let mut args = Args::for_source(Some(name), None);
+            args.cells = Some(cells);
+            args.sweeps = Some(5);
+            let Source::Linear { file, text } = registry::resolve(Some(name), None).unwrap() else {
+                panic!("{name} is a model file")
+            };
+            let (v, _) = run_model(&args, &file, &text).unwrap();
+            for key in
+                ["delta", "p_robust", "sweeps", "residual", "stop_reason", "p_robust_by_initial"]
+            {
+                assert!(!v[key].is_null(), "{name}: {key} missing in {v}");
+            }
+            assert_eq!(v["sweeps"], json!(5));
+            assert_eq!(v["stop_reason"], json!("sweep-count"));
+        }
+    }
+
+    #[test]
+    fn model_only_and_intersection_only_flags_are_refused() {
+        let Source::Linear { file, .. } = registry::resolve(Some("carpark2d"), None).unwrap()
+        else {
+            panic!()
+        };
+        let mut args = Args::for_source(Some("carpark2d"), None);
+        args.reading = Some(NoiseReading::StdDev);
+        assert!(model_overrides(&args, &file).unwrap_err().to_string().contains("--reading"));
+        let mut args = Args::for_source(Some("carpark2d"), None);
+        args.gridding = Some("tensor".into());
+        assert!(model_overrides(&args, &file).unwrap_err().to_string().contains("--gridding"));
+        let mut args = Args::for_source(Some("intersection"), None);
+        args.ignore_quirks = true;
+        assert!(intersection_opts(&args, None).is_err());
     }
 }

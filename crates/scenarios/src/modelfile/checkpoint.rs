@@ -352,16 +352,27 @@ mod tests {
         })
         .unwrap();
         let props = vec!["a".to_string(), "b".to_string()];
-        let labels = LabelTable::from_cells(props.clone(), vec![vec![0], vec![1], vec![0], vec![2]]);
+        let labels =
+            LabelTable::from_cells(props.clone(), vec![vec![0], vec![1], vec![0], vec![2]]);
         let dfa = Dfa::from_formula_text("F (a & X F b)", &props).unwrap();
         let cfg = SynthConfig { stopping: Stopping::Sweeps(9), upper_bound: true, par: Par::Seq };
-        let plain = synthesize(&mdp, &labels, &dfa, &ConstCellDelta(0.01), &cfg, &mut NoObserver).unwrap();
+        let plain =
+            synthesize(&mdp, &labels, &dfa, &ConstCellDelta(0.01), &cfg, &mut NoObserver).unwrap();
         let mut keep = Keep(Vec::new());
         synthesize(&mdp, &labels, &dfa, &ConstCellDelta(0.01), &cfg, &mut keep).unwrap();
         assert!(keep.0.len() >= 4, "{}", keep.0.len());
         for bytes in &keep.0 {
             let (state, _) = decode(bytes).unwrap();
-            let resumed = synthesize_from(&mdp, &labels, &dfa, &ConstCellDelta(0.01), &cfg, &mut NoObserver, Some(state)).unwrap();
+            let resumed = synthesize_from(
+                &mdp,
+                &labels,
+                &dfa,
+                &ConstCellDelta(0.01),
+                &cfg,
+                &mut NoObserver,
+                Some(state),
+            )
+            .unwrap();
             assert_eq!(resumed.lower, plain.lower);
             assert_eq!(resumed.upper, plain.upper);
             assert_eq!(resumed.policy, plain.policy);

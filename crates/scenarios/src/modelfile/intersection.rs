@@ -33,7 +33,7 @@ struct RawFile {
     description: String,
     model: Spanned<RawModel>,
     regions: Spanned<Regions>,
-    spec: Spanned<SpecParams>,
+    spec: RawSpec,
     abstraction: Spanned<RawAbstraction>,
     relation: Spanned<RawRelation>,
     #[serde(default)]
@@ -54,6 +54,12 @@ struct RawModel {
     environment: EnvParams,
     proxy: ProxyParams,
     paper: Option<PaperNumbers>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSpec {
+    formula: Spanned<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -158,7 +164,11 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
         return Err(err(
             raw.format.span(),
             "format",
-            format!("unsupported format {} (this build reads format {})", raw.format.get_ref(), super::schema::FORMAT),
+            format!(
+                "unsupported format {} (this build reads format {})",
+                raw.format.get_ref(),
+                super::schema::FORMAT
+            ),
         ));
     }
     if raw.name.get_ref().trim().is_empty() {
@@ -166,23 +176,36 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
     }
     let model_span = raw.model.span();
     let m = raw.model.into_inner();
-    let reading = m.reading.get_ref().parse::<NoiseReading>().map_err(|e| {
-        err(m.reading.span(), "model.reading", e)
-    })?;
-    let spec = raw.spec.get_ref().clone();
+    let reading = m
+        .reading
+        .get_ref()
+        .parse::<NoiseReading>()
+        .map_err(|e| err(m.reading.span(), "model.reading", e))?;
+    let spec = SpecParams { formula: raw.spec.formula.get_ref().clone() };
+    let spec_span = raw.spec.formula.span();
     let known: Vec<String> = PROPOSITIONS.iter().map(|s| s.to_string()).collect();
-    if let Some(bad) = super::schema::identifiers(&spec.formula).into_iter().find(|id| !known.contains(id)) {
+    if let Some(bad) =
+        super::schema::identifiers(&spec.formula).into_iter().find(|id| !known.contains(id))
+    {
         return Err(err(
-            raw.spec.span(),
+            spec_span.clone(),
             "spec.formula",
-            format!("unknown proposition '{bad}' (the intersection template knows {})", known.join(", ")),
+            format!(
+                "unknown proposition '{bad}' (the intersection template knows {})",
+                known.join(", ")
+            ),
         ));
     }
     if let Err(e) = synth::Formula::parse(&spec.formula) {
         return Err(err(
-            raw.spec.span(),
+            spec_span.clone(),
             "spec.formula",
-            format!("'{}' is not an scLTL formula: {} at column {}", spec.formula, e.message(), e.column()),
+            format!(
+                "'{}' is not an scLTL formula: {} at column {}",
+                spec.formula,
+                e.message(),
+                e.column()
+            ),
         ));
     }
     let mut initial_states = Vec::new();
@@ -196,7 +219,8 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
                 format!("has {} entries, expected 4 (v_A, s_A, v_E, s_E)", v.len()),
             ));
         }
-        initial_states.push(InitialState { name: s.get_ref().name.clone(), proxy: [v[0], v[1], v[2], v[3]] });
+        initial_states
+            .push(InitialState { name: s.get_ref().name.clone(), proxy: [v[0], v[1], v[2], v[3]] });
     }
     let params = IntersectionParams {
         name: raw.name.get_ref().clone(),
@@ -211,7 +235,8 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
     };
     params.validate().map_err(|e| err(model_span.clone(), "model", format!("{e:#}")))?;
     for (i, s) in params.initial_states.iter().enumerate() {
-        let domain = crate::intersection::Intersection::new(params.clone(), reading).proxy_state_space();
+        let domain =
+            crate::intersection::Intersection::new(params.clone(), reading).proxy_state_space();
         if let Some(axis) = domain.first_violation(&s.proxy) {
             return Err(err(
                 raw.initial_states.get_ref()[i].get_ref().state.span(),
@@ -236,7 +261,11 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
     let mut cells = Vec::new();
     for (i, c) in cells_v.iter().enumerate() {
         if *c < 1 || *c > u32::MAX as i64 {
-            return Err(err(ab.cells.span(), &format!("abstraction.cells[{i}]"), format!("must be in 1..=4294967295, got {c}")));
+            return Err(err(
+                ab.cells.span(),
+                &format!("abstraction.cells[{i}]"),
+                format!("must be in 1..=4294967295, got {c}"),
+            ));
         }
         cells.push(*c as usize);
     }
@@ -265,7 +294,11 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
     let rel = raw.relation.get_ref();
     let epsilon = *rel.epsilon.get_ref();
     if !(epsilon >= 0.0) || !epsilon.is_finite() {
-        return Err(err(rel.epsilon.span(), "relation.epsilon", format!("must be finite and ≥ 0, got {epsilon}")));
+        return Err(err(
+            rel.epsilon.span(),
+            "relation.epsilon",
+            format!("must be finite and ≥ 0, got {epsilon}"),
+        ));
     }
     let delta = match rel.delta.get_ref() {
         toml::Value::String(s) if s == "computed" => DeltaSource::Computed,
@@ -288,15 +321,25 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
         Ok(x as usize)
     };
     let sy = &raw.synthesis;
-    let max_sweeps = sy.max_sweeps.as_ref().map(|v| pos(v, "synthesis.max_sweeps")).transpose()?.unwrap_or(10_000);
+    let max_sweeps = sy
+        .max_sweeps
+        .as_ref()
+        .map(|v| pos(v, "synthesis.max_sweeps"))
+        .transpose()?
+        .unwrap_or(10_000);
     let threshold = match &sy.threshold {
         Some(t) if !(*t.get_ref() > 0.0 && *t.get_ref() < 1.0) => {
-            return Err(err(t.span(), "synthesis.threshold", format!("must lie in (0, 1), got {}", t.get_ref())));
+            return Err(err(
+                t.span(),
+                "synthesis.threshold",
+                format!("must lie in (0, 1), got {}", t.get_ref()),
+            ));
         }
         Some(t) => *t.get_ref(),
         None => 1e-6,
     };
-    let fixed_sweeps = sy.fixed_sweeps.as_ref().map(|v| pos(v, "synthesis.fixed_sweeps")).transpose()?;
+    let fixed_sweeps =
+        sy.fixed_sweeps.as_ref().map(|v| pos(v, "synthesis.fixed_sweeps")).transpose()?;
     let initial_cell = match sy.initial_cell.as_ref().map(|s| s.get_ref().as_str()) {
         None | Some("best-in-eps") => InitialCell::BestInEps,
         Some("containing") => InitialCell::Containing,
@@ -309,11 +352,17 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
         }
     };
     let si = &raw.simulation;
-    let runs = si.runs.as_ref().map(|v| pos(v, "simulation.runs")).transpose()?.unwrap_or(1000) as u64;
-    let horizon = si.horizon.as_ref().map(|v| pos(v, "simulation.horizon")).transpose()?.unwrap_or(200);
+    let runs =
+        si.runs.as_ref().map(|v| pos(v, "simulation.runs")).transpose()?.unwrap_or(1000) as u64;
+    let horizon =
+        si.horizon.as_ref().map(|v| pos(v, "simulation.horizon")).transpose()?.unwrap_or(200);
     let seed = match &si.seed {
         Some(v) if *v.get_ref() < 0 => {
-            return Err(err(v.span(), "simulation.seed", format!("must be ≥ 0, got {}", v.get_ref())));
+            return Err(err(
+                v.span(),
+                "simulation.seed",
+                format!("must be ≥ 0, got {}", v.get_ref()),
+            ));
         }
         Some(v) => *v.get_ref() as u64,
         None => 0,
@@ -375,7 +424,11 @@ mod tests {
             ("formula = \"(safe & !collision) U target\"", "formula = \"G safe\"", "spec.formula"),
             ("formula = \"(safe & !collision) U target\"", "formula = \"goal\"", "spec.formula"),
             ("epsilon = 0.2", "epsilon = -1.0", "relation.epsilon"),
-            ("state = [2.960, 1.387, 2.296, 0.014]", "state = [9.0, 1.387, 2.296, 0.014]", "initial_states[0].state"),
+            (
+                "state = [2.960, 1.387, 2.296, 0.014]",
+                "state = [9.0, 1.387, 2.296, 0.014]",
+                "initial_states[0].state",
+            ),
             ("theta_nominal = 0.8", "theta_nominal = 0.9", "model"),
         ];
         for (from, to, field) in cases {

@@ -13,8 +13,8 @@ pub mod checkpoint;
 pub mod guard;
 pub mod intersection;
 pub mod pipeline;
-mod schema;
 pub mod saved;
+mod schema;
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -370,5 +370,7 @@ pub(crate) fn build_noise(cov: Covariance, support: Option<AxisBox>) -> Result<N
     }
 }
 
+#[cfg(test)]
+mod scenario_tests;
 #[cfg(test)]
 mod tests;

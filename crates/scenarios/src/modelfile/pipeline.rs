@@ -57,8 +57,8 @@ use gmdp_core::{
 use nalgebra::DMatrix;
 use synth::{
     CellChoice, Dfa, DfaMonitor, EpsBall, InitialValue, Observer, OutputLabelling, Policy,
-    RefinedController, Stopping, SynthConfig, SynthState, Synthesis, ValueField,
-    initial_value, synthesize_from,
+    RefinedController, Stopping, SynthConfig, SynthState, Synthesis, ValueField, initial_value,
+    synthesize_from,
 };
 
 use super::{DeltaSource, GriddingMode, InitialCell, LabelFaces, LabelNorm, ModelFile, SpecSource};
@@ -351,14 +351,25 @@ enum Route {
     Sparse,
 }
 
-fn memory_error(file: &ModelFile, e: AbstractionError, limit: MemoryLimit) -> anyhow::Error {
+fn memory_error(
+    file: &ModelFile,
+    settings: &Settings,
+    e: AbstractionError,
+    limit: MemoryLimit,
+) -> anyhow::Error {
     match e {
-        AbstractionError::MemoryLimit { .. } => bad_input(format!(
-            "{}: abstraction.cells = {:?}: {e} (refused before allocating; use fewer cells or raise --memory-limit-gib, now {:.3} GiB)",
-            file.origin,
-            file.abstraction.cells,
-            limit.bytes as f64 / (1u64 << 30) as f64
-        )),
+        AbstractionError::MemoryLimit { .. } => {
+            let what = format!(
+                "{e} (refused before allocating; use fewer cells or raise --memory-limit-gib, now {:.4} GiB)",
+                limit.bytes as f64 / (1u64 << 30) as f64
+            );
+            if settings.cells == file.abstraction.cells {
+                file_error(file, "abstraction.cells", format!("{:?}: {what}", settings.cells))
+            } else {
+                let cells: Vec<String> = settings.cells.iter().map(|c| c.to_string()).collect();
+                bad_input(format!("--cells {}: {what}", cells.join(",")))
+            }
+        }
         other => file_error(file, "abstraction", other.to_string()),
     }
 }
@@ -396,7 +407,8 @@ pub fn build_abstraction(
             Ok(sparse_memory_estimate(&grid, inputs.len(), &std_devs, k, settings.truncation))
         }
     };
-    let operator_estimate = operator_estimate.map_err(|e| file_error(file, "model", e.to_string()))?;
+    let operator_estimate =
+        operator_estimate.map_err(|e| file_error(file, "model", e.to_string()))?;
     let mut memory = synthesis_memory_estimate(grid.n_cells(), n_active, true, &operator_estimate);
     if settings.upper_bound {
         memory.add(
@@ -404,17 +416,21 @@ pub fn build_abstraction(
             (grid.n_cells() as u64).saturating_mul(8 * n_active as u64),
         );
     }
-    memory.check(&format!("the synthesis of '{}'", file.name), limit).map_err(|e| memory_error(file, e, limit))?;
+    memory
+        .check(&format!("the synthesis of '{}'", file.name), limit)
+        .map_err(|e| memory_error(file, settings, e, limit))?;
     let (operator, route_name): (Box<dyn BellmanOperator>, &'static str) = match route {
         Route::Tensor(model) => match kernel {
             Kernel::Exact => (
-                Box::new(ExactOperator::new(model, &config).map_err(|e| memory_error(file, e, limit))?),
+                Box::new(
+                    ExactOperator::new(model, &config).map_err(|e| memory_error(file, settings, e, limit))?,
+                ),
                 "tensor",
             ),
             Kernel::Compatible { tolerance } => (
                 Box::new(
                     CompatibleOperator::new(model, tolerance, &config)
-                        .map_err(|e| memory_error(file, e, limit))?,
+                        .map_err(|e| memory_error(file, settings, e, limit))?,
                 ),
                 "tensor",
             ),
@@ -449,12 +465,20 @@ pub fn build_abstraction(
                     }
                 },
             )
-            .map_err(|e| memory_error(file, e, limit))?;
+            .map_err(|e| memory_error(file, settings, e, limit))?;
             (Box::new(mdp), "sparse")
         }
     };
     let labels = labelling(file, settings, &grid, &axes)?;
-    Ok(Abstraction { grid, inputs, operator, route: route_name, labels, grid_std_devs: std_devs, memory })
+    Ok(Abstraction {
+        grid,
+        inputs,
+        operator,
+        route: route_name,
+        labels,
+        grid_std_devs: std_devs,
+        memory,
+    })
 }
 
 /// The ε-labels of the regions on `grid` (output axes `axes`).
@@ -516,7 +540,11 @@ pub fn gridding_problem(file: &ModelFile, settings: &Settings, grid: &Grid) -> G
 }
 
 /// The gridding relation on `grid` at the settings' ε (verified, or an error naming ε).
-pub fn relation(file: &ModelFile, settings: &Settings, grid: &Grid) -> anyhow::Result<GriddingRelation> {
+pub fn relation(
+    file: &ModelFile,
+    settings: &Settings,
+    grid: &Grid,
+) -> anyhow::Result<GriddingRelation> {
     let problem = gridding_problem(file, settings, grid);
     let rel = gridding_relation(&problem, &LmiSettings::DEFAULT).map_err(|e| {
         file_error(
@@ -645,7 +673,11 @@ pub fn initial_values(
                 x0: x0.clone(),
                 containing: at(&result.lower, InitialCell::Containing),
                 best_in_eps: at(&result.lower, InitialCell::BestInEps),
-                upper: result.upper.as_ref().and_then(|u| at(u, settings.initial_cell)).map(|v| v.value),
+                upper: result
+                    .upper
+                    .as_ref()
+                    .and_then(|u| at(u, settings.initial_cell))
+                    .map(|v| v.value),
             }
         })
         .collect()
@@ -690,7 +722,8 @@ pub fn refined_controller(
     choice: CellChoice,
 ) -> RefinedController {
     let fallback = fallback_input(file, &inputs);
-    let map: Arc<synth::AbstractMap> = Arc::new(|x: &[f64], out: &mut [f64]| out.copy_from_slice(x));
+    let map: Arc<synth::AbstractMap> =
+        Arc::new(|x: &[f64], out: &mut [f64]| out.copy_from_slice(x));
     RefinedController::new(
         dfa,
         policy,
@@ -806,7 +839,8 @@ pub fn run(
     let t = Instant::now();
     let synthesis = synthesize_run(&abstraction, &dfa, &settings, delta.delta, observer, resume)?;
     let synth_s = t.elapsed().as_secs_f64();
-    let ball = relation_ball(&abstraction.grid, settings.epsilon, delta.relation.as_ref().map(|r| &r.d));
+    let ball =
+        relation_ball(&abstraction.grid, settings.epsilon, delta.relation.as_ref().map(|r| &r.d));
     let initial = initial_values(file, &settings, &abstraction, &dfa, &synthesis, &ball);
     Ok(Run {
         settings,

@@ -64,7 +64,11 @@ fn read_words(path: &Path, expected: usize) -> anyhow::Result<Vec<[u8; 8]>> {
     let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
     let len = file.metadata()?.len();
     if len != expected as u64 * 8 {
-        bail!("{}: {len} bytes, expected {} ({expected} words of 8 bytes)", path.display(), expected * 8);
+        bail!(
+            "{}: {len} bytes, expected {} ({expected} words of 8 bytes)",
+            path.display(),
+            expected * 8
+        );
     }
     let mut r = BufReader::with_capacity(1 << 20, file);
     let mut out = Vec::with_capacity(expected);
@@ -92,10 +96,9 @@ pub fn check_output_dir(dir: &Path, flag: &str, force: bool) -> anyhow::Result<(
             Ok(())
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => Err(bad_input(format!(
-            "{flag} {}: exists and is not a folder",
-            dir.display()
-        ))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+            Err(bad_input(format!("{flag} {}: exists and is not a folder", dir.display())))
+        }
         Err(e) => Err(anyhow::Error::new(e).context(format!("{flag} {}", dir.display()))),
     }
 }
@@ -129,7 +132,13 @@ pub fn settings_json(settings: &Settings) -> Value {
 
 /// Saves a run into `dir` (which the caller checked with [`check_output_dir`]); `text` is
 /// the model file's text and `summary` the JSON summary of the run (merged as `summary`).
-pub fn save(dir: &Path, file: &ModelFile, text: &str, run: &Run, summary: &Value) -> anyhow::Result<()> {
+pub fn save(
+    dir: &Path,
+    file: &ModelFile,
+    text: &str,
+    run: &Run,
+    summary: &Value,
+) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let grid = &run.abstraction.grid;
     let dfa = &run.dfa;
@@ -155,7 +164,13 @@ pub fn save(dir: &Path, file: &ModelFile, text: &str, run: &Run, summary: &Value
         let mut first = 0;
         while first < n {
             let len = (n - first).min(buf.len());
-            initial_field_chunk(dfa, &run.abstraction.labels, &result.lower, first, &mut buf[..len]);
+            initial_field_chunk(
+                dfa,
+                &run.abstraction.labels,
+                &result.lower,
+                first,
+                &mut buf[..len],
+            );
             write_f64s(w, &buf[..len])?;
             first += len;
         }
@@ -191,7 +206,9 @@ pub fn save(dir: &Path, file: &ModelFile, text: &str, run: &Run, summary: &Value
         "summary": summary,
     });
     write_atomic(&dir.join("header.json"), |w| {
-        w.write_all(serde_json::to_string_pretty(&header).map_err(std::io::Error::other)?.as_bytes())
+        w.write_all(
+            serde_json::to_string_pretty(&header).map_err(std::io::Error::other)?.as_bytes(),
+        )
     })?;
     let report = report_markdown(file, run, summary);
     write_atomic(&dir.join("report.md"), |w| w.write_all(report.as_bytes()))?;
@@ -223,7 +240,12 @@ pub fn report_markdown(file: &ModelFile, run: &Run, summary: &Value) -> String {
         },
         run.dfa.n_states()
     ));
-    md.push_str(&format!("- ε = {}, δ = {:.6} ({})\n", s.epsilon, run.delta.delta, pipeline::delta_source_name(s.delta)));
+    md.push_str(&format!(
+        "- ε = {}, δ = {:.6} ({})\n",
+        s.epsilon,
+        run.delta.delta,
+        pipeline::delta_source_name(s.delta)
+    ));
     if let Some(r) = &run.delta.relation {
         md.push_str(&format!(
             "- gridding relation: route {}, r = {:.6}, verified {} (invariance ratio {:.6}, output margin {:.3e})\n",
@@ -249,8 +271,16 @@ pub fn report_markdown(file: &ModelFile, run: &Run, summary: &Value) -> String {
     }
     md.push_str("\n| initial state | x₀ | p (containing cell) | p (best cell within ε) |\n|---|---|---|---|\n");
     for r in &run.initial {
-        let f = |v: Option<synth::InitialValue>| v.map_or("no related cell".into(), |v| format!("{:.6}", v.value));
-        md.push_str(&format!("| {} | {:?} | {} | {} |\n", r.name, r.x0, f(r.containing), f(r.best_in_eps)));
+        let f = |v: Option<synth::InitialValue>| {
+            v.map_or("no related cell".into(), |v| format!("{:.6}", v.value))
+        };
+        md.push_str(&format!(
+            "| {} | {:?} | {} | {} |\n",
+            r.name,
+            r.x0,
+            f(r.containing),
+            f(r.best_in_eps)
+        ));
     }
     md.push_str(&format!(
         "\n`p_robust` follows `{}`: {}\n",
@@ -282,6 +312,10 @@ pub struct SavedModelController {
     pub ball: EpsBall,
     /// The cell-choice rule of the run.
     pub choice: CellChoice,
+    /// The ε-labels of the run's grid (for the values at initial states).
+    pub labels: abstraction::labels::EpsLabelling,
+    /// The settings of the run, as far as the folder records them.
+    pub settings: Settings,
 }
 
 fn num_list(v: &Value, what: &str) -> anyhow::Result<Vec<f64>> {
@@ -313,12 +347,18 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
     let mp = dir.join("model.toml");
     let text = std::fs::read_to_string(&mp).with_context(|| format!("reading {}", mp.display()))?;
     if header["model_fingerprint"].as_str() != Some(fingerprint(text.as_bytes()).as_str()) {
-        bail!("{}: does not match the fingerprint in header.json (edited after saving?)", mp.display());
+        bail!(
+            "{}: does not match the fingerprint in header.json (edited after saving?)",
+            mp.display()
+        );
     }
-    let file = ModelFile::parse(&text, &mp.display().to_string()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let file =
+        ModelFile::parse(&text, &mp.display().to_string()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let g = &header["grid"];
-    let counts: Vec<usize> = num_list(&g["counts"], "grid.counts")?.into_iter().map(|c| c as usize).collect();
-    let grid = Grid::new(file.model.state_space.clone(), counts.clone()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let counts: Vec<usize> =
+        num_list(&g["counts"], "grid.counts")?.into_iter().map(|c| c as usize).collect();
+    let grid = Grid::new(file.model.state_space.clone(), counts.clone())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     if num_list(&g["lower"], "grid.lower")? != grid.domain().lower()
         || num_list(&g["upper"], "grid.upper")? != grid.domain().upper()
     {
@@ -339,7 +379,12 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
     }
     let dfa = pipeline::automaton(&file)?;
     if header["dfa"]["n_states"].as_u64() != Some(dfa.n_states() as u64) {
-        bail!("{}: the saved automaton has {} states, the model's has {}", hp.display(), header["dfa"]["n_states"], dfa.n_states());
+        bail!(
+            "{}: the saved automaton has {} states, the model's has {}",
+            hp.display(),
+            header["dfa"]["n_states"],
+            dfa.n_states()
+        );
     }
     let kinds: Vec<StateKind> = (0..dfa.n_states()).map(|q| dfa.kind(DfaStateId::new(q))).collect();
     let bits = synth::bits_per_input(inputs.len());
@@ -354,10 +399,17 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
         }
         if let Some(name) = header["files"]["policy"].get(&key).and_then(Value::as_str) {
             let words = read_words(&dir.join(name), n_words)?;
-            tables[q] = Some(PackedInputs::from_words(n, inputs.len(), words.into_iter().map(u64::from_le_bytes).collect()));
+            tables[q] = Some(PackedInputs::from_words(
+                n,
+                inputs.len(),
+                words.into_iter().map(u64::from_le_bytes).collect(),
+            ));
         }
         if kinds[q] == StateKind::Active && (arrays[q].is_none()) != (tables[q].is_none()) {
-            bail!("{}: DFA state {q} has a value file but no policy file, or the reverse", hp.display());
+            bail!(
+                "{}: DFA state {q} has a value file but no policy file, or the reverse",
+                hp.display()
+            );
         }
     }
     let values = ValueField::from_arrays(n, kinds, arrays, 0.0);
@@ -371,7 +423,8 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
     };
     let ball = match header["relation_d"].as_array() {
         Some(rows) => {
-            let rows: Vec<Vec<f64>> = rows.iter().map(|r| num_list(r, "relation_d")).collect::<anyhow::Result<_>>()?;
+            let rows: Vec<Vec<f64>> =
+                rows.iter().map(|r| num_list(r, "relation_d")).collect::<anyhow::Result<_>>()?;
             let dim = grid.dim();
             if rows.len() != dim || rows.iter().any(|r| r.len() != dim) {
                 bail!("{}: relation_d is not {dim} × {dim}", hp.display());
@@ -381,7 +434,28 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
         }
         None => EpsBall::euclidean(grid.dim(), eps),
     };
+    let gridding = settings["gridding"]
+        .as_str()
+        .map(pipeline::parse_gridding)
+        .transpose()
+        .map_err(anyhow::Error::msg)?
+        .with_context(|| format!("{}: settings.gridding", hp.display()))?;
+    let overrides = pipeline::Overrides {
+        cells: Some(counts),
+        gridding: Some(gridding),
+        epsilon: Some(eps),
+        initial_cell: Some(match choice {
+            CellChoice::Containing => super::InitialCell::Containing,
+            CellChoice::BestInEps => super::InitialCell::BestInEps,
+        }),
+        ..pipeline::Overrides::default()
+    };
+    let run_settings = Settings::resolve(&file, &overrides)?;
+    let axes = pipeline::output_axes(&file)?;
+    let labels = pipeline::labelling(&file, &run_settings, &grid, &axes)?;
     Ok(SavedModelController {
+        labels,
+        settings: run_settings,
         header,
         text,
         file,

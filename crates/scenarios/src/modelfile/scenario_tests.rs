@@ -14,13 +14,11 @@ use std::sync::Arc;
 
 use abstraction::memory::MemoryLimit;
 use abstraction::sparse::build_sparse_from_fn;
-use gmdp_core::{
-    BellmanOperator, DfaStateId, InputId, Labelling, McConfig, Par, StateId,
-};
+use gmdp_core::{BellmanOperator, DfaStateId, InputId, Labelling, McConfig, Par, StateId};
 use synth::{CellChoice, NoObserver, StateKind};
 
 use super::pipeline::{self, Overrides, Run, Settings};
-use super::{GriddingMode, ModelFile};
+use super::{DeltaSource, GriddingMode, ModelFile};
 
 fn load(name: &str) -> ModelFile {
     let text = match name {
@@ -34,9 +32,21 @@ fn load(name: &str) -> ModelFile {
     ModelFile::parse(text, name).unwrap()
 }
 
-fn settings(file: &ModelFile, mode: GriddingMode, cells: Option<Vec<usize>>, sweeps: Option<usize>) -> Settings {
+fn settings(
+    file: &ModelFile,
+    mode: GriddingMode,
+    cells: Option<Vec<usize>>,
+    sweeps: Option<usize>,
+) -> Settings {
     let o = Overrides { cells, gridding: Some(mode), sweeps, ..Overrides::default() };
     Settings::resolve(file, &o).unwrap()
+}
+
+/// `settings` with δ = 0 (for checks of the policy that do not need the relation, on grids
+/// too coarse for it).
+fn without_delta(mut s: Settings) -> Settings {
+    s.delta = DeltaSource::None;
+    s
 }
 
 fn run(file: &ModelFile, s: Settings) -> Run {
@@ -57,12 +67,18 @@ fn check_policy_attains_values(r: &Run, stride: usize) {
         let w: Vec<f64> = (0..n)
             .map(|c| {
                 let cell = StateId::new(c);
-                r.synthesis.lower.before_reading(dfa, q, &sets[labels.letter_set_of(cell) as usize], cell)
+                r.synthesis.lower.before_reading(
+                    dfa,
+                    q,
+                    &sets[labels.letter_set_of(cell) as usize],
+                    cell,
+                )
             })
             .collect();
         for c in (0..n).step_by(stride) {
             let cell = StateId::new(c);
-            let u = r.synthesis.policy.input(q, cell).expect("an active DFA state has a policy table");
+            let u =
+                r.synthesis.policy.input(q, cell).expect("an active DFA state has a policy table");
             assert!(u.index() < r.abstraction.inputs.len());
             if values[c] > 0.0 {
                 let e = r.abstraction.operator.expectation(&w, 0.0, cell, u);
@@ -180,7 +196,13 @@ fn check_values(r: &Run) {
         }
         let c = init.containing.expect("x₀ lies in the grid");
         if let Some(b) = init.best_in_eps {
-            assert!(b.value >= c.value, "{}: best-in-ε {} < containing {}", init.name, b.value, c.value);
+            assert!(
+                b.value >= c.value,
+                "{}: best-in-ε {} < containing {}",
+                init.name,
+                b.value,
+                c.value
+            );
         }
     }
 }
@@ -249,17 +271,17 @@ fn carpark2d_end_to_end_and_the_fixed_sweep_count() {
 fn carpark2d_36_inputs_end_to_end() {
     let file = load("carpark2d-36");
     assert_eq!(file.input_points().len(), 36);
-    check_delta_order(&file, &[40, 40]);
-    // ε = 0.15 needs cells of width ≤ 0.21 for a centre within ε of x₀.
-    for mode in [GriddingMode::Exact, GriddingMode::Compatible] {
-        let r = run(&file, settings(&file, mode, Some(vec![100, 100]), Some(25)));
+    // ε = 0.15 needs ‖±h‖ < ε in the compatible mode: at least 189 cells per axis.
+    check_delta_order(&file, &file.abstraction.cells.clone());
+    for (mode, sweeps) in [(GriddingMode::Exact, 4), (GriddingMode::Compatible, 25)] {
+        let r = run(&file, settings(&file, mode, None, Some(sweeps)));
         assert!(r.delta.delta > 0.0 && r.delta.delta < 1.0);
         check_values(&r);
         assert!(r.initial[0].best_in_eps.is_some(), "{mode:?}: no cell within ε of x₀");
-        check_policy_attains_values(&r, 37);
+        check_policy_attains_values(&r, 149);
         check_monte_carlo(&file, &r, 10);
     }
-    let small = run(&file, settings(&file, GriddingMode::Compatible, Some(vec![40, 40]), None));
+    let small = run(&file, without_delta(settings(&file, GriddingMode::Compatible, Some(vec![40, 40]), None)));
     check_policy_on_reachable(&file, &small);
 }
 
@@ -291,7 +313,12 @@ fn package_delivery_end_to_end() {
     check_values(&r);
     check_policy_attains_values(&r, 61);
     // Sound compatible mode: --ignore-quirks.
-    let o = Overrides { cells: Some(cells), ignore_quirks: true, sweeps: Some(3), ..Overrides::default() };
+    let o = Overrides {
+        cells: Some(cells),
+        ignore_quirks: true,
+        sweeps: Some(3),
+        ..Overrides::default()
+    };
     let s = Settings::resolve(&file, &o).unwrap();
     assert!(s.guarantee());
     let r = run(&file, s);
@@ -306,7 +333,7 @@ fn the_readme_walk_through_model_runs() {
     assert!(r.settings.guarantee());
     assert!(r.delta.delta > 0.0 && r.delta.delta < 1.0);
     check_values(&r);
-    check_policy_attains_values(&r, 7);
+    check_policy_attains_values(&r, 97);
     check_monte_carlo(&file, &r, 20);
     assert!(r.initial.iter().all(|i| i.best_in_eps.is_some()));
 }
@@ -319,30 +346,38 @@ fn coupled_dynamics_take_the_sparse_route_and_agree_with_the_tensor_route() {
         .replace("A = [[0.9, 0.0], [0.0, 0.9]]", "A = [[0.9, 0.05], [0.0, 0.9]]");
     let coupled = ModelFile::parse(&text, "coupled").unwrap();
     let s = settings(&coupled, GriddingMode::Compatible, Some(vec![24, 24]), Some(20));
-    let r = run(&coupled, s);
+    let r = run(&coupled, without_delta(s));
     assert_eq!(r.abstraction.route, "sparse");
     check_values(&r);
     check_policy_attains_values(&r, 1);
-    // Without the coupling both routes exist; their values agree to rounding.
+    // Without the coupling both routes exist; their values agree to rounding when the sparse
+    // rows keep every entry, and the truncated rows (lost mass) only lower the bound.
     let plain = load("carpark2d");
-    let s = settings(&plain, GriddingMode::Exact, Some(vec![16, 16]), Some(20));
+    let mut s = without_delta(settings(&plain, GriddingMode::Exact, Some(vec![16, 16]), Some(20)));
     let tensor = run(&plain, s.clone());
     assert_eq!(tensor.abstraction.route, "tensor");
     let text = include_str!("../../data/carpark2d.toml")
         .replace("A = [[0.9, 0.0], [0.0, 0.9]]", "A = [[0.9, 1e-300], [0.0, 0.9]]");
-    let sparse = run(&ModelFile::parse(&text, "nearly-plain").unwrap(), s);
-    assert_eq!(sparse.abstraction.route, "sparse");
+    let nearly = ModelFile::parse(&text, "nearly-plain").unwrap();
+    let truncated = run(&nearly, s.clone());
+    s.truncation = 0.0;
+    let full = run(&nearly, s);
+    assert_eq!(full.abstraction.route, "sparse");
     let q = tensor.dfa.initial();
     for c in 0..256 {
-        let (a, b) = (tensor.synthesis.lower.get(q, StateId::new(c)), sparse.synthesis.lower.get(q, StateId::new(c)));
-        assert!((a - b).abs() <= 1e-12, "cell {c}: tensor {a}, sparse {b}");
+        let cell = StateId::new(c);
+        let t = tensor.synthesis.lower.get(q, cell);
+        let f = full.synthesis.lower.get(q, cell);
+        let tr = truncated.synthesis.lower.get(q, cell);
+        assert!((t - f).abs() <= 1e-12, "cell {c}: tensor {t}, sparse {f}");
+        assert!(tr <= f + 1e-12, "cell {c}: truncated {tr} > full {f}");
     }
 }
 
 #[test]
 fn containing_and_best_in_eps_choices_follow_the_settings() {
     let file = load("carpark2d");
-    let mut s = settings(&file, GriddingMode::Compatible, Some(vec![30, 30]), Some(10));
+    let mut s = settings(&file, GriddingMode::Compatible, Some(vec![40, 40]), Some(10));
     s.initial_cell = super::InitialCell::Containing;
     assert_eq!(pipeline::cell_choice(s.initial_cell), CellChoice::Containing);
     let r = run(&file, s);

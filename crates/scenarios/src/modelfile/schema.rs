@@ -529,18 +529,19 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
             let span = d.span();
             let d = d.get_ref();
             let n_states = cx.positive_int(&d.states, "spec.dfa.states")?;
-            let state = |v: i64, field: &str| -> Result<usize, ModelFileError> {
+            let state = |v: i64, at: &Range<usize>, field: &str| -> Result<usize, ModelFileError> {
                 if v < 0 || v as usize >= n_states {
-                    return Err(cx.err(&span, field, format!("state {v} is not in 0..{n_states}")));
+                    return Err(cx.err(at, field, format!("state {v} is not in 0..{n_states}")));
                 }
                 Ok(v as usize)
             };
-            let initial = state(*d.initial.get_ref(), "spec.dfa.initial")?;
+            let _ = &span;
+            let initial = state(*d.initial.get_ref(), &d.initial.span(), "spec.dfa.initial")?;
             let accepting = d
                 .accepting
                 .get_ref()
                 .iter()
-                .map(|s| state(*s, "spec.dfa.accepting"))
+                .map(|s| state(*s, &d.accepting.span(), "spec.dfa.accepting"))
                 .collect::<Result<Vec<_>, _>>()?;
             if accepting.is_empty() {
                 return Err(cx.err(
@@ -553,8 +554,8 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
             for (i, t) in d.transitions.iter().enumerate() {
                 let f = format!("spec.dfa.transitions[{i}]");
                 let tt = t.get_ref();
-                let from = state(tt.from, &format!("{f}.from"))?;
-                let to = state(tt.to, &format!("{f}.to"))?;
+                let from = state(tt.from, &t.span(), &format!("{f}.from"))?;
+                let to = state(tt.to, &t.span(), &format!("{f}.to"))?;
                 if let Some(bad) = identifiers(&tt.when).into_iter().find(|id| !known(id)) {
                     return Err(cx.err(
                         &t.span(),

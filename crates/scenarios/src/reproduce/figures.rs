@@ -152,8 +152,8 @@ pub fn render_delta2(grid: &Delta2Grid, stem: &Path, reading: NoiseReading) -> a
     let half_s = (s1 - s0) / (2.0 * (ns - 1) as f64);
     Heatmap {
         title: format!("δ₂ of Theorem 2 (Mahalanobis norm), {} reading", reading.as_str()),
-        x_label: "agent velocity v̂_A [m/s]".into(),
-        y_label: "environment velocity v̂_E [m/s]".into(),
+        x_label: "nominal agent velocity v_A [m/s]".into(),
+        y_label: "nominal environment velocity v_E [m/s]".into(),
         x_range: (a0 - half_a, a1 + half_a),
         y_range: (s0 - half_s, s1 + half_s),
         nx: na,

@@ -220,6 +220,10 @@ fn run_reading(
         )
     })?;
     bar.finish_and_clear();
+    let (sweeps, stop) = (result.sweeps, result.stop);
+    // The value field and the policy are the largest arrays of the run: share them, never copy.
+    let lower = Arc::new(result.lower);
+    let policy = Arc::new(result.policy);
 
     // 8: values at the initial states.
     let d_flat: Vec<f64> = relation.d.transpose().iter().copied().collect();
@@ -234,8 +238,8 @@ fn run_reading(
         initial_value(
             &dfa,
             abs.labels.as_ref(),
-            &result.lower,
-            &result.policy,
+            &lower,
+            &policy,
             &abs.grid,
             &ball,
             choice,
@@ -253,8 +257,6 @@ fn run_reading(
     }
 
     // 9: Monte Carlo of A × E under the refined controller.
-    let lower = Arc::new(result.lower.clone());
-    let policy = Arc::new(result.policy.clone());
     let grid = Arc::new(abs.grid.clone());
     let props = dfa.propositions().to_vec();
     let case_for_labels = case.clone();
@@ -271,8 +273,8 @@ fn run_reading(
         .context("no inputs")?;
     let controller = synth::RefinedController::new(
         Arc::clone(&dfa),
-        policy,
-        lower,
+        Arc::clone(&policy),
+        Arc::clone(&lower),
         grid,
         ball.clone(),
         CellChoice::BestInEps,
@@ -383,9 +385,9 @@ fn run_reading(
             p_empirical: [mc[0].p_empirical, mc[1].p_empirical],
             discarded: [mc[0].discarded, mc[1].discarded],
             monte_carlo: mc,
-            sweeps: result.sweeps,
-            residual: result.stop.residual(),
-            stop_reason: result.stop.as_str().to_string(),
+            sweeps,
+            residual: stop.residual(),
+            stop_reason: stop.as_str().to_string(),
             bound_check: [bound_check[0], bound_check[1]],
         },
         figures: slices,

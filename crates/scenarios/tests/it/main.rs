@@ -1,0 +1,6 @@
+//! Integration tests of the `surrogate` binary (one test binary, modules by topic).
+
+mod bad_inputs;
+mod checkpoint;
+mod support;
+mod walkthrough;
