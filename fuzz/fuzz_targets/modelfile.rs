@@ -1,10 +1,23 @@
-//! Fuzz target: the model-file loader returns a value or an error, never panics.
+//! Fuzz target: the model-file loader (every template) returns a value or an error, never
+//! panics; a linear file that loads also resolves its default settings, grid and automaton.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
+use scenarios::modelfile::pipeline::{self, Overrides, Settings};
+use scenarios::modelfile::AnyModelFile;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(text) = std::str::from_utf8(data) {
-        let _ = scenarios::modelfile::ModelFile::parse(text, "fuzz.toml");
+        if let Ok(AnyModelFile::Linear(file)) = AnyModelFile::parse(text, "fuzz.toml") {
+            if let Ok(settings) = Settings::resolve(&file, &Overrides::default()) {
+                // Cheap steps only: no operator is built.
+                let _ = pipeline::grid_and_inputs(&file, &settings);
+                let _ = pipeline::output_axes(&file);
+                let _ = pipeline::grid_std_devs(&file, &settings);
+            }
+            if file.regions.len() <= 6 {
+                let _ = pipeline::automaton(&file);
+            }
+        }
     }
 });

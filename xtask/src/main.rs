@@ -7,6 +7,7 @@ use std::env;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
+mod bench;
 mod fuzz;
 mod storm;
 mod tidy;
@@ -19,6 +20,8 @@ commands:
   reproduce [--full] [--name NAME] [--force] [--quiet] [--threads N]
                           the paper's case study end to end into results/<name>/
   storm-check [--quick]   compare our maximal reachability with Storm's (creates a Python venv)
+  bench [--vs-storm] [--full] [--no-criterion] [--scaling-max N] [--out DIR]
+                          criterion suites and large runs into bench/results.{json,md}
   fuzz [--seconds N] [TARGET...]
                           run the cargo-fuzz targets (scltl, modelfile) for N seconds each
   help                    this text
@@ -34,6 +37,7 @@ fn main() -> ExitCode {
         "ci" => ci(rest),
         "reproduce" => reproduce(rest),
         "storm-check" => storm::run(rest),
+        "bench" => bench::run(rest),
         "fuzz" => fuzz::run(rest),
         "help" | "--help" | "-h" => {
             print!("{USAGE}");

@@ -1,7 +1,7 @@
 //! `cargo xtask storm-check`: agreement of our value iteration with Storm on exported models.
 //!
 //! For each case: `surrogate export` writes the abstraction (δ = 0, ε = 0) as DRN,
-//! `surrogate synth --eps 0 --delta none --save DIR` writes our values, and
+//! `surrogate synth --eps 0 --delta none --force --save DIR` writes our values, and
 //! `xtask/storm_check.py` (in a virtual environment with PyPI `stormpy`) asks Storm for
 //! Pmax with sound value iteration at precision 1e-10 and compares every cell.
 //! Fails when a difference exceeds 1e-6.
@@ -57,20 +57,28 @@ const CASES: &[Case] = &[
         note: "4-D proxy, snapped means and truncated Toeplitz kernels",
     },
     Case {
-        name: "intersection-exact-2d",
-        scenario: "intersection",
-        cells: "1,30,1,30",
-        gridding: "exact",
+        name: "carpark2d-compatible",
+        scenario: "carpark2d",
+        cells: "40,40",
+        gridding: "compatible",
         large: false,
-        note: "one cell on both velocity axes: a 2-D (s_A, s_S) model",
+        note: "2-D tutorial CarPark2D (9 inputs), snapped means and truncated Toeplitz kernels",
     },
     Case {
-        name: "intersection-exact-2d-large",
-        scenario: "intersection",
-        cells: "1,60,1,60",
+        name: "carpark2d-exact",
+        scenario: "carpark2d",
+        cells: "24,24",
         gridding: "exact",
+        large: false,
+        note: "2-D tutorial CarPark2D (9 inputs), exact cell integrals",
+    },
+    Case {
+        name: "carpark2d-compatible-large",
+        scenario: "carpark2d",
+        cells: "60,60",
+        gridding: "compatible",
         large: true,
-        note: "2-D (s_A, s_S) model, 3600 cells",
+        note: "2-D tutorial CarPark2D (9 inputs), 3600 cells",
     },
 ];
 
@@ -219,6 +227,7 @@ pub(crate) fn run(args: &[String]) -> Result {
                     "--max-sweeps",
                     "100000",
                     "--json",
+                    "--force",
                     "--save",
                 ])
                 .arg(&ours),

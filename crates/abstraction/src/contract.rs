@@ -16,6 +16,7 @@
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef};
+
 use gmdp_core::Par;
 use rayon::prelude::*;
 
@@ -27,21 +28,67 @@ pub(crate) const ROW_CHUNK: usize = 256;
 pub(crate) const MIN_INNER: usize = 16;
 
 /// Square kernel matrices of one axis, `K[sel][i][j]` row-major (i = source, j = target).
+///
+/// After [`AxisKernel::finish`] it also holds the transposes `Kᵀ[sel]` (row-major), which the
+/// short-inner (row) form of the contraction streams as its right-hand side.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct AxisKernel {
     pub(crate) n: usize,
     pub(crate) n_sel: usize,
     pub(crate) data: Vec<f64>,
+    /// `Kᵀ[sel]` row-major (empty until [`AxisKernel::finish`]).
+    pub(crate) data_t: Vec<f64>,
+    /// `K[sel]` packed into the row panels of [`gemm`]'s register kernel (see [`pack_lhs`]).
+    pub(crate) packed: Vec<f64>,
 }
 
 impl AxisKernel {
     pub(crate) fn zeros(n: usize, n_sel: usize) -> Self {
-        Self { n, n_sel, data: vec![0.0; n * n * n_sel] }
+        Self { n, n_sel, data: vec![0.0; n * n * n_sel], data_t: Vec::new(), packed: Vec::new() }
+    }
+
+    /// Stores the transposes (call once all rows are written; the contraction needs them).
+    pub(crate) fn finish(mut self) -> Self {
+        let n = self.n;
+        let mut t = vec![0.0; self.data.len()];
+        for sel in 0..self.n_sel {
+            let m = &self.data[sel * n * n..(sel + 1) * n * n];
+            let tt = &mut t[sel * n * n..(sel + 1) * n * n];
+            for i in 0..n {
+                for j in 0..n {
+                    tt[j * n + i] = m[i * n + j];
+                }
+            }
+        }
+        self.data_t = t;
+        let per = packed_lhs_len(n, n);
+        let mut packed = vec![0.0; per * self.n_sel];
+        for sel in 0..self.n_sel {
+            let op =
+                Operand { ptr: self.data[sel * n * n..].as_ptr(), row_stride: n, col_stride: 1 };
+            // SAFETY: the operand names the n × n matrix `sel`, inside `data`.
+            unsafe { pack_lhs(n, n, op, &mut packed[sel * per..(sel + 1) * per]) };
+        }
+        self.packed = packed;
+        self
+    }
+
+    /// The packed form of `K[sel]` (see [`pack_lhs`]).
+    #[inline]
+    pub(crate) fn packed(&self, sel: usize) -> &[f64] {
+        let per = packed_lhs_len(self.n, self.n);
+        &self.packed[sel * per..(sel + 1) * per]
     }
 
     #[inline]
     pub(crate) fn matrix(&self, sel: usize) -> &[f64] {
         &self.data[sel * self.n * self.n..(sel + 1) * self.n * self.n]
+    }
+
+    #[inline]
+    pub(crate) fn matrix_t(&self, sel: usize) -> &[f64] {
+        assert!(!self.data_t.is_empty(), "AxisKernel::finish was not called");
+        &self.data_t[sel * self.n * self.n..(sel + 1) * self.n * self.n]
     }
 
     #[inline]
@@ -102,22 +149,21 @@ pub(crate) fn contract_axis(
             let sel = parent.map_or(0, |p| (o / between) % shape[p]);
             let base = o * n * inner + c0;
             scratch.resize(n * w, 0.0);
-            let k = MatRef::from_row_major_slice(kernel.matrix(sel), n, n);
-            {
-                // SAFETY: task t reads and writes exactly the elements base + i·inner + c for
-                // i < n, c < w; distinct tasks have distinct (o, chunk) and hence disjoint sets.
-                let x = unsafe {
-                    MatRef::from_raw_parts(
-                        ptr.get().add(base) as *const f64,
-                        n,
-                        w,
-                        inner as isize,
-                        1,
-                    )
-                };
-                let y = MatMut::from_row_major_slice_mut(&mut scratch[..n * w], n, w);
-                matmul(y, Accum::Replace, k, x, 1.0, faer::Par::Seq);
-            }
+            // SAFETY: task t reads and writes exactly the elements base + i·inner + c for
+            // i < n, c < w; distinct tasks have distinct (o, chunk) and hence disjoint sets.
+            unsafe {
+                gemm(
+                    n,
+                    n,
+                    w,
+                    Operand { ptr: kernel.matrix(sel).as_ptr(), row_stride: n, col_stride: 1 },
+                    Some(kernel.packed(sel)),
+                    ptr.get().add(base) as *const f64,
+                    inner,
+                    scratch.as_mut_ptr(),
+                    w,
+                )
+            };
             for i in 0..n {
                 // SAFETY: as above (this task's elements only).
                 let dst =
@@ -148,22 +194,25 @@ pub(crate) fn contract_axis(
             let sel = if parent.is_some() { g / between } else { 0 };
             let base = g * n * inner + c + r0 * row_stride;
             scratch.resize(q * n, 0.0);
-            let k = MatRef::from_row_major_slice(kernel.matrix(sel), n, n);
-            {
-                // SAFETY: task t reads/writes base + r·row_stride + j·inner for r < q, j < n;
-                // (group, column, row chunk) triples index disjoint line sets.
-                let x = unsafe {
-                    MatRef::from_raw_parts(
-                        ptr.get().add(base) as *const f64,
-                        q,
-                        n,
-                        row_stride as isize,
-                        inner as isize,
-                    )
-                };
-                let y = MatMut::from_row_major_slice_mut(&mut scratch[..q * n], q, n);
-                matmul(y, Accum::Replace, x, k.transpose(), 1.0, faer::Par::Seq);
-            }
+            // SAFETY: task t reads/writes base + r·row_stride + j·inner for r < q, j < n;
+            // (group, column, row chunk) triples index disjoint line sets.
+            unsafe {
+                gemm(
+                    q,
+                    n,
+                    n,
+                    Operand {
+                        ptr: ptr.get().add(base) as *const f64,
+                        row_stride,
+                        col_stride: inner,
+                    },
+                    None,
+                    kernel.matrix_t(sel).as_ptr(),
+                    n,
+                    scratch.as_mut_ptr(),
+                    n,
+                )
+            };
             for r in 0..q {
                 for j in 0..n {
                     // SAFETY: as above.
@@ -174,6 +223,268 @@ pub(crate) fn contract_axis(
             }
         };
         run_tasks(n_groups * per_group, par, task);
+    }
+}
+
+/// A strided left-hand matrix `A[i][p] = *ptr.add(i·row_stride + p·col_stride)`.
+#[derive(Clone, Copy)]
+pub(crate) struct Operand {
+    pub(crate) ptr: *const f64,
+    pub(crate) row_stride: usize,
+    pub(crate) col_stride: usize,
+}
+
+/// `C[i][c] = Σ_{p < k} A[i][p] · B[p][c]` for `i < m`, `c < cols`, with `B` and `C` row-major
+/// with unit column stride (`B[p][c] = b[p·b_stride + c]`, `C[i][c] = c[i·c_stride + c]`).
+///
+/// Every element is one sequential sum over `p = 0, 1, …, k−1` (fused multiply-adds on the
+/// AVX-512 path), so the result does not depend on how callers tile or parallelise. Uses an
+/// AVX-512 register-blocked kernel (8 rows × 24 columns) when the CPU has it, faer otherwise.
+///
+/// `a_packed`, when given, is `A` already packed by [`pack_lhs`] (the kernels are packed
+/// once when they are built).
+///
+/// # Safety
+/// The pointers must be valid for every element named above, and `C` must not overlap `A`
+/// or `B`.
+#[inline]
+pub(crate) unsafe fn gemm(
+    m: usize,
+    k: usize,
+    cols: usize,
+    a: Operand,
+    a_packed: Option<&[f64]>,
+    b: *const f64,
+    b_stride: usize,
+    c: *mut f64,
+    c_stride: usize,
+) {
+    if m == 0 || cols == 0 {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if avx512::available() {
+            PACK_BUFFERS.with(|cell| {
+                let mut bufs = cell.borrow_mut();
+                let (pa, pb) = &mut *bufs;
+                let packed: &[f64] = match a_packed {
+                    Some(p) => p,
+                    None => {
+                        pa.resize(packed_lhs_len(m, k), 0.0);
+                        // SAFETY: the caller guarantees A's elements are valid.
+                        unsafe { pack_lhs(m, k, a, pa) };
+                        pa
+                    }
+                };
+                assert_eq!(packed.len(), packed_lhs_len(m, k), "packed operand size");
+                // SAFETY: the CPU has AVX-512F (checked); pointer validity is the caller's.
+                unsafe { avx512::gemm(m, k, cols, packed, b, b_stride, c, c_stride, pb) };
+            });
+            return;
+        }
+    }
+    // SAFETY: as documented for the caller.
+    unsafe { gemm_faer(m, k, cols, a, b, b_stride, c, c_stride) }
+}
+
+/// Rows of the register kernel's tiles.
+const MR: usize = 8;
+
+thread_local! {
+    /// Per-thread packing buffers of [`gemm`] (left operand, right-hand panels), reused so
+    /// that a call allocates nothing once warm.
+    static PACK_BUFFERS: std::cell::RefCell<(Vec<f64>, Vec<f64>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// Length of `A` (m × k) packed by [`pack_lhs`].
+pub(crate) fn packed_lhs_len(m: usize, k: usize) -> usize {
+    m.div_ceil(MR) * k * MR
+}
+
+/// Packs `A` into row panels of 8, step-major: `out[(t·k + p)·8 + r] = A[8t + r][p]`, zero
+/// for rows past `m`.
+///
+/// # Safety
+/// `a` must be valid for its elements `i < m`, `p < k`.
+pub(crate) unsafe fn pack_lhs(m: usize, k: usize, a: Operand, out: &mut [f64]) {
+    assert_eq!(out.len(), packed_lhs_len(m, k), "packed operand size");
+    for t in 0..m.div_ceil(MR) {
+        let dst = &mut out[t * k * MR..(t + 1) * k * MR];
+        if m - t * MR < MR {
+            dst.fill(0.0);
+        }
+        for r in 0..MR.min(m - t * MR) {
+            // SAFETY: row 8t + r < m, columns p < k (the caller's guarantee).
+            let row = unsafe { a.ptr.add((t * MR + r) * a.row_stride) };
+            for p in 0..k {
+                dst[p * MR + r] = unsafe { *row.add(p * a.col_stride) };
+            }
+        }
+    }
+}
+
+/// The portable route of [`gemm`] (faer, sequential).
+///
+/// # Safety
+/// As [`gemm`].
+pub(crate) unsafe fn gemm_faer(
+    m: usize,
+    k: usize,
+    cols: usize,
+    a: Operand,
+    b: *const f64,
+    b_stride: usize,
+    c: *mut f64,
+    c_stride: usize,
+) {
+    if m == 0 || cols == 0 {
+        return;
+    }
+    // SAFETY: the caller guarantees validity of every element of A, B and C.
+    let (am, bm, cm) = unsafe {
+        (
+            MatRef::from_raw_parts(a.ptr, m, k, a.row_stride as isize, a.col_stride as isize),
+            MatRef::from_raw_parts(b, k, cols, b_stride as isize, 1),
+            MatMut::from_raw_parts_mut(c, m, cols, c_stride as isize, 1),
+        )
+    };
+    matmul(cm, Accum::Replace, am, bm, 1.0, faer::Par::Seq);
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+    use std::sync::OnceLock;
+
+    /// Whether the AVX-512 kernel may run (detected once; `SURROGATE_NO_AVX512` set in the
+    /// environment forces the portable route, for comparisons).
+    pub(super) fn available() -> bool {
+        static AVAILABLE: OnceLock<bool> = OnceLock::new();
+        *AVAILABLE.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx512f")
+                && std::env::var_os("SURROGATE_NO_AVX512").is_none()
+        })
+    }
+
+    use super::MR;
+    const NR: usize = 24;
+    /// Column tiles packed at once.
+    const TILES_PER_CHUNK: usize = 8;
+
+    #[inline]
+    fn mask(width: usize, from: usize) -> __mmask8 {
+        let lanes = width.saturating_sub(from).min(8);
+        ((1u16 << lanes) - 1) as __mmask8
+    }
+
+    /// See [`super::gemm`].
+    ///
+    /// # Safety
+    /// AVX-512F must be available; pointers as [`super::gemm`].
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn gemm(
+        m: usize,
+        k: usize,
+        cols: usize,
+        packed_a: &[f64],
+        b: *const f64,
+        b_stride: usize,
+        c: *mut f64,
+        c_stride: usize,
+        packed_b: &mut Vec<f64>,
+    ) {
+        // B is packed per chunk of up to 8 column tiles into contiguous k × 24 panels
+        // (copied row segment by row segment, which the prefetchers follow; B's rows may be
+        // far apart and alias in the caches); every row tile then reuses a panel from L1/L2.
+        let row_tiles = m.div_ceil(MR);
+        let chunk = NR * TILES_PER_CHUNK;
+        // 64-byte aligned panels: no vector load splits a cache line.
+        packed_b.resize(k * chunk + 8, 0.0);
+        let off = packed_b.as_ptr().align_offset(64).min(8);
+        let packed_b = &mut packed_b[off..off + k * chunk];
+        let mut c0 = 0;
+        while c0 < cols {
+            let cw = (cols - c0).min(chunk);
+            let tiles = cw.div_ceil(NR);
+            // SAFETY (all accesses): B's rows p < k and columns < cols, C's rows < m and
+            // masked columns < cols; the packed panels have the sizes allocated here.
+            unsafe {
+                for p in 0..k {
+                    let src = b.add(p * b_stride + c0);
+                    for t in 0..tiles {
+                        let w = (cw - t * NR).min(NR);
+                        let dst = packed_b.as_mut_ptr().add((t * k + p) * NR);
+                        let s = src.add(t * NR);
+                        _mm512_storeu_pd(dst, _mm512_maskz_loadu_pd(mask(w, 0), s));
+                        _mm512_storeu_pd(dst.add(8), _mm512_maskz_loadu_pd(mask(w, 8), s.add(8)));
+                        _mm512_storeu_pd(
+                            dst.add(16),
+                            _mm512_maskz_loadu_pd(mask(w, 16), s.add(16)),
+                        );
+                    }
+                }
+                for t in 0..tiles {
+                    let w = (cw - t * NR).min(NR);
+                    let masks = [mask(w, 0), mask(w, 8), mask(w, 16)];
+                    let bt = packed_b.as_ptr().add(t * k * NR);
+                    for rt in 0..row_tiles {
+                        let at = packed_a.as_ptr().add(rt * k * MR);
+                        let ct = c.add(rt * MR * c_stride + c0 + t * NR);
+                        match (m - rt * MR).min(MR) {
+                            8 => tile::<8>(k, at, bt, ct, c_stride, masks),
+                            1 => tile::<1>(k, at, bt, ct, c_stride, masks),
+                            2 => tile::<2>(k, at, bt, ct, c_stride, masks),
+                            3 => tile::<3>(k, at, bt, ct, c_stride, masks),
+                            4 => tile::<4>(k, at, bt, ct, c_stride, masks),
+                            5 => tile::<5>(k, at, bt, ct, c_stride, masks),
+                            6 => tile::<6>(k, at, bt, ct, c_stride, masks),
+                            _ => tile::<7>(k, at, bt, ct, c_stride, masks),
+                        }
+                    }
+                }
+            }
+            c0 += cw;
+        }
+    }
+
+    /// One `R × 24` tile of C from a packed B panel (stores masked by `masks`), accumulated
+    /// in registers.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn tile<const R: usize>(
+        k: usize,
+        a: *const f64,
+        b: *const f64,
+        c: *mut f64,
+        c_stride: usize,
+        masks: [__mmask8; 3],
+    ) {
+        let mut acc = [[_mm512_setzero_pd(); 3]; R];
+        // SAFETY: every address is inside the packed panels (k steps of 8 and 24) and the
+        // masked columns of C's rows < R.
+        unsafe {
+            for p in 0..k {
+                let bp = b.add(p * NR);
+                let b0 = _mm512_loadu_pd(bp);
+                let b1 = _mm512_loadu_pd(bp.add(8));
+                let b2 = _mm512_loadu_pd(bp.add(16));
+                let ap = a.add(p * MR);
+                for r in 0..R {
+                    let av = _mm512_set1_pd(*ap.add(r));
+                    acc[r][0] = _mm512_fmadd_pd(av, b0, acc[r][0]);
+                    acc[r][1] = _mm512_fmadd_pd(av, b1, acc[r][1]);
+                    acc[r][2] = _mm512_fmadd_pd(av, b2, acc[r][2]);
+                }
+            }
+            for r in 0..R {
+                let cr = c.add(r * c_stride);
+                _mm512_mask_storeu_pd(cr, masks[0], acc[r][0]);
+                _mm512_mask_storeu_pd(cr.add(8), masks[1], acc[r][1]);
+                _mm512_mask_storeu_pd(cr.add(16), masks[2], acc[r][2]);
+            }
+        }
     }
 }
 
@@ -232,7 +543,81 @@ mod tests {
             x ^= x << 17;
             *v = (x % 1000) as f64 / 1000.0;
         }
-        k
+        k.finish()
+    }
+
+    /// The register-blocked kernel equals the definition (and faer) on every remainder of the
+    /// 8 × 24 tiling, for strided left-hand sides in both orientations.
+    #[test]
+    fn gemm_matches_definition_on_all_remainders() {
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x % 2001) as f64 / 1000.0 - 1.0
+        };
+        for (m, k, cols) in [
+            (1, 1, 1),
+            (7, 5, 23),
+            (8, 3, 24),
+            (9, 17, 25),
+            (17, 33, 49),
+            (30, 2, 71),
+            (13, 9, 200),
+            (3, 4, 193),
+        ] {
+            for transposed in [false, true] {
+                let a: Vec<f64> = (0..m * k).map(|_| next()).collect();
+                let b_stride = cols + 3;
+                let b: Vec<f64> = (0..k * b_stride).map(|_| next()).collect();
+                let op = if transposed {
+                    Operand { ptr: a.as_ptr(), row_stride: 1, col_stride: m }
+                } else {
+                    Operand { ptr: a.as_ptr(), row_stride: k, col_stride: 1 }
+                };
+                let at = |i: usize, p: usize| if transposed { a[p * m + i] } else { a[i * k + p] };
+                let c_stride = cols + 1;
+                let mut got = vec![f64::NAN; m * c_stride];
+                let mut faer_c = vec![f64::NAN; m * c_stride];
+                // SAFETY: the buffers hold every element the shapes name.
+                unsafe {
+                    gemm(m, k, cols, op, None, b.as_ptr(), b_stride, got.as_mut_ptr(), c_stride);
+                    let mut packed = vec![0.0; packed_lhs_len(m, k)];
+                    pack_lhs(m, k, op, &mut packed);
+                    let mut again = vec![f64::NAN; m * c_stride];
+                    gemm(
+                        m,
+                        k,
+                        cols,
+                        op,
+                        Some(&packed),
+                        b.as_ptr(),
+                        b_stride,
+                        again.as_mut_ptr(),
+                        c_stride,
+                    );
+                    assert_eq!(
+                        got.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                        again.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+                    );
+                    gemm_faer(m, k, cols, op, b.as_ptr(), b_stride, faer_c.as_mut_ptr(), c_stride);
+                }
+                for i in 0..m {
+                    for c in 0..cols {
+                        let want: f64 = (0..k).map(|p| at(i, p) * b[p * b_stride + c]).sum();
+                        let g = got[i * c_stride + c];
+                        assert!(
+                            (g - want).abs() <= 1e-12,
+                            "{m}x{k}x{cols} ({i},{c}): {g} vs {want}"
+                        );
+                        assert!((faer_c[i * c_stride + c] - want).abs() <= 1e-12);
+                    }
+                    // Columns past `cols` are never written.
+                    assert!(got[i * c_stride + cols].is_nan());
+                }
+            }
+        }
     }
 
     #[test]

@@ -29,7 +29,7 @@
 use gmdp_core::{ArgmaxIndex, BellmanOperator, CellDelta, InputId, Par, StateId};
 use rayon::prelude::*;
 
-use crate::contract::{AxisKernel, contract_axis};
+use crate::contract::{AxisKernel, Operand, contract_axis};
 use crate::error::{AbstractionError, Result};
 use crate::kernel::{GriddingMode, ROUND_DOWN, toeplitz_coefficients};
 use crate::memory::{MemoryEstimate, MemoryLimit, bytes_of};
@@ -126,14 +126,18 @@ fn exact_kernel(model: &FactoredModel, axis: usize, input: usize) -> AxisKernel 
             }
         }
     }
-    k
+    k.finish()
 }
 
 fn kernel_bytes(model: &FactoredModel, axis: usize) -> u64 {
     let grid = model.grid();
     let n = grid.counts()[axis] as u128;
     let n_sel = model.axes()[axis].parent.map_or(1, |(p, _)| grid.counts()[p]) as u128;
-    bytes_of(n * n * n_sel, 8)
+    // The matrices, their transposes and their packed panels.
+    bytes_of(
+        (2 * n * n + crate::contract::packed_lhs_len(n as usize, n as usize) as u128) * n_sel,
+        8,
+    )
 }
 
 fn workers() -> u128 {
@@ -181,8 +185,9 @@ impl ExactOperator {
         let bw = (block_width as u128).min(m_size).max(1);
         let nmax = *c.iter().max().unwrap_or(&1) as u128;
         let contraction = nmax * crate::contract::COL_CHUNK.max(crate::contract::ROW_CHUNK) as u128;
-        // Block buffer, its per-input copy, best values, δ run, contraction scratch.
-        let per_worker = 3 * a_size * bw + bw + contraction + a_size * bw / 4;
+        // Block buffer, two contraction buffers, best values, argmax (u16), δ run and the
+        // scratch of the input-independent contractions.
+        let per_worker = 4 * a_size * bw + bw + contraction + a_size * bw / 4;
         bytes_of(per_worker * workers(), 8)
     }
 
@@ -247,28 +252,25 @@ fn subtract_outside(w: &mut [f64], w_outside: f64, par: Par) {
     }
 }
 
-impl BellmanOperator for ExactOperator {
-    fn n_states(&self) -> usize {
-        self.model.grid().n_cells()
-    }
-
-    fn n_inputs(&self) -> usize {
-        self.model.n_inputs()
-    }
-
-    fn backup(
+impl ExactOperator {
+    /// The backup into `value`, or into `w` itself when `value` is `None` (each block reads
+    /// all of its cells into its own buffer before it writes any of them, and blocks own
+    /// disjoint cells, so the in-place form is exact).
+    fn run(
         &self,
         w: &mut [f64],
         w_outside: f64,
         delta: &dyn CellDelta,
         par: Par,
-        value: &mut [f64],
+        value: Option<&mut [f64]>,
         argmax: Option<&mut [ArgmaxIndex]>,
     ) {
         let grid = self.model.grid();
         let n_cells = grid.n_cells();
         assert_eq!(w.len(), n_cells, "W length");
-        assert_eq!(value.len(), n_cells, "value length");
+        if let Some(v) = value.as_deref() {
+            assert_eq!(v.len(), n_cells, "value length");
+        }
         let counts = grid.counts();
         let d = grid.dim();
         let g = self.g;
@@ -277,7 +279,6 @@ impl BellmanOperator for ExactOperator {
             let parent = self.model.axes()[a].parent.map(|(p, _)| p);
             contract_axis(w, counts, a, &self.fixed[a - g], parent, par);
         }
-        let w: &[f64] = w;
         let a_size: usize = counts[..g].iter().product();
         let m_size: usize = counts[g..].iter().product();
         let bw = self.block_width.min(m_size).max(1);
@@ -286,7 +287,11 @@ impl BellmanOperator for ExactOperator {
         let const_delta = delta.is_state_independent();
         let const_deltas: Vec<f64> =
             (0..n_inputs).map(|u| delta.delta(StateId::new(0), InputId::new(u))).collect();
-        let value_ptr = SharedMut(value.as_mut_ptr());
+        let w_ptr = SharedMut(w.as_mut_ptr());
+        let value_ptr = match value {
+            Some(v) => SharedMut(v.as_mut_ptr()),
+            None => w_ptr,
+        };
         let argmax_ptr = argmax.map(|a| {
             assert_eq!(a.len(), n_cells, "argmax length");
             SharedMut(a.as_mut_ptr())
@@ -300,49 +305,118 @@ impl BellmanOperator for ExactOperator {
             shape.push(wb);
             let len = a_size * wb;
             bufs.gathered.resize(len, 0.0);
-            bufs.work.resize(len, 0.0);
+            if g >= 2 {
+                bufs.work.resize(len, 0.0);
+            }
+            if g >= 3 {
+                bufs.work2.resize(len, 0.0);
+            }
             bufs.best.clear();
             bufs.best.resize(len, f64::NEG_INFINITY);
             bufs.arg.clear();
             bufs.arg.resize(len, 0);
             bufs.delta.resize(wb, 0.0);
             for ia in 0..a_size {
-                bufs.gathered[ia * wb..(ia + 1) * wb]
-                    .copy_from_slice(&w[ia * m_size + r0..ia * m_size + r0 + wb]);
+                // SAFETY: block b reads (and later writes) only the cells ia·M + r0 + r,
+                // r < wb; blocks partition the columns, so no other task touches them.
+                let src = unsafe {
+                    std::slice::from_raw_parts(w_ptr.get().add(ia * m_size + r0) as *const f64, wb)
+                };
+                bufs.gathered[ia * wb..(ia + 1) * wb].copy_from_slice(src);
             }
             for u in 0..n_inputs {
-                bufs.work.copy_from_slice(&bufs.gathered);
-                for a in 0..g {
+                // Contract the input-dependent axes but the last out of place, alternating
+                // two buffers; the last one slab by slab, each slab folded into the maximum
+                // right away (so no block-sized result array is written and read back).
+                let mut in_gathered = true;
+                let mut in_work = false;
+                for a in 0..g.saturating_sub(1) {
                     let k = &self.pool[self.agent[u][a]];
-                    contract_axis(&mut bufs.work, &shape, a, k, agent_parents[a], Par::Seq);
-                }
-                for ia in 0..a_size {
-                    if const_delta {
-                        bufs.delta.fill(const_deltas[u]);
+                    let (src, dst): (&[f64], &mut [f64]) = if in_gathered {
+                        (&bufs.gathered, &mut bufs.work)
+                    } else if in_work {
+                        (&bufs.work, &mut bufs.work2)
                     } else {
-                        delta.fill(
-                            InputId::new(u),
-                            StateId::new(ia * m_size + r0),
-                            &mut bufs.delta,
-                        );
-                    }
-                    let row = &bufs.work[ia * wb..(ia + 1) * wb];
-                    let best = &mut bufs.best[ia * wb..(ia + 1) * wb];
-                    let arg = &mut bufs.arg[ia * wb..(ia + 1) * wb];
-                    for r in 0..wb {
-                        let v = row[r] + w_outside - bufs.delta[r];
-                        if v > best[r] {
-                            best[r] = v;
-                            arg[r] = u as ArgmaxIndex;
+                        (&bufs.work2, &mut bufs.work)
+                    };
+                    contract_block(src, dst, &shape, a, k, agent_parents[a]);
+                    in_work = in_gathered || !in_work;
+                    in_gathered = false;
+                }
+                let cur: &[f64] = if in_gathered {
+                    &bufs.gathered
+                } else if in_work {
+                    &bufs.work
+                } else {
+                    &bufs.work2
+                };
+                // Rows `ia` of the result come in slabs of `n_last` rows.
+                let n_last = if g == 0 { 1 } else { shape[g - 1] };
+                let outer = a_size / n_last;
+                let (last_k, between) = if g == 0 {
+                    (None, 1)
+                } else {
+                    let between: usize =
+                        agent_parents[g - 1].map_or(1, |p| shape[p + 1..g - 1].iter().product());
+                    (Some(&self.pool[self.agent[u][g - 1]]), between)
+                };
+                bufs.slab.resize(n_last * wb, 0.0);
+                for o in 0..outer {
+                    let slab: &[f64] = match last_k {
+                        None => &cur[o * wb..(o + 1) * wb],
+                        Some(k) => {
+                            let sel = agent_parents[g - 1].map_or(0, |p| (o / between) % shape[p]);
+                            // SAFETY: cur holds the n_last × wb slab at o·n_last·wb; the slab
+                            // buffer is distinct and n_last × wb long.
+                            unsafe {
+                                crate::contract::gemm(
+                                    n_last,
+                                    n_last,
+                                    wb,
+                                    Operand {
+                                        ptr: k.matrix(sel).as_ptr(),
+                                        row_stride: n_last,
+                                        col_stride: 1,
+                                    },
+                                    Some(k.packed(sel)),
+                                    cur.as_ptr().add(o * n_last * wb),
+                                    wb,
+                                    bufs.slab.as_mut_ptr(),
+                                    wb,
+                                )
+                            };
+                            &bufs.slab
+                        }
+                    };
+                    for i in 0..n_last {
+                        let ia = o * n_last + i;
+                        if const_delta {
+                            bufs.delta.fill(const_deltas[u]);
+                        } else {
+                            delta.fill(
+                                InputId::new(u),
+                                StateId::new(ia * m_size + r0),
+                                &mut bufs.delta,
+                            );
+                        }
+                        let row = &slab[i * wb..(i + 1) * wb];
+                        let best = &mut bufs.best[ia * wb..(ia + 1) * wb];
+                        let arg = &mut bufs.arg[ia * wb..(ia + 1) * wb];
+                        for r in 0..wb {
+                            let v = row[r] + w_outside - bufs.delta[r];
+                            if v > best[r] {
+                                best[r] = v;
+                                arg[r] = u as ArgmaxIndex;
+                            }
                         }
                     }
                 }
             }
             for ia in 0..a_size {
                 let first = ia * m_size + r0;
-                // SAFETY: block b writes cells ia·M + r0 + r (r < wb) only; blocks partition
-                // the columns, so writes of different tasks never overlap, and the buffers
-                // outlive the parallel loop.
+                // SAFETY: block b writes cells ia·M + r0 + r (r < wb) only, after it read
+                // all of them; blocks partition the columns, so writes of different tasks
+                // never overlap, and the buffers outlive the parallel loop.
                 unsafe {
                     std::slice::from_raw_parts_mut(value_ptr.get().add(first), wb)
                         .copy_from_slice(&bufs.best[ia * wb..(ia + 1) * wb]);
@@ -367,6 +441,80 @@ impl BellmanOperator for ExactOperator {
             }
         }
     }
+}
+
+/// Out-of-place contraction of a (small, per-task) row-major tensor along `axis`:
+/// `dst[o, i, c] = Σ_j K_sel(o)[i, j] src[o, j, c]`, the matrix selected by the index of
+/// `parent` in `o` (see [`contract_axis`]). Sequential; one GEMM per outer index.
+fn contract_block(
+    src: &[f64],
+    dst: &mut [f64],
+    shape: &[usize],
+    axis: usize,
+    kernel: &AxisKernel,
+    parent: Option<usize>,
+) {
+    let n = shape[axis];
+    let outer: usize = shape[..axis].iter().product();
+    let inner: usize = shape[axis + 1..].iter().product();
+    assert_eq!(src.len(), outer * n * inner, "tensor size");
+    assert_eq!(dst.len(), src.len(), "tensor size");
+    let between: usize = parent.map_or(1, |p| shape[p + 1..axis].iter().product());
+    for o in 0..outer {
+        let sel = parent.map_or(0, |p| (o / between) % shape[p]);
+        let base = o * n * inner;
+        // SAFETY: src and dst are distinct buffers holding the n × inner slab at base.
+        unsafe {
+            crate::contract::gemm(
+                n,
+                n,
+                inner,
+                Operand { ptr: kernel.matrix(sel).as_ptr(), row_stride: n, col_stride: 1 },
+                Some(kernel.packed(sel)),
+                src.as_ptr().add(base),
+                inner,
+                dst.as_mut_ptr().add(base),
+                inner,
+            )
+        };
+    }
+}
+
+impl BellmanOperator for ExactOperator {
+    fn n_states(&self) -> usize {
+        self.model.grid().n_cells()
+    }
+
+    fn n_inputs(&self) -> usize {
+        self.model.n_inputs()
+    }
+
+    fn backup(
+        &self,
+        w: &mut [f64],
+        w_outside: f64,
+        delta: &dyn CellDelta,
+        par: Par,
+        value: &mut [f64],
+        argmax: Option<&mut [ArgmaxIndex]>,
+    ) {
+        self.run(w, w_outside, delta, par, Some(value), argmax);
+    }
+
+    fn backup_in_place(
+        &self,
+        w: &mut [f64],
+        w_outside: f64,
+        delta: &dyn CellDelta,
+        par: Par,
+        argmax: Option<&mut [ArgmaxIndex]>,
+    ) {
+        self.run(w, w_outside, delta, par, None, argmax);
+    }
+
+    fn in_place_is_free(&self) -> bool {
+        true
+    }
 
     fn expectation(&self, w: &[f64], w_outside: f64, state: StateId, input: InputId) -> f64 {
         brute_force_expectation(&self.model, GriddingMode::Exact, w, w_outside, state, input)
@@ -381,6 +529,8 @@ impl BellmanOperator for ExactOperator {
 struct BlockBuffers {
     gathered: Vec<f64>,
     work: Vec<f64>,
+    work2: Vec<f64>,
+    slab: Vec<f64>,
     best: Vec<f64>,
     arg: Vec<ArgmaxIndex>,
     delta: Vec<f64>,
@@ -394,10 +544,28 @@ pub struct CompatibleOperator {
     /// Per axis: snapped lattice index, `[(u_eff · n_sel + sel) · n + i]`.
     snap: Vec<Vec<i64>>,
     snap_by_input: Vec<bool>,
+    /// The separable gather of the in-place path, when the axes split into a row and a
+    /// column group (see [`GatherPlan`]).
+    plan: Option<GatherPlan>,
     scratch: u64,
 }
 
 const GATHER_CHUNK: usize = 4096;
+
+/// Columns per block of the compatible operator's row gather.
+const GATHER_BLOCK: usize = 64;
+
+/// The snapped successor's flat index split as `row_off[ia·n_u + u] · M + col_off[m]` for a
+/// source cell `ia · M + m`: rows are the cells of the leading axis group that holds the
+/// input-dependent axes with their parent/child chains (as for the exact operator), columns
+/// those of the other axes, `M` their number. `usize::MAX` marks a snapped mean outside
+/// the grid (the row is lost).
+struct GatherPlan {
+    a_size: usize,
+    m_size: usize,
+    row_off: Vec<usize>,
+    col_off: Vec<usize>,
+}
 
 impl CompatibleOperator {
     /// The memory the operator needs (Toeplitz matrices, snap tables, per-worker scratch).
@@ -408,7 +576,10 @@ impl CompatibleOperator {
         let mut snap = 0u64;
         for a in 0..grid.dim() {
             let n = grid.counts()[a] as u128;
-            toe = toe.saturating_add(bytes_of(n * n, 8));
+            toe = toe.saturating_add(bytes_of(
+                2 * n * n + crate::contract::packed_lhs_len(n as usize, n as usize) as u128,
+                8,
+            ));
             let n_sel = model.axes()[a].parent.map_or(1, |(p, _)| grid.counts()[p]) as u128;
             let nu = if model.is_input_dependent(a) { model.n_inputs() as u128 } else { 1 };
             snap = snap.saturating_add(bytes_of(n * n_sel * nu, 8));
@@ -423,7 +594,20 @@ impl CompatibleOperator {
         let nmax = *model.grid().counts().iter().max().unwrap_or(&1) as u128;
         let contraction = nmax * crate::contract::COL_CHUNK.max(crate::contract::ROW_CHUNK) as u128;
         let gather = (model.n_inputs() as u128 + 1) * GATHER_CHUNK as u128;
-        bytes_of((contraction + gather) * workers(), 8)
+        let mut per_worker = contraction + gather;
+        let mut shared = 0u128;
+        if let Some((a_size, m_size)) = Self::plan_sizes(model) {
+            // Row buffer, column block (+ best, argmax, δ runs), the offset tables.
+            let bw = GATHER_BLOCK.min(m_size) as u128;
+            per_worker = per_worker.max(
+                m_size as u128
+                    + 2 * a_size as u128 * bw
+                    + a_size as u128 * bw / 4
+                    + model.n_inputs() as u128 * bw,
+            );
+            shared = a_size as u128 * model.n_inputs() as u128 + m_size as u128;
+        }
+        bytes_of(per_worker * workers() + shared, 8)
     }
 
     /// Builds the operator with the toolbox's truncation `tolerance` (1e-6 in its tutorials).
@@ -448,7 +632,7 @@ impl CompatibleOperator {
                     row[j] = c[i.abs_diff(j)];
                 }
             }
-            toeplitz.push(k);
+            toeplitz.push(k.finish());
             let n_sel = ax.parent.map_or(1, |(p, _)| grid.counts()[p]);
             let by_input = model.is_input_dependent(a);
             let nu = if by_input { model.n_inputs() } else { 1 };
@@ -464,7 +648,192 @@ impl CompatibleOperator {
             snap_by_input.push(by_input);
         }
         let scratch = Self::scratch_estimate(&model);
-        Ok(Self { model, tolerance, toeplitz, snap, snap_by_input, scratch })
+        let mut op = Self { model, tolerance, toeplitz, snap, snap_by_input, plan: None, scratch };
+        op.plan = op.gather_plan();
+        Ok(op)
+    }
+
+    /// `(rows, columns)` of the separable gather, when the axes split (and the column
+    /// block buffers stay small against the grid).
+    fn plan_sizes(model: &FactoredModel) -> Option<(usize, usize)> {
+        let g = input_group(model).ok()?;
+        let c = model.grid().counts();
+        let a_size: usize = c[..g].iter().product();
+        let m_size: usize = c[g..].iter().product();
+        let small =
+            a_size.saturating_mul(GATHER_BLOCK.min(m_size)) <= (1 << 16).max(a_size * m_size / 8);
+        small.then_some((a_size, m_size))
+    }
+
+    fn gather_plan(&self) -> Option<GatherPlan> {
+        let (a_size, m_size) = Self::plan_sizes(&self.model)?;
+        let grid = self.model.grid();
+        let d = grid.dim();
+        let g = input_group(&self.model).ok()?;
+        let n_u = self.model.n_inputs();
+        let mut multi = vec![0usize; d];
+        // Column offsets: the column axes' snapped indices (input-independent).
+        let mut col_off = Vec::with_capacity(m_size);
+        for m in 0..m_size {
+            grid.multi_index(StateId::new(m), &mut multi);
+            col_off.push(self.group_offset(&multi, g..d, 0).unwrap_or(usize::MAX));
+        }
+        let mut row_off = Vec::with_capacity(a_size * n_u);
+        for ia in 0..a_size {
+            grid.multi_index(StateId::new(ia * m_size), &mut multi);
+            for u in 0..n_u {
+                row_off.push(self.group_offset(&multi, 0..g, u).map_or(usize::MAX, |f| f / m_size));
+            }
+        }
+        Some(GatherPlan { a_size, m_size, row_off, col_off })
+    }
+
+    /// The flat offset of the snapped successor's indices on `axes` (input `u` where the
+    /// axis depends on it); `None` when one of them leaves the grid.
+    fn group_offset(
+        &self,
+        multi: &[usize],
+        axes: std::ops::Range<usize>,
+        u: usize,
+    ) -> Option<usize> {
+        let grid = self.model.grid();
+        let mut flat = 0usize;
+        for a in axes {
+            let n = grid.counts()[a];
+            let (n_sel, sel) = match self.model.axes()[a].parent {
+                Some((p, _)) => (grid.counts()[p], multi[p]),
+                None => (1, 0),
+            };
+            let uu = if self.snap_by_input[a] { u } else { 0 };
+            let k = self.snap[a][(uu * n_sel + sel) * n + multi[a]];
+            if k < 0 || k >= n as i64 {
+                return None;
+            }
+            flat += k as usize * grid.strides()[a];
+        }
+        Some(flat)
+    }
+
+    /// The in-place backup through the separable gather: `T (W − w_out)` in place, then per
+    /// row the column part of the gather (in place, one row buffer), then per column block
+    /// the row part and the maximum over inputs (each block reads all of its cells before
+    /// it writes them).
+    fn run_planned(
+        &self,
+        plan: &GatherPlan,
+        w: &mut [f64],
+        w_outside: f64,
+        delta: &dyn CellDelta,
+        par: Par,
+        argmax: Option<&mut [ArgmaxIndex]>,
+    ) {
+        let grid = self.model.grid();
+        let n_cells = grid.n_cells();
+        assert_eq!(w.len(), n_cells, "W length");
+        subtract_outside(w, w_outside, par);
+        for a in 0..grid.dim() {
+            contract_axis(w, grid.counts(), a, &self.toeplitz[a], None, par);
+        }
+        let (a_size, m_size) = (plan.a_size, plan.m_size);
+        // Column part, row by row (a lost column contributes 0 to the shifted expectation).
+        let col_task = |buf: &mut Vec<f64>, row: &mut [f64]| {
+            buf.clear();
+            buf.extend_from_slice(row);
+            for (x, &o) in row.iter_mut().zip(&plan.col_off) {
+                *x = if o == usize::MAX { 0.0 } else { buf[o] };
+            }
+        };
+        match par {
+            Par::Seq => {
+                let mut buf = Vec::new();
+                w.chunks_mut(m_size).for_each(|row| col_task(&mut buf, row));
+            }
+            Par::Rayon => w.par_chunks_mut(m_size).for_each_init(Vec::new, col_task),
+        }
+        let n_inputs = self.model.n_inputs();
+        let const_delta = delta.is_state_independent();
+        let const_deltas: Vec<f64> =
+            (0..n_inputs).map(|u| delta.delta(StateId::new(0), InputId::new(u))).collect();
+        let bw = GATHER_BLOCK.min(m_size).max(1);
+        let n_blocks = m_size.div_ceil(bw);
+        let w_ptr = SharedMut(w.as_mut_ptr());
+        let argmax_ptr = argmax.map(|a| {
+            assert_eq!(a.len(), n_cells, "argmax length");
+            SharedMut(a.as_mut_ptr())
+        });
+        let block_task = |bufs: &mut BlockBuffers, b: usize| {
+            let r0 = b * bw;
+            let wb = bw.min(m_size - r0);
+            bufs.gathered.resize(a_size * wb, 0.0);
+            bufs.best.resize(wb, 0.0);
+            bufs.arg.resize(wb, 0);
+            bufs.delta.resize(n_inputs * wb, 0.0);
+            for ia in 0..a_size {
+                // SAFETY: block b reads (and later writes) only the cells ia·M + r0 + r,
+                // r < wb; blocks partition the columns, so no other task touches them.
+                let src = unsafe {
+                    std::slice::from_raw_parts(w_ptr.get().add(ia * m_size + r0) as *const f64, wb)
+                };
+                bufs.gathered[ia * wb..(ia + 1) * wb].copy_from_slice(src);
+            }
+            for ia in 0..a_size {
+                let first = ia * m_size + r0;
+                for u in 0..n_inputs {
+                    let d = &mut bufs.delta[u * wb..(u + 1) * wb];
+                    if const_delta {
+                        d.fill(const_deltas[u]);
+                    } else {
+                        delta.fill(InputId::new(u), StateId::new(first), d);
+                    }
+                }
+                bufs.best.fill(f64::NEG_INFINITY);
+                bufs.arg.fill(0);
+                for u in 0..n_inputs {
+                    let ro = plan.row_off[ia * n_inputs + u];
+                    let d = &bufs.delta[u * wb..(u + 1) * wb];
+                    if ro == usize::MAX {
+                        for r in 0..wb {
+                            let v = w_outside - d[r];
+                            if v > bufs.best[r] {
+                                bufs.best[r] = v;
+                                bufs.arg[r] = u as ArgmaxIndex;
+                            }
+                        }
+                    } else {
+                        let src = &bufs.gathered[ro * wb..(ro + 1) * wb];
+                        for r in 0..wb {
+                            let v = src[r] + w_outside - d[r];
+                            if v > bufs.best[r] {
+                                bufs.best[r] = v;
+                                bufs.arg[r] = u as ArgmaxIndex;
+                            }
+                        }
+                    }
+                }
+                // SAFETY: as above; this block's cells only, all of them read already.
+                unsafe {
+                    std::slice::from_raw_parts_mut(w_ptr.get().add(first), wb)
+                        .copy_from_slice(&bufs.best);
+                    if let Some(ap) = argmax_ptr {
+                        std::slice::from_raw_parts_mut(ap.get().add(first), wb)
+                            .copy_from_slice(&bufs.arg);
+                    }
+                }
+            }
+        };
+        match par {
+            Par::Seq => {
+                let mut bufs = BlockBuffers::default();
+                for b in 0..n_blocks {
+                    block_task(&mut bufs, b);
+                }
+            }
+            Par::Rayon => {
+                (0..n_blocks)
+                    .into_par_iter()
+                    .for_each_init(BlockBuffers::default, |bufs, b| block_task(bufs, b));
+            }
+        }
     }
 
     /// The model.
@@ -532,6 +901,17 @@ impl BellmanOperator for CompatibleOperator {
         let n_cells = grid.n_cells();
         assert_eq!(w.len(), n_cells, "W length");
         assert_eq!(value.len(), n_cells, "value length");
+        if let Some(plan) = &self.plan {
+            self.run_planned(plan, w, w_outside, delta, par, argmax);
+            match par {
+                Par::Seq => value.copy_from_slice(w),
+                Par::Rayon => value
+                    .par_chunks_mut(1 << 16)
+                    .zip(w.par_chunks(1 << 16))
+                    .for_each(|(v, x)| v.copy_from_slice(x)),
+            }
+            return;
+        }
         subtract_outside(w, w_outside, par);
         for a in 0..grid.dim() {
             contract_axis(w, grid.counts(), a, &self.toeplitz[a], None, par);
@@ -629,6 +1009,28 @@ impl BellmanOperator for CompatibleOperator {
                     .for_each_init(Vec::new, |dbuf, (c, vals)| chunk_task(dbuf, c, vals, None));
             }
         }
+    }
+
+    fn backup_in_place(
+        &self,
+        w: &mut [f64],
+        w_outside: f64,
+        delta: &dyn CellDelta,
+        par: Par,
+        argmax: Option<&mut [ArgmaxIndex]>,
+    ) {
+        match &self.plan {
+            Some(plan) => self.run_planned(plan, w, w_outside, delta, par, argmax),
+            None => {
+                let mut value = vec![0.0; w.len()];
+                self.backup(w, w_outside, delta, par, &mut value, argmax);
+                w.copy_from_slice(&value);
+            }
+        }
+    }
+
+    fn in_place_is_free(&self) -> bool {
+        self.plan.is_some()
     }
 
     fn expectation(&self, w: &[f64], w_outside: f64, state: StateId, input: InputId) -> f64 {
@@ -751,8 +1153,43 @@ pub(crate) mod tests {
         }
     }
 
+    /// The in-place backup equals the two-buffer one bitwise (values and argmax), for
+    /// [`Par::Seq`] and [`Par::Rayon`].
+    fn compare_in_place(op: &dyn BellmanOperator, salt: u64) {
+        let n = op.n_states();
+        let w: Vec<f64> = (0..n).map(|i| pseudo(i, salt)).collect();
+        let per_state: Vec<f64> = (0..n).map(|i| 0.05 * pseudo(i, salt ^ 3)).collect();
+        let per_input: Vec<f64> = (0..op.n_inputs()).map(|u| 0.01 * u as f64).collect();
+        let delta = TableCellDelta::new(per_state, per_input).unwrap();
+        for w_out in [0.0, 1.0] {
+            let mut v = vec![0.0; n];
+            let mut a = vec![0u16; n];
+            op.backup(&mut w.clone(), w_out, &delta, Par::Seq, &mut v, Some(&mut a));
+            for par in [Par::Seq, Par::Rayon] {
+                let mut wi = w.clone();
+                let mut ai = vec![0u16; n];
+                op.backup_in_place(&mut wi, w_out, &delta, par, Some(&mut ai));
+                assert_eq!(wi, v, "in place equals backup bitwise ({par:?})");
+                assert_eq!(ai, a);
+            }
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+        /// In-place backups (which save the synthesis one value array) equal the two-buffer
+        /// backups bitwise, and the tensor operators do them without a state-sized buffer.
+        #[test]
+        fn in_place_equals_backup(model in arb_model(), salt in 0u64..1000) {
+            let cfg = OperatorConfig { memory_limit: MemoryLimit::UNLIMITED, block_width: 1 + (salt as usize % 5) };
+            let compat = CompatibleOperator::new(model.clone(), 1e-6, &cfg).unwrap();
+            prop_assert!(compat.in_place_is_free());
+            compare_in_place(&compat, salt);
+            let exact = ExactOperator::new(model, &cfg).unwrap();
+            prop_assert!(exact.in_place_is_free());
+            compare_in_place(&exact, salt);
+        }
 
         /// The exact operator equals the explicit CSR abstraction (max abs difference ≤ 1e-12).
         #[test]
@@ -916,14 +1353,19 @@ pub(crate) mod tests {
                 .err()
                 .unwrap();
         assert!(e.to_string().contains("[1]"), "{e}");
-        // The compatible operator needs no grouping.
-        assert!(
-            CompatibleOperator::new(
-                model,
-                1e-6,
-                &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)
-            )
-            .is_ok()
-        );
+        // The compatible operator needs no grouping: without it, it gathers cell by cell,
+        // still equal to the explicit abstraction, and its in-place form copies.
+        let op = CompatibleOperator::new(
+            model.clone(),
+            1e-6,
+            &OperatorConfig::with_limit(MemoryLimit::UNLIMITED),
+        )
+        .unwrap();
+        assert!(!op.in_place_is_free());
+        let oracle =
+            build_sparse(&model, GriddingMode::COMPATIBLE_DEFAULT, 0.0, MemoryLimit::UNLIMITED)
+                .unwrap();
+        compare(&op, &oracle, 5);
+        compare_in_place(&op, 5);
     }
 }

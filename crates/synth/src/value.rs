@@ -358,10 +358,24 @@ pub struct Synthesis {
 /// with an upper bound), W and the backup output (f64 each), the argmax (u16) and the packed
 /// policy.
 pub fn memory_estimate(n_cells: usize, n_inputs: usize, n_active: usize, upper_bound: bool) -> u64 {
+    memory_estimate_with(n_cells, n_inputs, n_active, upper_bound, false)
+}
+
+/// [`memory_estimate`] for an operator whose backup runs in place
+/// ([`BellmanOperator::in_place_is_free`], `in_place = true`): then no separate output
+/// array is allocated.
+pub fn memory_estimate_with(
+    n_cells: usize,
+    n_inputs: usize,
+    n_active: usize,
+    upper_bound: bool,
+    in_place: bool,
+) -> u64 {
     let n = n_cells as u64;
     let values = n_active as u64 * n * 8 * if upper_bound { 2 } else { 1 };
     let policy = n_active as u64 * (n * bits_per_input(n_inputs) as u64).div_ceil(64) * 8;
-    values + 2 * n * 8 + 2 * n + policy
+    let buffers = if in_place { 1 } else { 2 };
+    values + buffers * n * 8 + 2 * n + policy
 }
 
 #[derive(Clone, Debug)]
@@ -730,8 +744,10 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                 Vec::with_capacity(self.sccs.len()),
             ),
         };
+        // An operator that backs up in place needs no output array (one value array less).
+        let in_place = self.op.in_place_is_free();
         let mut w = vec![0.0; n];
-        let mut out = vec![0.0; n];
+        let mut out = if in_place { Vec::new() } else { vec![0.0; n] };
         let mut argmax: Vec<ArgmaxIndex> = if updating { vec![0; n] } else { Vec::new() };
         // Sweeps of this bound so far (decides when checkpoints are taken).
         let mut total: usize = reports.iter().map(|r| r.sweeps).sum::<usize>() + first_sweep;
@@ -756,15 +772,35 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                     let s = first_slot + j;
                     self.fill_w(&mut w, s, &values);
                     let arg = updating.then_some(argmax.as_mut_slice());
-                    self.op.backup(&mut w, w_outside, self.delta, self.config.par, &mut out, arg);
+                    let result = if in_place {
+                        self.op.backup_in_place(
+                            &mut w,
+                            w_outside,
+                            self.delta,
+                            self.config.par,
+                            arg,
+                        );
+                        &mut w
+                    } else {
+                        self.op.backup(
+                            &mut w,
+                            w_outside,
+                            self.delta,
+                            self.config.par,
+                            &mut out,
+                            arg,
+                        );
+                        &mut out
+                    };
                     let table = match &mut policy_use {
                         PolicyUse::Update(p) => p.table_mut(q),
                         PolicyUse::Fixed(_) => None,
                     };
                     let pol = table.map(|t| (&argmax[..], t.bits(), t.words_mut()));
-                    let r = finish(bound, &mut out, &values[s], pol, self.config.par);
+                    let r = finish(bound, result, &values[s], pol, self.config.par);
                     residual = residual.max(r);
-                    std::mem::swap(&mut values[s], &mut out);
+                    // The old array becomes the next W (in place) or output buffer.
+                    std::mem::swap(&mut values[s], result);
                 }
                 observer.on_sweep(&SweepEvent {
                     bound,
@@ -791,7 +827,7 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                     _ => {}
                 }
                 if let Some(every) = every
-                    && total % every == 0
+                    && total.is_multiple_of(every)
                 {
                     let policy = match &policy_use {
                         PolicyUse::Update(p) => &**p,
@@ -1313,6 +1349,61 @@ mod tests {
                 let resumed = synthesize_from(&mdp, &labels, &dfa, &delta, &cfg, &mut NoObserver, Some(state)).unwrap();
                 assert_same(&plain, &resumed);
             }
+        }
+    }
+
+    /// A wrapper that says its backups run in place (through the trait's default in-place
+    /// backup), so that synthesis takes its one-array path.
+    struct InPlace<'a>(&'a FiniteMdp);
+
+    impl BellmanOperator for InPlace<'_> {
+        fn n_states(&self) -> usize {
+            self.0.n_states()
+        }
+        fn n_inputs(&self) -> usize {
+            self.0.n_inputs()
+        }
+        fn backup(
+            &self,
+            w: &mut [f64],
+            w_outside: f64,
+            delta: &dyn CellDelta,
+            par: Par,
+            value: &mut [f64],
+            argmax: Option<&mut [ArgmaxIndex]>,
+        ) {
+            self.0.backup(w, w_outside, delta, par, value, argmax)
+        }
+        fn expectation(&self, w: &[f64], w_outside: f64, s: StateId, u: InputId) -> f64 {
+            self.0.expectation(w, w_outside, s, u)
+        }
+        fn scratch_bytes(&self) -> u64 {
+            0
+        }
+        fn in_place_is_free(&self) -> bool {
+            true
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+
+        /// The in-place path (no output array) gives bitwise the two-buffer result, with the
+        /// upper bound and δ.
+        #[test]
+        fn in_place_operators_give_the_same_synthesis((mdp, letters) in arb_mdp(5, 3)) {
+            let dfa = Dfa::from_formula_text("F (a & X F b)", &ab()).unwrap();
+            let labels = single_letter_labels(&letters);
+            let cfg = SynthConfig {
+                stopping: Stopping::Converge { threshold: 1e-9, max_sweeps: 40 },
+                upper_bound: true,
+                par: Par::Seq,
+            };
+            let delta = ConstCellDelta(0.01);
+            let plain = run(&mdp, &labels, &dfa, &delta, &cfg);
+            let in_place = synthesize(&InPlace(&mdp), &labels, &dfa, &delta, &cfg, &mut NoObserver).unwrap();
+            assert_same(&plain, &in_place);
+            prop_assert!(memory_estimate_with(100, 5, 2, true, true) + 800 == memory_estimate(100, 5, 2, true));
         }
     }
 

@@ -342,6 +342,14 @@ fn check_intersection(
             }
             Err(e) => json!({ "ok": false, "error": format!("{e:#}") }),
         };
+        let own_mode = file.map_or(GriddingMode::Exact, |f| f.gridding);
+        let own_delta = file.map_or(DeltaSource::Computed, |f| f.delta);
+        if v["ok"] == json!(false)
+            && own_delta == DeltaSource::Computed
+            && pipeline::gridding_name(own_mode) == name
+        {
+            problems.push(format!("δ₃ ({name} mode): {}", v["error"].as_str().unwrap_or("?")));
+        }
         delta3.insert(name.to_string(), v);
     }
     let report = json!({

@@ -312,8 +312,8 @@ mod tests {
         let m = read_drn(&text).unwrap();
         assert_eq!(m.labels.len(), 8 * 8 + 1);
         assert_eq!(m.choices[0].len(), 9);
-        // x₀ = (−4, −5): cell (2, 1) of the 8 × 8 grid over [−10, 10]².
-        assert_eq!(m.states_with_label("init"), vec![2 * 8 + 1]);
+        // x₀ = (−4, −5): cell (2, 2) of the 8 × 8 grid over [−10, 10]² (width 2.5).
+        assert_eq!(m.states_with_label("init"), vec![2 * 8 + 2]);
         assert!(!m.states_with_label("p1").is_empty() && !m.states_with_label("p2").is_empty());
     }
 

@@ -219,9 +219,8 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let policy_dir = controller_text.strip_prefix("policy:").map(std::path::PathBuf::from);
     let refined = match &policy_dir {
         Some(dir) => Some(
-            crate::intersection::synthesis::refined_controller(&case, dir).map_err(|e| {
-                bad_input(format!("--controller policy:{}: {e:#}", dir.display()))
-            })?,
+            crate::intersection::synthesis::refined_controller(&case, dir)
+                .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?,
         ),
         None => None,
     };

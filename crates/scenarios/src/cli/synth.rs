@@ -876,7 +876,7 @@ mod tests {
     /// The public keys of issue 6 for every shipped tutorial (on a small grid).
     #[test]
     fn tutorial_summaries_have_the_public_keys() {
-        for (name, cells) in [("carpark1d", vec![200]), ("carpark2d", vec![30, 30])] {
+        for (name, cells) in [("carpark1d", vec![401]), ("carpark2d", vec![30, 30])] {
             let mut args = Args::for_source(Some(name), None);
             args.cells = Some(cells);
             args.sweeps = Some(5);

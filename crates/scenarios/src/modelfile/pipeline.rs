@@ -347,7 +347,7 @@ pub struct Abstraction {
 }
 
 enum Route {
-    Tensor(FactoredModel),
+    Tensor(Box<FactoredModel>),
     Sparse,
 }
 
@@ -396,7 +396,7 @@ pub fn build_abstraction(
         Some(&file.model.offset),
         &std_devs,
     ) {
-        Ok(model) => Route::Tensor(model),
+        Ok(model) => Route::Tensor(Box::new(model)),
         Err(AbstractionError::Structure { .. }) => Route::Sparse,
         Err(e) => return Err(file_error(file, "model", e.to_string())),
     };
@@ -423,13 +423,14 @@ pub fn build_abstraction(
         Route::Tensor(model) => match kernel {
             Kernel::Exact => (
                 Box::new(
-                    ExactOperator::new(model, &config).map_err(|e| memory_error(file, settings, e, limit))?,
+                    ExactOperator::new(*model, &config)
+                        .map_err(|e| memory_error(file, settings, e, limit))?,
                 ),
                 "tensor",
             ),
             Kernel::Compatible { tolerance } => (
                 Box::new(
-                    CompatibleOperator::new(model, tolerance, &config)
+                    CompatibleOperator::new(*model, tolerance, &config)
                         .map_err(|e| memory_error(file, settings, e, limit))?,
                 ),
                 "tensor",

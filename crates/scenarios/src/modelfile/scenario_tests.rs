@@ -14,7 +14,7 @@ use std::sync::Arc;
 
 use abstraction::memory::MemoryLimit;
 use abstraction::sparse::build_sparse_from_fn;
-use gmdp_core::{BellmanOperator, DfaStateId, InputId, Labelling, McConfig, Par, StateId};
+use gmdp_core::{DfaStateId, InputId, Labelling, McConfig, Par, StateId};
 use synth::{CellChoice, NoObserver, StateKind};
 
 use super::pipeline::{self, Overrides, Run, Settings};
@@ -281,7 +281,10 @@ fn carpark2d_36_inputs_end_to_end() {
         check_policy_attains_values(&r, 149);
         check_monte_carlo(&file, &r, 10);
     }
-    let small = run(&file, without_delta(settings(&file, GriddingMode::Compatible, Some(vec![40, 40]), None)));
+    let small = run(
+        &file,
+        without_delta(settings(&file, GriddingMode::Compatible, Some(vec![40, 40]), None)),
+    );
     check_policy_on_reachable(&file, &small);
 }
 

@@ -488,11 +488,14 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         }
         regions.push((name.clone(), cx.boxes(b, &format!("regions.{name}"), ny, false)?));
     }
-    if regions.len() > 32 {
+    if regions.len() > 10 {
         return Err(cx.err(
             &raw.regions.span(),
             "regions",
-            format!("{} regions; at most 32", regions.len()),
+            format!(
+                "{} regions; at most 10 (the ε-labels encode a cell's letters per proposition)",
+                regions.len()
+            ),
         ));
     }
     let known = |id: &str| regions.iter().any(|(n, _)| n == id);
@@ -529,6 +532,13 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
             let span = d.span();
             let d = d.get_ref();
             let n_states = cx.positive_int(&d.states, "spec.dfa.states")?;
+            if n_states > 4096 {
+                return Err(cx.err(
+                    &d.states.span(),
+                    "spec.dfa.states",
+                    format!("{n_states} states; a hand-written DFA has at most 4096"),
+                ));
+            }
             let state = |v: i64, at: &Range<usize>, field: &str| -> Result<usize, ModelFileError> {
                 if v < 0 || v as usize >= n_states {
                     return Err(cx.err(at, field, format!("state {v} is not in 0..{n_states}")));

@@ -9,7 +9,15 @@ use crate::support::{TempDir, bin, json, run, s};
 /// A run long enough to be killed part-way (about two seconds in the dev profile) whose
 /// values still change when it is killed: carpark2d on 100 × 100 cells, δ = 0, 1500 sweeps.
 const RUN: &[&str] = &[
-    "synth", "--scenario", "carpark2d", "--cells", "100,100", "--delta", "none", "--sweeps", "1500",
+    "synth",
+    "--scenario",
+    "carpark2d",
+    "--cells",
+    "100,100",
+    "--delta",
+    "none",
+    "--sweeps",
+    "1500",
     "--json",
 ];
 
@@ -61,30 +69,51 @@ fn a_killed_run_resumes_bit_identically() {
 
     // Resume, and run once without interruption.
     let resumed =
-        json(&run(&[RUN, &["--checkpoint", s(&ck), "--resume", "--save", s(&resumed_save)]].concat()));
+        json(&run(
+            &[RUN, &["--checkpoint", s(&ck), "--resume", "--save", s(&resumed_save)]].concat()
+        ));
     let plain = json(&run(&[RUN, &["--save", s(&plain_save)]].concat()));
     assert_eq!(resumed["resumed"], serde_json::json!(true));
     let at = resumed["resumed_at_sweep"].as_u64().unwrap();
-    assert!(at >= 40 && at < 1500 && at % 40 == 0, "resumed at sweep {at}");
+    assert!((40..1500).contains(&at) && at.is_multiple_of(40), "resumed at sweep {at}");
     // The resumed process did only the remaining sweeps …
     assert_eq!(resumed["sweeps_this_run"].as_u64().unwrap() + at, 1500);
     assert_eq!(plain["sweeps_this_run"].as_u64().unwrap(), 1500);
     // … and its values and policy are bitwise those of the uninterrupted run.
-    for key in ["p_robust", "sweeps", "residual", "stop_reason", "p_robust_by_initial", "first_input"] {
+    for key in
+        ["p_robust", "sweeps", "residual", "stop_reason", "p_robust_by_initial", "first_input"]
+    {
         assert_eq!(resumed[key], plain[key], "{key}");
     }
     let (a, b) = (files(&resumed_save), files(&plain_save));
     assert!(a.len() >= 3, "{a:?}");
-    assert_eq!(a.iter().map(|f| &f.0).collect::<Vec<_>>(), b.iter().map(|f| &f.0).collect::<Vec<_>>());
+    assert_eq!(
+        a.iter().map(|f| &f.0).collect::<Vec<_>>(),
+        b.iter().map(|f| &f.0).collect::<Vec<_>>()
+    );
     for ((name, x), (_, y)) in a.iter().zip(&b) {
         assert!(x == y, "{name} differs");
     }
 
     // A resume with other settings is refused (the checkpoint's fingerprint differs).
-    let other = ["synth", "--scenario", "carpark2d", "--cells", "100,100", "--delta", "none", "--sweeps", "1499"];
+    let other = [
+        "synth",
+        "--scenario",
+        "carpark2d",
+        "--cells",
+        "100,100",
+        "--delta",
+        "none",
+        "--sweeps",
+        "1499",
+    ];
     let out = run(&[&other[..], &["--checkpoint", s(&ck), "--resume"]].concat());
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("other inputs"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("other inputs"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
     // --save into an existing folder needs --force.
     let quick = ["synth", "--scenario", "carpark1d", "--sweeps", "3", "--json"];

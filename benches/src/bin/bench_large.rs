@@ -1,0 +1,290 @@
+//! The large runs of `cargo xtask bench`: one JSON object per run on stdout.
+//!
+//! ```text
+//! bench_large roofline
+//! bench_large backup --cells a,b,c,d --gridding exact|compatible [--reading variance|std-dev]
+//!                    [--reps R] [--roofline] [--block-width B]
+//! bench_large synth --cells a,b,c,d --gridding exact|compatible --reading variance|std-dev
+//! bench_large mc --controller DIR [--runs N] [--reading variance|std-dev]
+//! ```
+//!
+//! `backup` times `R` in-place backups of the case study's operator (the path synthesis
+//! takes) on a fixed W in [0, 1] with a constant δ, after one untimed warm-up, and reports
+//! ns per cell, GFlop/s from the operator's own flop count, GB/s from a model of its
+//! main-memory traffic, and with `--roofline` the machine's peak FMA throughput and STREAM
+//! triad bandwidth measured in the same process just before. `synth` runs `surrogate synth`
+//! (the full robust synthesis: grid, operator, labels, δ, value iteration) in this process
+//! and adds its wall time and peak RSS. `mc` times the closed-loop Monte Carlo of the 9-D
+//! system from both initial states with the refined controller of a saved synthesis.
+//! Each run is its own process so that its peak RSS (`VmHWM`) is its own.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use abstraction::memory::MemoryLimit;
+use abstraction::tensor::{CompatibleOperator, ExactOperator, OperatorConfig};
+use anyhow::{Context, bail};
+use gmdp_core::{BellmanOperator, ConstCellDelta, McConfig, Par, ParamChoice, run_monte_carlo};
+use scenarios::intersection::gridding;
+use scenarios::{DiscardRule, Intersection, NoiseReading};
+use serde_json::{Value, json};
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let result = match args.first().map(String::as_str) {
+        Some("roofline") => Ok(roofline()),
+        Some("backup") => backup(&args[1..]),
+        Some("synth") => synth(&args[1..]),
+        Some("mc") => mc(&args[1..]),
+        _ => Err(anyhow::anyhow!("usage: bench_large roofline|backup|synth|mc [options]")),
+    };
+    match result {
+        Ok(v) => emit(&v),
+        Err(e) => {
+            #[allow(clippy::print_stderr)]
+            {
+                eprintln!("bench_large: {e:#}");
+            }
+            std::process::exit(2);
+        }
+    }
+}
+
+#[allow(clippy::print_stdout)]
+fn emit(v: &Value) {
+    println!("{v}");
+}
+
+/// `--name value` from the arguments.
+fn opt<'a>(args: &'a [String], name: &str) -> Option<&'a str> {
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).map(String::as_str)
+}
+
+fn flag(args: &[String], name: &str) -> bool {
+    args.iter().any(|a| a == name)
+}
+
+fn cells(args: &[String]) -> anyhow::Result<Vec<usize>> {
+    let text = opt(args, "--cells").context("--cells a,b,c,d is required")?;
+    text.split(',')
+        .map(|t| t.trim().parse::<usize>().with_context(|| format!("--cells: '{t}'")))
+        .collect()
+}
+
+fn reading(args: &[String]) -> anyhow::Result<NoiseReading> {
+    match opt(args, "--reading").unwrap_or("variance") {
+        "variance" => Ok(NoiseReading::Variance),
+        "std-dev" => Ok(NoiseReading::StdDev),
+        other => bail!("--reading: expected variance or std-dev, got '{other}'"),
+    }
+}
+
+/// Peak resident set size of this process (`VmHWM`), in bytes.
+fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// CPU time (user + system) of this process so far, in seconds (clock ticks of 1/100 s).
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    let Some(end) = stat.rfind(')') else {
+        return f64::NAN;
+    };
+    let fields: Vec<&str> = stat[end + 2..].split_whitespace().collect();
+    let tick = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+    (tick(11) + tick(12)) / 100.0
+}
+
+fn threads() -> usize {
+    rayon::current_num_threads()
+}
+
+fn roofline() -> Value {
+    let t = threads();
+    json!({
+        "bench": "roofline",
+        "threads": t,
+        "peak_fma_gflops_1t": benches::roofline::peak_fma_gflops(1),
+        "peak_fma_gflops": benches::roofline::peak_fma_gflops(t),
+        "stream_triad_gbs": benches::roofline::stream_triad_gbs(t, 512),
+        "copy_gbs_1t": benches::roofline::copy_gbs(512),
+    })
+}
+
+/// Median, minimum and maximum.
+fn stats(times: &mut [f64]) -> (f64, f64, f64) {
+    times.sort_by(f64::total_cmp);
+    let n = times.len();
+    let med = if n % 2 == 1 { times[n / 2] } else { 0.5 * (times[n / 2 - 1] + times[n / 2]) };
+    (med, times[0], times[n - 1])
+}
+
+fn backup(args: &[String]) -> anyhow::Result<Value> {
+    let counts = cells(args)?;
+    let mode = opt(args, "--gridding").unwrap_or("exact");
+    let reps: usize = opt(args, "--reps").unwrap_or("3").parse().context("--reps")?;
+    if reps == 0 {
+        bail!("--reps must be at least 1");
+    }
+    let roof = flag(args, "--roofline").then(roofline);
+    let case = Intersection::builtin(reading(args)?);
+    let t_build = Instant::now();
+    let grid = gridding::proxy_grid(&case, &counts)?;
+    let model = gridding::factored_model(&case, grid)?;
+    let mut config = OperatorConfig::with_limit(MemoryLimit::gib(16.0));
+    if let Some(bw) = opt(args, "--block-width") {
+        config.block_width = bw.parse().context("--block-width")?;
+    }
+    let d = counts.len() as f64;
+    let (op, flops, estimate, g): (Box<dyn BellmanOperator>, f64, u64, usize) = match mode {
+        "exact" => {
+            let est = ExactOperator::memory_estimate(&model, &config)?.total();
+            let op = ExactOperator::new(model, &config)?;
+            let (f, g) = (op.flops_per_backup(), op.input_dependent_axes());
+            (Box::new(op), f, est, g)
+        }
+        "compatible" => {
+            let est = CompatibleOperator::memory_estimate(&model).total();
+            let op = CompatibleOperator::new(model, 1e-6, &config)?;
+            let f = op.flops_per_backup();
+            (Box::new(op), f, est, 0)
+        }
+        other => bail!("--gridding: expected exact or compatible, got '{other}'"),
+    };
+    let build_s = t_build.elapsed().as_secs_f64();
+    let n = op.n_states();
+    // Modelled main-memory traffic per backup (bytes): every pass over the tensor reads and
+    // writes 8 bytes per cell; the argmax writes 2.
+    let passes = if mode == "exact" { (d - g as f64) + 1.0 } else { d + 2.0 };
+    let bytes = n as f64 * (16.0 * passes + 2.0);
+    let w0: Vec<f64> = (0..n).map(|i| ((i * 7919) % 1000) as f64 / 1000.0).collect();
+    let mut w = w0.clone();
+    let mut argmax = vec![0u16; n];
+    let delta = ConstCellDelta(0.01);
+    let mut times = Vec::with_capacity(reps);
+    let mut cpu = 0.0;
+    for rep in 0..=reps {
+        w.copy_from_slice(&w0);
+        let c0 = cpu_seconds();
+        let t = Instant::now();
+        op.backup_in_place(&mut w, 0.0, &delta, Par::Rayon, Some(&mut argmax));
+        let s = t.elapsed().as_secs_f64();
+        if rep > 0 {
+            times.push(s);
+            cpu += cpu_seconds() - c0;
+        }
+    }
+    std::hint::black_box(&w);
+    let (med, min, max) = stats(&mut times);
+    let gflops = flops / med / 1e9;
+    let gbs = bytes / med / 1e9;
+    let mut v = json!({
+        "bench": "backup",
+        "gridding": mode,
+        "cells": counts,
+        "n_cells": n,
+        "n_inputs": op.n_inputs(),
+        "threads": threads(),
+        "reps": reps,
+        "build_s": build_s,
+        "median_s": med,
+        "min_s": min,
+        "max_s": max,
+        "ns_per_cell": med * 1e9 / n as f64,
+        "cpu_s_per_backup": cpu / reps as f64,
+        "gflops_per_cpu_s": flops * reps as f64 / cpu / 1e9,
+        "flops_per_backup": flops,
+        "gflops": gflops,
+        "modelled_bytes_per_backup": bytes,
+        "gbs": gbs,
+        "in_place": op.in_place_is_free(),
+        "operator_estimate_bytes": estimate,
+        "synthesis_estimate_bytes": synth::memory_estimate_with(n, op.n_inputs(), 1, false, op.in_place_is_free()) + op.scratch_bytes(),
+        "peak_rss_bytes": peak_rss_bytes(),
+    });
+    if let Some(r) = roof {
+        let peak = r["peak_fma_gflops"].as_f64().unwrap_or(f64::NAN);
+        let bw = r["stream_triad_gbs"].as_f64().unwrap_or(f64::NAN);
+        // Attainable throughput at this arithmetic intensity (flops per modelled byte).
+        let attainable = peak.min(flops / bytes * bw);
+        let obj = v.as_object_mut().expect("object");
+        obj.insert("fraction_of_fma_peak".into(), json!(gflops / peak));
+        obj.insert("fraction_of_stream".into(), json!(gbs / bw));
+        obj.insert("fraction_of_roofline".into(), json!(gflops / attainable));
+        obj.insert("roofline".into(), r);
+    }
+    Ok(v)
+}
+
+fn synth(args: &[String]) -> anyhow::Result<Value> {
+    let mut a = scenarios::cli::synth::Args::for_source(Some("intersection"), None);
+    let counts = cells(args)?;
+    a.cells = Some(counts.clone());
+    a.reading = Some(reading(args)?);
+    a.gridding = Some(opt(args, "--gridding").unwrap_or("exact").to_string());
+    a.memory_limit_gib = 16.0;
+    a.save = opt(args, "--save").map(PathBuf::from);
+    a.force = a.save.is_some();
+    a.json = true;
+    let t = Instant::now();
+    // Prints the synthesis' own JSON line first.
+    scenarios::cli::synth::run(a)?;
+    Ok(json!({
+        "bench": "synth",
+        "cells": counts,
+        "reading": opt(args, "--reading").unwrap_or("variance"),
+        "gridding": opt(args, "--gridding").unwrap_or("exact"),
+        "threads": threads(),
+        "wall_s": t.elapsed().as_secs_f64(),
+        "peak_rss_bytes": peak_rss_bytes(),
+    }))
+}
+
+fn mc(args: &[String]) -> anyhow::Result<Value> {
+    let dir = PathBuf::from(opt(args, "--controller").context("--controller DIR is required")?);
+    let runs: u64 = opt(args, "--runs").unwrap_or("1000").parse().context("--runs")?;
+    let case = Intersection::builtin(reading(args)?);
+    let t_load = Instant::now();
+    let controller = scenarios::intersection::synthesis::refined_controller(&case, &dir)?;
+    let load_s = t_load.elapsed().as_secs_f64();
+    let system = case.closed_loop()?;
+    let validity = case.validity_region(DiscardRule::AllExits);
+    let monitor = case.monitor();
+    let config = McConfig {
+        runs,
+        seed: 0,
+        horizon: 200,
+        par: Par::Rayon,
+        params: ParamChoice::Fixed(case.theta_nominal()),
+    };
+    let mut per_x0 = Vec::new();
+    let t = Instant::now();
+    for s in &case.params().initial_states {
+        let x0 = case.initial_state(s.proxy);
+        let summary =
+            run_monte_carlo(&system, &x0, &controller, &monitor, Some(&validity), &config)?;
+        per_x0.push(json!({
+            "x0": s.proxy,
+            "runs": summary.runs,
+            "success": summary.success,
+            "p_empirical": summary.p_empirical,
+        }));
+    }
+    let wall = t.elapsed().as_secs_f64();
+    Ok(json!({
+        "bench": "mc",
+        "controller": dir.display().to_string(),
+        "threads": threads(),
+        "runs_per_x0": runs,
+        "n_x0": per_x0.len(),
+        "load_s": load_s,
+        "wall_s": wall,
+        "results": per_x0,
+        "peak_rss_bytes": peak_rss_bytes(),
+    }))
+}

@@ -1,0 +1,554 @@
+//! `cargo xtask bench`: the criterion suites, the large runs and (optionally) Storm, into
+//! `bench/results.json` and `bench/results.md`.
+//!
+//! ```text
+//! cargo xtask bench [--vs-storm] [--full] [--no-criterion] [--scaling-max N] [--out DIR]
+//! ```
+//!
+//! - always: the criterion suite of one backup (`cargo bench -p abstraction --bench backup`;
+//!   medians and 95 % intervals from criterion's `estimates.json`), the machine roofline, the
+//!   backup-scaling table (both operators, 10⁶ … 3.3·10⁸ cells with the paper grid's agent
+//!   axes, each size in a fresh process with the roofline measured in that process just
+//!   before: ns per cell, GFlop/s, GB/s, fractions of the peaks, peak RSS) and the 2 × 1000
+//!   closed-loop Monte-Carlo runs of the 9-D system with a refined controller;
+//! - `--full`: robust synthesis on the paper-size grid (125 × 105 × 125 × 200) for both noise
+//!   readings and both gridding modes (wall time, sweeps, peak RSS of each run);
+//! - `--vs-storm`: the exported 2-D and 4-D models of [`STORM_CASES`] through Storm (PyPI
+//!   `stormpy`, the venv of `cargo xtask storm-check`): Storm's build and check times against
+//!   our whole run and our solve, values compared on every cell;
+//! - `--scaling-max N` stops the scaling table at N cells (quick runs), `--no-criterion`
+//!   skips the criterion suite.
+//!
+//! Every record keeps the command that produced it; the machine (CPU model, cores, memory),
+//! the commit and the load average before and after are written beside them.
+
+// xtask reports progress on stderr.
+#![allow(clippy::print_stderr)]
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use crate::{Result, XtaskError, cargo, root, run_step, scenario_features};
+
+/// The backup-scaling series: the paper grid's agent axes (125 × 105, contracted per input)
+/// and a growing simulator part, so that the flops per cell stay nearly constant.
+const SCALING: &[[usize; 4]] = &[
+    [125, 105, 8, 10],
+    [125, 105, 25, 32],
+    [125, 105, 50, 64],
+    [125, 105, 100, 100],
+    [125, 105, 125, 200],
+];
+
+/// The paper-size grid.
+const PAPER: &str = "125,105,125,200";
+
+/// A model exported for Storm.
+struct StormCase {
+    name: &'static str,
+    scenario: &'static str,
+    cells: &'static str,
+    gridding: &'static str,
+}
+
+/// The largest 2-D and 4-D models tried with Storm here (see docs/scaling.md for the search).
+const STORM_CASES: &[StormCase] = &[
+    StormCase {
+        name: "carpark2d-80x80",
+        scenario: "carpark2d",
+        cells: "80,80",
+        gridding: "compatible",
+    },
+    StormCase {
+        name: "intersection-4d",
+        scenario: "intersection",
+        cells: "14,14,14,16",
+        gridding: "compatible",
+    },
+];
+
+/// One result: the command, its JSON output lines (each a JSON object) and the wall time.
+struct Record {
+    command: String,
+    lines: Vec<String>,
+}
+
+fn capture(what: &str, cmd: &mut Command) -> Result<Record> {
+    let command = describe(cmd);
+    eprintln!("bench: {command}");
+    let out = cmd.output().map_err(|e| XtaskError::Failed(format!("{what}: cannot start: {e}")))?;
+    if !out.status.success() {
+        return Err(XtaskError::Failed(format!(
+            "{what} failed ({}):\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        )));
+    }
+    let lines = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(str::trim)
+        .filter(|l| l.starts_with('{'))
+        .map(str::to_string)
+        .collect();
+    Ok(Record { command, lines })
+}
+
+fn describe(cmd: &Command) -> String {
+    let root = root();
+    let prog = cmd.get_program().to_string_lossy().into_owned();
+    let prog = prog.strip_prefix(&format!("{}/", root.display())).unwrap_or(&prog).to_string();
+    let mut s = prog;
+    for a in cmd.get_args() {
+        s.push(' ');
+        s.push_str(&a.to_string_lossy());
+    }
+    s
+}
+
+/// The number after `"key":` (first occurrence) in a JSON text.
+fn num(text: &str, key: &str) -> Option<f64> {
+    let pat = format!("\"{key}\":");
+    let at = text.find(&pat)? + pat.len();
+    let rest = text[at..].trim_start();
+    let end = rest.find([',', '}', ']']).unwrap_or(rest.len());
+    rest[..end].trim().parse().ok()
+}
+
+/// The string after `"key":` in a JSON text.
+fn string(text: &str, key: &str) -> Option<String> {
+    let pat = format!("\"{key}\":\"");
+    let at = text.find(&pat)? + pat.len();
+    let end = text[at..].find('"')?;
+    Some(text[at..at + end].to_string())
+}
+
+fn json_escape(s: &str) -> String {
+    let mut o = String::with_capacity(s.len() + 2);
+    o.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => o.push_str("\\\""),
+            '\\' => o.push_str("\\\\"),
+            '\n' => o.push_str("\\n"),
+            c if (c as u32) < 0x20 => {
+                let _ = write!(o, "\\u{:04x}", c as u32);
+            }
+            c => o.push(c),
+        }
+    }
+    o.push('"');
+    o
+}
+
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+fn machine() -> String {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let model = cpuinfo
+        .lines()
+        .find(|l| l.starts_with("model name"))
+        .and_then(|l| l.split(':').nth(1))
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|| "unknown".into());
+    let flags = cpuinfo.lines().find(|l| l.starts_with("flags")).unwrap_or("");
+    let simd = if flags.contains(" avx512f") {
+        "AVX-512"
+    } else if flags.contains(" avx2") {
+        "AVX2"
+    } else {
+        "no AVX2"
+    };
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let mem_kb = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| {
+            m.lines()
+                .find(|l| l.starts_with("MemTotal"))
+                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<u64>().ok()))
+        })
+        .unwrap_or(0);
+    format!(
+        "{{\"cpu\":{},\"simd\":\"{simd}\",\"cores\":{cores},\"memory_gib\":{:.1}}}",
+        json_escape(&model),
+        mem_kb as f64 / 1024.0 / 1024.0
+    )
+}
+
+fn commit() -> String {
+    Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .current_dir(root())
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .map(|c| {
+            let dirty = Command::new("git")
+                .args(["status", "--porcelain", "--untracked-files=no"])
+                .current_dir(root())
+                .output()
+                .map(|o| !o.stdout.is_empty())
+                .unwrap_or(false);
+            if dirty { format!("{c}+dirty") } else { c }
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// Criterion's medians and 95 % intervals from `target/criterion/**/new/estimates.json`.
+fn criterion_results(dir: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else { continue };
+        let mut entries: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        entries.sort();
+        for p in entries {
+            if p.is_dir() {
+                if p.file_name().is_some_and(|n| n == "new") {
+                    let est = std::fs::read_to_string(p.join("estimates.json")).unwrap_or_default();
+                    let bench =
+                        std::fs::read_to_string(p.join("benchmark.json")).unwrap_or_default();
+                    let Some(id) = string(&bench, "full_id") else { continue };
+                    let Some(median_at) = est.find("\"median\":") else { continue };
+                    let m = &est[median_at..];
+                    let (Some(point), Some(lo), Some(hi)) =
+                        (num(m, "point_estimate"), num(m, "lower_bound"), num(m, "upper_bound"))
+                    else {
+                        continue;
+                    };
+                    out.push(format!(
+                        "{{\"bench\":\"criterion\",\"id\":{},\"median_s\":{},\"ci95_low_s\":{},\"ci95_high_s\":{}}}",
+                        json_escape(&id),
+                        point * 1e-9,
+                        lo * 1e-9,
+                        hi * 1e-9
+                    ));
+                } else {
+                    stack.push(p);
+                }
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn gib(bytes: Option<f64>) -> String {
+    bytes.map_or("–".into(), |b| format!("{:.2}", b / (1u64 << 30) as f64))
+}
+
+/// Runs the benchmarks; `args` are the arguments after `bench`.
+pub(crate) fn run(args: &[String]) -> Result {
+    let mut vs_storm = false;
+    let mut full = false;
+    let mut criterion = true;
+    let mut scaling_max = u64::MAX;
+    let mut out_dir = root().join("bench");
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--vs-storm" => vs_storm = true,
+            "--full" => full = true,
+            "--no-criterion" => criterion = false,
+            "--scaling-max" => {
+                let v =
+                    it.next().ok_or_else(|| XtaskError::Usage("--scaling-max needs N".into()))?;
+                scaling_max = v.parse::<f64>().map_err(|_| {
+                    XtaskError::Usage(format!("--scaling-max: '{v}' is not a number"))
+                })? as u64;
+            }
+            "--out" => {
+                let v =
+                    it.next().ok_or_else(|| XtaskError::Usage("--out needs a folder".into()))?;
+                out_dir = PathBuf::from(v);
+            }
+            other => {
+                return Err(XtaskError::Usage(format!(
+                    "bench: unknown option '{other}' (expected --vs-storm, --full, --no-criterion, --scaling-max N, --out DIR)"
+                )));
+            }
+        }
+    }
+    let start = Instant::now();
+    let load_before = load_average();
+    let root = root();
+    let features = scenario_features();
+    run_step(
+        "build bench_large, roofline, surrogate (release)",
+        cargo()
+            .args(["build", "--release", "--locked", "-p", "benches", "-p", "scenarios"])
+            .args(["--bin", "bench_large", "--bin", "roofline", "--bin", "surrogate"])
+            .args(&features),
+    )?;
+    let large = root.join("target/release/bench_large");
+    let surrogate = root.join("target/release/surrogate");
+    let mut records: Vec<Record> = Vec::new();
+    let mut md = String::new();
+
+    // 1. Criterion.
+    if criterion {
+        run_step(
+            "cargo bench -p abstraction --bench backup",
+            cargo().args(["bench", "--locked", "-p", "abstraction", "--bench", "backup"]),
+        )?;
+        let lines = criterion_results(&root.join("target/criterion/backup"));
+        md.push_str("## Criterion: one backup (`cargo bench -p abstraction --bench backup`)\n\n");
+        md.push_str("| benchmark | median s | 95 % interval s |\n|---|---|---|\n");
+        for l in &lines {
+            let _ = writeln!(
+                md,
+                "| {} | {:.4} | {:.4} – {:.4} |",
+                string(l, "id").unwrap_or_default(),
+                num(l, "median_s").unwrap_or(f64::NAN),
+                num(l, "ci95_low_s").unwrap_or(f64::NAN),
+                num(l, "ci95_high_s").unwrap_or(f64::NAN)
+            );
+        }
+        md.push('\n');
+        records.push(Record { command: "cargo bench -p abstraction --bench backup".into(), lines });
+    }
+
+    // 2. Roofline and the backup-scaling table.
+    records.push(capture("roofline", Command::new(&large).arg("roofline"))?);
+    md.push_str(
+        "## One backup, scaling in the number of cells (`bench_large backup … --roofline`)\n\n\
+         Agent axes 125 × 105 (contracted per input), simulator axes growing; 5 inputs; in-place \
+         backup as synthesis runs it; median of 3 after a warm-up; peak FMA and STREAM triad \
+         measured in the same process just before.\n\n\
+         | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak | of roofline | peak FMA GFlop/s | triad GB/s | peak RSS GiB | estimate GiB |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for mode in ["exact", "compatible"] {
+        for c in SCALING {
+            let n: u64 = c.iter().map(|&x| x as u64).product();
+            if n > scaling_max {
+                continue;
+            }
+            let cells = c.map(|x| x.to_string()).join(",");
+            let rec = capture(
+                "bench_large backup",
+                Command::new(&large).args([
+                    "backup",
+                    "--cells",
+                    &cells,
+                    "--gridding",
+                    mode,
+                    "--reps",
+                    "3",
+                    "--roofline",
+                ]),
+            )?;
+            if let Some(l) = rec.lines.last() {
+                let f = |k: &str| num(l, k).unwrap_or(f64::NAN);
+                let _ = writeln!(
+                    md,
+                    "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {:.1} | {:.2} | {:.0} % | {:.0} % | {:.0} | {:.1} | {} | {} |",
+                    f("n_cells"),
+                    f("median_s"),
+                    f("min_s"),
+                    f("max_s"),
+                    f("ns_per_cell"),
+                    f("gflops"),
+                    f("gbs"),
+                    100.0 * f("fraction_of_fma_peak"),
+                    100.0 * f("fraction_of_roofline"),
+                    f("peak_fma_gflops"),
+                    f("stream_triad_gbs"),
+                    gib(num(l, "peak_rss_bytes")),
+                    gib(num(l, "synthesis_estimate_bytes")),
+                );
+            }
+            records.push(rec);
+        }
+    }
+    md.push('\n');
+
+    // 3. Monte Carlo with a refined controller (coarse-grid synthesis, saved).
+    let controller = root.join("target/bench/controller");
+    records.push(capture(
+        "surrogate synth (controller for the Monte Carlo)",
+        Command::new(&surrogate)
+            .args(["synth", "--scenario", "intersection", "--json", "--force", "--save"])
+            .arg(&controller),
+    )?);
+    let mc = capture(
+        "bench_large mc",
+        Command::new(&large).args(["mc", "--runs", "1000", "--controller"]).arg(&controller),
+    )?;
+    if let Some(l) = mc.lines.last() {
+        let _ = writeln!(
+            md,
+            "## Closed-loop Monte Carlo of the 9-D system (`bench_large mc`)\n\n\
+             {} initial states × {} runs with the refined controller of a coarse-grid synthesis: \
+             **{:.3} s** wall ({} threads; loading the controller {:.3} s, not included).\n",
+            num(l, "n_x0").unwrap_or(f64::NAN),
+            num(l, "runs_per_x0").unwrap_or(f64::NAN),
+            num(l, "wall_s").unwrap_or(f64::NAN),
+            num(l, "threads").unwrap_or(f64::NAN),
+            num(l, "load_s").unwrap_or(f64::NAN),
+        );
+    }
+    records.push(mc);
+
+    // 4. Paper-size synthesis.
+    if full {
+        md.push_str(
+            "## Robust synthesis on the paper-size grid 125 × 105 × 125 × 200 (`bench_large synth`)\n\n\
+             | reading | gridding | wall s | synth s | sweeps | stop | p_robust | peak RSS GiB |\n|---|---|---|---|---|---|---|---|\n",
+        );
+        for reading in ["variance", "std-dev"] {
+            for mode in ["exact", "compatible"] {
+                let rec = capture(
+                    "bench_large synth",
+                    Command::new(&large).args([
+                        "synth",
+                        "--cells",
+                        PAPER,
+                        "--reading",
+                        reading,
+                        "--gridding",
+                        mode,
+                    ]),
+                )?;
+                let synth_line = rec.lines.first().cloned().unwrap_or_default();
+                let bench_line = rec.lines.last().cloned().unwrap_or_default();
+                let p = synth_line
+                    .find("\"p_robust\":")
+                    .map(|at| {
+                        let rest = &synth_line[at + 11..];
+                        rest[..rest.find(']').map_or(0, |e| e + 1)].to_string()
+                    })
+                    .unwrap_or_default();
+                let _ = writeln!(
+                    md,
+                    "| {reading} | {mode} | {:.1} | {:.1} | {} | {} | {p} | {} |",
+                    num(&bench_line, "wall_s").unwrap_or(f64::NAN),
+                    num(&synth_line, "synth_s").unwrap_or(f64::NAN),
+                    num(&synth_line, "sweeps").unwrap_or(f64::NAN),
+                    string(&synth_line, "stop_reason").unwrap_or_default(),
+                    gib(num(&bench_line, "peak_rss_bytes")),
+                );
+                records.push(rec);
+            }
+        }
+        md.push('\n');
+    }
+
+    // 5. Storm.
+    if vs_storm {
+        md.push_str(
+            "## Against Storm (`stormpy`, sound value iteration at 1e-10; plain Pmax, δ = 0, ε = 0)\n\n\
+             | model | cells | states | transitions | Storm build s | Storm check s | our run s | our solve s | check / solve | (build+check) / run | max abs diff |\n\
+             |---|---|---|---|---|---|---|---|---|---|---|\n",
+        );
+        let py = root.join("target/storm-venv/bin/python");
+        if !py.exists() {
+            return Err(XtaskError::Failed(
+                "no Storm venv: run `cargo xtask storm-check --quick` once first".into(),
+            ));
+        }
+        let dir = root.join("target/bench/storm");
+        std::fs::create_dir_all(&dir)
+            .map_err(|e| XtaskError::Failed(format!("creating {}: {e}", dir.display())))?;
+        for case in STORM_CASES {
+            let drn = dir.join(format!("{}.drn", case.name));
+            let ours = dir.join(format!("{}.synth", case.name));
+            records.push(capture(
+                "surrogate export",
+                Command::new(&surrogate)
+                    .args(["export", "--scenario", case.scenario, "--cells", case.cells])
+                    .args(["--gridding", case.gridding, "--format", "drn", "--min-entry", "0"])
+                    .arg("--out")
+                    .arg(&drn),
+            )?);
+            let synth = capture(
+                "surrogate synth",
+                Command::new(&surrogate)
+                    .args(["synth", "--scenario", case.scenario, "--cells", case.cells])
+                    .args(["--gridding", case.gridding, "--eps", "0", "--delta", "none"])
+                    .args(["--initial", "containing", "--threshold", "1e-14"])
+                    .args(["--max-sweeps", "100000", "--json", "--force", "--save"])
+                    .arg(&ours),
+            )?;
+            let storm = capture(
+                "storm_check.py",
+                Command::new(&py)
+                    .arg(root.join("xtask/storm_check.py"))
+                    .arg("--drn")
+                    .arg(&drn)
+                    .arg("--ours")
+                    .arg(&ours),
+            )?;
+            let s = synth.lines.last().cloned().unwrap_or_default();
+            let t = storm.lines.last().cloned().unwrap_or_default();
+            let run_s = num(&s, "wall_s").unwrap_or(f64::NAN);
+            let solve_s = num(&s, "synth_s").unwrap_or(f64::NAN);
+            let build = num(&t, "storm_build_s").unwrap_or(f64::NAN);
+            let check = num(&t, "storm_check_s").unwrap_or(f64::NAN);
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {build:.1} | {check:.2} | {run_s:.3} | {solve_s:.4} | {:.0}× | {:.0}× | {:.1e} |",
+                case.name,
+                case.cells,
+                num(&t, "states").unwrap_or(f64::NAN),
+                num(&t, "transitions").unwrap_or(f64::NAN),
+                check / solve_s,
+                (build + check) / run_s,
+                num(&t, "max_abs_diff").unwrap_or(f64::NAN),
+            );
+            records.push(synth);
+            records.push(storm);
+            let _ = std::fs::remove_file(&drn);
+        }
+        md.push('\n');
+    }
+
+    // Write the results.
+    let load_after = load_average();
+    let command = format!("cargo xtask bench {}", args.join(" ")).trim().to_string();
+    let machine = machine();
+    let commit = commit();
+    let mut json = String::new();
+    let _ = write!(
+        json,
+        "{{\n  \"command\": {},\n  \"commit\": {},\n  \"machine\": {machine},\n  \"load_average_before\": {},\n  \"load_average_after\": {},\n  \"wall_s\": {:.1},\n  \"records\": [\n",
+        json_escape(&command),
+        json_escape(&commit),
+        json_escape(&load_before),
+        json_escape(&load_after),
+        start.elapsed().as_secs_f64()
+    );
+    let mut first = true;
+    for r in &records {
+        for l in &r.lines {
+            if !first {
+                json.push_str(",\n");
+            }
+            first = false;
+            let _ =
+                write!(json, "    {{\"command\": {}, \"result\": {l}}}", json_escape(&r.command));
+        }
+    }
+    json.push_str("\n  ]\n}\n");
+    let header = format!(
+        "# Benchmarks\n\nCommand: `{command}` · commit `{commit}` · machine `{machine}` · load \
+         average before {load_before}, after {load_after} · {:.0} s in all.\n\nEvery number below \
+         is in `results.json` with the command that produced it.\n\n",
+        start.elapsed().as_secs_f64()
+    );
+    std::fs::create_dir_all(&out_dir)
+        .map_err(|e| XtaskError::Failed(format!("creating {}: {e}", out_dir.display())))?;
+    for (name, text) in [("results.json", json), ("results.md", header + &md)] {
+        let p = out_dir.join(name);
+        std::fs::write(&p, text)
+            .map_err(|e| XtaskError::Failed(format!("writing {}: {e}", p.display())))?;
+        eprintln!("bench: wrote {}", p.display());
+    }
+    Ok(())
+}
