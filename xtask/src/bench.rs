@@ -64,7 +64,7 @@ const STORM_CASES: &[StormCase] = &[
     StormCase {
         name: "intersection-4d",
         scenario: "intersection",
-        cells: "14,14,14,16",
+        cells: "10,10,10,10",
         gridding: "compatible",
     },
 ];
@@ -464,6 +464,7 @@ pub(crate) fn run(args: &[String]) -> Result {
                 Command::new(&surrogate)
                     .args(["export", "--scenario", case.scenario, "--cells", case.cells])
                     .args(["--gridding", case.gridding, "--format", "drn", "--min-entry", "0"])
+                    .args(["--memory-limit-gib", "16"])
                     .arg("--out")
                     .arg(&drn),
             )?);

@@ -4,7 +4,9 @@
 //! reading of its noise, 5 inputs, on grids shaped like the paper-size grid. Criterion reports
 //! the time per backup with cells as the throughput unit; a summary line per case adds
 //! ns per cell and GFlop/s (the operator's own flop count divided by the median of a few
-//! timed backups). Run: `cargo bench -p abstraction --bench backup`.
+//! timed backups). The in-place backup is timed, the path synthesis takes (the W refill
+//! before each backup is inside the criterion timing, about 1 ns per cell; the summary line
+//! excludes it). Run: `cargo bench -p abstraction --bench backup`.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -47,7 +49,6 @@ fn run_case(c: &mut Criterion, name: &str, op: &dyn BellmanOperator, flops: f64)
     let n = op.n_states();
     let w0: Vec<f64> = (0..n).map(|i| (i % 97) as f64 / 97.0).collect();
     let mut w = w0.clone();
-    let mut v = vec![0.0; n];
     let mut a = vec![0u16; n];
     let delta = ConstCellDelta(0.01);
     let mut group = c.benchmark_group("backup");
@@ -56,8 +57,8 @@ fn run_case(c: &mut Criterion, name: &str, op: &dyn BellmanOperator, flops: f64)
     group.bench_function(BenchmarkId::new(name, n), |bench| {
         bench.iter(|| {
             w.copy_from_slice(&w0);
-            op.backup(&mut w, 0.0, &delta, Par::Rayon, &mut v, Some(&mut a));
-            black_box(&v);
+            op.backup_in_place(&mut w, 0.0, &delta, Par::Rayon, Some(&mut a));
+            black_box(&w);
         })
     });
     group.finish();
@@ -65,7 +66,7 @@ fn run_case(c: &mut Criterion, name: &str, op: &dyn BellmanOperator, flops: f64)
     for _ in 0..5 {
         w.copy_from_slice(&w0);
         let t = Instant::now();
-        op.backup(&mut w, 0.0, &delta, Par::Rayon, &mut v, Some(&mut a));
+        op.backup_in_place(&mut w, 0.0, &delta, Par::Rayon, Some(&mut a));
         times.push(t.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);

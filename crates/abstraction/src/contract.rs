@@ -2,17 +2,21 @@
 //!
 //! `T'[…, i, …] = Σ_j K_sel[i, j] T[…, j, …]` where the matrix `K_sel` is selected by the
 //! index of an optional *parent* axis `p < axis` (already a source index when the parent was
-//! contracted first). Lines are batched into GEMMs (faer, sequential inside a task):
+//! contracted first). Lines are batched into GEMMs ([`gemm`], sequential inside a task):
 //!
 //! - when the axis has a long inner block (`inner ≥ MIN_INNER`), each outer slab is an
 //!   `n × inner` matrix and `K · X` is taken per column chunk of fixed width;
 //! - otherwise lines are rows of a strided matrix and `X · Kᵀ` is taken per fixed row chunk
 //!   of lines that share the same parent index.
 //!
+//! [`gemm`] is a register-blocked AVX-512 kernel (8 × 24 tiles, both operands packed, the
+//! kernels pre-packed when they are built) when the CPU has AVX-512F, and faer otherwise.
+//! Every output element is one sequential sum over the contracted index in both routes.
+//!
 //! Tasks have fixed shapes that do not depend on the thread count, and every output element
 //! is produced by exactly one task, so results are bitwise identical for any number of
 //! threads. Memory: one scratch buffer of at most `max(n · COL_CHUNK, ROW_CHUNK · n)` f64 per
-//! worker; the tensor is updated in place.
+//! worker plus the packing buffers of [`gemm`]; the tensor is updated in place.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef};

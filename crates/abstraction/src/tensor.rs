@@ -23,6 +23,14 @@
 //! down ([`crate::kernel`]), so with `W ∈ [0, 1]` the backup of a lower bound (w_outside = 0)
 //! never exceeds the true one and that of an upper bound (w_outside = 1) never falls below it.
 //!
+//! **In place**: both operators implement [`BellmanOperator::backup_in_place`] without a
+//! state-sized buffer (each column block reads all of its cells before it writes them; the
+//! compatible gather is split into a per-row column part and a per-block row part when the
+//! axes group as for the exact operator), which saves synthesis one value array: at the
+//! paper's 3.3·10⁸ cells, 2.6 GB. The exact operator contracts the first input-dependent
+//! axis for all inputs in one GEMM (kernels stacked) and folds the last one slab by slab
+//! into the maximum.
+//!
 //! Determinism: every task has a fixed shape that does not depend on the number of threads;
 //! [`Par::Seq`] and [`Par::Rayon`] give bitwise identical results.
 
@@ -42,15 +50,15 @@ pub struct OperatorConfig {
     /// Refuse to build when the operator's memory estimate exceeds this.
     pub memory_limit: MemoryLimit,
     /// Columns (cells of the input-independent axes) per block of the exact operator's
-    /// per-input stage; 64 is a good choice. Results do not depend on the thread count for any
+    /// per-input stage; 24 (the default, one register tile of the GEMM kernel) measured best here. Results do not depend on the thread count for any
     /// fixed value.
     pub block_width: usize,
 }
 
 impl OperatorConfig {
-    /// A limit and the default block width 64.
+    /// A limit and the default block width 24.
     pub fn with_limit(memory_limit: MemoryLimit) -> Self {
-        Self { memory_limit, block_width: 64 }
+        Self { memory_limit, block_width: 24 }
     }
 }
 
@@ -153,6 +161,10 @@ pub struct ExactOperator {
     /// Pool of kernels of the input-dependent group and `agent[u][a]` indices into it.
     pool: Vec<AxisKernel>,
     agent: Vec<Vec<usize>>,
+    /// Axis 0's kernels of all inputs stacked, `[(u·n₀ + i)·n₀ + j]` (with two or more
+    /// input-dependent axes; empty otherwise), and their packed panels.
+    stacked: Vec<f64>,
+    stacked_packed: Vec<f64>,
     block_width: usize,
     scratch: u64,
 }
@@ -173,6 +185,15 @@ impl ExactOperator {
                 if a < g && model.is_input_dependent(a) { model.n_inputs() as u64 } else { 1 };
             kb = kb.saturating_add(kernel_bytes(model, a).saturating_mul(copies));
         }
+        if g >= 2 {
+            // Axis 0's kernels stacked over the inputs, and packed.
+            let n0 = grid.counts()[0] as u128;
+            let m = model.n_inputs() as u128 * n0;
+            kb = kb.saturating_add(bytes_of(
+                m * n0 + crate::contract::packed_lhs_len(m as usize, n0 as usize) as u128,
+                8,
+            ));
+        }
         e.add("per-axis kernels", kb);
         e.add("scratch per worker × workers", Self::scratch_estimate(model, g, config.block_width));
         Ok(e)
@@ -185,9 +206,12 @@ impl ExactOperator {
         let bw = (block_width as u128).min(m_size).max(1);
         let nmax = *c.iter().max().unwrap_or(&1) as u128;
         let contraction = nmax * crate::contract::COL_CHUNK.max(crate::contract::ROW_CHUNK) as u128;
-        // Block buffer, two contraction buffers, best values, argmax (u16), δ run and the
-        // scratch of the input-independent contractions.
-        let per_worker = 4 * a_size * bw + bw + contraction + a_size * bw / 4;
+        // Block buffer, the stacked first-axis result (n_u blocks), two contraction buffers,
+        // best values, argmax (u16), δ run, the last axis' slab and the scratch of the
+        // input-independent contractions.
+        let n_u = model.n_inputs() as u128;
+        let per_worker =
+            (4 + n_u) * a_size * bw + 2 * bw + nmax * bw + contraction + a_size * bw / 4;
         bytes_of(per_worker * workers(), 8)
     }
 
@@ -217,7 +241,32 @@ impl ExactOperator {
             }
         }
         let scratch = Self::scratch_estimate(&model, g, config.block_width);
-        Ok(Self { model, g, fixed, pool, agent, block_width: config.block_width, scratch })
+        let (stacked, stacked_packed) = if g >= 2 {
+            let n0 = model.grid().counts()[0];
+            let mut st = Vec::with_capacity(model.n_inputs() * n0 * n0);
+            for row in &agent {
+                st.extend_from_slice(pool[row[0]].matrix(0));
+            }
+            let m = model.n_inputs() * n0;
+            let mut packed = vec![0.0; crate::contract::packed_lhs_len(m, n0)];
+            let op = Operand { ptr: st.as_ptr(), row_stride: n0, col_stride: 1 };
+            // SAFETY: the operand names the m × n₀ matrix `st`.
+            unsafe { crate::contract::pack_lhs(m, n0, op, &mut packed) };
+            (st, packed)
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        Ok(Self {
+            model,
+            g,
+            fixed,
+            pool,
+            agent,
+            stacked,
+            stacked_packed,
+            block_width: config.block_width,
+            scratch,
+        })
     }
 
     /// The model.
@@ -305,10 +354,10 @@ impl ExactOperator {
             shape.push(wb);
             let len = a_size * wb;
             bufs.gathered.resize(len, 0.0);
-            if g >= 2 {
+            if g >= 3 {
                 bufs.work.resize(len, 0.0);
             }
-            if g >= 3 {
+            if g >= 4 {
                 bufs.work2.resize(len, 0.0);
             }
             bufs.best.clear();
@@ -323,32 +372,57 @@ impl ExactOperator {
                     std::slice::from_raw_parts(w_ptr.get().add(ia * m_size + r0) as *const f64, wb)
                 };
                 bufs.gathered[ia * wb..(ia + 1) * wb].copy_from_slice(src);
+                prefetch_row(w_ptr, (ia + PREFETCH_AHEAD) * m_size + r0, wb, n_cells);
+            }
+            // Axis 0 for all inputs at once: the kernels of every input stacked into one
+            // (n_u·n₀) × n₀ matrix, so that each panel of the block is packed once, not n_u
+            // times (rows (u, i₀) of the result: input u's block at y[u·len..]).
+            let stacked = g >= 2;
+            if stacked {
+                let n0 = shape[0];
+                let cols = len / n0;
+                bufs.y.resize(n_inputs * len, 0.0);
+                // SAFETY: the stacked matrix is (n_u·n₀) × n₀, the block n₀ × cols and y
+                // (n_u·n₀) × cols, all distinct buffers.
+                unsafe {
+                    crate::contract::gemm(
+                        n_inputs * n0,
+                        n0,
+                        cols,
+                        Operand { ptr: self.stacked.as_ptr(), row_stride: n0, col_stride: 1 },
+                        Some(&self.stacked_packed),
+                        bufs.gathered.as_ptr(),
+                        cols,
+                        bufs.y.as_mut_ptr(),
+                        cols,
+                    )
+                };
             }
             for u in 0..n_inputs {
                 // Contract the input-dependent axes but the last out of place, alternating
                 // two buffers; the last one slab by slab, each slab folded into the maximum
                 // right away (so no block-sized result array is written and read back).
-                let mut in_gathered = true;
-                let mut in_work = false;
-                for a in 0..g.saturating_sub(1) {
+                // With the stacked first axis, input u's result of axis 0 is already in y.
+                let first_axis = if stacked { 1 } else { 0 };
+                // 0: the start (gathered block or y_u), 1: work, 2: work2.
+                let mut cur = 0usize;
+                for a in first_axis..g.saturating_sub(1) {
                     let k = &self.pool[self.agent[u][a]];
-                    let (src, dst): (&[f64], &mut [f64]) = if in_gathered {
-                        (&bufs.gathered, &mut bufs.work)
-                    } else if in_work {
-                        (&bufs.work, &mut bufs.work2)
-                    } else {
-                        (&bufs.work2, &mut bufs.work)
+                    let start: &[f64] =
+                        if stacked { &bufs.y[u * len..(u + 1) * len] } else { &bufs.gathered };
+                    let (src, dst, next): (&[f64], &mut [f64], usize) = match cur {
+                        0 => (start, &mut bufs.work, 1),
+                        1 => (&bufs.work, &mut bufs.work2, 2),
+                        _ => (&bufs.work2, &mut bufs.work, 1),
                     };
                     contract_block(src, dst, &shape, a, k, agent_parents[a]);
-                    in_work = in_gathered || !in_work;
-                    in_gathered = false;
+                    cur = next;
                 }
-                let cur: &[f64] = if in_gathered {
-                    &bufs.gathered
-                } else if in_work {
-                    &bufs.work
-                } else {
-                    &bufs.work2
+                let cur: &[f64] = match cur {
+                    0 if stacked => &bufs.y[u * len..(u + 1) * len],
+                    0 => &bufs.gathered,
+                    1 => &bufs.work,
+                    _ => &bufs.work2,
                 };
                 // Rows `ia` of the result come in slabs of `n_last` rows.
                 let n_last = if g == 0 { 1 } else { shape[g - 1] };
@@ -402,13 +476,7 @@ impl ExactOperator {
                         let row = &slab[i * wb..(i + 1) * wb];
                         let best = &mut bufs.best[ia * wb..(ia + 1) * wb];
                         let arg = &mut bufs.arg[ia * wb..(ia + 1) * wb];
-                        for r in 0..wb {
-                            let v = row[r] + w_outside - bufs.delta[r];
-                            if v > best[r] {
-                                best[r] = v;
-                                arg[r] = u as ArgmaxIndex;
-                            }
-                        }
+                        fold_max(row, w_outside, &bufs.delta, u as ArgmaxIndex, best, arg);
                     }
                 }
             }
@@ -440,6 +508,51 @@ impl ExactOperator {
                     .for_each_init(BlockBuffers::default, |bufs, b| block_task(bufs, b));
             }
         }
+    }
+}
+
+/// Rows ahead that the strided block gathers prefetch (the rows are `M · 8` bytes apart,
+/// too far for the hardware prefetchers).
+const PREFETCH_AHEAD: usize = 16;
+
+/// Hints the cache lines of `w[first .. first + len]` (clipped to `n`) into the caches.
+#[inline]
+fn prefetch_row(w: SharedMut<f64>, first: usize, len: usize, n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let end = (first + len).min(n);
+        let mut i = first;
+        while i < end {
+            // SAFETY: a prefetch never faults and the address is inside the buffer.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(w.get().add(i) as *const i8) };
+            i += 8;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (w, first, len, n);
+    }
+}
+
+/// `best[r], arg[r] ← (e[r] + w_outside − δ[r], u)` where that is strictly larger (the first
+/// maximiser wins ties; NaN never wins). Written without branches so that it vectorises.
+#[inline]
+fn fold_max(
+    e: &[f64],
+    w_outside: f64,
+    delta: &[f64],
+    u: ArgmaxIndex,
+    best: &mut [f64],
+    arg: &mut [ArgmaxIndex],
+) {
+    let n = e.len();
+    let (delta, best, arg) = (&delta[..n], &mut best[..n], &mut arg[..n]);
+    for r in 0..n {
+        let v = e[r] + w_outside - delta[r];
+        let better = v > best[r];
+        best[r] = if better { v } else { best[r] };
+        arg[r] = if better { u } else { arg[r] };
     }
 }
 
@@ -530,6 +643,7 @@ struct BlockBuffers {
     gathered: Vec<f64>,
     work: Vec<f64>,
     work2: Vec<f64>,
+    y: Vec<f64>,
     slab: Vec<f64>,
     best: Vec<f64>,
     arg: Vec<ArgmaxIndex>,
@@ -775,6 +889,7 @@ impl CompatibleOperator {
                     std::slice::from_raw_parts(w_ptr.get().add(ia * m_size + r0) as *const f64, wb)
                 };
                 bufs.gathered[ia * wb..(ia + 1) * wb].copy_from_slice(src);
+                prefetch_row(w_ptr, (ia + PREFETCH_AHEAD) * m_size + r0, wb, n_cells);
             }
             for ia in 0..a_size {
                 let first = ia * m_size + r0;

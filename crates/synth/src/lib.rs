@@ -28,6 +28,8 @@
 //!   the three relations summed by transitivity), the lower bound computed here bounds the
 //!   concrete satisfaction probability of the refined controller from below (Theorem 1 and
 //!   the robust synthesis of the paper's §6). Lower bounds are sound after every sweep.
+//!   A run can be checkpointed through its [`Observer`] ([`Checkpoint`], [`SynthState`]) and
+//!   continued bit-identically with [`synthesize_from`].
 //! - [`policy`]: the stationary policy per DFA state, bit-packed.
 //! - [`refine`]: the concrete controller (concrete state → abstract point → related cell →
 //!   policy input, DFA updated from concrete outputs), the value at an initial state under
