@@ -41,7 +41,7 @@ use anyhow::Context;
 use gmdp_core::{CellDelta, ConstCellDelta, Par};
 use serde_json::{Value, json};
 use synth::{
-    CellChoice, Dfa, EpsBall, Observer, Stopping, SynthConfig, SynthState, Synthesis,
+    CellChoice, Dfa, Observer, Stopping, SynthConfig, SynthState, Synthesis,
     initial_value, synthesize_from,
 };
 
@@ -666,11 +666,15 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let formula = case.params().spec.formula.clone();
     let dfa = Dfa::from_formula_text(&formula, abs.labels.propositions())
         .with_context(|| format!("the specification '{formula}'"))?;
-    let (delta, delta_parts): (Box<dyn CellDelta>, Value) = match delta_choice {
-        DeltaChoice::None => (Box::new(ConstCellDelta(0.0)), Value::Null),
-        DeltaChoice::Const(x) => (Box::new(ConstCellDelta(x)), Value::Null),
-        DeltaChoice::Computed => glue::computed_delta(case, &setup, &abs, args.delta2_norm)?,
-    };
+    let (delta, delta_parts, relation_d): (Box<dyn CellDelta>, Value, Option<nalgebra::DMatrix<f64>>) =
+        match delta_choice {
+            DeltaChoice::None => (Box::new(ConstCellDelta(0.0)), Value::Null, None),
+            DeltaChoice::Const(x) => (Box::new(ConstCellDelta(x)), Value::Null, None),
+            DeltaChoice::Computed => {
+                let (d, parts, rel_d) = glue::computed_delta(case, &setup, &abs, args.delta2_norm)?;
+                (d, parts, Some(rel_d))
+            }
+        };
     let build_s = start.elapsed().as_secs_f64();
     let n_active = dfa.sweep_order().iter().map(|s| s.states.len()).sum();
     let memory_bytes =
@@ -697,7 +701,8 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     )?;
     let synth_s = t_synth.elapsed().as_secs_f64();
 
-    let ball = EpsBall::euclidean(abs.grid.dim(), o.eps);
+    // Best-in-ε looks only at related cells: the relation's D-ellipsoid when δ is computed.
+    let ball = crate::modelfile::pipeline::relation_ball(&abs.grid, o.eps, relation_d.as_ref());
     let value_at = |values: &synth::ValueField, c: CellChoice, x0: &[f64]| {
         initial_value(&dfa, abs.labels.as_ref(), values, &result.policy, &abs.grid, &ball, c, x0)
     };
@@ -756,6 +761,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         "delta_parts": delta_parts,
         "initial": choice.as_str(),
         "delta_range": [delta.min(), delta.max()],
+        "relation_d": relation_d.as_ref().map(glue::relation_d_json),
     });
     if let Some(dir) = &args.save {
         let info = SaveInfo {

@@ -491,13 +491,15 @@ pub fn lift_delta(
 /// ε₁ = ε₂ = 0), δ₁ per input and the δ₂ field under `norm` from [`super::deltas`], lifted by
 /// [`lift_delta`] (δ₂ depends on v_A and v_S, grid axes 0 and 2).
 ///
-/// Returns the field and a JSON record of its parts.
+/// Returns the field, a JSON record of its parts and the relation's `D` (the best-in-ε cell
+/// of an initial state must lie in the ellipsoid `‖x − x̂‖_D ≤ ε` of the relation: cells in the
+/// larger Euclidean ball are not related and would not carry the guarantee).
 pub fn computed_delta(
     case: &Intersection,
     setup: &AbstractionSetup,
     abs: &Abstraction,
     norm: relations::ambiguity::DeltaNorm,
-) -> anyhow::Result<(Box<dyn gmdp_core::CellDelta>, Value)> {
+) -> anyhow::Result<(Box<dyn gmdp_core::CellDelta>, Value, nalgebra::DMatrix<f64>)> {
     let relation = gridding::delta3(case, &setup.counts, setup.mode, setup.eps)
         .context("δ₃ (gridding relation)")?;
     let delta1: Vec<f64> = super::deltas::delta1_per_input(case)
@@ -526,7 +528,7 @@ pub fn computed_delta(
         "delta3_route": relation.route.name(),
         "delta3_verified": relation.verification.verified,
     });
-    Ok((Box::new(lifted), parts))
+    Ok((Box::new(lifted), parts, relation.d.clone()))
 }
 
 /// The refined controller of a saved folder for the 9-D closed loop `A × E`: the concrete
@@ -559,13 +561,14 @@ pub fn refined_controller(
         .min_by(|a, b| a.1[0].abs().total_cmp(&b.1[0].abs()))
         .map(|(k, _)| gmdp_core::InputId::new(k))
         .context("no inputs")?;
-    let dim = saved.grid.dim();
+    let d = relation_d_of(settings)?;
+    let ball = crate::modelfile::pipeline::relation_ball(&saved.grid, eps, d.as_ref());
     Ok(synth::RefinedController::new(
         saved.dfa,
         saved.policy,
         saved.values,
         saved.grid,
-        synth::EpsBall::euclidean(dim, eps),
+        ball,
         choice,
         map,
         label,
@@ -574,8 +577,56 @@ pub fn refined_controller(
     ))
 }
 
+/// The relation's `D` recorded in a saved header (`settings.relation_d`, rows), when δ was
+/// computed; `None` otherwise (then the ε-ball is Euclidean and no guarantee is transferred).
+pub fn relation_d_of(settings: &Value) -> anyhow::Result<Option<nalgebra::DMatrix<f64>>> {
+    let Some(rows) = settings.get("relation_d").and_then(Value::as_array) else { return Ok(None) };
+    let n = rows.len();
+    let mut d = nalgebra::DMatrix::zeros(n, n);
+    for (i, row) in rows.iter().enumerate() {
+        let row = row.as_array().with_context(|| format!("settings.relation_d[{i}] is not a row"))?;
+        if row.len() != n {
+            bail!("settings.relation_d[{i}] has {} entries, expected {n}", row.len());
+        }
+        for (j, v) in row.iter().enumerate() {
+            d[(i, j)] = v.as_f64().with_context(|| format!("settings.relation_d[{i}][{j}] is not a number"))?;
+        }
+    }
+    Ok(Some(d))
+}
+
+/// `D` as JSON rows (for saved headers).
+pub fn relation_d_json(d: &nalgebra::DMatrix<f64>) -> Value {
+    json!((0..d.nrows()).map(|i| (0..d.ncols()).map(|j| d[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>())
+}
+
 #[cfg(test)]
 mod tests {
+    /// The best-in-ε ball of a computed relation is its D-ellipsoid, not the Euclidean ball:
+    /// a Euclidean-ball cell outside the ellipsoid is not related and carries no guarantee.
+    #[test]
+    fn relation_d_round_trips_and_ball_is_the_ellipsoid() {
+        let d = nalgebra::DMatrix::from_row_slice(2, 2, &[4.0, 1.0, 1.0, 2.0]);
+        let back = relation_d_of(&json!({ "relation_d": relation_d_json(&d) })).unwrap().unwrap();
+        assert_eq!(back, d);
+        assert!(relation_d_of(&json!({})).unwrap().is_none());
+        let grid = abstraction::grid::Grid::new(
+            AxisBox::new(vec![0.0, 0.0], vec![1.0, 1.0]).unwrap(),
+            vec![4, 4],
+        )
+        .unwrap();
+        let ball = crate::modelfile::pipeline::relation_ball(&grid, 0.5, Some(&d));
+        // zᵀ D z with z = (0.3, 0): 0.36 > 0.25, although ‖z‖ = 0.3 < 0.5.
+        assert!(!ball.contains(&[0.3, 0.0]));
+        assert!(synth::EpsBall::euclidean(2, 0.5).contains(&[0.3, 0.0]));
+        assert!(ball.contains(&[0.2, 0.0]));
+        // The bounding box contains the ellipsoid: its half-widths are ε √((D⁻¹)_ii).
+        let dinv = d.clone().try_inverse().unwrap();
+        for (i, h) in ball.half_widths().iter().enumerate() {
+            assert!((h - 0.5 * dinv[(i, i)].sqrt()).abs() < 1e-12);
+        }
+    }
+
     use super::*;
     use crate::conventions::NoiseReading;
     use gmdp_core::{ConstCellDelta, Par};

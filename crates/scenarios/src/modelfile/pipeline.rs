@@ -114,8 +114,10 @@ pub struct Settings {
     pub upper_bound: bool,
     /// The grid standard deviations of the quirk, when it applies.
     pub quirk_grid_std_devs: Option<Vec<f64>>,
-    /// Remarks for the report (quirks applied or dropped).
+    /// Remarks for the report (quirks applied or dropped, uncertain parameters).
     pub notes: Vec<String>,
+    /// The model has uncertain parameters θ (the abstraction is of `A(θ̂)` only).
+    pub uncertain_params: bool,
 }
 
 impl Settings {
@@ -173,7 +175,15 @@ impl Settings {
                 Some(q.clone())
             }
         };
+        let uncertain_params = file.model.params.is_some();
+        if uncertain_params {
+            notes.push(
+                "the model has uncertain parameters: the abstraction and δ are those of the nominal A(θ̂);                  no guarantee for other θ ∈ Θ (the ambiguity's δ₂ exists for the intersection template)"
+                    .to_string(),
+            );
+        }
         Ok(Settings {
+            uncertain_params,
             cells,
             gridding,
             truncation: file.abstraction.truncation,
@@ -197,9 +207,12 @@ impl Settings {
         }
     }
 
-    /// Whether the computed value transfers to the model: a computed δ and no quirk.
+    /// Whether the computed value transfers to the model: a computed δ, no quirk and no
+    /// uncertain parameters.
     pub fn guarantee(&self) -> bool {
-        self.quirk_grid_std_devs.is_none() && self.delta == DeltaSource::Computed
+        self.quirk_grid_std_devs.is_none()
+            && self.delta == DeltaSource::Computed
+            && !self.uncertain_params
     }
 
     /// The synthesis configuration.

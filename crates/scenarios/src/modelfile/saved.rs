@@ -264,7 +264,11 @@ pub fn report_markdown(file: &ModelFile, run: &Run, summary: &Value) -> String {
     ));
     md.push_str(&format!(
         "- guarantee for the model: {}\n",
-        if s.guarantee() { "yes (computed δ, no quirk)" } else { "no (see the notes)" }
+        if s.guarantee() {
+            "yes (computed δ, no quirk, no uncertain parameters)"
+        } else {
+            "no (see the notes)"
+        }
     ));
     for n in &s.notes {
         md.push_str(&format!("- note: {n}\n"));

@@ -26,7 +26,7 @@ use gmdp_core::{CellDelta, McConfig, Par, ParamChoice, run_monte_carlo, simulate
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use relations::ambiguity::DeltaNorm;
 use synth::{
-    CellChoice, Dfa, DfaMonitor, EpsBall, Stopping, SynthConfig, initial_value, synthesize,
+    CellChoice, Dfa, DfaMonitor, Stopping, SynthConfig, initial_value, synthesize,
 };
 
 use crate::cli::bad_input;
@@ -226,10 +226,8 @@ fn run_reading(
     let policy = Arc::new(result.policy);
 
     // 8: values at the initial states.
-    let d_flat: Vec<f64> = relation.d.transpose().iter().copied().collect();
-    let d_inv = relation.d.clone().try_inverse().context("D is not invertible")?;
-    let half: Vec<f64> = (0..4).map(|i| relation.epsilon * d_inv[(i, i)].max(0.0).sqrt()).collect();
-    let ball = EpsBall::weighted(d_flat, half, relation.epsilon);
+    // Best-in-ε and the refined controller look only at related cells (the D-ellipsoid).
+    let ball = crate::modelfile::pipeline::relation_ball(&abs.grid, relation.epsilon, Some(&relation.d));
     let x0s: Vec<[f64; 4]> = case.params().initial_states.iter().map(|s| s.proxy).collect();
     if x0s.len() < 2 {
         bail!("the scenario needs two initial states, it has {}", x0s.len());
