@@ -176,6 +176,37 @@ impl Policy {
         self.tables[q.index()].as_mut()
     }
 
+    /// The policy that follows `self` wherever the lower bound `values` of `self` is positive
+    /// and `fallback` (e.g. the nominal, δ = 0 policy) wherever it is 0.
+    ///
+    /// Soundness: the bound `V(q, x) ≤ P(ψ | q, x)` is proved by induction over the backups
+    /// `V(q, x) ≤ E_{π(q, x)}[W_q] − δ(x, π(q, x))`; a state with `V(q, x) = 0` claims nothing, so
+    /// any input may be applied there without weakening the bound anywhere else (successors with
+    /// value 0 contribute 0 to every expectation). The fallback only makes the controller behave
+    /// sensibly where no robust guarantee exists.
+    ///
+    /// # Panics
+    /// If the two policies or the values do not have the same shape (caller bug).
+    pub fn with_fallback(&self, values: &crate::value::ValueField, fallback: &Policy) -> Policy {
+        assert_eq!(self.n_cells, fallback.n_cells, "policy cells");
+        assert_eq!(self.n_cells, values.n_cells(), "value cells");
+        assert_eq!(self.n_inputs, fallback.n_inputs, "policy inputs");
+        assert_eq!(self.tables.len(), fallback.tables.len(), "policy DFA states");
+        let mut out = self.clone();
+        for (q, table) in out.tables.iter_mut().enumerate() {
+            let (Some(table), Some(fb)) = (table.as_mut(), fallback.tables[q].as_ref()) else {
+                continue;
+            };
+            let q = DfaStateId::new(q);
+            for cell in 0..self.n_cells {
+                if !(values.get(q, StateId::new(cell)) > 0.0) {
+                    table.set(cell, fb.get(cell));
+                }
+            }
+        }
+        out
+    }
+
     /// Bytes of storage.
     pub fn bytes(&self) -> u64 {
         self.tables.iter().flatten().map(PackedInputs::bytes).sum()

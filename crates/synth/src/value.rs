@@ -1121,6 +1121,34 @@ mod tests {
             check_against_enumeration(&mdp, &letters, &dfa, &ConstCellDelta(d))?;
         }
 
+        /// The robust policy with the nominal (δ = 0) policy as fallback where the robust
+        /// bound is 0 still attains the robust bound everywhere (Policy::with_fallback).
+        #[test]
+        fn fallback_policy_keeps_the_robust_bound((mdp, letters) in arb_mdp(5, 3), d in 0.05f64..0.4) {
+            let dfa = Dfa::from_formula_text("!b U a", &ab()).unwrap();
+            let labels = single_letter_labels(&letters);
+            let robust = run(&mdp, &labels, &dfa, &ConstCellDelta(d), &converge(1e-13));
+            let nominal = run(&mdp, &labels, &dfa, &ConstCellDelta(0.0), &converge(1e-13));
+            let merged = robust.policy.with_fallback(&robust.lower, &nominal.policy);
+            let q0 = dfa.initial();
+            for s in 0..letters.len() {
+                let cell = StateId::new(s);
+                let expected = if robust.lower.get(q0, cell) > 0.0 { &robust.policy } else { &nominal.policy };
+                prop_assert_eq!(merged.input(q0, cell), expected.input(q0, cell));
+            }
+            let pi = |q: DfaStateId, s: usize| merged.input(q, StateId::new(s)).map_or(0, |u| u.index());
+            let attained = policy_value(&mdp, &letters, &dfa, &ConstCellDelta(d), &pi);
+            for q in 0..dfa.n_states() {
+                let qid = DfaStateId::new(q);
+                if dfa.kind(qid) != StateKind::Active {
+                    continue;
+                }
+                for s in 0..letters.len() {
+                    prop_assert!(attained[q][s] >= robust.lower.get(qid, StateId::new(s)) - 1e-9);
+                }
+            }
+        }
+
         /// Two cyclic DFA states in sequence (`F (a & X F b)`).
         #[test]
         fn sequencing_matches_policy_enumeration((mdp, letters) in arb_mdp(4, 2)) {

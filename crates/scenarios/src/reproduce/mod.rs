@@ -25,9 +25,7 @@ use anyhow::{Context, bail};
 use gmdp_core::{CellDelta, McConfig, Par, ParamChoice, run_monte_carlo, simulate_trajectory};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use relations::ambiguity::DeltaNorm;
-use synth::{
-    CellChoice, Dfa, DfaMonitor, Stopping, SynthConfig, initial_value, synthesize,
-};
+use synth::{CellChoice, Dfa, DfaMonitor, Stopping, SynthConfig, initial_value, synthesize};
 
 use crate::cli::bad_input;
 use crate::conventions::{DiscardRule, NoiseReading};
@@ -208,6 +206,20 @@ fn run_reading(
         upper_bound: false,
         par: Par::Rayon,
     };
+    // The nominal (δ = 0) policy, kept only as the controller's fallback where the robust bound
+    // is 0 (`Policy::with_fallback`: no guarantee is claimed there, none is weakened elsewhere).
+    let nominal_policy =
+        clock.time(&format!("{tag}: nominal synthesis (fallback policy)"), || {
+            synthesize(
+                abs.operator.as_ref(),
+                abs.labels.as_ref(),
+                &dfa,
+                &gmdp_core::ConstCellDelta(0.0),
+                &config,
+                &mut synth::NoObserver,
+            )
+            .map(|r| r.policy)
+        })?;
     let bar = progress.bar(100, &format!("{tag}: synthesis"));
     let result = clock.time(&format!("{tag}: synthesis"), || {
         synthesize(
@@ -224,25 +236,19 @@ fn run_reading(
     // The value field and the policy are the largest arrays of the run: share them, never copy.
     let lower = Arc::new(result.lower);
     let policy = Arc::new(result.policy);
+    let controller_policy = Arc::new(policy.with_fallback(&lower, &nominal_policy));
+    drop(nominal_policy);
 
     // 8: values at the initial states.
     // Best-in-ε and the refined controller look only at related cells (the D-ellipsoid).
-    let ball = crate::modelfile::pipeline::relation_ball(&abs.grid, relation.epsilon, Some(&relation.d));
+    let ball =
+        crate::modelfile::pipeline::relation_ball(&abs.grid, relation.epsilon, Some(&relation.d));
     let x0s: Vec<[f64; 4]> = case.params().initial_states.iter().map(|s| s.proxy).collect();
     if x0s.len() < 2 {
         bail!("the scenario needs two initial states, it has {}", x0s.len());
     }
     let value_at = |choice: CellChoice, x0: &[f64; 4]| {
-        initial_value(
-            &dfa,
-            abs.labels.as_ref(),
-            &lower,
-            &policy,
-            &abs.grid,
-            &ball,
-            choice,
-            x0,
-        )
+        initial_value(&dfa, abs.labels.as_ref(), &lower, &policy, &abs.grid, &ball, choice, x0)
     };
     let mut p_best = [None, None];
     let mut p_cont = [None, None];
@@ -271,7 +277,7 @@ fn run_reading(
         .context("no inputs")?;
     let controller = synth::RefinedController::new(
         Arc::clone(&dfa),
-        Arc::clone(&policy),
+        controller_policy,
         Arc::clone(&lower),
         grid,
         ball.clone(),
@@ -437,6 +443,10 @@ pub fn run(opts: &Options) -> anyhow::Result<(PathBuf, Results)> {
     );
     conventions.insert("lateral_initial_state".into(), "ξ = β = dΨ = Ψ = s_y = 0".into());
     conventions.insert("theta_in_simulation".into(), "nominal (0.8, 0.8)".into());
+    conventions.insert(
+        "controller_fallback".into(),
+        "where the robust bound is 0 the controller applies the nominal (δ = 0) policy; no guarantee is claimed there".into(),
+    );
     let results = Results {
         grid: GridInfo {
             cells,
