@@ -41,8 +41,8 @@ use anyhow::Context;
 use gmdp_core::{CellDelta, ConstCellDelta, Par};
 use serde_json::{Value, json};
 use synth::{
-    CellChoice, Dfa, Observer, Stopping, SynthConfig, SynthState, Synthesis,
-    initial_value, synthesize_from,
+    CellChoice, Dfa, Observer, Stopping, SynthConfig, SynthState, Synthesis, initial_value,
+    synthesize_from,
 };
 
 use super::common::{self, bad_input, out};
@@ -666,15 +666,18 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let formula = case.params().spec.formula.clone();
     let dfa = Dfa::from_formula_text(&formula, abs.labels.propositions())
         .with_context(|| format!("the specification '{formula}'"))?;
-    let (delta, delta_parts, relation_d): (Box<dyn CellDelta>, Value, Option<nalgebra::DMatrix<f64>>) =
-        match delta_choice {
-            DeltaChoice::None => (Box::new(ConstCellDelta(0.0)), Value::Null, None),
-            DeltaChoice::Const(x) => (Box::new(ConstCellDelta(x)), Value::Null, None),
-            DeltaChoice::Computed => {
-                let (d, parts, rel_d) = glue::computed_delta(case, &setup, &abs, args.delta2_norm)?;
-                (d, parts, Some(rel_d))
-            }
-        };
+    let (delta, delta_parts, relation_d): (
+        Box<dyn CellDelta>,
+        Value,
+        Option<nalgebra::DMatrix<f64>>,
+    ) = match delta_choice {
+        DeltaChoice::None => (Box::new(ConstCellDelta(0.0)), Value::Null, None),
+        DeltaChoice::Const(x) => (Box::new(ConstCellDelta(x)), Value::Null, None),
+        DeltaChoice::Computed => {
+            let (d, parts, rel_d) = glue::computed_delta(case, &setup, &abs, args.delta2_norm)?;
+            (d, parts, Some(rel_d))
+        }
+    };
     let build_s = start.elapsed().as_secs_f64();
     let n_active = dfa.sweep_order().iter().map(|s| s.states.len()).sum();
     let memory_bytes =

@@ -584,12 +584,15 @@ pub fn relation_d_of(settings: &Value) -> anyhow::Result<Option<nalgebra::DMatri
     let n = rows.len();
     let mut d = nalgebra::DMatrix::zeros(n, n);
     for (i, row) in rows.iter().enumerate() {
-        let row = row.as_array().with_context(|| format!("settings.relation_d[{i}] is not a row"))?;
+        let row =
+            row.as_array().with_context(|| format!("settings.relation_d[{i}] is not a row"))?;
         if row.len() != n {
             bail!("settings.relation_d[{i}] has {} entries, expected {n}", row.len());
         }
         for (j, v) in row.iter().enumerate() {
-            d[(i, j)] = v.as_f64().with_context(|| format!("settings.relation_d[{i}][{j}] is not a number"))?;
+            d[(i, j)] = v
+                .as_f64()
+                .with_context(|| format!("settings.relation_d[{i}][{j}] is not a number"))?;
         }
     }
     Ok(Some(d))
@@ -597,7 +600,11 @@ pub fn relation_d_of(settings: &Value) -> anyhow::Result<Option<nalgebra::DMatri
 
 /// `D` as JSON rows (for saved headers).
 pub fn relation_d_json(d: &nalgebra::DMatrix<f64>) -> Value {
-    json!((0..d.nrows()).map(|i| (0..d.ncols()).map(|j| d[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>())
+    json!(
+        (0..d.nrows())
+            .map(|i| (0..d.ncols()).map(|j| d[(i, j)]).collect::<Vec<_>>())
+            .collect::<Vec<_>>()
+    )
 }
 
 #[cfg(test)]

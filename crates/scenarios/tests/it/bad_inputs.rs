@@ -394,7 +394,11 @@ fn cases() -> Vec<Case> {
         Case {
             what: "grid over the memory limit (cells flag)",
             input: Args(&["synth", "--scenario", "carpark2d", "--cells", "60000,60000"]),
-            expect: &["--cells 60000,60000", "estimated memory", "exceeds the limit of 8589934592 bytes"],
+            expect: &[
+                "--cells 60000,60000",
+                "estimated memory",
+                "exceeds the limit of 8589934592 bytes",
+            ],
         },
         Case {
             what: "relation infeasible on the tutorial's 1-D grid",
