@@ -137,29 +137,16 @@ fn read_le_words(path: &Path, expected: usize) -> anyhow::Result<Vec<[u8; 8]>> {
     Ok(out)
 }
 
-/// What the header records besides the synthesis itself.
-#[derive(Clone, Debug)]
-pub struct SaveInfo {
-    /// Scenario name.
-    pub scenario: String,
-    /// The scLTL formula.
-    pub formula: String,
-    /// Conventions and settings (merged into the header as they are).
-    pub settings: Value,
-}
-
-/// Saves values, policy and the initial-state field with grid metadata into `dir`.
-pub fn save(
+/// Writes the value arrays (`value_q{q}.f64`), the packed policy tables (`policy_q{q}.u64`) and
+/// the initial-state field (`p_initial.f64`) of a synthesis into `dir`, each atomically; returns
+/// the header's `files.values` and `files.policy` maps. Shared by every saver.
+pub fn write_arrays(
     dir: &Path,
-    info: &SaveInfo,
-    grid: &Grid,
-    inputs: &[Vec<f64>],
+    n: usize,
     labels: &dyn Labelling,
     dfa: &Dfa,
     result: &Synthesis,
-) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let n = grid.n_cells();
+) -> anyhow::Result<(serde_json::Map<String, Value>, serde_json::Map<String, Value>)> {
     let mut value_files = serde_json::Map::new();
     let mut policy_files = serde_json::Map::new();
     for q in 0..dfa.n_states() {
@@ -186,6 +173,33 @@ pub fn save(
         }
         Ok(())
     })?;
+    Ok((value_files, policy_files))
+}
+
+/// What the header records besides the synthesis itself.
+#[derive(Clone, Debug)]
+pub struct SaveInfo {
+    /// Scenario name.
+    pub scenario: String,
+    /// The scLTL formula.
+    pub formula: String,
+    /// Conventions and settings (merged into the header as they are).
+    pub settings: Value,
+}
+
+/// Saves values, policy and the initial-state field with grid metadata into `dir`.
+pub fn save(
+    dir: &Path,
+    info: &SaveInfo,
+    grid: &Grid,
+    inputs: &[Vec<f64>],
+    labels: &dyn Labelling,
+    dfa: &Dfa,
+    result: &Synthesis,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let n = grid.n_cells();
+    let (value_files, policy_files) = write_arrays(dir, n, labels, dfa, result)?;
     let kinds: Vec<&str> = (0..dfa.n_states())
         .map(|q| match dfa.kind(DfaStateId::new(q)) {
             StateKind::Accepting => "accepting",

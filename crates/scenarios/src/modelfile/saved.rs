@@ -29,7 +29,7 @@ use synth::{CellChoice, Dfa, EpsBall, PackedInputs, Policy, StateKind, ValueFiel
 use super::pipeline::{self, Run, Settings};
 use super::{ModelFile, SpecSource};
 use crate::cli::bad_input;
-use crate::intersection::synthesis::{initial_field_chunk, write_atomic};
+use crate::intersection::synthesis::write_atomic;
 
 /// The format tag of model-file folders.
 pub const SAVE_FORMAT: &str = "surrogate-model-synth/1";
@@ -42,22 +42,6 @@ pub fn fingerprint(bytes: &[u8]) -> String {
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
     format!("{h:016x}")
-}
-
-fn write_f64s(w: &mut impl Write, values: &[f64]) -> std::io::Result<()> {
-    for chunk in values.chunks(1 << 16) {
-        let buf: Vec<u8> = chunk.iter().flat_map(|v| v.to_le_bytes()).collect();
-        w.write_all(&buf)?;
-    }
-    Ok(())
-}
-
-fn write_u64s(w: &mut impl Write, values: &[u64]) -> std::io::Result<()> {
-    for chunk in values.chunks(1 << 16) {
-        let buf: Vec<u8> = chunk.iter().flat_map(|v| v.to_le_bytes()).collect();
-        w.write_all(&buf)?;
-    }
-    Ok(())
 }
 
 fn read_words(path: &Path, expected: usize) -> anyhow::Result<Vec<[u8; 8]>> {
@@ -144,38 +128,8 @@ pub fn save(
     let dfa = &run.dfa;
     let result = &run.synthesis;
     let n = grid.n_cells();
-    let mut value_files = serde_json::Map::new();
-    let mut policy_files = serde_json::Map::new();
-    for q in 0..dfa.n_states() {
-        let qid = DfaStateId::new(q);
-        if let Some(values) = result.lower.array(qid) {
-            let name = format!("value_q{q}.f64");
-            write_atomic(&dir.join(&name), |w| write_f64s(w, values))?;
-            value_files.insert(format!("{q}"), json!(name));
-        }
-        if let Some(table) = result.policy.table(qid) {
-            let name = format!("policy_q{q}.u64");
-            write_atomic(&dir.join(&name), |w| write_u64s(w, table.words()))?;
-            policy_files.insert(format!("{q}"), json!(name));
-        }
-    }
-    write_atomic(&dir.join("p_initial.f64"), |w| {
-        let mut buf = vec![0.0; 1 << 16];
-        let mut first = 0;
-        while first < n {
-            let len = (n - first).min(buf.len());
-            initial_field_chunk(
-                dfa,
-                &run.abstraction.labels,
-                &result.lower,
-                first,
-                &mut buf[..len],
-            );
-            write_f64s(w, &buf[..len])?;
-            first += len;
-        }
-        Ok(())
-    })?;
+    let (value_files, policy_files) =
+        crate::intersection::synthesis::write_arrays(dir, n, &run.abstraction.labels, dfa, result)?;
     write_atomic(&dir.join("model.toml"), |w| w.write_all(text.as_bytes()))?;
     let formula = match &file.spec {
         SpecSource::Formula(f) => json!(f),
