@@ -16,6 +16,10 @@ use std::collections::BTreeMap;
 use serde::Deserialize;
 use toml::Spanned;
 
+use super::schema::{
+    Ctx, RawInitial, RawRelation, RawSimulation, RawSynthesis, gridding_word, label_faces_word,
+    relation_section, simulation_section, synthesis_section,
+};
 use super::{DeltaSource, GriddingMode, InitialCell, LabelFaces, ModelFileError};
 use crate::conventions::NoiseReading;
 use crate::intersection::params::{
@@ -68,37 +72,6 @@ struct RawAbstraction {
     cells: Spanned<Vec<i64>>,
     gridding: Option<Spanned<String>>,
     labels: Option<Spanned<String>>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawRelation {
-    epsilon: Spanned<f64>,
-    delta: Spanned<toml::Value>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSynthesis {
-    max_sweeps: Option<Spanned<i64>>,
-    threshold: Option<Spanned<f64>>,
-    fixed_sweeps: Option<Spanned<i64>>,
-    initial_cell: Option<Spanned<String>>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawInitial {
-    name: String,
-    state: Spanned<Vec<f64>>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSimulation {
-    runs: Option<Spanned<i64>>,
-    horizon: Option<Spanned<i64>>,
-    seed: Option<Spanned<i64>>,
 }
 
 /// A validated intersection-template file.
@@ -269,104 +242,17 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
         }
         cells.push(*c as usize);
     }
-    let gridding = match ab.gridding.as_ref().map(|s| s.get_ref().as_str()) {
-        None | Some("exact") => GriddingMode::Exact,
-        Some("compatible") => GriddingMode::Compatible,
-        Some(other) => {
-            return Err(err(
-                ab.gridding.as_ref().expect("some").span(),
-                "abstraction.gridding",
-                format!("unknown gridding '{other}' (exact or compatible)"),
-            ));
-        }
-    };
-    let labels = match ab.labels.as_ref().map(|s| s.get_ref().as_str()) {
-        None | Some("all-faces") => LabelFaces::AllFaces,
-        Some("interior") => LabelFaces::Interior,
-        Some(other) => {
-            return Err(err(
-                ab.labels.as_ref().expect("some").span(),
-                "abstraction.labels",
-                format!("unknown label rule '{other}' (all-faces or interior)"),
-            ));
-        }
-    };
+    let cx = Ctx { text, origin };
+    let gridding = gridding_word(&cx, ab.gridding.as_ref())?;
+    let labels = label_faces_word(&cx, ab.labels.as_ref())?;
     let rel = raw.relation.get_ref();
-    let epsilon = *rel.epsilon.get_ref();
-    if !(epsilon >= 0.0) || !epsilon.is_finite() {
-        return Err(err(
-            rel.epsilon.span(),
-            "relation.epsilon",
-            format!("must be finite and ≥ 0, got {epsilon}"),
-        ));
-    }
-    let delta = match rel.delta.get_ref() {
-        toml::Value::String(s) if s == "computed" => DeltaSource::Computed,
-        toml::Value::String(s) if s == "none" => DeltaSource::None,
-        toml::Value::Float(v) if (0.0..=1.0).contains(v) => DeltaSource::Const(*v),
-        toml::Value::Integer(v) if (0..=1).contains(v) => DeltaSource::Const(*v as f64),
-        other => {
-            return Err(err(
-                rel.delta.span(),
-                "relation.delta",
-                format!("expected \"computed\", \"none\" or a number in [0, 1], got {other}"),
-            ));
-        }
-    };
-    let pos = |v: &Spanned<i64>, field: &str| -> Result<usize, ModelFileError> {
-        let x = *v.get_ref();
-        if x < 1 {
-            return Err(err(v.span(), field, format!("must be ≥ 1, got {x}")));
-        }
-        Ok(x as usize)
-    };
-    let sy = &raw.synthesis;
-    let max_sweeps = sy
-        .max_sweeps
-        .as_ref()
-        .map(|v| pos(v, "synthesis.max_sweeps"))
-        .transpose()?
-        .unwrap_or(10_000);
-    let threshold = match &sy.threshold {
-        Some(t) if !(*t.get_ref() > 0.0 && *t.get_ref() < 1.0) => {
-            return Err(err(
-                t.span(),
-                "synthesis.threshold",
-                format!("must lie in (0, 1), got {}", t.get_ref()),
-            ));
-        }
-        Some(t) => *t.get_ref(),
-        None => 1e-6,
-    };
-    let fixed_sweeps =
-        sy.fixed_sweeps.as_ref().map(|v| pos(v, "synthesis.fixed_sweeps")).transpose()?;
-    let initial_cell = match sy.initial_cell.as_ref().map(|s| s.get_ref().as_str()) {
-        None | Some("best-in-eps") => InitialCell::BestInEps,
-        Some("containing") => InitialCell::Containing,
-        Some(other) => {
-            return Err(err(
-                sy.initial_cell.as_ref().expect("some").span(),
-                "synthesis.initial_cell",
-                format!("unknown initial-cell rule '{other}' (containing or best-in-eps)"),
-            ));
-        }
-    };
-    let si = &raw.simulation;
-    let runs =
-        si.runs.as_ref().map(|v| pos(v, "simulation.runs")).transpose()?.unwrap_or(1000) as u64;
-    let horizon =
-        si.horizon.as_ref().map(|v| pos(v, "simulation.horizon")).transpose()?.unwrap_or(200);
-    let seed = match &si.seed {
-        Some(v) if *v.get_ref() < 0 => {
-            return Err(err(
-                v.span(),
-                "simulation.seed",
-                format!("must be ≥ 0, got {}", v.get_ref()),
-            ));
-        }
-        Some(v) => *v.get_ref() as u64,
-        None => 0,
-    };
+    let relation = relation_section(&cx, rel)?;
+    let (epsilon, delta) = (relation.epsilon, relation.delta);
+    let sy = synthesis_section(&cx, &raw.synthesis)?;
+    let (max_sweeps, threshold, fixed_sweeps, initial_cell) =
+        (sy.max_sweeps, sy.threshold, sy.fixed_sweeps, sy.initial_cell);
+    let si = simulation_section(&cx, &raw.simulation)?;
+    let (runs, horizon, seed) = (si.runs, si.horizon, si.seed);
     let mut field_lines = BTreeMap::new();
     field_lines.insert("model".to_string(), line_of(text, model_span.start));
     field_lines.insert("abstraction.cells".to_string(), line_of(text, ab.cells.span().start));

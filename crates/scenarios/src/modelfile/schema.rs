@@ -110,47 +110,47 @@ struct RawAbstraction {
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawRelation {
-    epsilon: Spanned<f64>,
-    delta: Spanned<toml::Value>,
+pub(super) struct RawRelation {
+    pub(super) epsilon: Spanned<f64>,
+    pub(super) delta: Spanned<toml::Value>,
 }
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawSynthesis {
-    max_sweeps: Option<Spanned<i64>>,
-    threshold: Option<Spanned<f64>>,
-    fixed_sweeps: Option<Spanned<i64>>,
-    initial_cell: Option<Spanned<String>>,
+pub(super) struct RawSynthesis {
+    pub(super) max_sweeps: Option<Spanned<i64>>,
+    pub(super) threshold: Option<Spanned<f64>>,
+    pub(super) fixed_sweeps: Option<Spanned<i64>>,
+    pub(super) initial_cell: Option<Spanned<String>>,
 }
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawInitial {
-    name: String,
-    state: Spanned<Vec<f64>>,
+pub(super) struct RawInitial {
+    pub(super) name: String,
+    pub(super) state: Spanned<Vec<f64>>,
 }
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawSimulation {
-    runs: Option<Spanned<i64>>,
-    horizon: Option<Spanned<i64>>,
-    seed: Option<Spanned<i64>>,
+pub(super) struct RawSimulation {
+    pub(super) runs: Option<Spanned<i64>>,
+    pub(super) horizon: Option<Spanned<i64>>,
+    pub(super) seed: Option<Spanned<i64>>,
 }
 
-struct Ctx<'a> {
-    text: &'a str,
-    origin: &'a str,
+pub(super) struct Ctx<'a> {
+    pub(super) text: &'a str,
+    pub(super) origin: &'a str,
 }
 
 impl Ctx<'_> {
-    fn line(&self, span: &Range<usize>) -> usize {
+    pub(super) fn line(&self, span: &Range<usize>) -> usize {
         let end = span.start.min(self.text.len());
         self.text[..end].bytes().filter(|b| *b == b'\n').count() + 1
     }
 
-    fn err(
+    pub(super) fn err(
         &self,
         span: &Range<usize>,
         field: impl Into<String>,
@@ -264,7 +264,11 @@ impl Ctx<'_> {
         AxisBox::from_intervals("box", &pairs).map_err(|e| self.err(&span, field, e.to_string()))
     }
 
-    fn positive_int(&self, v: &Spanned<i64>, field: &str) -> Result<usize, ModelFileError> {
+    pub(super) fn positive_int(
+        &self,
+        v: &Spanned<i64>,
+        field: &str,
+    ) -> Result<usize, ModelFileError> {
         let x = *v.get_ref();
         if x < 1 {
             return Err(self.err(&v.span(), field, format!("must be ≥ 1, got {x}")));
@@ -643,17 +647,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
             format!("{n_inputs_total} inputs in all; at most 65536"),
         ));
     }
-    let gridding = match ab.gridding.as_ref().map(|s| s.get_ref().as_str()) {
-        None | Some("exact") => GriddingMode::Exact,
-        Some("compatible") => GriddingMode::Compatible,
-        Some(other) => {
-            return Err(cx.err(
-                &ab.gridding.as_ref().expect("some").span(),
-                "abstraction.gridding",
-                format!("unknown gridding '{other}' (exact or compatible)"),
-            ));
-        }
-    };
+    let gridding = gridding_word(&cx, ab.gridding.as_ref())?;
     let truncation = match &ab.truncation {
         None => 1e-12,
         Some(t) => {
@@ -668,17 +662,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
             v
         }
     };
-    let labels = match ab.labels.as_ref().map(|s| s.get_ref().as_str()) {
-        None | Some("all-faces") => LabelFaces::AllFaces,
-        Some("interior") => LabelFaces::Interior,
-        Some(other) => {
-            return Err(cx.err(
-                &ab.labels.as_ref().expect("some").span(),
-                "abstraction.labels",
-                format!("unknown label rule '{other}' (all-faces or interior)"),
-            ));
-        }
-    };
+    let labels = label_faces_word(&cx, ab.labels.as_ref())?;
     let label_norm = match ab.label_norm.as_ref().map(|s| s.get_ref().as_str()) {
         None | Some("inf") => LabelNorm::Inf,
         Some("two") => LabelNorm::Two,
@@ -717,65 +701,10 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
 
     // Relation.
     let rel = raw.relation.get_ref();
-    let epsilon = *rel.epsilon.get_ref();
-    if !(epsilon >= 0.0) || !epsilon.is_finite() {
-        return Err(cx.err(
-            &rel.epsilon.span(),
-            "relation.epsilon",
-            format!("must be finite and ≥ 0, got {epsilon}"),
-        ));
-    }
-    let delta = match rel.delta.get_ref() {
-        toml::Value::String(s) if s == "computed" => DeltaSource::Computed,
-        toml::Value::String(s) if s == "none" => DeltaSource::None,
-        toml::Value::Float(v) if (0.0..=1.0).contains(v) => DeltaSource::Const(*v),
-        toml::Value::Integer(v) if (0..=1).contains(v) => DeltaSource::Const(*v as f64),
-        other => {
-            return Err(cx.err(
-                &rel.delta.span(),
-                "relation.delta",
-                format!("expected \"computed\", \"none\" or a number in [0, 1], got {other}"),
-            ));
-        }
-    };
-    let relation = RelationSpec { epsilon, delta };
+    let relation = relation_section(&cx, rel)?;
 
     // Synthesis.
-    let sy = &raw.synthesis;
-    let max_sweeps = match &sy.max_sweeps {
-        Some(v) => cx.positive_int(v, "synthesis.max_sweeps")?,
-        None => 10_000,
-    };
-    let threshold = match &sy.threshold {
-        Some(t) => {
-            let v = *t.get_ref();
-            if !(v > 0.0 && v < 1.0) {
-                return Err(cx.err(
-                    &t.span(),
-                    "synthesis.threshold",
-                    format!("must lie in (0, 1), got {v}"),
-                ));
-            }
-            v
-        }
-        None => 1e-6,
-    };
-    let fixed_sweeps = match &sy.fixed_sweeps {
-        Some(v) => Some(cx.positive_int(v, "synthesis.fixed_sweeps")?),
-        None => None,
-    };
-    let initial_cell = match sy.initial_cell.as_ref().map(|s| s.get_ref().as_str()) {
-        None | Some("best-in-eps") => InitialCell::BestInEps,
-        Some("containing") => InitialCell::Containing,
-        Some(other) => {
-            return Err(cx.err(
-                &sy.initial_cell.as_ref().expect("some").span(),
-                "synthesis.initial_cell",
-                format!("unknown initial-cell rule '{other}' (containing or best-in-eps)"),
-            ));
-        }
-    };
-    let synthesis = SynthesisSpec { max_sweeps, threshold, fixed_sweeps, initial_cell };
+    let synthesis = synthesis_section(&cx, &raw.synthesis)?;
 
     // Initial states.
     if raw.initial_states.get_ref().is_empty() {
@@ -807,26 +736,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
     }
 
     // Simulation.
-    let si = &raw.simulation;
-    let runs = match &si.runs {
-        Some(v) => cx.positive_int(v, "simulation.runs")? as u64,
-        None => 1000,
-    };
-    let horizon = match &si.horizon {
-        Some(v) => cx.positive_int(v, "simulation.horizon")?,
-        None => 200,
-    };
-    let seed = match &si.seed {
-        Some(v) if *v.get_ref() >= 0 => *v.get_ref() as u64,
-        Some(v) => {
-            return Err(cx.err(
-                &v.span(),
-                "simulation.seed",
-                format!("must be ≥ 0, got {}", v.get_ref()),
-            ));
-        }
-        None => 0,
-    };
+    let simulation = simulation_section(&cx, &raw.simulation)?;
 
     let mut field_lines = BTreeMap::new();
     let mut put = |field: &str, span: Range<usize>| {
@@ -884,8 +794,137 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         relation,
         synthesis,
         initial_states,
-        simulation: SimulationSpec { runs, horizon, seed },
+        simulation,
     })
+}
+
+/// `abstraction.gridding`: `exact` (default) or `compatible`.
+pub(super) fn gridding_word(
+    cx: &Ctx<'_>,
+    word: Option<&Spanned<String>>,
+) -> Result<GriddingMode, ModelFileError> {
+    match word.map(|s| (s.get_ref().as_str(), s.span())) {
+        None | Some(("exact", _)) => Ok(GriddingMode::Exact),
+        Some(("compatible", _)) => Ok(GriddingMode::Compatible),
+        Some((other, span)) => Err(cx.err(
+            &span,
+            "abstraction.gridding",
+            format!("unknown gridding '{other}' (exact or compatible)"),
+        )),
+    }
+}
+
+/// `abstraction.labels`: `all-faces` (default) or `interior`.
+pub(super) fn label_faces_word(
+    cx: &Ctx<'_>,
+    word: Option<&Spanned<String>>,
+) -> Result<LabelFaces, ModelFileError> {
+    match word.map(|s| (s.get_ref().as_str(), s.span())) {
+        None | Some(("all-faces", _)) => Ok(LabelFaces::AllFaces),
+        Some(("interior", _)) => Ok(LabelFaces::Interior),
+        Some((other, span)) => Err(cx.err(
+            &span,
+            "abstraction.labels",
+            format!("unknown label rule '{other}' (all-faces or interior)"),
+        )),
+    }
+}
+
+/// `[relation]`: ε ≥ 0 and the δ source.
+pub(super) fn relation_section(
+    cx: &Ctx<'_>,
+    rel: &RawRelation,
+) -> Result<RelationSpec, ModelFileError> {
+    let epsilon = *rel.epsilon.get_ref();
+    if !(epsilon >= 0.0) || !epsilon.is_finite() {
+        return Err(cx.err(
+            &rel.epsilon.span(),
+            "relation.epsilon",
+            format!("must be finite and ≥ 0, got {epsilon}"),
+        ));
+    }
+    let delta = match rel.delta.get_ref() {
+        toml::Value::String(s) if s == "computed" => DeltaSource::Computed,
+        toml::Value::String(s) if s == "none" => DeltaSource::None,
+        toml::Value::Float(v) if (0.0..=1.0).contains(v) => DeltaSource::Const(*v),
+        toml::Value::Integer(v) if (0..=1).contains(v) => DeltaSource::Const(*v as f64),
+        other => {
+            return Err(cx.err(
+                &rel.delta.span(),
+                "relation.delta",
+                format!("expected \"computed\", \"none\" or a number in [0, 1], got {other}"),
+            ));
+        }
+    };
+    Ok(RelationSpec { epsilon, delta })
+}
+
+/// `[synthesis]`: sweep cap, threshold, fixed sweeps, initial-cell rule.
+pub(super) fn synthesis_section(
+    cx: &Ctx<'_>,
+    sy: &RawSynthesis,
+) -> Result<SynthesisSpec, ModelFileError> {
+    let max_sweeps = match &sy.max_sweeps {
+        Some(v) => cx.positive_int(v, "synthesis.max_sweeps")?,
+        None => 10_000,
+    };
+    let threshold = match &sy.threshold {
+        Some(t) => {
+            let v = *t.get_ref();
+            if !(v > 0.0 && v < 1.0) {
+                return Err(cx.err(
+                    &t.span(),
+                    "synthesis.threshold",
+                    format!("must lie in (0, 1), got {v}"),
+                ));
+            }
+            v
+        }
+        None => 1e-6,
+    };
+    let fixed_sweeps = match &sy.fixed_sweeps {
+        Some(v) => Some(cx.positive_int(v, "synthesis.fixed_sweeps")?),
+        None => None,
+    };
+    let initial_cell = match sy.initial_cell.as_ref().map(|s| (s.get_ref().as_str(), s.span())) {
+        None | Some(("best-in-eps", _)) => InitialCell::BestInEps,
+        Some(("containing", _)) => InitialCell::Containing,
+        Some((other, span)) => {
+            return Err(cx.err(
+                &span,
+                "synthesis.initial_cell",
+                format!("unknown initial-cell rule '{other}' (containing or best-in-eps)"),
+            ));
+        }
+    };
+    Ok(SynthesisSpec { max_sweeps, threshold, fixed_sweeps, initial_cell })
+}
+
+/// `[simulation]`: runs, horizon, seed.
+pub(super) fn simulation_section(
+    cx: &Ctx<'_>,
+    si: &RawSimulation,
+) -> Result<SimulationSpec, ModelFileError> {
+    let runs = match &si.runs {
+        Some(v) => cx.positive_int(v, "simulation.runs")? as u64,
+        None => 1000,
+    };
+    let horizon = match &si.horizon {
+        Some(v) => cx.positive_int(v, "simulation.horizon")?,
+        None => 200,
+    };
+    let seed = match &si.seed {
+        Some(v) if *v.get_ref() >= 0 => *v.get_ref() as u64,
+        Some(v) => {
+            return Err(cx.err(
+                &v.span(),
+                "simulation.seed",
+                format!("must be ≥ 0, got {}", v.get_ref()),
+            ));
+        }
+        None => 0,
+    };
+    Ok(SimulationSpec { runs, horizon, seed })
 }
 
 fn names(regions: &[(String, AxisBox)]) -> String {
