@@ -2,7 +2,8 @@
 //! `bench/results.json` and `bench/results.md`.
 //!
 //! ```text
-//! cargo xtask bench [--vs-storm] [--full] [--no-criterion] [--scaling-max N] [--out DIR]
+//! cargo xtask bench [--vs-storm] [--full] [--no-criterion] [--storm-only] [--scaling-max N]
+//!                   [--out DIR]
 //! ```
 //!
 //! - always: the criterion suite of one backup (`cargo bench -p abstraction --bench backup`;
@@ -17,7 +18,8 @@
 //!   `stormpy`, the venv of `cargo xtask storm-check`): Storm's build and check times against
 //!   our whole run and our solve, values compared on every cell;
 //! - `--scaling-max N` stops the scaling table at N cells (quick runs), `--no-criterion`
-//!   skips the criterion suite.
+//!   skips the criterion suite, `--storm-only` runs the roofline and the Storm comparison
+//!   only (with `--full`, also the paper-size runs).
 //!
 //! Every record keeps the command that produced it; the machine (CPU model, cores, memory),
 //! the commit and the load average before and after are written beside them.
@@ -53,18 +55,19 @@ struct StormCase {
     gridding: &'static str,
 }
 
-/// The largest 2-D and 4-D models tried with Storm here (see docs/scaling.md for the search).
+/// The largest 2-D and 4-D models tried with Storm here (80 × 80 and 10⁴ cells finished in
+/// 70 s and 36 s; these are the next sizes up, estimated to finish within 5 minutes).
 const STORM_CASES: &[StormCase] = &[
     StormCase {
-        name: "carpark2d-80x80",
+        name: "carpark2d-100x100",
         scenario: "carpark2d",
-        cells: "80,80",
+        cells: "100,100",
         gridding: "compatible",
     },
     StormCase {
-        name: "intersection-4d",
+        name: "intersection-4d-11",
         scenario: "intersection",
-        cells: "10,10,10,10",
+        cells: "11,11,11,11",
         gridding: "compatible",
     },
 ];
@@ -248,6 +251,7 @@ pub(crate) fn run(args: &[String]) -> Result {
     let mut vs_storm = false;
     let mut full = false;
     let mut criterion = true;
+    let mut storm_only = false;
     let mut scaling_max = u64::MAX;
     let mut out_dir = root().join("bench");
     let mut it = args.iter();
@@ -256,6 +260,11 @@ pub(crate) fn run(args: &[String]) -> Result {
             "--vs-storm" => vs_storm = true,
             "--full" => full = true,
             "--no-criterion" => criterion = false,
+            "--storm-only" => {
+                storm_only = true;
+                vs_storm = true;
+                criterion = false;
+            }
             "--scaling-max" => {
                 let v =
                     it.next().ok_or_else(|| XtaskError::Usage("--scaling-max needs N".into()))?;
@@ -270,7 +279,7 @@ pub(crate) fn run(args: &[String]) -> Result {
             }
             other => {
                 return Err(XtaskError::Usage(format!(
-                    "bench: unknown option '{other}' (expected --vs-storm, --full, --no-criterion, --scaling-max N, --out DIR)"
+                    "bench: unknown option '{other}' (expected --vs-storm, --full, --no-criterion, --storm-only, --scaling-max N, --out DIR)"
                 )));
             }
         }
@@ -316,7 +325,8 @@ pub(crate) fn run(args: &[String]) -> Result {
 
     // 2. Roofline and the backup-scaling table.
     records.push(capture("roofline", Command::new(&large).arg("roofline"))?);
-    md.push_str(
+    if !storm_only {
+        md.push_str(
         "## One backup, scaling in the number of cells (`bench_large backup … --roofline`)\n\n\
          Agent axes 125 × 105 (contracted per input), simulator axes growing; 5 inputs; in-place \
          backup as synthesis runs it; median of 3 after a warm-up; peak FMA and STREAM triad \
@@ -324,77 +334,78 @@ pub(crate) fn run(args: &[String]) -> Result {
          | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak | of roofline | peak FMA GFlop/s | triad GB/s | peak RSS GiB | estimate GiB |\n\
          |---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
-    for mode in ["exact", "compatible"] {
-        for c in SCALING {
-            let n: u64 = c.iter().map(|&x| x as u64).product();
-            if n > scaling_max {
-                continue;
+        for mode in ["exact", "compatible"] {
+            for c in SCALING {
+                let n: u64 = c.iter().map(|&x| x as u64).product();
+                if n > scaling_max {
+                    continue;
+                }
+                let cells = c.map(|x| x.to_string()).join(",");
+                let rec = capture(
+                    "bench_large backup",
+                    Command::new(&large).args([
+                        "backup",
+                        "--cells",
+                        &cells,
+                        "--gridding",
+                        mode,
+                        "--reps",
+                        "3",
+                        "--roofline",
+                    ]),
+                )?;
+                if let Some(l) = rec.lines.last() {
+                    let f = |k: &str| num(l, k).unwrap_or(f64::NAN);
+                    let _ = writeln!(
+                        md,
+                        "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {:.1} | {:.2} | {:.0} % | {:.0} % | {:.0} | {:.1} | {} | {} |",
+                        f("n_cells"),
+                        f("median_s"),
+                        f("min_s"),
+                        f("max_s"),
+                        f("ns_per_cell"),
+                        f("gflops"),
+                        f("gbs"),
+                        100.0 * f("fraction_of_fma_peak"),
+                        100.0 * f("fraction_of_roofline"),
+                        f("peak_fma_gflops"),
+                        f("stream_triad_gbs"),
+                        gib(num(l, "peak_rss_bytes")),
+                        gib(num(l, "synthesis_estimate_bytes")),
+                    );
+                }
+                records.push(rec);
             }
-            let cells = c.map(|x| x.to_string()).join(",");
-            let rec = capture(
-                "bench_large backup",
-                Command::new(&large).args([
-                    "backup",
-                    "--cells",
-                    &cells,
-                    "--gridding",
-                    mode,
-                    "--reps",
-                    "3",
-                    "--roofline",
-                ]),
-            )?;
-            if let Some(l) = rec.lines.last() {
-                let f = |k: &str| num(l, k).unwrap_or(f64::NAN);
-                let _ = writeln!(
-                    md,
-                    "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {:.1} | {:.2} | {:.0} % | {:.0} % | {:.0} | {:.1} | {} | {} |",
-                    f("n_cells"),
-                    f("median_s"),
-                    f("min_s"),
-                    f("max_s"),
-                    f("ns_per_cell"),
-                    f("gflops"),
-                    f("gbs"),
-                    100.0 * f("fraction_of_fma_peak"),
-                    100.0 * f("fraction_of_roofline"),
-                    f("peak_fma_gflops"),
-                    f("stream_triad_gbs"),
-                    gib(num(l, "peak_rss_bytes")),
-                    gib(num(l, "synthesis_estimate_bytes")),
-                );
-            }
-            records.push(rec);
         }
-    }
-    md.push('\n');
+        md.push('\n');
 
-    // 3. Monte Carlo with a refined controller (coarse-grid synthesis, saved).
-    let controller = root.join("target/bench/controller");
-    records.push(capture(
-        "surrogate synth (controller for the Monte Carlo)",
-        Command::new(&surrogate)
-            .args(["synth", "--scenario", "intersection", "--json", "--force", "--save"])
-            .arg(&controller),
-    )?);
-    let mc = capture(
-        "bench_large mc",
-        Command::new(&large).args(["mc", "--runs", "1000", "--controller"]).arg(&controller),
-    )?;
-    if let Some(l) = mc.lines.last() {
-        let _ = writeln!(
-            md,
-            "## Closed-loop Monte Carlo of the 9-D system (`bench_large mc`)\n\n\
+        // 3. Monte Carlo with a refined controller (coarse-grid synthesis, saved).
+        let controller = root.join("target/bench/controller");
+        records.push(capture(
+            "surrogate synth (controller for the Monte Carlo)",
+            Command::new(&surrogate)
+                .args(["synth", "--scenario", "intersection", "--json", "--force", "--save"])
+                .arg(&controller),
+        )?);
+        let mc = capture(
+            "bench_large mc",
+            Command::new(&large).args(["mc", "--runs", "1000", "--controller"]).arg(&controller),
+        )?;
+        if let Some(l) = mc.lines.last() {
+            let _ = writeln!(
+                md,
+                "## Closed-loop Monte Carlo of the 9-D system (`bench_large mc`)\n\n\
              {} initial states × {} runs with the refined controller of a coarse-grid synthesis: \
              **{:.3} s** wall ({} threads; loading the controller {:.3} s, not included).\n",
-            num(l, "n_x0").unwrap_or(f64::NAN),
-            num(l, "runs_per_x0").unwrap_or(f64::NAN),
-            num(l, "wall_s").unwrap_or(f64::NAN),
-            num(l, "threads").unwrap_or(f64::NAN),
-            num(l, "load_s").unwrap_or(f64::NAN),
-        );
+                num(l, "n_x0").unwrap_or(f64::NAN),
+                num(l, "runs_per_x0").unwrap_or(f64::NAN),
+                num(l, "wall_s").unwrap_or(f64::NAN),
+                num(l, "threads").unwrap_or(f64::NAN),
+                num(l, "load_s").unwrap_or(f64::NAN),
+            );
+        }
+        records.push(mc);
     }
-    records.push(mc);
 
     // 4. Paper-size synthesis.
     if full {
@@ -419,7 +430,7 @@ pub(crate) fn run(args: &[String]) -> Result {
                 let synth_line = rec.lines.first().cloned().unwrap_or_default();
                 let bench_line = rec.lines.last().cloned().unwrap_or_default();
                 let p = synth_line
-                    .find("\"p_robust\":")
+                    .find("\"p_robust\":[")
                     .map(|at| {
                         let rest = &synth_line[at + 11..];
                         rest[..rest.find(']').map_or(0, |e| e + 1)].to_string()
@@ -459,33 +470,65 @@ pub(crate) fn run(args: &[String]) -> Result {
         for case in STORM_CASES {
             let drn = dir.join(format!("{}.drn", case.name));
             let ours = dir.join(format!("{}.synth", case.name));
-            records.push(capture(
-                "surrogate export",
-                Command::new(&surrogate)
-                    .args(["export", "--scenario", case.scenario, "--cells", case.cells])
-                    .args(["--gridding", case.gridding, "--format", "drn", "--min-entry", "0"])
-                    .args(["--memory-limit-gib", "16"])
-                    .arg("--out")
-                    .arg(&drn),
-            )?);
-            let synth = capture(
-                "surrogate synth",
-                Command::new(&surrogate)
-                    .args(["synth", "--scenario", case.scenario, "--cells", case.cells])
-                    .args(["--gridding", case.gridding, "--eps", "0", "--delta", "none"])
-                    .args(["--initial", "containing", "--threshold", "1e-14"])
-                    .args(["--max-sweeps", "100000", "--json", "--force", "--save"])
-                    .arg(&ours),
-            )?;
-            let storm = capture(
-                "storm_check.py",
-                Command::new(&py)
-                    .arg(root.join("xtask/storm_check.py"))
-                    .arg("--drn")
-                    .arg(&drn)
-                    .arg("--ours")
-                    .arg(&ours),
-            )?;
+            // A case that fails (memory limit, Storm error) is reported, not fatal.
+            let attempt = || -> Result<(Record, Record, Record)> {
+                let export = capture(
+                    "surrogate export",
+                    Command::new(&surrogate)
+                        .args(["export", "--scenario", case.scenario, "--cells", case.cells])
+                        .args(["--gridding", case.gridding, "--format", "drn", "--min-entry", "0"])
+                        .args(["--memory-limit-gib", "16"])
+                        .arg("--out")
+                        .arg(&drn),
+                )?;
+                let synth = capture(
+                    "surrogate synth",
+                    Command::new(&surrogate)
+                        .args(["synth", "--scenario", case.scenario, "--cells", case.cells])
+                        .args(["--gridding", case.gridding, "--eps", "0", "--delta", "none"])
+                        // The same stopping precision as Storm's (1e-10); the values are
+                        // compared on every cell.
+                        .args(["--initial", "containing", "--threshold", "1e-10"])
+                        .args(["--max-sweeps", "100000", "--json", "--force", "--save"])
+                        .arg(&ours),
+                )?;
+                let storm = capture(
+                    "storm_check.py",
+                    Command::new(&py)
+                        .arg(root.join("xtask/storm_check.py"))
+                        .arg("--drn")
+                        .arg(&drn)
+                        .arg("--ours")
+                        .arg(&ours),
+                )?;
+                Ok((export, synth, storm))
+            };
+            let result = attempt();
+            let _ = std::fs::remove_file(&drn);
+            let (export, synth, storm) = match result {
+                Ok(r) => r,
+                Err(XtaskError::Failed(msg) | XtaskError::Usage(msg)) => {
+                    let line = msg.lines().last().unwrap_or("").to_string();
+                    eprintln!("bench: {} failed: {line}", case.name);
+                    let _ = writeln!(
+                        md,
+                        "| {} | {} | failed: {} | | | | | | | | |",
+                        case.name,
+                        case.cells,
+                        line.replace('|', "/")
+                    );
+                    records.push(Record {
+                        command: format!("storm case {}", case.name),
+                        lines: vec![format!(
+                            "{{\"bench\":\"storm\",\"case\":{},\"error\":{}}}",
+                            json_escape(case.name),
+                            json_escape(&line)
+                        )],
+                    });
+                    continue;
+                }
+            };
+            records.push(export);
             let s = synth.lines.last().cloned().unwrap_or_default();
             let t = storm.lines.last().cloned().unwrap_or_default();
             let run_s = num(&s, "wall_s").unwrap_or(f64::NAN);
@@ -505,7 +548,6 @@ pub(crate) fn run(args: &[String]) -> Result {
             );
             records.push(synth);
             records.push(storm);
-            let _ = std::fs::remove_file(&drn);
         }
         md.push('\n');
     }

@@ -20,7 +20,7 @@ commands:
   reproduce [--full] [--name NAME] [--force] [--quiet] [--threads N]
                           the paper's case study end to end into results/<name>/
   storm-check [--quick]   compare our maximal reachability with Storm's (creates a Python venv)
-  bench [--vs-storm] [--full] [--no-criterion] [--scaling-max N] [--out DIR]
+  bench [--vs-storm] [--full] [--no-criterion] [--storm-only] [--scaling-max N] [--out DIR]
                           criterion suites and large runs into bench/results.{json,md}
   fuzz [--seconds N] [TARGET...]
                           run the cargo-fuzz targets (scltl, modelfile) for N seconds each

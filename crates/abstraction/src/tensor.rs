@@ -323,6 +323,7 @@ impl ExactOperator {
         let counts = grid.counts();
         let d = grid.dim();
         let g = self.g;
+        let par = if n_cells < PAR_MIN_CELLS { Par::Seq } else { par };
         subtract_outside(w, w_outside, par);
         for a in g..d {
             let parent = self.model.axes()[a].parent.map(|(p, _)| p);
@@ -464,19 +465,19 @@ impl ExactOperator {
                     };
                     for i in 0..n_last {
                         let ia = o * n_last + i;
+                        let row = &slab[i * wb..(i + 1) * wb];
+                        let best = &mut bufs.best[ia * wb..(ia + 1) * wb];
+                        let arg = &mut bufs.arg[ia * wb..(ia + 1) * wb];
                         if const_delta {
-                            bufs.delta.fill(const_deltas[u]);
+                            fold_max_const(row, w_outside, const_deltas[u], u as ArgmaxIndex, best, arg);
                         } else {
                             delta.fill(
                                 InputId::new(u),
                                 StateId::new(ia * m_size + r0),
                                 &mut bufs.delta,
                             );
+                            fold_max(row, w_outside, &bufs.delta, u as ArgmaxIndex, best, arg);
                         }
-                        let row = &slab[i * wb..(i + 1) * wb];
-                        let best = &mut bufs.best[ia * wb..(ia + 1) * wb];
-                        let arg = &mut bufs.arg[ia * wb..(ia + 1) * wb];
-                        fold_max(row, w_outside, &bufs.delta, u as ArgmaxIndex, best, arg);
                     }
                 }
             }
@@ -555,6 +556,31 @@ fn fold_max(
         arg[r] = if better { u } else { arg[r] };
     }
 }
+
+/// [`fold_max`] with the same δ for every cell (the same expression, so the same bits).
+#[inline]
+fn fold_max_const(
+    e: &[f64],
+    w_outside: f64,
+    delta: f64,
+    u: ArgmaxIndex,
+    best: &mut [f64],
+    arg: &mut [ArgmaxIndex],
+) {
+    let n = e.len();
+    let (best, arg) = (&mut best[..n], &mut arg[..n]);
+    for r in 0..n {
+        let v = e[r] + w_outside - delta;
+        let better = v > best[r];
+        best[r] = if better { v } else { best[r] };
+        arg[r] = if better { u } else { arg[r] };
+    }
+}
+
+/// Below this many cells the operators run sequentially whatever `par` says: a backup is
+/// then a few tens of microseconds, less than waking the pool costs. Results do not depend
+/// on it (sequential and parallel runs are bitwise equal).
+pub const PAR_MIN_CELLS: usize = 1 << 15;
 
 /// Out-of-place contraction of a (small, per-task) row-major tensor along `axis`:
 /// `dst[o, i, c] = Σ_j K_sel(o)[i, j] src[o, j, c]`, the matrix selected by the index of
@@ -844,6 +870,7 @@ impl CompatibleOperator {
         let grid = self.model.grid();
         let n_cells = grid.n_cells();
         assert_eq!(w.len(), n_cells, "W length");
+        let par = if n_cells < PAR_MIN_CELLS { Par::Seq } else { par };
         subtract_outside(w, w_outside, par);
         for a in 0..grid.dim() {
             contract_axis(w, grid.counts(), a, &self.toeplitz[a], None, par);
@@ -857,7 +884,10 @@ impl CompatibleOperator {
                 *x = if o == usize::MAX { 0.0 } else { buf[o] };
             }
         };
+        // Nothing to do when every column maps to itself (e.g. a single column).
+        let identity = plan.col_off.iter().enumerate().all(|(m, &o)| o == m);
         match par {
+            _ if identity => {}
             Par::Seq => {
                 let mut buf = Vec::new();
                 w.chunks_mut(m_size).for_each(|row| col_task(&mut buf, row));
@@ -891,13 +921,78 @@ impl CompatibleOperator {
                 bufs.gathered[ia * wb..(ia + 1) * wb].copy_from_slice(src);
                 prefetch_row(w_ptr, (ia + PREFETCH_AHEAD) * m_size + r0, wb, n_cells);
             }
+            if wb == 1 && const_delta {
+                // One column (every axis in the row group) and a constant δ per input: a
+                // plain gather, input by input over all cells (the same sums and the same
+                // strict-improvement rule as below, so the same bits).
+                // SAFETY: with one column the block is the whole tensor (m_size = 1, one
+                // block), read into `gathered` above; no other task runs.
+                let out = unsafe { std::slice::from_raw_parts_mut(w_ptr.get(), a_size) };
+                let mut args = argmax_ptr
+                    .map(|ap| unsafe { std::slice::from_raw_parts_mut(ap.get(), a_size) });
+                out.fill(f64::NEG_INFINITY);
+                if let Some(a) = args.as_deref_mut() {
+                    a.fill(0);
+                }
+                for u in 0..n_inputs {
+                    let d = const_deltas[u];
+                    let uu = u as ArgmaxIndex;
+                    for ia in 0..a_size {
+                        let ro = plan.row_off[ia * n_inputs + u];
+                        // A lost row contributes 0 to the shifted expectation.
+                        let e = if ro == usize::MAX { 0.0 } else { bufs.gathered[ro] };
+                        let v = e + w_outside - d;
+                        if v > out[ia] {
+                            out[ia] = v;
+                            if let Some(a) = args.as_deref_mut() {
+                                a[ia] = uu;
+                            }
+                        }
+                    }
+                }
+                return;
+            }
+            if wb == 1 {
+                // One column (every axis in the row group): a plain gather, cell by cell.
+                let mut d1 = [0.0f64];
+                for ia in 0..a_size {
+                    let first = ia * m_size + r0;
+                    let mut best = f64::NEG_INFINITY;
+                    let mut arg: ArgmaxIndex = 0;
+                    for u in 0..n_inputs {
+                        let ro = plan.row_off[ia * n_inputs + u];
+                        // A lost row contributes 0 to the shifted expectation.
+                        let e = if ro == usize::MAX { 0.0 } else { bufs.gathered[ro] };
+                        let d = if const_delta {
+                            const_deltas[u]
+                        } else {
+                            delta.fill(InputId::new(u), StateId::new(first), &mut d1);
+                            d1[0]
+                        };
+                        let v = e + w_outside - d;
+                        if v > best {
+                            best = v;
+                            arg = u as ArgmaxIndex;
+                        }
+                    }
+                    // SAFETY: as above; this block's cells only, all of them read already.
+                    unsafe {
+                        *w_ptr.get().add(first) = best;
+                        if let Some(ap) = argmax_ptr {
+                            *ap.get().add(first) = arg;
+                        }
+                    }
+                }
+                return;
+            }
+            // A lost row contributes 0 to the shifted expectation: value w_outside − δ.
+            bufs.slab.clear();
+            bufs.slab.resize(wb, 0.0);
             for ia in 0..a_size {
                 let first = ia * m_size + r0;
-                for u in 0..n_inputs {
-                    let d = &mut bufs.delta[u * wb..(u + 1) * wb];
-                    if const_delta {
-                        d.fill(const_deltas[u]);
-                    } else {
+                if !const_delta {
+                    for u in 0..n_inputs {
+                        let d = &mut bufs.delta[u * wb..(u + 1) * wb];
                         delta.fill(InputId::new(u), StateId::new(first), d);
                     }
                 }
@@ -905,24 +1000,14 @@ impl CompatibleOperator {
                 bufs.arg.fill(0);
                 for u in 0..n_inputs {
                     let ro = plan.row_off[ia * n_inputs + u];
-                    let d = &bufs.delta[u * wb..(u + 1) * wb];
-                    if ro == usize::MAX {
-                        for r in 0..wb {
-                            let v = w_outside - d[r];
-                            if v > bufs.best[r] {
-                                bufs.best[r] = v;
-                                bufs.arg[r] = u as ArgmaxIndex;
-                            }
-                        }
+                    let e =
+                        if ro == usize::MAX { &bufs.slab } else { &bufs.gathered[ro * wb..(ro + 1) * wb] };
+                    let arg = u as ArgmaxIndex;
+                    if const_delta {
+                        fold_max_const(e, w_outside, const_deltas[u], arg, &mut bufs.best, &mut bufs.arg);
                     } else {
-                        let src = &bufs.gathered[ro * wb..(ro + 1) * wb];
-                        for r in 0..wb {
-                            let v = src[r] + w_outside - d[r];
-                            if v > bufs.best[r] {
-                                bufs.best[r] = v;
-                                bufs.arg[r] = u as ArgmaxIndex;
-                            }
-                        }
+                        let d = &bufs.delta[u * wb..(u + 1) * wb];
+                        fold_max(e, w_outside, d, arg, &mut bufs.best, &mut bufs.arg);
                     }
                 }
                 // SAFETY: as above; this block's cells only, all of them read already.
@@ -1237,6 +1322,21 @@ pub(crate) mod tests {
 
     fn compare(op: &dyn BellmanOperator, oracle: &FiniteMdp, salt: u64) {
         let n = op.n_states();
+        // A constant δ takes the operators' constant-δ paths.
+        let w: Vec<f64> = (0..n).map(|i| pseudo(i, salt ^ 11)).collect();
+        let c = gmdp_core::ConstCellDelta(0.03);
+        for w_out in [0.0, 1.0] {
+            let (mut v1, mut v2, mut v3) = (vec![0.0; n], vec![0.0; n], w.clone());
+            let (mut a2, mut a3) = (vec![0u16; n], vec![0u16; n]);
+            oracle.backup(&mut w.clone(), w_out, &c, Par::Seq, &mut v1, None);
+            op.backup(&mut w.clone(), w_out, &c, Par::Seq, &mut v2, Some(&mut a2));
+            op.backup_in_place(&mut v3, w_out, &c, Par::Rayon, Some(&mut a3));
+            assert_eq!(v2, v3, "in place (parallel) equals backup bitwise");
+            assert_eq!(a2, a3);
+            for s in 0..n {
+                assert!((v1[s] - v2[s]).abs() <= 1e-12, "const δ, cell {s}: {} vs {}", v1[s], v2[s]);
+            }
+        }
         let w: Vec<f64> = (0..n).map(|i| pseudo(i, salt)).collect();
         let per_state: Vec<f64> = (0..n).map(|i| 0.05 * pseudo(i, salt ^ 7)).collect();
         let per_input: Vec<f64> = (0..op.n_inputs()).map(|u| 0.02 * u as f64).collect();

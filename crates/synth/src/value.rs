@@ -44,6 +44,9 @@ use crate::policy::{Policy, bits_per_input, set_bits};
 /// Cells per work unit: a multiple of 64 so that a unit owns whole words of a packed policy.
 const CHUNK: usize = 4096;
 
+/// Models with fewer cells run the per-cell passes of a sweep sequentially.
+const SMALL_MODEL_CELLS: usize = 1 << 15;
+
 /// When a cyclic SCC stops iterating.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Stopping {
@@ -797,7 +800,7 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                         PolicyUse::Fixed(_) => None,
                     };
                     let pol = table.map(|t| (&argmax[..], t.bits(), t.words_mut()));
-                    let r = finish(bound, result, &values[s], pol, self.config.par);
+                    let r = finish(bound, result, &values[s], pol, self.par());
                     residual = residual.max(r);
                     // The old array becomes the next W (in place) or output buffer.
                     std::mem::swap(&mut values[s], result);
@@ -858,6 +861,12 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
         Ok((values, reports))
     }
 
+    /// The parallelism of the per-cell passes: sequential below [`SMALL_MODEL_CELLS`] cells
+    /// (waking the pool costs more than the pass; results are bitwise the same either way).
+    fn par(&self) -> Par {
+        if self.op.n_states() < SMALL_MODEL_CELLS { Par::Seq } else { self.config.par }
+    }
+
     /// `W_q(x̂′) = min_{a ∈ L(x̂′)} V(τ(q, a), x̂′)` for the DFA state in `slot`.
     fn fill_w(&self, w: &mut [f64], slot: usize, values: &[Vec<f64>]) {
         let targets = &self.targets[slot];
@@ -874,7 +883,7 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                 };
             }
         };
-        match self.config.par {
+        match self.par() {
             Par::Seq => w.chunks_mut(CHUNK).enumerate().for_each(work),
             Par::Rayon => w.par_chunks_mut(CHUNK).enumerate().for_each(work),
         }
