@@ -25,7 +25,6 @@
 //! the commit and the load average before and after are written beside them.
 
 // xtask reports progress on stderr.
-#![allow(clippy::print_stderr)]
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -330,9 +329,11 @@ pub(crate) fn run(args: &[String]) -> Result {
         "## One backup, scaling in the number of cells (`bench_large backup … --roofline`)\n\n\
          Agent axes 125 × 105 (contracted per input), simulator axes growing; 5 inputs; in-place \
          backup as synthesis runs it; median of 3 after a warm-up; peak FMA and STREAM triad \
-         measured in the same process just before.\n\n\
-         | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak | of roofline | peak FMA GFlop/s | triad GB/s | peak RSS GiB | estimate GiB |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+         measured in the same process just before (its 1.5 GiB of STREAM arrays set the peak RSS \
+         of the small runs; the RSS after the backups is the backup's own: W, its refill copy, \
+         the argmax, the operator).\n\n\
+         | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak | of roofline | peak FMA GFlop/s | triad GB/s | RSS after GiB | peak RSS GiB | synthesis estimate GiB |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
         for mode in ["exact", "compatible"] {
             for c in SCALING {
@@ -358,7 +359,7 @@ pub(crate) fn run(args: &[String]) -> Result {
                     let f = |k: &str| num(l, k).unwrap_or(f64::NAN);
                     let _ = writeln!(
                         md,
-                        "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {:.1} | {:.2} | {:.0} % | {:.0} % | {:.0} | {:.1} | {} | {} |",
+                        "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {:.1} | {:.2} | {:.0} % | {:.0} % | {:.0} | {:.1} | {} | {} | {} |",
                         f("n_cells"),
                         f("median_s"),
                         f("min_s"),
@@ -370,6 +371,7 @@ pub(crate) fn run(args: &[String]) -> Result {
                         100.0 * f("fraction_of_roofline"),
                         f("peak_fma_gflops"),
                         f("stream_triad_gbs"),
+                        gib(num(l, "rss_after_bytes")),
                         gib(num(l, "peak_rss_bytes")),
                         gib(num(l, "synthesis_estimate_bytes")),
                     );

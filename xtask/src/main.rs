@@ -3,6 +3,9 @@
 //! xtask links no workspace crate: it shells out to cargo (through `$CARGO`) and to the
 //! `surrogate` binary, so it compiles in seconds.
 
+// A terminal tool: its progress and its errors go to stdout/stderr by design.
+#![allow(clippy::print_stdout, clippy::print_stderr)]
+
 use std::env;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};

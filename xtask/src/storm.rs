@@ -15,7 +15,6 @@
 //! `target/storm-check/`, the summary in `target/storm-check/summary.md`.
 
 // xtask reports progress on stderr and the summary on stdout.
-#![allow(clippy::print_stdout, clippy::print_stderr)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

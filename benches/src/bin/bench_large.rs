@@ -100,6 +100,14 @@ fn cpu_seconds() -> f64 {
     (tick(11) + tick(12)) / 100.0
 }
 
+/// Resident set size of this process now (`VmRSS`), in bytes.
+fn rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
 fn threads() -> usize {
     rayon::current_num_threads()
 }
@@ -205,7 +213,11 @@ fn backup(args: &[String]) -> anyhow::Result<Value> {
         "in_place": op.in_place_is_free(),
         "operator_estimate_bytes": estimate,
         "synthesis_estimate_bytes": synth::memory_estimate_with(n, op.n_inputs(), 1, false, op.in_place_is_free()) + op.scratch_bytes(),
+        // The high-water mark includes the roofline's STREAM arrays (3 × 512 MiB) when
+        // `--roofline` is given; the resident set after the backups is the backup's own
+        // (W, its refill copy, the argmax, the operator).
         "peak_rss_bytes": peak_rss_bytes(),
+        "rss_after_bytes": rss_bytes(),
     });
     if let Some(r) = roof {
         let peak = r["peak_fma_gflops"].as_f64().unwrap_or(f64::NAN);

@@ -469,7 +469,14 @@ impl ExactOperator {
                         let best = &mut bufs.best[ia * wb..(ia + 1) * wb];
                         let arg = &mut bufs.arg[ia * wb..(ia + 1) * wb];
                         if const_delta {
-                            fold_max_const(row, w_outside, const_deltas[u], u as ArgmaxIndex, best, arg);
+                            fold_max_const(
+                                row,
+                                w_outside,
+                                const_deltas[u],
+                                u as ArgmaxIndex,
+                                best,
+                                arg,
+                            );
                         } else {
                             delta.fill(
                                 InputId::new(u),
@@ -1000,11 +1007,21 @@ impl CompatibleOperator {
                 bufs.arg.fill(0);
                 for u in 0..n_inputs {
                     let ro = plan.row_off[ia * n_inputs + u];
-                    let e =
-                        if ro == usize::MAX { &bufs.slab } else { &bufs.gathered[ro * wb..(ro + 1) * wb] };
+                    let e = if ro == usize::MAX {
+                        &bufs.slab
+                    } else {
+                        &bufs.gathered[ro * wb..(ro + 1) * wb]
+                    };
                     let arg = u as ArgmaxIndex;
                     if const_delta {
-                        fold_max_const(e, w_outside, const_deltas[u], arg, &mut bufs.best, &mut bufs.arg);
+                        fold_max_const(
+                            e,
+                            w_outside,
+                            const_deltas[u],
+                            arg,
+                            &mut bufs.best,
+                            &mut bufs.arg,
+                        );
                     } else {
                         let d = &bufs.delta[u * wb..(u + 1) * wb];
                         fold_max(e, w_outside, d, arg, &mut bufs.best, &mut bufs.arg);
@@ -1334,7 +1351,12 @@ pub(crate) mod tests {
             assert_eq!(v2, v3, "in place (parallel) equals backup bitwise");
             assert_eq!(a2, a3);
             for s in 0..n {
-                assert!((v1[s] - v2[s]).abs() <= 1e-12, "const δ, cell {s}: {} vs {}", v1[s], v2[s]);
+                assert!(
+                    (v1[s] - v2[s]).abs() <= 1e-12,
+                    "const δ, cell {s}: {} vs {}",
+                    v1[s],
+                    v2[s]
+                );
             }
         }
         let w: Vec<f64> = (0..n).map(|i| pseudo(i, salt)).collect();
