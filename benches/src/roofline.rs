@@ -26,6 +26,28 @@ pub fn peak_fma_gflops(threads: usize) -> f64 {
     best
 }
 
+/// Throughput of a large double-precision GEMM (faer, `n × n` times `n × n`, `threads`
+/// threads) in GFlop/s, best of three after a warm-up: the rate a tuned library reaches on this
+/// machine, the second reference of the roofline beside the tight FMA kernel.
+pub fn gemm_gflops(threads: usize, n: usize) -> f64 {
+    use faer::linalg::matmul::matmul;
+    let a = faer::Mat::<f64>::from_fn(n, n, |i, j| ((i * 31 + j * 17) % 97) as f64 / 97.0);
+    let b = faer::Mat::<f64>::from_fn(n, n, |i, j| ((i * 13 + j * 7) % 89) as f64 / 89.0);
+    let mut c = faer::Mat::<f64>::zeros(n, n);
+    let par = if threads > 1 { faer::Par::rayon(threads) } else { faer::Par::Seq };
+    let mut best = 0.0f64;
+    for rep in 0..4 {
+        let start = Instant::now();
+        matmul(c.as_mut(), faer::Accum::Replace, a.as_ref(), b.as_ref(), 1.0, par);
+        let secs = start.elapsed().as_secs_f64();
+        if rep > 0 {
+            best = best.max(2.0 * (n as f64).powi(3) / secs / 1e9);
+        }
+    }
+    std::hint::black_box(&c);
+    best
+}
+
 /// Runs the kernel; returns the number of flops performed.
 fn fma_kernel(iters: u64, seed: f64) -> u64 {
     #[cfg(target_arch = "x86_64")]

@@ -332,8 +332,8 @@ pub(crate) fn run(args: &[String]) -> Result {
          measured in the same process just before (its 1.5 GiB of STREAM arrays set the peak RSS \
          of the small runs; the RSS after the backups is the backup's own: W, its refill copy, \
          the argmax, the operator).\n\n\
-         | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak | of roofline | peak FMA GFlop/s | triad GB/s | RSS after GiB | peak RSS GiB | synthesis estimate GiB |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+         | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak | of roofline | of GEMM | peak FMA GFlop/s | GEMM GFlop/s | triad GB/s | RSS after GiB | peak RSS GiB | synthesis estimate GiB |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
         for mode in ["exact", "compatible"] {
             for c in SCALING {
@@ -359,7 +359,7 @@ pub(crate) fn run(args: &[String]) -> Result {
                     let f = |k: &str| num(l, k).unwrap_or(f64::NAN);
                     let _ = writeln!(
                         md,
-                        "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {:.1} | {:.2} | {:.0} % | {:.0} % | {:.0} | {:.1} | {} | {} | {} |",
+                        "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {:.1} | {:.2} | {:.0} % | {:.0} % | {:.0} % | {:.0} | {:.0} | {:.1} | {} | {} | {} |",
                         f("n_cells"),
                         f("median_s"),
                         f("min_s"),
@@ -369,7 +369,9 @@ pub(crate) fn run(args: &[String]) -> Result {
                         f("gbs"),
                         100.0 * f("fraction_of_fma_peak"),
                         100.0 * f("fraction_of_roofline"),
+                        100.0 * f("fraction_of_gemm"),
                         f("peak_fma_gflops"),
+                        f("gemm_gflops"),
                         f("stream_triad_gbs"),
                         gib(num(l, "rss_after_bytes")),
                         gib(num(l, "peak_rss_bytes")),
@@ -413,6 +415,11 @@ pub(crate) fn run(args: &[String]) -> Result {
     if full {
         md.push_str(
             "## Robust synthesis on the paper-size grid 125 × 105 × 125 × 200 (`bench_large synth`)\n\n\
+             The defaults of `surrogate synth --scenario intersection`: δ computed, value at the \
+             best cell within ε, labels shrunk on all faces (`--labels all-faces`, which also \
+             shrinks the safe set at the domain boundary and drives p to 0 on this grid), no \
+             nominal fallback. The reproduction runs the same synthesis with `--labels interior` \
+             (its p is in `docs/reproduction.md`); the timing of the two is alike.\n\n\
              | reading | gridding | wall s | synth s | sweeps | stop | p_robust | peak RSS GiB |\n|---|---|---|---|---|---|---|---|\n",
         );
         for reading in ["variance", "std-dev"] {

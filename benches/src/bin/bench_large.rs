@@ -119,6 +119,7 @@ fn roofline() -> Value {
         "threads": t,
         "peak_fma_gflops_1t": benches::roofline::peak_fma_gflops(1),
         "peak_fma_gflops": benches::roofline::peak_fma_gflops(t),
+        "gemm_gflops": benches::roofline::gemm_gflops(t, 2048),
         "stream_triad_gbs": benches::roofline::stream_triad_gbs(t, 512),
         "copy_gbs_1t": benches::roofline::copy_gbs(512),
     })
@@ -228,6 +229,13 @@ fn backup(args: &[String]) -> anyhow::Result<Value> {
         obj.insert("fraction_of_fma_peak".into(), json!(gflops / peak));
         obj.insert("fraction_of_stream".into(), json!(gbs / bw));
         obj.insert("fraction_of_roofline".into(), json!(gflops / attainable));
+        // The same against the large-GEMM rate (the other peak reference).
+        let gemm = r["gemm_gflops"].as_f64().unwrap_or(f64::NAN);
+        obj.insert("fraction_of_gemm".into(), json!(gflops / gemm));
+        obj.insert(
+            "fraction_of_gemm_roofline".into(),
+            json!(gflops / gemm.min(flops / bytes * bw)),
+        );
         obj.insert("roofline".into(), r);
     }
     Ok(v)

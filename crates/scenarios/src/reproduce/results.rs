@@ -7,12 +7,12 @@
 
 use std::fmt::Write as _;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::intersection::params::PaperNumbers;
 
 /// The grid of the run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct GridInfo {
     /// Number of cells.
     pub cells: u64,
@@ -29,7 +29,7 @@ pub struct GridInfo {
 }
 
 /// The Monte-Carlo record of one initial state.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct McRecord {
     /// Episodes.
     pub runs: u64,
@@ -52,7 +52,7 @@ pub struct McRecord {
 }
 
 /// Everything computed under one noise reading.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ReadingResults {
     /// Behavioural inclusion S ⊒ E proved.
     pub bi_holds: bool,
@@ -109,7 +109,7 @@ pub struct ReadingResults {
 }
 
 /// A whole reproduction.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Results {
     /// The grid.
     pub grid: GridInfo,
@@ -122,7 +122,7 @@ pub struct Results {
 }
 
 /// The paper's numbers in the JSON layout of the readings.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct PaperJson {
     /// Grid cells.
     pub grid_cells: f64,

@@ -69,3 +69,26 @@ fn tiny_pipeline_report_matches_json_and_bounds_hold() {
     assert!(format!("{err:#}").contains("--force"), "{err:#}");
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// `docs/reproduction.md` quotes the committed runs in `docs/results/<run>/`: its tables must be
+/// the tables those runs' `results.json` render to, and each run's own report must carry the
+/// same table. A rerun that changes a number without updating the page fails here.
+#[test]
+fn docs_tables_match_committed_results() {
+    let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs");
+    let page = std::fs::read_to_string(docs.join("reproduction.md")).unwrap();
+    let mut checked = 0;
+    for run in ["quick", "full"] {
+        let dir = docs.join("results").join(run);
+        let Ok(text) = std::fs::read_to_string(dir.join("results.json")) else {
+            continue;
+        };
+        let results: Results = serde_json::from_str(&text).unwrap();
+        let table = results.table();
+        assert!(page.contains(&table), "docs/reproduction.md lacks the table of {run}:\n{table}");
+        let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+        assert!(report.contains(&table), "docs/results/{run}/report.md lacks its table");
+        checked += 1;
+    }
+    assert!(checked >= 1, "no committed run under docs/results/");
+}
