@@ -591,8 +591,11 @@ pub(crate) fn run(args: &[String]) -> Result {
     let header = format!(
         "# Benchmarks\n\nCommand: `{command}` · commit `{commit}` · machine `{machine}` · load \
          average before {load_before}, after {load_after} · {:.0} s in all.\n\nEvery number below \
-         is in `results.json` with the command that produced it.\n\n",
-        start.elapsed().as_secs_f64()
+         is in `results.json` with the command that produced it. `OPENBLAS_NUM_THREADS={}` (xtask \
+         sets 1 unless given: OpenBLAS serves only the tiny SDPs of δ₃, and its idle pool spins \
+         on a core for the first ~0.1 s of every process).\n\n",
+        start.elapsed().as_secs_f64(),
+        std::env::var("OPENBLAS_NUM_THREADS").unwrap_or_default()
     );
     std::fs::create_dir_all(&out_dir)
         .map_err(|e| XtaskError::Failed(format!("creating {}: {e}", out_dir.display())))?;

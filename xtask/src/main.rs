@@ -36,6 +36,14 @@ fn main() -> ExitCode {
         eprint!("{USAGE}");
         return ExitCode::from(2);
     };
+    // OpenBLAS (linked for clarabel's tiny SDPs only) starts a thread pool at load time that
+    // spins on `sched_yield` for its first ~0.1 s and takes a core from rayon; measured on the
+    // 100 × 100 car park: 0.078–0.105 s per solve with the pool, 0.078 s steadily without.
+    // The children this process starts (surrogate, bench_large, the tests) inherit the setting.
+    if env::var_os("OPENBLAS_NUM_THREADS").is_none() {
+        // SAFETY: at the top of main, before this process starts any thread.
+        unsafe { env::set_var("OPENBLAS_NUM_THREADS", "1") };
+    }
     let result = match cmd.as_str() {
         "ci" => ci(rest),
         "reproduce" => reproduce(rest),
