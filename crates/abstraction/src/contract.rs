@@ -266,6 +266,7 @@ pub(crate) unsafe fn gemm(
     if m == 0 || cols == 0 {
         return;
     }
+    let _flush = FlushSubnormals::new();
     #[cfg(target_arch = "x86_64")]
     {
         if avx512::available() {
@@ -290,6 +291,61 @@ pub(crate) unsafe fn gemm(
     }
     // SAFETY: as documented for the caller.
     unsafe { gemm_faer(m, k, cols, a, b, b_stride, c, c_stride) }
+}
+
+/// Flush-to-zero and denormals-are-zero on this thread while the guard lives (x86-64 MXCSR
+/// bits 15 and 6; elsewhere a no-op); the previous state comes back on drop.
+///
+/// Why: far-off Gaussian cell integrals are tiny and value fields are close to 0 on most of
+/// the grid, so the contractions produce subnormal products, and on x86 every subnormal
+/// operand or result costs a microcode assist. Measured on the quick intersection grid
+/// (62 × 52 × 62 × 100, exact, std-dev): 7.9 s of value iteration without, 4.2 s with.
+///
+/// Soundness: the operands of a backup are probabilities and `W − w_outside`, which is ≥ 0
+/// for a lower bound (`w_outside = 0`) and ≤ 0 for an upper bound (`w_outside = 1`). Flushing
+/// rounds a magnitude below 2.2·10⁻³⁰⁸ toward 0, so a lower bound can only fall and an upper
+/// bound only rise — the safe direction for both. The effect per element is below
+/// k · 2.2·10⁻³⁰⁸, far under the ordinary rounding of the sums.
+pub(crate) struct FlushSubnormals {
+    #[cfg(target_arch = "x86_64")]
+    old: u32,
+    /// MXCSR is per thread: the guard must be dropped on the thread that made it.
+    _not_send: std::marker::PhantomData<*const ()>,
+}
+
+impl FlushSubnormals {
+    #[cfg(target_arch = "x86_64")]
+    const BITS: u32 = 0x8040;
+
+    /// Sets FTZ and DAZ on the current thread.
+    #[allow(deprecated)] // `_mm_getcsr`/`_mm_setcsr`: only the subnormal bits change.
+    pub(crate) fn new() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+            // SAFETY: SSE is part of x86-64; the guard changes only subnormal handling on this
+            // thread (rounding mode and exception masks are kept) and restores it on drop.
+            let old = unsafe { _mm_getcsr() };
+            if old & Self::BITS != Self::BITS {
+                unsafe { _mm_setcsr(old | Self::BITS) };
+            }
+            Self { old, _not_send: std::marker::PhantomData }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Self { _not_send: std::marker::PhantomData }
+    }
+}
+
+impl Drop for FlushSubnormals {
+    #[allow(deprecated)]
+    fn drop(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        if self.old & Self::BITS != Self::BITS {
+            // SAFETY: restores the state read in `new`, on the same thread (the guard is not
+            // `Send`).
+            unsafe { std::arch::x86_64::_mm_setcsr(self.old) };
+        }
+    }
 }
 
 /// Rows of the register kernel's tiles.
@@ -509,6 +565,59 @@ fn run_tasks(n_tasks: usize, par: Par, task: impl Fn(&mut Vec<f64>, usize) + Syn
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Subnormal products flush toward 0 (a non-negative sum can only fall, and by less than
+    /// k · 2.2·10⁻³⁰⁸), normal ones are untouched, and the thread's MXCSR is restored.
+    #[test]
+    fn gemm_flushes_subnormals_toward_zero_and_restores_the_thread_state() {
+        #[cfg(target_arch = "x86_64")]
+        #[allow(deprecated)]
+        // SAFETY: reading MXCSR has no side effect.
+        let before = unsafe { std::arch::x86_64::_mm_getcsr() };
+        let (m, k, cols) = (9, 7, 30);
+        // Products of 1e-160 and 1e-160 are 1e-320, subnormal; the last column is normal.
+        let a: Vec<f64> = (0..m * k).map(|i| 1e-160 * (1.0 + (i % 5) as f64)).collect();
+        let mut b: Vec<f64> = (0..k * cols).map(|i| 1e-160 * (1.0 + (i % 3) as f64)).collect();
+        for p in 0..k {
+            b[p * cols + cols - 1] = 0.5;
+        }
+        let mut c = vec![f64::NAN; m * cols];
+        // SAFETY: A is m × k row-major, B k × cols, C m × cols, all distinct.
+        unsafe {
+            gemm(
+                m,
+                k,
+                cols,
+                Operand { ptr: a.as_ptr(), row_stride: k, col_stride: 1 },
+                None,
+                b.as_ptr(),
+                cols,
+                c.as_mut_ptr(),
+                cols,
+            )
+        };
+        for i in 0..m {
+            for j in 0..cols {
+                let exact: f64 = (0..k).map(|p| a[i * k + p] * b[p * cols + j]).sum();
+                let got = c[i * cols + j];
+                assert!(got >= 0.0 && got <= exact, "({i}, {j}): {got} vs {exact}");
+                assert!(exact - got <= k as f64 * f64::MIN_POSITIVE, "({i}, {j})");
+                if j == cols - 1 {
+                    assert!((got - exact).abs() <= 1e-12 * exact, "normal column changed");
+                } else {
+                    #[cfg(target_arch = "x86_64")]
+                    assert_eq!(got, 0.0, "({i}, {j}): subnormal sum {exact} not flushed");
+                }
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[allow(deprecated)]
+        // SAFETY: as above.
+        let after = unsafe { std::arch::x86_64::_mm_getcsr() };
+        #[cfg(target_arch = "x86_64")]
+        // Control bits (rounding, masks, FTZ, DAZ); the low six are sticky exception flags.
+        assert_eq!(before & !0x3f, after & !0x3f, "MXCSR restored");
+    }
 
     /// Reference: the definition, one line at a time.
     fn naive(

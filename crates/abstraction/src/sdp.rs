@@ -275,12 +275,30 @@ fn extract(
     Some((d, g, k))
 }
 
+unsafe extern "C" {
+    /// OpenBLAS' global thread count (the system library that `openblas-src` links).
+    fn openblas_set_num_threads(num_threads: std::ffi::c_int);
+}
+
+/// Keeps OpenBLAS on one thread, process-wide, before this crate's first LAPACK call.
+///
+/// Determinism: OpenBLAS picks its thread count from the core count (or
+/// `OPENBLAS_NUM_THREADS`), and its blocked factorisations round differently with it; δ₃ then
+/// moved in the tenth digit between 1 and 2 BLAS threads (and p_robust with it). One thread
+/// makes δ₃ the same on every machine. The SDPs have a few dozen rows, so nothing is lost.
+fn single_threaded_blas() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    // SAFETY: a setter of an OpenBLAS global; any argument ≥ 1 is valid.
+    ONCE.call_once(|| unsafe { openblas_set_num_threads(1) });
+}
+
 /// The LMI line search (see the module docs); the result is re-verified.
 pub(crate) fn lmi_relation(
     problem: &GriddingProblem,
     settings: &LmiSettings,
 ) -> Result<GriddingRelation> {
     problem.check()?;
+    single_threaded_blas();
     let n = problem.a.nrows();
     let m = problem.feedback.as_ref().map_or(0, |f| f.b.ncols());
     let vars = Vars::new(n, problem.b_w.ncols(), m);
