@@ -71,6 +71,9 @@ const STORM_CASES: &[StormCase] = &[
     },
 ];
 
+/// Runs of our solve per Storm case (the table shows the medians).
+const OUR_RUNS: usize = 5;
+
 /// One result: the command, its JSON output lines (each a JSON object) and the wall time.
 struct Record {
     command: String,
@@ -464,6 +467,9 @@ pub(crate) fn run(args: &[String]) -> Result {
     if vs_storm {
         md.push_str(
             "## Against Storm (`stormpy`, sound value iteration at 1e-10; plain Pmax, δ = 0, ε = 0)\n\n\
+             Storm runs once per model; our `surrogate synth` five times, the medians shown. \
+             `our run` is the whole command (grid, operator, solve); `our solve` the value \
+             iteration.\n\n\
              | model | cells | states | transitions | Storm build s | Storm check s | our run s | our solve s | check / solve | (build+check) / run | max abs diff |\n\
              |---|---|---|---|---|---|---|---|---|---|---|\n",
         );
@@ -490,17 +496,29 @@ pub(crate) fn run(args: &[String]) -> Result {
                         .arg("--out")
                         .arg(&drn),
                 )?;
-                let synth = capture(
-                    "surrogate synth",
-                    Command::new(&surrogate)
-                        .args(["synth", "--scenario", case.scenario, "--cells", case.cells])
-                        .args(["--gridding", case.gridding, "--eps", "0", "--delta", "none"])
-                        // The same stopping precision as Storm's (1e-10); the values are
-                        // compared on every cell.
-                        .args(["--initial", "containing", "--threshold", "1e-10"])
-                        .args(["--max-sweeps", "100000", "--json", "--force", "--save"])
-                        .arg(&ours),
-                )?;
+                // Our run is short (0.1 s): five runs, the report takes the medians.
+                let mut synth: Option<Record> = None;
+                for _ in 0..OUR_RUNS {
+                    let r = capture(
+                        "surrogate synth",
+                        Command::new(&surrogate)
+                            .args(["synth", "--scenario", case.scenario, "--cells", case.cells])
+                            .args(["--gridding", case.gridding, "--eps", "0", "--delta", "none"])
+                            // The same stopping precision as Storm's (1e-10); the values are
+                            // compared on every cell.
+                            .args(["--initial", "containing", "--threshold", "1e-10"])
+                            .args(["--max-sweeps", "100000", "--json", "--force", "--save"])
+                            .arg(&ours),
+                    )?;
+                    synth = Some(match synth {
+                        None => r,
+                        Some(mut acc) => {
+                            acc.lines.extend(r.lines);
+                            acc
+                        }
+                    });
+                }
+                let synth = synth.expect("at least one run");
                 let storm = capture(
                     "storm_check.py",
                     Command::new(&py)
@@ -538,10 +556,14 @@ pub(crate) fn run(args: &[String]) -> Result {
                 }
             };
             records.push(export);
-            let s = synth.lines.last().cloned().unwrap_or_default();
             let t = storm.lines.last().cloned().unwrap_or_default();
-            let run_s = num(&s, "wall_s").unwrap_or(f64::NAN);
-            let solve_s = num(&s, "synth_s").unwrap_or(f64::NAN);
+            let median_of = |key: &str| {
+                let mut v: Vec<f64> = synth.lines.iter().filter_map(|l| num(l, key)).collect();
+                v.sort_by(f64::total_cmp);
+                if v.is_empty() { f64::NAN } else { v[v.len() / 2] }
+            };
+            let run_s = median_of("wall_s");
+            let solve_s = median_of("synth_s");
             let build = num(&t, "storm_build_s").unwrap_or(f64::NAN);
             let check = num(&t, "storm_check_s").unwrap_or(f64::NAN);
             let _ = writeln!(
