@@ -140,16 +140,8 @@ fn label_census(labels: &dyn Labelling, n_cells: usize) -> Vec<Value> {
 const CENSUS_LIMIT: usize = 50_000_000;
 
 fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<String>)> {
-    if args.reading.is_some() {
-        return Err(bad_input(
-            "--reading: applies to the intersection case study; model files name their noise convention",
-        ));
-    }
-    let gridding = args
-        .gridding
-        .as_deref()
-        .map(|g| pipeline::parse_gridding(g).map_err(|e| bad_input(format!("--gridding: {e}"))))
-        .transpose()?;
+    super::common::refuse_reading_for_model_file(args.reading.as_ref())?;
+    let gridding = super::common::parse_gridding_arg(args.gridding.as_deref())?;
     let overrides = Overrides {
         cells: args.cells.clone(),
         gridding,

@@ -21,6 +21,27 @@ pub fn bad_input(message: impl Into<String>) -> anyhow::Error {
     anyhow::Error::new(BadInput(message.into()))
 }
 
+/// `--gridding` of a model-file or scenario run, parsed (`exact` or `compatible`).
+pub fn parse_gridding_arg(
+    text: Option<&str>,
+) -> anyhow::Result<Option<crate::modelfile::GriddingMode>> {
+    text.map(|g| {
+        crate::modelfile::pipeline::parse_gridding(g)
+            .map_err(|e| bad_input(format!("--gridding: {e}")))
+    })
+    .transpose()
+}
+
+/// Refuses `--reading` for a model file (the file names its own noise convention).
+pub fn refuse_reading_for_model_file(reading: Option<&NoiseReading>) -> anyhow::Result<()> {
+    match reading {
+        Some(_) => Err(bad_input(
+            "--reading: applies to the intersection case study; model files name their noise convention",
+        )),
+        None => Ok(()),
+    }
+}
+
 /// Prints `surrogate: <message>` on one line to stderr.
 pub fn print_error_line(message: &str) {
     let one_line: String = message

@@ -158,16 +158,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// the file's kernels (the compatible mode truncated at `abstraction.truncation`, the
 /// reference quirk when the file has one), ε-labels of the regions at `--eps`.
 fn run_model(args: &Args, file: &ModelFile) -> anyhow::Result<()> {
-    if args.reading.is_some() {
-        return Err(bad_input(
-            "--reading: applies to the intersection case study; model files name their noise convention",
-        ));
-    }
-    let gridding = args
-        .gridding
-        .as_deref()
-        .map(|g| pipeline::parse_gridding(g).map_err(|e| bad_input(format!("--gridding: {e}"))))
-        .transpose()?;
+    super::common::refuse_reading_for_model_file(args.reading.as_ref())?;
+    let gridding = super::common::parse_gridding_arg(args.gridding.as_deref())?;
     let overrides = Overrides {
         cells: args.cells.clone(),
         gridding,

@@ -378,11 +378,7 @@ fn load_folder(
 }
 
 fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<()> {
-    if args.reading.is_some() {
-        return Err(bad_input(
-            "--reading: applies to the intersection case study; model files name their noise convention",
-        ));
-    }
+    super::common::refuse_reading_for_model_file(args.reading.as_ref())?;
     let text = args.controller.clone().unwrap_or_else(|| "synth".into());
     let dir = text.strip_prefix("policy:").map(PathBuf::from);
     if dir.is_some() && (args.cells.is_some() || args.gridding.is_some() || args.sweeps.is_some()) {

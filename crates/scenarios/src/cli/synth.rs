@@ -321,11 +321,7 @@ pub fn model_overrides(args: &Args, file: &ModelFile) -> anyhow::Result<Override
             file.origin
         )));
     }
-    let gridding = args
-        .gridding
-        .as_deref()
-        .map(|g| pipeline::parse_gridding(g).map_err(|e| bad_input(format!("--gridding: {e}"))))
-        .transpose()?;
+    let gridding = super::common::parse_gridding_arg(args.gridding.as_deref())?;
     let initial_cell = match args.initial.as_deref().map(parse_initial).transpose()? {
         None => None,
         Some(CellChoice::Containing) => Some(InitialCell::Containing),
@@ -413,20 +409,7 @@ pub fn model_summary(
             "G": pipeline::matrix_rows(&r.g),
         })
     });
-    let sccs: Vec<Value> = run
-        .synthesis
-        .lower_sccs
-        .iter()
-        .map(|r| {
-            json!({
-                "states": r.states.iter().map(|q| q.index()).collect::<Vec<_>>(),
-                "cyclic": r.cyclic,
-                "sweeps": r.sweeps,
-                "stop_reason": r.stop.as_str(),
-                "residual": r.stop.residual(),
-            })
-        })
-        .collect();
+    let sccs = sccs_json(&run.synthesis.lower_sccs);
     json!({
         "delta": run.delta.delta,
         "p_robust": chosen,
@@ -742,19 +725,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             .collect();
         by_convention.insert(c.as_str().to_string(), json!(values));
     }
-    let sccs: Vec<Value> = result
-        .lower_sccs
-        .iter()
-        .map(|r| {
-            json!({
-                "states": r.states.iter().map(|q| q.index()).collect::<Vec<_>>(),
-                "cyclic": r.cyclic,
-                "sweeps": r.sweeps,
-                "stop_reason": r.stop.as_str(),
-                "residual": r.stop.residual(),
-            })
-        })
-        .collect();
+    let sccs = sccs_json(&result.lower_sccs);
     let settings = json!({
         "reading": case.reading().as_str(),
         "gridding": o.gridding,
@@ -863,6 +834,23 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         }
     }
     Ok(())
+}
+
+/// The `sccs` JSON key: per strongly connected component of the DFA, its states, whether it
+/// is cyclic, its sweeps and why it stopped.
+fn sccs_json(reports: &[synth::SccReport]) -> Vec<Value> {
+    reports
+        .iter()
+        .map(|r| {
+            json!({
+                "states": r.states.iter().map(|q| q.index()).collect::<Vec<_>>(),
+                "cyclic": r.cyclic,
+                "sweeps": r.sweeps,
+                "stop_reason": r.stop.as_str(),
+                "residual": r.stop.residual(),
+            })
+        })
+        .collect()
 }
 
 #[cfg(test)]
