@@ -1465,7 +1465,12 @@ pub(crate) mod tests {
                         .product();
                     let sum = oracle.row_sum(StateId::new(s), InputId::new(u));
                     prop_assert!(sum <= 1.0);
-                    prop_assert!(sum <= inside * (1.0 + 1e-13));
+                    // Relative rounding slack, plus the smallest normal number: below it (masses of
+                    // 1e-323 far from the grid) f64 has no relative precision left.
+                    prop_assert!(
+                        sum <= inside * (1.0 + 1e-13) + f64::MIN_POSITIVE,
+                        "row sum {:e} > inside {:e}", sum, inside
+                    );
                     prop_assert!((sum - inside).abs() <= 1e-11, "row sum {} vs 1 − lost {}", sum, inside);
                 }
             }
