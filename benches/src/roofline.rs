@@ -9,18 +9,35 @@ use rayon::prelude::*;
 /// Uses AVX-512 or AVX2+FMA when the CPU has them (runtime detection), with enough independent
 /// accumulators to hide the FMA latency; falls back to scalar `mul_add`.
 pub fn peak_fma_gflops(threads: usize) -> f64 {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
     let iters: u64 = 20_000_000;
-    // Warm up, then take the best of three.
+    // One OS thread per kernel, released together by a barrier; each records its own start
+    // and end, and the rate is the flops over the span from the first start to the last end.
+    // (With a thread pool a worker that wakes late lets another run both kernels one after
+    // the other, which read as half the peak here: 109 instead of 212 GFlop/s; timing from
+    // the spawning thread, which shares the two cores with the kernels, reads too high.)
+    // Warm up, then the best of five.
     let mut best = 0.0f64;
-    for rep in 0..4 {
-        let start = Instant::now();
-        let flops: u64 = pool.install(|| {
-            (0..threads).into_par_iter().map(|t| fma_kernel(iters, t as f64 * 1e-9)).sum()
+    for rep in 0..6 {
+        let barrier = std::sync::Barrier::new(threads);
+        let runs: Vec<(u64, Instant, Instant)> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..threads)
+                .map(|t| {
+                    let barrier = &barrier;
+                    s.spawn(move || {
+                        barrier.wait();
+                        let start = Instant::now();
+                        let flops = fma_kernel(iters, t as f64 * 1e-9);
+                        (flops, start, Instant::now())
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().expect("FMA kernel")).collect()
         });
-        let secs = start.elapsed().as_secs_f64();
+        let flops: u64 = runs.iter().map(|r| r.0).sum();
+        let first = runs.iter().map(|r| r.1).min().expect("one thread");
+        let last = runs.iter().map(|r| r.2).max().expect("one thread");
         if rep > 0 {
-            best = best.max(flops as f64 / secs / 1e9);
+            best = best.max(flops as f64 / (last - first).as_secs_f64() / 1e9);
         }
     }
     best

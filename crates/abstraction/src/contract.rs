@@ -152,9 +152,19 @@ pub(crate) fn contract_axis(
             let w = COL_CHUNK.min(inner - c0);
             let sel = parent.map_or(0, |p| (o / between) % shape[p]);
             let base = o * n * inner + c0;
-            scratch.resize(n * w, 0.0);
+            let a_op = Operand { ptr: kernel.matrix(sel).as_ptr(), row_stride: n, col_stride: 1 };
             // SAFETY: task t reads and writes exactly the elements base + i·inner + c for
             // i < n, c < w; distinct tasks have distinct (o, chunk) and hence disjoint sets.
+            // C over B: the same n × w elements, same stride, m = k = n.
+            let done = unsafe {
+                let at = ptr.get().add(base);
+                gemm_overwriting(n, n, w, a_op, Some(kernel.packed(sel)), at, inner, at, inner)
+            };
+            if done {
+                return;
+            }
+            scratch.resize(n * w, 0.0);
+            // SAFETY: as above.
             unsafe {
                 gemm(
                     n,
@@ -197,25 +207,35 @@ pub(crate) fn contract_axis(
             // Group g = sel · between + t_between.
             let sel = if parent.is_some() { g / between } else { 0 };
             let base = g * n * inner + c + r0 * row_stride;
+            let a_op = Operand {
+                ptr: ptr.get().wrapping_add(base) as *const f64,
+                row_stride,
+                col_stride: inner,
+            };
+            if inner == 1 {
+                // SAFETY: as below; C over A (the same q × n elements, lines contiguous).
+                let done = unsafe {
+                    gemm_overwriting(
+                        q,
+                        n,
+                        n,
+                        a_op,
+                        None,
+                        kernel.matrix_t(sel).as_ptr(),
+                        n,
+                        ptr.get().add(base),
+                        row_stride,
+                    )
+                };
+                if done {
+                    return;
+                }
+            }
             scratch.resize(q * n, 0.0);
             // SAFETY: task t reads/writes base + r·row_stride + j·inner for r < q, j < n;
             // (group, column, row chunk) triples index disjoint line sets.
             unsafe {
-                gemm(
-                    q,
-                    n,
-                    n,
-                    Operand {
-                        ptr: ptr.get().add(base) as *const f64,
-                        row_stride,
-                        col_stride: inner,
-                    },
-                    None,
-                    kernel.matrix_t(sel).as_ptr(),
-                    n,
-                    scratch.as_mut_ptr(),
-                    n,
-                )
+                gemm(q, n, n, a_op, None, kernel.matrix_t(sel).as_ptr(), n, scratch.as_mut_ptr(), n)
             };
             for r in 0..q {
                 for j in 0..n {
@@ -284,13 +304,66 @@ pub(crate) unsafe fn gemm(
                 };
                 assert_eq!(packed.len(), packed_lhs_len(m, k), "packed operand size");
                 // SAFETY: the CPU has AVX-512F (checked); pointer validity is the caller's.
-                unsafe { avx512::gemm(m, k, cols, packed, b, b_stride, c, c_stride, pb) };
+                unsafe { avx512::gemm(m, k, cols, packed, b, b_stride, c, c_stride, pb, true) };
             });
             return;
         }
     }
     // SAFETY: as documented for the caller.
     unsafe { gemm_faer(m, k, cols, a, b, b_stride, c, c_stride) }
+}
+
+/// [`gemm`] with `C` written over one of its operands, which saves the caller a scratch
+/// matrix and the copy back. Allowed overlaps: `C` is exactly `A` (`A` is packed whole before
+/// any element of `C` is written), or `C` is exactly `B` with `m = k` and the same stride
+/// (`B`'s columns are packed chunk by chunk, all `k` rows, before that chunk of `C` is
+/// written, and a chunk of `C` covers only the chunk's columns). The sums are those of
+/// [`gemm`], bit for bit.
+///
+/// Returns `false`, touching nothing, when only the portable route is available (faer reads
+/// its operands while it writes); the caller then takes the out-of-place route.
+///
+/// # Safety
+/// As [`gemm`], with the overlaps above allowed and no other.
+pub(crate) unsafe fn gemm_overwriting(
+    m: usize,
+    k: usize,
+    cols: usize,
+    a: Operand,
+    a_packed: Option<&[f64]>,
+    b: *const f64,
+    b_stride: usize,
+    c: *mut f64,
+    c_stride: usize,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if avx512::available() {
+        if m == 0 || cols == 0 {
+            return true;
+        }
+        let _flush = FlushSubnormals::new();
+        PACK_BUFFERS.with(|cell| {
+            let mut bufs = cell.borrow_mut();
+            let (pa, pb) = &mut *bufs;
+            let packed: &[f64] = match a_packed {
+                Some(p) => p,
+                None => {
+                    pa.resize(packed_lhs_len(m, k), 0.0);
+                    // SAFETY: the caller guarantees A's elements are valid; nothing is
+                    // written before A is packed whole.
+                    unsafe { pack_lhs(m, k, a, pa) };
+                    pa
+                }
+            };
+            assert_eq!(packed.len(), packed_lhs_len(m, k), "packed operand size");
+            // SAFETY: AVX-512F checked; B is read through its packed chunks only (the
+            // direct-panel shortcut is off), so the overlaps documented above are safe.
+            unsafe { avx512::gemm(m, k, cols, packed, b, b_stride, c, c_stride, pb, false) };
+        });
+        return true;
+    }
+    let _ = (m, k, cols, a, a_packed, b, b_stride, c, c_stride);
+    false
 }
 
 /// Flush-to-zero and denormals-are-zero on this thread while the guard lives (x86-64 MXCSR
@@ -372,6 +445,13 @@ pub(crate) unsafe fn pack_lhs(m: usize, k: usize, a: Operand, out: &mut [f64]) {
     assert_eq!(out.len(), packed_lhs_len(m, k), "packed operand size");
     for t in 0..m.div_ceil(MR) {
         let dst = &mut out[t * k * MR..(t + 1) * k * MR];
+        #[cfg(target_arch = "x86_64")]
+        if m - t * MR >= MR && a.col_stride == 1 && avx512::available() {
+            // SAFETY: AVX-512F detected; rows 8t..8t+8 < m, columns < k (the caller's
+            // guarantee); dst is k × 8.
+            unsafe { avx512::pack_panel(k, a.ptr.add(t * MR * a.row_stride), a.row_stride, dst) };
+            continue;
+        }
         if m - t * MR < MR {
             dst.fill(0.0);
         }
@@ -411,6 +491,18 @@ pub(crate) unsafe fn gemm_faer(
         )
     };
     matmul(cm, Accum::Replace, am, bm, 1.0, faer::Par::Seq);
+}
+
+/// Whether the AVX-512 F, BW and VL routes may run (as `avx512::available`, with BW and VL
+/// detected too).
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn avx512bw_available() -> bool {
+    static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *AVAILABLE.get_or_init(|| {
+        avx512::available()
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+    })
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -454,6 +546,7 @@ mod avx512 {
         c: *mut f64,
         c_stride: usize,
         packed_b: &mut Vec<f64>,
+        allow_direct: bool,
     ) {
         // B is packed per chunk of up to 8 column tiles into contiguous k × 24 panels
         // (copied row segment by row segment, which the prefetchers follow; B's rows may be
@@ -468,10 +561,17 @@ mod avx512 {
         while c0 < cols {
             let cw = (cols - c0).min(chunk);
             let tiles = cw.div_ceil(NR);
+            // B already in the panel layout (one full tile of 24 columns, rows 24 apart, on a
+            // cache-line boundary, as the exact operator's column blocks are): used in place.
+            let direct = allow_direct
+                && tiles == 1
+                && cw == NR
+                && b_stride == NR
+                && (b as usize).is_multiple_of(64);
             // SAFETY (all accesses): B's rows p < k and columns < cols, C's rows < m and
             // masked columns < cols; the packed panels have the sizes allocated here.
             unsafe {
-                for p in 0..k {
+                for p in 0..if direct { 0 } else { k } {
                     let src = b.add(p * b_stride + c0);
                     for t in 0..tiles {
                         let w = (cw - t * NR).min(NR);
@@ -488,7 +588,7 @@ mod avx512 {
                 for t in 0..tiles {
                     let w = (cw - t * NR).min(NR);
                     let masks = [mask(w, 0), mask(w, 8), mask(w, 16)];
-                    let bt = packed_b.as_ptr().add(t * k * NR);
+                    let bt = if direct { b.add(c0) } else { packed_b.as_ptr().add(t * k * NR) };
                     for rt in 0..row_tiles {
                         let at = packed_a.as_ptr().add(rt * k * MR);
                         let ct = c.add(rt * MR * c_stride + c0 + t * NR);
@@ -506,6 +606,63 @@ mod avx512 {
                 }
             }
             c0 += cw;
+        }
+    }
+
+    /// One full panel of [`super::pack_lhs`]: `dst[p·8 + r] = a[r·row_stride + p]` for
+    /// `r < 8`, `p < k`, eight columns at a time through an 8 × 8 register transpose (the
+    /// same values as the scalar loop: only moves).
+    ///
+    /// # Safety
+    /// AVX-512F must be available; `a` valid for rows `r < 8` and columns `p < k`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn pack_panel(k: usize, a: *const f64, row_stride: usize, dst: &mut [f64]) {
+        assert_eq!(dst.len(), k * MR, "panel size");
+        let mut p0 = 0;
+        // SAFETY (loop): loads of rows r < 8, columns p0..p0+8 ≤ k; stores inside dst.
+        unsafe {
+            let lo2 = _mm512_set_epi64(13, 12, 5, 4, 9, 8, 1, 0);
+            let hi2 = _mm512_set_epi64(15, 14, 7, 6, 11, 10, 3, 2);
+            let lo4 = _mm512_set_epi64(11, 10, 9, 8, 3, 2, 1, 0);
+            let hi4 = _mm512_set_epi64(15, 14, 13, 12, 7, 6, 5, 4);
+            while p0 + 8 <= k {
+                let r: [__m512d; 8] =
+                    std::array::from_fn(|i| _mm512_loadu_pd(a.add(i * row_stride + p0)));
+                // Pairs of rows, element pairs: t[2j] = (r_2j[0], r_2j+1[0], r_2j[2], …).
+                let t0 = _mm512_unpacklo_pd(r[0], r[1]);
+                let t1 = _mm512_unpackhi_pd(r[0], r[1]);
+                let t2 = _mm512_unpacklo_pd(r[2], r[3]);
+                let t3 = _mm512_unpackhi_pd(r[2], r[3]);
+                let t4 = _mm512_unpacklo_pd(r[4], r[5]);
+                let t5 = _mm512_unpackhi_pd(r[4], r[5]);
+                let t6 = _mm512_unpacklo_pd(r[6], r[7]);
+                let t7 = _mm512_unpackhi_pd(r[6], r[7]);
+                // Four rows: u0 = (r0..r3 at column 0 | at column 4), u1 columns 2 | 6, u2
+                // columns 1 | 5, u3 columns 3 | 7; u4..u7 the same for rows 4..7.
+                let u0 = _mm512_permutex2var_pd(t0, lo2, t2);
+                let u1 = _mm512_permutex2var_pd(t0, hi2, t2);
+                let u2 = _mm512_permutex2var_pd(t1, lo2, t3);
+                let u3 = _mm512_permutex2var_pd(t1, hi2, t3);
+                let u4 = _mm512_permutex2var_pd(t4, lo2, t6);
+                let u5 = _mm512_permutex2var_pd(t4, hi2, t6);
+                let u6 = _mm512_permutex2var_pd(t5, lo2, t7);
+                let u7 = _mm512_permutex2var_pd(t5, hi2, t7);
+                let d = dst.as_mut_ptr().add(p0 * MR);
+                _mm512_storeu_pd(d, _mm512_permutex2var_pd(u0, lo4, u4));
+                _mm512_storeu_pd(d.add(8), _mm512_permutex2var_pd(u2, lo4, u6));
+                _mm512_storeu_pd(d.add(16), _mm512_permutex2var_pd(u1, lo4, u5));
+                _mm512_storeu_pd(d.add(24), _mm512_permutex2var_pd(u3, lo4, u7));
+                _mm512_storeu_pd(d.add(32), _mm512_permutex2var_pd(u0, hi4, u4));
+                _mm512_storeu_pd(d.add(40), _mm512_permutex2var_pd(u2, hi4, u6));
+                _mm512_storeu_pd(d.add(48), _mm512_permutex2var_pd(u1, hi4, u5));
+                _mm512_storeu_pd(d.add(56), _mm512_permutex2var_pd(u3, hi4, u7));
+                p0 += 8;
+            }
+            for p in p0..k {
+                for r in 0..MR {
+                    dst[p * MR + r] = *a.add(r * row_stride + p);
+                }
+            }
         }
     }
 
@@ -735,7 +892,11 @@ mod tests {
 
     #[test]
     fn matches_naive_on_every_layout() {
-        let shapes: [&[usize]; 4] = [&[3, 5, 20], &[4, 3, 2, 7], &[2, 600], &[700, 3]];
+        // [37, 41] and [5, 24, 24] reach the in-place routes with full 8-row panels (the
+        // vector pack and its tails) and a B of exactly one 24-column tile (where the
+        // direct-panel shortcut must stay off, since C overwrites B).
+        let shapes: [&[usize]; 6] =
+            [&[3, 5, 20], &[4, 3, 2, 7], &[2, 600], &[700, 3], &[37, 41], &[5, 24, 24]];
         for (si, shape) in shapes.iter().enumerate() {
             let total: usize = shape.iter().product();
             let data: Vec<f64> = (0..total).map(|i| ((i * 37) % 101) as f64 / 101.0).collect();

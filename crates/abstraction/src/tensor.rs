@@ -361,11 +361,6 @@ impl ExactOperator {
             if g >= 4 {
                 bufs.work2.resize(len, 0.0);
             }
-            bufs.best.clear();
-            bufs.best.resize(len, f64::NEG_INFINITY);
-            bufs.arg.clear();
-            bufs.arg.resize(len, 0);
-            bufs.delta.resize(wb, 0.0);
             for ia in 0..a_size {
                 // SAFETY: block b reads (and later writes) only the cells ia·M + r0 + r,
                 // r < wb; blocks partition the columns, so no other task touches them.
@@ -379,10 +374,14 @@ impl ExactOperator {
             // (n_u·n₀) × n₀ matrix, so that each panel of the block is packed once, not n_u
             // times (rows (u, i₀) of the result: input u's block at y[u·len..]).
             let stacked = g >= 2;
+            // y starts on a 64-byte boundary (its slabs are the right operands of the last
+            // axis' GEMMs; no vector load then splits a cache line).
+            let mut y_off = 0;
             if stacked {
                 let n0 = shape[0];
                 let cols = len / n0;
-                bufs.y.resize(n_inputs * len, 0.0);
+                bufs.y.resize(n_inputs * len + 8, 0.0);
+                y_off = bufs.y.as_ptr().align_offset(64).min(8);
                 // SAFETY: the stacked matrix is (n_u·n₀) × n₀, the block n₀ × cols and y
                 // (n_u·n₀) × cols, all distinct buffers.
                 unsafe {
@@ -394,11 +393,30 @@ impl ExactOperator {
                         Some(&self.stacked_packed),
                         bufs.gathered.as_ptr(),
                         cols,
-                        bufs.y.as_mut_ptr(),
+                        bufs.y.as_mut_ptr().add(y_off),
                         cols,
                     )
                 };
             }
+            if g <= 2 {
+                self.fold_slabs(
+                    bufs,
+                    &shape,
+                    y_off,
+                    r0,
+                    wb,
+                    (const_delta, &const_deltas, delta),
+                    w_outside,
+                    value_ptr,
+                    argmax_ptr,
+                );
+                return;
+            }
+            bufs.best.clear();
+            bufs.best.resize(len, f64::NEG_INFINITY);
+            bufs.arg.clear();
+            bufs.arg.resize(len, 0);
+            bufs.delta.resize(wb, 0.0);
             for u in 0..n_inputs {
                 // Contract the input-dependent axes but the last out of place, alternating
                 // two buffers; the last one slab by slab, each slab folded into the maximum
@@ -409,8 +427,11 @@ impl ExactOperator {
                 let mut cur = 0usize;
                 for a in first_axis..g.saturating_sub(1) {
                     let k = &self.pool[self.agent[u][a]];
-                    let start: &[f64] =
-                        if stacked { &bufs.y[u * len..(u + 1) * len] } else { &bufs.gathered };
+                    let start: &[f64] = if stacked {
+                        &bufs.y[y_off + u * len..y_off + (u + 1) * len]
+                    } else {
+                        &bufs.gathered
+                    };
                     let (src, dst, next): (&[f64], &mut [f64], usize) = match cur {
                         0 => (start, &mut bufs.work, 1),
                         1 => (&bufs.work, &mut bufs.work2, 2),
@@ -420,7 +441,7 @@ impl ExactOperator {
                     cur = next;
                 }
                 let cur: &[f64] = match cur {
-                    0 if stacked => &bufs.y[u * len..(u + 1) * len],
+                    0 if stacked => &bufs.y[y_off + u * len..y_off + (u + 1) * len],
                     0 => &bufs.gathered,
                     1 => &bufs.work,
                     _ => &bufs.work2,
@@ -519,6 +540,107 @@ impl ExactOperator {
     }
 }
 
+impl ExactOperator {
+    /// The last input-dependent axis and the maximum over inputs for one column block when
+    /// at most two axes depend on the input: slab by slab of the last axis (`n_last × wb`
+    /// cells), every input's slab folded into a slab-sized maximum that stays in L1 and is
+    /// written to `value` once. The inputs are folded in the order 0, 1, … for every cell,
+    /// as on the general route, so the bits are the same.
+    #[allow(clippy::too_many_arguments)]
+    fn fold_slabs(
+        &self,
+        bufs: &mut BlockBuffers,
+        shape: &[usize],
+        y_off: usize,
+        r0: usize,
+        wb: usize,
+        (const_delta, const_deltas, delta): (bool, &[f64], &dyn CellDelta),
+        w_outside: f64,
+        value_ptr: SharedMut<f64>,
+        argmax_ptr: Option<SharedMut<ArgmaxIndex>>,
+    ) {
+        let g = self.g;
+        debug_assert!(g <= 2 && shape.len() == g + 1);
+        let m_size: usize = self.model.grid().counts()[g..].iter().product();
+        let a_size: usize = shape[..g].iter().product();
+        let len = a_size * wb;
+        let n_inputs = self.model.n_inputs();
+        let stacked = g >= 2;
+        let n_last = if g == 0 { 1 } else { shape[g - 1] };
+        let outer = a_size / n_last;
+        let parent = if g == 0 { None } else { self.model.axes()[g - 1].parent.map(|(p, _)| p) };
+        let between: usize = parent.map_or(1, |p| shape[p + 1..g - 1].iter().product());
+        let slab_len = n_last * wb;
+        bufs.slab.resize(slab_len, 0.0);
+        bufs.best.clear();
+        bufs.best.resize(slab_len, f64::NEG_INFINITY);
+        bufs.arg.clear();
+        bufs.arg.resize(slab_len, 0);
+        let BlockBuffers { gathered, y, slab, best, arg, delta: dbuf, .. } = bufs;
+        for o in 0..outer {
+            best.fill(f64::NEG_INFINITY);
+            arg.fill(0);
+            let sel = parent.map_or(0, |p| (o / between) % shape[p]);
+            for u in 0..n_inputs {
+                let cur: &[f64] =
+                    if stacked { &y[y_off + u * len..y_off + (u + 1) * len] } else { gathered };
+                let rows: &[f64] = if g == 0 {
+                    &cur[o * wb..(o + 1) * wb]
+                } else {
+                    let k = &self.pool[self.agent[u][g - 1]];
+                    // SAFETY: cur holds the n_last × wb slab at o·n_last·wb; the slab buffer
+                    // is distinct and n_last × wb long.
+                    unsafe {
+                        crate::contract::gemm(
+                            n_last,
+                            n_last,
+                            wb,
+                            Operand {
+                                ptr: k.matrix(sel).as_ptr(),
+                                row_stride: n_last,
+                                col_stride: 1,
+                            },
+                            Some(k.packed(sel)),
+                            cur.as_ptr().add(o * n_last * wb),
+                            wb,
+                            slab.as_mut_ptr(),
+                            wb,
+                        )
+                    };
+                    slab
+                };
+                for i in 0..n_last {
+                    let row = &rows[i * wb..(i + 1) * wb];
+                    let b = &mut best[i * wb..(i + 1) * wb];
+                    let a = &mut arg[i * wb..(i + 1) * wb];
+                    if const_delta {
+                        fold_max_const(row, w_outside, const_deltas[u], u as ArgmaxIndex, b, a);
+                    } else {
+                        let ia = o * n_last + i;
+                        dbuf.resize(wb, 0.0);
+                        delta.fill(InputId::new(u), StateId::new(ia * m_size + r0), dbuf);
+                        fold_max(row, w_outside, dbuf, u as ArgmaxIndex, b, a);
+                    }
+                }
+            }
+            for i in 0..n_last {
+                let first = (o * n_last + i) * m_size + r0;
+                // SAFETY: the block writes its own cells ia·M + r0 + r (r < wb) only, after
+                // it read all of them; blocks partition the columns, so writes of different
+                // tasks never overlap, and the buffers outlive the parallel loop.
+                unsafe {
+                    std::slice::from_raw_parts_mut(value_ptr.get().add(first), wb)
+                        .copy_from_slice(&best[i * wb..(i + 1) * wb]);
+                    if let Some(ap) = argmax_ptr {
+                        std::slice::from_raw_parts_mut(ap.get().add(first), wb)
+                            .copy_from_slice(&arg[i * wb..(i + 1) * wb]);
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Rows ahead that the strided block gathers prefetch (the rows are `M · 8` bytes apart,
 /// too far for the hardware prefetchers).
 const PREFETCH_AHEAD: usize = 16;
@@ -581,6 +703,112 @@ fn fold_max_const(
         let better = v > best[r];
         best[r] = if better { v } else { best[r] };
         arg[r] = if better { u } else { arg[r] };
+    }
+}
+
+/// `best[i], arg[i] ← (g[idx[i]] + w_outside − δ, u)` where that is strictly larger: the
+/// one-column gather of the compatible operator, input by input. The same expression and
+/// rule as [`fold_max_const`] (an ordered `>`: NaN never wins), so the same bits on both
+/// routes; the AVX-512 route gathers eight cells at a time and selects under a mask.
+///
+/// # Panics
+/// Unless `g.len() > best.len() == idx.len()`; the indices must be at most `best.len()`
+/// (the [`GatherPlan::by_input`] invariant, asserted where the table is built).
+#[inline]
+fn gather_fold_max_const(
+    g: &[f64],
+    idx: &[u32],
+    w_outside: f64,
+    delta: f64,
+    u: ArgmaxIndex,
+    best: &mut [f64],
+    arg: Option<&mut [ArgmaxIndex]>,
+) {
+    let n = idx.len();
+    assert!(best.len() == n && g.len() > n, "gather lengths");
+    if let Some(a) = &arg {
+        assert_eq!(a.len(), n, "argmax length");
+    }
+    #[cfg(target_arch = "x86_64")]
+    if crate::contract::avx512bw_available() {
+        // SAFETY: AVX-512F/BW/VL detected; lengths checked above, indices by the invariant.
+        unsafe { gather_fold_avx512(g, idx, w_outside, delta, u, best, arg) };
+        return;
+    }
+    let at = |i: usize| {
+        debug_assert!((idx[i] as usize) < g.len());
+        // SAFETY: idx[i] ≤ n < g.len() (the table invariant).
+        unsafe { *g.get_unchecked(idx[i] as usize) }
+    };
+    match arg {
+        Some(arg) => {
+            for i in 0..n {
+                let v = at(i) + w_outside - delta;
+                if v > best[i] {
+                    best[i] = v;
+                    arg[i] = u;
+                }
+            }
+        }
+        None => {
+            for i in 0..n {
+                let v = at(i) + w_outside - delta;
+                if v > best[i] {
+                    best[i] = v;
+                }
+            }
+        }
+    }
+}
+
+/// See [`gather_fold_max_const`].
+///
+/// # Safety
+/// AVX-512F, BW and VL must be available; lengths and indices as there.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+unsafe fn gather_fold_avx512(
+    g: &[f64],
+    idx: &[u32],
+    w_outside: f64,
+    delta: f64,
+    u: ArgmaxIndex,
+    best: &mut [f64],
+    mut arg: Option<&mut [ArgmaxIndex]>,
+) {
+    use std::arch::x86_64::*;
+    let n = idx.len();
+    let vw = _mm512_set1_pd(w_outside);
+    let vd = _mm512_set1_pd(delta);
+    let vu = _mm_set1_epi16(u as i16);
+    let mut i = 0;
+    // SAFETY (whole loop): i + 8 ≤ n = the length of idx, best and arg; every gathered
+    // index is < g.len() (the caller's contract), and below 2³¹ (the table is u32 with
+    // values ≤ n, n < 2³¹ where it is built).
+    while i + 8 <= n {
+        unsafe {
+            let ix = _mm256_loadu_si256(idx.as_ptr().add(i) as *const __m256i);
+            let e = _mm512_i32gather_pd::<8>(ix, g.as_ptr());
+            let v = _mm512_sub_pd(_mm512_add_pd(e, vw), vd);
+            let b = _mm512_loadu_pd(best.as_ptr().add(i));
+            let m = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, b);
+            _mm512_storeu_pd(best.as_mut_ptr().add(i), _mm512_mask_mov_pd(b, m, v));
+            if let Some(a) = arg.as_deref_mut() {
+                let p = a.as_mut_ptr().add(i) as *mut __m128i;
+                _mm_storeu_si128(p, _mm_mask_mov_epi16(_mm_loadu_si128(p), m, vu));
+            }
+        }
+        i += 8;
+    }
+    for i in i..n {
+        // SAFETY: as above.
+        let v = unsafe { *g.get_unchecked(idx[i] as usize) } + w_outside - delta;
+        if v > best[i] {
+            best[i] = v;
+            if let Some(a) = arg.as_deref_mut() {
+                a[i] = u;
+            }
+        }
     }
 }
 
@@ -712,6 +940,10 @@ struct GatherPlan {
     m_size: usize,
     row_off: Vec<usize>,
     col_off: Vec<usize>,
+    /// With one column (every axis in the row group): `row_off` transposed to
+    /// `[u · a_size + ia]` as `u32`, a lost row pointing at index `a_size` (a zero appended
+    /// to the gathered copy), so that the gather runs input by input without branches.
+    by_input: Option<Vec<u32>>,
 }
 
 impl CompatibleOperator {
@@ -832,7 +1064,20 @@ impl CompatibleOperator {
                 row_off.push(self.group_offset(&multi, 0..g, u).map_or(usize::MAX, |f| f / m_size));
             }
         }
-        Some(GatherPlan { a_size, m_size, row_off, col_off })
+        let by_input = (m_size == 1 && a_size < i32::MAX as usize).then(|| {
+            let mut t = vec![0u32; a_size * n_u];
+            for ia in 0..a_size {
+                for u in 0..n_u {
+                    let ro = row_off[ia * n_u + u];
+                    // In range by construction (`group_offset` checks every axis); the
+                    // unchecked gather relies on it.
+                    assert!(ro == usize::MAX || ro < a_size, "row offset {ro} ≥ {a_size}");
+                    t[u * a_size + ia] = if ro == usize::MAX { a_size as u32 } else { ro as u32 };
+                }
+            }
+            t
+        });
+        Some(GatherPlan { a_size, m_size, row_off, col_off, by_input })
     }
 
     /// The flat offset of the snapped successor's indices on `axes` (input `u` where the
@@ -940,6 +1185,22 @@ impl CompatibleOperator {
                 out.fill(f64::NEG_INFINITY);
                 if let Some(a) = args.as_deref_mut() {
                     a.fill(0);
+                }
+                if let Some(table) = &plan.by_input {
+                    // A lost row reads the appended zero.
+                    bufs.gathered.push(0.0);
+                    for u in 0..n_inputs {
+                        gather_fold_max_const(
+                            &bufs.gathered,
+                            &table[u * a_size..(u + 1) * a_size],
+                            w_outside,
+                            const_deltas[u],
+                            u as ArgmaxIndex,
+                            out,
+                            args.as_deref_mut(),
+                        );
+                    }
+                    return;
                 }
                 for u in 0..n_inputs {
                     let d = const_deltas[u];
