@@ -570,37 +570,50 @@ mod avx512 {
                 && (b as usize).is_multiple_of(64);
             // SAFETY (all accesses): B's rows p < k and columns < cols, C's rows < m and
             // masked columns < cols; the packed panels have the sizes allocated here.
+            // Per tile, the rows of B that hold a nonzero (a banded kernel's panels have
+            // zero rows at both ends; the register kernel skips them).
+            let mut b_lo = [if direct { 0 } else { k }; TILES_PER_CHUNK];
+            let mut b_hi = [if direct { k } else { 0 }; TILES_PER_CHUNK];
             unsafe {
+                let zero = _mm512_setzero_pd();
                 for p in 0..if direct { 0 } else { k } {
                     let src = b.add(p * b_stride + c0);
                     for t in 0..tiles {
                         let w = (cw - t * NR).min(NR);
                         let dst = packed_b.as_mut_ptr().add((t * k + p) * NR);
                         let s = src.add(t * NR);
-                        _mm512_storeu_pd(dst, _mm512_maskz_loadu_pd(mask(w, 0), s));
-                        _mm512_storeu_pd(dst.add(8), _mm512_maskz_loadu_pd(mask(w, 8), s.add(8)));
-                        _mm512_storeu_pd(
-                            dst.add(16),
-                            _mm512_maskz_loadu_pd(mask(w, 16), s.add(16)),
-                        );
+                        let v0 = _mm512_maskz_loadu_pd(mask(w, 0), s);
+                        let v1 = _mm512_maskz_loadu_pd(mask(w, 8), s.add(8));
+                        let v2 = _mm512_maskz_loadu_pd(mask(w, 16), s.add(16));
+                        _mm512_storeu_pd(dst, v0);
+                        _mm512_storeu_pd(dst.add(8), v1);
+                        _mm512_storeu_pd(dst.add(16), v2);
+                        let nz = _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(v0, zero)
+                            | _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(v1, zero)
+                            | _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(v2, zero);
+                        if nz != 0 {
+                            b_lo[t] = b_lo[t].min(p);
+                            b_hi[t] = p + 1;
+                        }
                     }
                 }
                 for t in 0..tiles {
                     let w = (cw - t * NR).min(NR);
                     let masks = [mask(w, 0), mask(w, 8), mask(w, 16)];
                     let bt = if direct { b.add(c0) } else { packed_b.as_ptr().add(t * k * NR) };
+                    let span = (b_lo[t], b_hi[t].max(b_lo[t]));
                     for rt in 0..row_tiles {
                         let at = packed_a.as_ptr().add(rt * k * MR);
                         let ct = c.add(rt * MR * c_stride + c0 + t * NR);
                         match (m - rt * MR).min(MR) {
-                            8 => tile::<8>(k, at, bt, ct, c_stride, masks),
-                            1 => tile::<1>(k, at, bt, ct, c_stride, masks),
-                            2 => tile::<2>(k, at, bt, ct, c_stride, masks),
-                            3 => tile::<3>(k, at, bt, ct, c_stride, masks),
-                            4 => tile::<4>(k, at, bt, ct, c_stride, masks),
-                            5 => tile::<5>(k, at, bt, ct, c_stride, masks),
-                            6 => tile::<6>(k, at, bt, ct, c_stride, masks),
-                            _ => tile::<7>(k, at, bt, ct, c_stride, masks),
+                            8 => tile::<8>(span, at, bt, ct, c_stride, masks),
+                            1 => tile::<1>(span, at, bt, ct, c_stride, masks),
+                            2 => tile::<2>(span, at, bt, ct, c_stride, masks),
+                            3 => tile::<3>(span, at, bt, ct, c_stride, masks),
+                            4 => tile::<4>(span, at, bt, ct, c_stride, masks),
+                            5 => tile::<5>(span, at, bt, ct, c_stride, masks),
+                            6 => tile::<6>(span, at, bt, ct, c_stride, masks),
+                            _ => tile::<7>(span, at, bt, ct, c_stride, masks),
                         }
                     }
                 }
@@ -667,11 +680,15 @@ mod avx512 {
     }
 
     /// One `R × 24` tile of C from a packed B panel (stores masked by `masks`), accumulated
-    /// in registers.
+    /// in registers over the steps `p` of `span` (B's panel is zero outside it), shrunk
+    /// further to the steps where A's panel holds a nonzero. A skipped step adds `0 · b` or
+    /// `a · 0`, which leaves a finite sum's bits unchanged (a sum that starts at +0 stays +0
+    /// under `+0 + ±0`), so the result is that of the full loop; a dense panel costs two
+    /// vector comparisons.
     #[target_feature(enable = "avx512f")]
     #[inline]
     unsafe fn tile<const R: usize>(
-        k: usize,
+        span: (usize, usize),
         a: *const f64,
         b: *const f64,
         c: *mut f64,
@@ -679,10 +696,21 @@ mod avx512 {
         masks: [__mmask8; 3],
     ) {
         let mut acc = [[_mm512_setzero_pd(); 3]; R];
-        // SAFETY: every address is inside the packed panels (k steps of 8 and 24) and the
-        // masked columns of C's rows < R.
+        let (mut lo, mut hi) = span;
+        // SAFETY: every address is inside the packed panels (steps < k of 8 and 24, as
+        // `span` ⊆ 0..k) and the masked columns of C's rows < R.
         unsafe {
-            for p in 0..k {
+            let zero = _mm512_setzero_pd();
+            let nonzero = |p: usize| {
+                _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(_mm512_loadu_pd(a.add(p * MR)), zero) != 0
+            };
+            while lo < hi && !nonzero(lo) {
+                lo += 1;
+            }
+            while hi > lo && !nonzero(hi - 1) {
+                hi -= 1;
+            }
+            for p in lo..hi {
                 let bp = b.add(p * NR);
                 let b0 = _mm512_loadu_pd(bp);
                 let b1 = _mm512_loadu_pd(bp.add(8));
@@ -885,6 +913,57 @@ mod tests {
                     }
                     // Columns past `cols` are never written.
                     assert!(got[i * c_stride + cols].is_nan());
+                }
+            }
+        }
+    }
+
+    /// Banded operands (zero steps at both ends of A's row panels and of B's column tiles,
+    /// which the register kernel skips) give exactly the sequential fused multiply-add chain
+    /// over every step, bit for bit, as dense ones do.
+    #[test]
+    fn banded_operands_give_the_full_fma_chain_bitwise() {
+        #[cfg(target_arch = "x86_64")]
+        if !avx512::available() {
+            return;
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        return;
+        let cases: [(usize, usize, usize, usize); 4] =
+            [(20, 20, 20, 2), (33, 41, 50, 5), (9, 60, 24, 0), (100, 100, 100, 24)];
+        for (m, k, cols, band) in cases {
+            let a: Vec<f64> = (0..m * k)
+                .map(|x| {
+                    let (i, p) = (x / k, x % k);
+                    if i.abs_diff(p) <= band { 0.5 + ((x * 7) % 13) as f64 / 13.0 } else { 0.0 }
+                })
+                .collect();
+            // B: zero rows before 3 and from k − 4 on, and a band for the columns.
+            let b: Vec<f64> = (0..k * cols)
+                .map(|x| {
+                    let (p, c) = (x / cols, x % cols);
+                    if p < 3 || p + 4 >= k || p.abs_diff(c) > band + 9 {
+                        0.0
+                    } else {
+                        ((x * 11) % 17) as f64 / 17.0 - 0.25
+                    }
+                })
+                .collect();
+            let mut got = vec![f64::NAN; m * cols];
+            let op = Operand { ptr: a.as_ptr(), row_stride: k, col_stride: 1 };
+            // SAFETY: A is m × k, B k × cols, C m × cols, all distinct.
+            unsafe { gemm(m, k, cols, op, None, b.as_ptr(), cols, got.as_mut_ptr(), cols) };
+            for i in 0..m {
+                for c in 0..cols {
+                    let mut acc = 0.0f64;
+                    for p in 0..k {
+                        acc = a[i * k + p].mul_add(b[p * cols + c], acc);
+                    }
+                    assert_eq!(
+                        got[i * cols + c].to_bits(),
+                        acc.to_bits(),
+                        "{m}x{k}x{cols} ({i},{c})"
+                    );
                 }
             }
         }

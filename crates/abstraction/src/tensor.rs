@@ -609,18 +609,20 @@ impl ExactOperator {
                     };
                     slab
                 };
+                if const_delta {
+                    // The slab's rows are contiguous in `rows`, `best` and `arg` alike.
+                    let all = &rows[..slab_len];
+                    fold_max_const(all, w_outside, const_deltas[u], u as ArgmaxIndex, best, arg);
+                    continue;
+                }
                 for i in 0..n_last {
                     let row = &rows[i * wb..(i + 1) * wb];
                     let b = &mut best[i * wb..(i + 1) * wb];
                     let a = &mut arg[i * wb..(i + 1) * wb];
-                    if const_delta {
-                        fold_max_const(row, w_outside, const_deltas[u], u as ArgmaxIndex, b, a);
-                    } else {
-                        let ia = o * n_last + i;
-                        dbuf.resize(wb, 0.0);
-                        delta.fill(InputId::new(u), StateId::new(ia * m_size + r0), dbuf);
-                        fold_max(row, w_outside, dbuf, u as ArgmaxIndex, b, a);
-                    }
+                    let ia = o * n_last + i;
+                    dbuf.resize(wb, 0.0);
+                    delta.fill(InputId::new(u), StateId::new(ia * m_size + r0), dbuf);
+                    fold_max(row, w_outside, dbuf, u as ArgmaxIndex, b, a);
                 }
             }
             for i in 0..n_last {
@@ -666,7 +668,9 @@ fn prefetch_row(w: SharedMut<f64>, first: usize, len: usize, n: usize) {
 }
 
 /// `best[r], arg[r] ← (e[r] + w_outside − δ[r], u)` where that is strictly larger (the first
-/// maximiser wins ties; NaN never wins). Written without branches so that it vectorises.
+/// maximiser wins ties; NaN never wins). Eight cells at a time on the AVX-512 route, written
+/// without branches otherwise so that it vectorises; the same expression and the same
+/// ordered comparison on both, so the same bits.
 #[inline]
 fn fold_max(
     e: &[f64],
@@ -678,6 +682,12 @@ fn fold_max(
 ) {
     let n = e.len();
     let (delta, best, arg) = (&delta[..n], &mut best[..n], &mut arg[..n]);
+    #[cfg(target_arch = "x86_64")]
+    if crate::contract::avx512bw_available() {
+        // SAFETY: AVX-512F/BW/VL detected; all four slices have length n.
+        unsafe { fold_avx512(e, w_outside, Delta::PerCell(delta), u, best, arg) };
+        return;
+    }
     for r in 0..n {
         let v = e[r] + w_outside - delta[r];
         let better = v > best[r];
@@ -698,11 +708,73 @@ fn fold_max_const(
 ) {
     let n = e.len();
     let (best, arg) = (&mut best[..n], &mut arg[..n]);
+    #[cfg(target_arch = "x86_64")]
+    if crate::contract::avx512bw_available() {
+        // SAFETY: AVX-512F/BW/VL detected; all three slices have length n.
+        unsafe { fold_avx512(e, w_outside, Delta::Const(delta), u, best, arg) };
+        return;
+    }
     for r in 0..n {
         let v = e[r] + w_outside - delta;
         let better = v > best[r];
         best[r] = if better { v } else { best[r] };
         arg[r] = if better { u } else { arg[r] };
+    }
+}
+
+/// The δ of a fold: one per cell or one for all.
+#[derive(Clone, Copy)]
+enum Delta<'a> {
+    PerCell(&'a [f64]),
+    Const(f64),
+}
+
+/// See [`fold_max`].
+///
+/// # Safety
+/// AVX-512F, BW and VL must be available; `best`, `arg` and a per-cell δ at least as long as
+/// `e`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+unsafe fn fold_avx512(
+    e: &[f64],
+    w_outside: f64,
+    delta: Delta<'_>,
+    u: ArgmaxIndex,
+    best: &mut [f64],
+    arg: &mut [ArgmaxIndex],
+) {
+    use std::arch::x86_64::*;
+    let n = e.len();
+    let vw = _mm512_set1_pd(w_outside);
+    let vu = _mm_set1_epi16(u as i16);
+    let d_at = |r: usize| match delta {
+        Delta::PerCell(d) => d[r],
+        Delta::Const(d) => d,
+    };
+    let mut r = 0;
+    // SAFETY (loop): r + 8 ≤ n ≤ every slice's length.
+    while r + 8 <= n {
+        unsafe {
+            let vd = match delta {
+                Delta::PerCell(d) => _mm512_loadu_pd(d.as_ptr().add(r)),
+                Delta::Const(d) => _mm512_set1_pd(d),
+            };
+            let v = _mm512_sub_pd(_mm512_add_pd(_mm512_loadu_pd(e.as_ptr().add(r)), vw), vd);
+            let b = _mm512_loadu_pd(best.as_ptr().add(r));
+            let m = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, b);
+            _mm512_storeu_pd(best.as_mut_ptr().add(r), _mm512_mask_mov_pd(b, m, v));
+            let p = arg.as_mut_ptr().add(r) as *mut __m128i;
+            _mm_storeu_si128(p, _mm_mask_mov_epi16(_mm_loadu_si128(p), m, vu));
+        }
+        r += 8;
+    }
+    for r in r..n {
+        let v = e[r] + w_outside - d_at(r);
+        if v > best[r] {
+            best[r] = v;
+            arg[r] = u;
+        }
     }
 }
 

@@ -34,7 +34,9 @@
 
 use std::time::{Duration, Instant};
 
-use gmdp_core::{ArgmaxIndex, BellmanOperator, CellDelta, DfaStateId, Labelling, Par, StateId};
+use gmdp_core::{
+    ArgmaxIndex, BellmanOperator, CellDelta, DfaStateId, Labelling, LetterSetId, Par, StateId,
+};
 use rayon::prelude::*;
 
 use crate::dfa::{Dfa, Scc, StateKind};
@@ -378,7 +380,22 @@ pub fn memory_estimate_with(
     let values = n_active as u64 * n * 8 * if upper_bound { 2 } else { 1 };
     let policy = n_active as u64 * (n * bits_per_input(n_inputs) as u64).div_ceil(64) * 8;
     let buffers = if in_place { 1 } else { 2 };
-    values + buffers * n * 8 + 2 * n + policy
+    let letter_cache = if n_cells <= LETTER_CACHE_CELLS { 2 * n } else { 0 };
+    values + buffers * n * 8 + 2 * n + policy + letter_cache
+}
+
+/// Models up to this many cells keep every cell's letter set (2 bytes a cell) instead of
+/// computing them again in every sweep.
+pub const LETTER_CACHE_CELLS: usize = 1 << 22;
+
+fn letter_cache<L: Labelling + ?Sized>(labels: &L, n: usize) -> Option<Vec<LetterSetId>> {
+    (n <= LETTER_CACHE_CELLS).then(|| {
+        let mut sets = vec![0; n];
+        for (c, chunk) in sets.chunks_mut(CHUNK).enumerate() {
+            labels.fill_letter_sets(StateId::new(c * CHUNK), chunk);
+        }
+        sets
+    })
 }
 
 #[derive(Clone, Debug)]
@@ -542,8 +559,17 @@ where
     if let Some(state) = &resume {
         check_resume(state, &slots, &sccs, &has_table, n, op.n_inputs(), config)?;
     }
-    let ctx =
-        Ctx { op, labels, delta, targets: &targets, sccs: &sccs, slots: &slots, config, start };
+    let ctx = Ctx {
+        op,
+        labels,
+        letter_sets: letter_cache(labels, n),
+        delta,
+        targets: &targets,
+        sccs: &sccs,
+        slots: &slots,
+        config,
+        start,
+    };
     let (mut policy, lower_resume, upper_resume, lower_done) = match resume {
         None => (Policy::zeros(n, op.n_inputs(), &has_table), None, None, None),
         Some(state) => match state.bound {
@@ -624,6 +650,9 @@ fn field(
 struct Ctx<'a, O: ?Sized, L: ?Sized> {
     op: &'a O,
     labels: &'a L,
+    /// Every cell's letter set, computed once, on models of at most [`LETTER_CACHE_CELLS`]
+    /// cells (where computing them again in every sweep is a visible share of a sweep).
+    letter_sets: Option<Vec<LetterSetId>>,
     delta: &'a dyn CellDelta,
     targets: &'a [Vec<Target>],
     sccs: &'a [Scc],
@@ -872,9 +901,16 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
         let targets = &self.targets[slot];
         let work = |(c, wc): (usize, &mut [f64])| {
             let first = c * CHUNK;
-            let mut sets = vec![0; wc.len()];
-            self.labels.fill_letter_sets(StateId::new(first), &mut sets);
-            for (k, (wk, &set)) in wc.iter_mut().zip(&sets).enumerate() {
+            let mut own = Vec::new();
+            let sets: &[LetterSetId] = match &self.letter_sets {
+                Some(all) => &all[first..first + wc.len()],
+                None => {
+                    own.resize(wc.len(), 0);
+                    self.labels.fill_letter_sets(StateId::new(first), &mut own);
+                    &own
+                }
+            };
+            for (k, (wk, &set)) in wc.iter_mut().zip(sets).enumerate() {
                 *wk = match &targets[set as usize] {
                     Target::Const(v) => *v,
                     Target::Min(list) => {
@@ -899,24 +935,63 @@ fn finish(
     policy: Option<(&[ArgmaxIndex], u32, &mut [u64])>,
     par: Par,
 ) -> f64 {
+    // One cell: the clipped, monotone value (NaN and negative values clip to 0, sound for a
+    // lower bound).
+    let step = |raw: f64, old: f64| {
+        let clipped = if raw > 0.0 { raw.min(1.0) } else { 0.0 };
+        match bound {
+            Bound::Lower => clipped.max(old),
+            Bound::Upper => clipped.min(old),
+        }
+    };
     let work =
-        |out_c: &mut [f64], old_c: &[f64], mut pol: Option<(&[ArgmaxIndex], u32, &mut [u64])>| {
+        |out_c: &mut [f64], old_c: &[f64], pol: Option<(&[ArgmaxIndex], u32, &mut [u64])>| {
             let mut residual: f64 = 0.0;
-            for k in 0..out_c.len() {
-                let raw = out_c[k];
-                // NaN and negative values clip to 0 (sound for a lower bound).
-                let clipped = if raw > 0.0 { raw.min(1.0) } else { 0.0 };
-                let v = match bound {
-                    Bound::Lower => clipped.max(old_c[k]),
-                    Bound::Upper => clipped.min(old_c[k]),
-                };
-                if v > old_c[k]
-                    && let Some((arg, bits, words)) = pol.as_mut()
-                {
-                    set_bits(words, *bits, k, arg[k] as u32);
+            let Some((arg, bits, words)) = pol else {
+                for (o, &p) in out_c.iter_mut().zip(old_c) {
+                    let v = step(*o, p);
+                    residual = residual.max((v - p).abs());
+                    *o = v;
                 }
-                residual = residual.max((v - old_c[k]).abs());
-                out_c[k] = v;
+                return residual;
+            };
+            // Runs of 64 cells: the values and a mask of the strictly improved cells first,
+            // then their policy entries (word by word when entries do not straddle words).
+            for (j, (out_r, old_r)) in out_c.chunks_mut(64).zip(old_c.chunks(64)).enumerate() {
+                let mut improved = 0u64;
+                for (k, (o, &p)) in out_r.iter_mut().zip(old_r).enumerate() {
+                    let v = step(*o, p);
+                    improved |= u64::from(v > p) << k;
+                    residual = residual.max((v - p).abs());
+                    *o = v;
+                }
+                if improved == 0 {
+                    continue;
+                }
+                let first = j * 64;
+                if 64 % bits == 0 && out_r.len() == 64 {
+                    let per_word = (64 / bits) as usize;
+                    let low = (1u64 << bits) - 1;
+                    for w in 0..bits as usize {
+                        let mut value = 0u64;
+                        let mut mask = 0u64;
+                        for t in 0..per_word {
+                            let k = w * per_word + t;
+                            let shift = t as u32 * bits;
+                            value |= (u64::from(arg[first + k]) & low) << shift;
+                            mask |= (((improved >> k) & 1) * low) << shift;
+                        }
+                        let word = &mut words[j * bits as usize + w];
+                        *word = (*word & !mask) | (value & mask);
+                    }
+                } else {
+                    let mut m = improved;
+                    while m != 0 {
+                        let k = m.trailing_zeros() as usize;
+                        m &= m - 1;
+                        set_bits(words, bits, first + k, arg[first + k] as u32);
+                    }
+                }
             }
             residual
         };
@@ -961,6 +1036,76 @@ mod tests {
 
     fn ab() -> Vec<String> {
         vec!["a".into(), "b".into()]
+    }
+
+    proptest! {
+        /// `finish` equals the cell-by-cell definition: clip to [0, 1], keep the iteration
+        /// monotone, write the argmax into the packed policy exactly where the value strictly
+        /// increased, report the largest change — for entry widths that divide 64 (the
+        /// word-by-word route) and that do not, on lengths with partial runs and chunks.
+        #[test]
+        fn finish_equals_definition(
+            n in 1usize..9000,
+            n_inputs in prop_oneof![Just(2usize), Just(3), Just(5), Just(9), Just(16), Just(200), Just(300)],
+            seed in any::<u64>(),
+            lower in any::<bool>(),
+            par in prop_oneof![Just(Par::Seq), Just(Par::Rayon)],
+        ) {
+            let mut x = seed | 1;
+            let mut next = move || {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                x
+            };
+            let bound = if lower { Bound::Lower } else { Bound::Upper };
+            let old: Vec<f64> = (0..n).map(|_| (next() % 1000) as f64 / 999.0).collect();
+            let raw: Vec<f64> = (0..n)
+                .map(|i| match next() % 7 {
+                    0 => f64::NAN,
+                    1 => -0.25,
+                    2 => 1.5,
+                    3 => old[i],
+                    _ => (next() % 1000) as f64 / 999.0,
+                })
+                .collect();
+            let argmax: Vec<ArgmaxIndex> =
+                (0..n).map(|_| (next() % n_inputs as u64) as ArgmaxIndex).collect();
+            let start: Vec<u32> = (0..n).map(|_| (next() % n_inputs as u64) as u32).collect();
+            let mut want_policy = Policy::zeros(n, n_inputs, &[true]);
+            let table = want_policy.table_mut(DfaStateId::new(0)).unwrap();
+            for (k, &v) in start.iter().enumerate() {
+                table.set(k, v);
+            }
+            let mut got_policy = want_policy.clone();
+            let mut want = raw.clone();
+            let mut residual: f64 = 0.0;
+            let table = want_policy.table_mut(DfaStateId::new(0)).unwrap();
+            for k in 0..n {
+                let c = if raw[k] > 0.0 { raw[k].min(1.0) } else { 0.0 };
+                let v = if lower { c.max(old[k]) } else { c.min(old[k]) };
+                if v > old[k] {
+                    table.set(k, argmax[k] as u32);
+                }
+                residual = residual.max((v - old[k]).abs());
+                want[k] = v;
+            }
+            let mut got = raw.clone();
+            let t = got_policy.table_mut(DfaStateId::new(0)).unwrap();
+            let r = finish(bound, &mut got, &old, Some((&argmax[..], t.bits(), t.words_mut())), par);
+            prop_assert_eq!(r.to_bits(), residual.to_bits());
+            prop_assert_eq!(
+                got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                want.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+            let (tw, tg) = (
+                want_policy.table_mut(DfaStateId::new(0)).unwrap(),
+                got_policy.table_mut(DfaStateId::new(0)).unwrap(),
+            );
+            for k in 0..n {
+                prop_assert_eq!(tg.get(k), tw.get(k), "policy entry {}", k);
+            }
+        }
     }
 
     fn converge(threshold: f64) -> SynthConfig {
