@@ -928,6 +928,83 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
 
 /// Clips the backup output, keeps the iteration monotone, updates the policy where the value
 /// strictly increased (lower bound), and returns the sup-norm change.
+/// One run of at most 64 cells of [`finish`]: the clipped monotone values written over
+/// `out`, the mask of the cells that strictly improved and the largest change. Eight cells
+/// at a time on the AVX-512 route (the same operations: a maximum is exact, so the order of
+/// the residual's maxima does not matter; the old value is the NaN-free operand where the
+/// two routes' `max`/`min` conventions differ), so the same bits.
+#[inline]
+fn finish_run(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64, f64) {
+    let n = out.len().min(64);
+    let (out, old) = (&mut out[..n], &old[..n]);
+    let scalar = |out: &mut [f64], old: &[f64], from: usize| {
+        let mut improved = 0u64;
+        let mut residual: f64 = 0.0;
+        for k in from..out.len() {
+            let (raw, p) = (out[k], old[k]);
+            let clipped = if raw > 0.0 { raw.min(1.0) } else { 0.0 };
+            let v = match bound {
+                Bound::Lower => clipped.max(p),
+                Bound::Upper => clipped.min(p),
+            };
+            improved |= u64::from(v > p) << k;
+            residual = residual.max((v - p).abs());
+            out[k] = v;
+        }
+        (improved, residual)
+    };
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX512: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        if *AVX512.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f")) {
+            // SAFETY: AVX-512F detected; the two slices have the same length n ≤ 64.
+            let (m, r, done) = unsafe { finish_run_avx512(bound, out, old) };
+            let (m2, r2) = scalar(out, old, done);
+            return (m | m2, r.max(r2));
+        }
+    }
+    scalar(out, old, 0)
+}
+
+/// The first `8 ⌊n/8⌋` cells of [`finish_run`]; returns the mask, the residual and how many
+/// cells it did.
+///
+/// # Safety
+/// AVX-512F must be available; `out` and `old` of the same length ≤ 64.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn finish_run_avx512(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64, f64, usize) {
+    use std::arch::x86_64::*;
+    let n = out.len();
+    assert!(old.len() == n && n <= 64, "run lengths");
+    let zero = _mm512_setzero_pd();
+    let one = _mm512_set1_pd(1.0);
+    let mut res = zero;
+    let mut improved = 0u64;
+    let mut k = 0;
+    while k + 8 <= n {
+        // SAFETY: k + 8 ≤ n for both slices.
+        unsafe {
+            let raw = _mm512_loadu_pd(out.as_ptr().add(k));
+            let p = _mm512_loadu_pd(old.as_ptr().add(k));
+            // raw > 0 (ordered: NaN is not) → min(raw, 1), else +0.
+            let pos = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(raw, zero);
+            let clipped = _mm512_maskz_min_pd(pos, raw, one);
+            // vmaxpd/vminpd return the second operand when one is NaN: the clipped value,
+            // as Rust's max/min return the non-NaN one (clipped is never NaN).
+            let v = match bound {
+                Bound::Lower => _mm512_max_pd(p, clipped),
+                Bound::Upper => _mm512_min_pd(p, clipped),
+            };
+            improved |= u64::from(_mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, p)) << k;
+            res = _mm512_max_pd(res, _mm512_abs_pd(_mm512_sub_pd(v, p)));
+            _mm512_storeu_pd(out.as_mut_ptr().add(k), v);
+        }
+        k += 8;
+    }
+    (improved, _mm512_reduce_max_pd(res), k)
+}
+
 fn finish(
     bound: Bound,
     out: &mut [f64],
@@ -958,13 +1035,8 @@ fn finish(
             // Runs of 64 cells: the values and a mask of the strictly improved cells first,
             // then their policy entries (word by word when entries do not straddle words).
             for (j, (out_r, old_r)) in out_c.chunks_mut(64).zip(old_c.chunks(64)).enumerate() {
-                let mut improved = 0u64;
-                for (k, (o, &p)) in out_r.iter_mut().zip(old_r).enumerate() {
-                    let v = step(*o, p);
-                    improved |= u64::from(v > p) << k;
-                    residual = residual.max((v - p).abs());
-                    *o = v;
-                }
+                let (improved, r) = finish_run(bound, out_r, old_r);
+                residual = residual.max(r);
                 if improved == 0 {
                     continue;
                 }
