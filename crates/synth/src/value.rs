@@ -956,7 +956,12 @@ fn finish_run(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64, f64) {
     #[cfg(target_arch = "x86_64")]
     {
         static AVX512: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        if *AVX512.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f")) {
+        // `SURROGATE_NO_AVX512` forces the portable routes, as in the abstraction crate.
+        let avx512 = *AVX512.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx512f")
+                && std::env::var_os("SURROGATE_NO_AVX512").is_none()
+        });
+        if avx512 {
             // SAFETY: AVX-512F detected; the two slices have the same length n ≤ 64.
             let (m, r, done) = unsafe { finish_run_avx512(bound, out, old) };
             let (m2, r2) = scalar(out, old, done);
