@@ -326,18 +326,11 @@ pub(crate) fn run(args: &[String]) -> Result {
     }
 
     // 2. Roofline and the backup-scaling table.
-    records.push(capture("roofline", Command::new(&large).arg("roofline"))?);
+    let roofline = capture("roofline", Command::new(&large).arg("roofline"))?;
+    let roofline_line = roofline.lines.last().cloned().unwrap_or_default();
+    records.push(roofline);
     if !storm_only {
-        md.push_str(
-        "## One backup, scaling in the number of cells (`bench_large backup … --roofline`)\n\n\
-         Agent axes 125 × 105 (contracted per input), simulator axes growing; 5 inputs; in-place \
-         backup as synthesis runs it; median of 3 after a warm-up; peak FMA and STREAM triad \
-         measured in the same process just before (its 1.5 GiB of STREAM arrays set the peak RSS \
-         of the small runs; the RSS after the backups is the backup's own: W, its refill copy, \
-         the argmax, the operator).\n\n\
-         | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak | of roofline | of GEMM | peak FMA GFlop/s | GEMM GFlop/s | triad GB/s | RSS after GiB | peak RSS GiB | synthesis estimate GiB |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
+        let mut rows: Vec<(&str, String, String)> = Vec::new();
         for mode in ["exact", "compatible"] {
             for c in SCALING {
                 let n: u64 = c.iter().map(|&x| x as u64).product();
@@ -359,30 +352,62 @@ pub(crate) fn run(args: &[String]) -> Result {
                     ]),
                 )?;
                 if let Some(l) = rec.lines.last() {
-                    let f = |k: &str| num(l, k).unwrap_or(f64::NAN);
-                    let _ = writeln!(
-                        md,
-                        "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {:.1} | {:.2} | {:.0} % | {:.0} % | {:.0} % | {:.0} | {:.0} | {:.1} | {} | {} | {} |",
-                        f("n_cells"),
-                        f("median_s"),
-                        f("min_s"),
-                        f("max_s"),
-                        f("ns_per_cell"),
-                        f("gflops"),
-                        f("gbs"),
-                        100.0 * f("fraction_of_fma_peak"),
-                        100.0 * f("fraction_of_roofline"),
-                        100.0 * f("fraction_of_gemm"),
-                        f("peak_fma_gflops"),
-                        f("gemm_gflops"),
-                        f("stream_triad_gbs"),
-                        gib(num(l, "rss_after_bytes")),
-                        gib(num(l, "peak_rss_bytes")),
-                        gib(num(l, "synthesis_estimate_bytes")),
-                    );
+                    rows.push((mode, cells, l.clone()));
                 }
                 records.push(rec);
             }
+        }
+        // The machine's peak and bandwidth: the best of every measurement of this run (the
+        // standalone roofline and the one before each row). On a shared host a single
+        // measurement can read low, which would flatter the fractions; the best one is the
+        // conservative reference.
+        let best = |key: &str| {
+            rows.iter()
+                .filter_map(|(_, _, l)| num(l, key))
+                .chain(num(&roofline_line, key))
+                .fold(f64::NAN, f64::max)
+        };
+        let (peak, triad, gemm) =
+            (best("peak_fma_gflops"), best("stream_triad_gbs"), best("gemm_gflops"));
+        let _ = write!(
+            md,
+            "## One backup, scaling in the number of cells (`bench_large backup … --roofline`)\n\n\
+             Agent axes 125 × 105 (contracted per input), simulator axes growing; 5 inputs; \
+             in-place backup as synthesis runs it; median of 3 after a warm-up. The fractions \
+             are taken against the best peak FMA ({peak:.0} GFlop/s, 2 threads), STREAM triad \
+             ({triad:.1} GB/s) and large-GEMM rate ({gemm:.0} GFlop/s) measured anywhere in this \
+             run; the last three columns before the memory ones are what was measured in the \
+             row's own process just before its backups (on a shared host one measurement can \
+             read low). The roofline is min(peak, intensity × triad), with the intensity from \
+             the modelled main-memory traffic. The STREAM arrays (1.5 GiB) set the peak RSS of \
+             the small runs; the RSS after the backups is the backup's own: W, its refill copy, \
+             the argmax, the operator.\n\n\
+             | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak | of roofline | of GEMM | peak FMA GFlop/s (row) | GEMM GFlop/s (row) | triad GB/s (row) | RSS after GiB | peak RSS GiB | synthesis estimate GiB |\n\
+             |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        );
+        for (mode, cells, l) in &rows {
+            let f = |k: &str| num(l, k).unwrap_or(f64::NAN);
+            let (gflops, gbs) = (f("gflops"), f("gbs"));
+            // Flops per byte of modelled traffic: GFlop/s over GB/s of the same run.
+            let attainable = peak.min(gflops / gbs * triad);
+            let _ = writeln!(
+                md,
+                "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {gflops:.1} | {gbs:.2} | {:.0} % | {:.0} % | {:.0} % | {:.0} | {:.0} | {:.1} | {} | {} | {} |",
+                f("n_cells"),
+                f("median_s"),
+                f("min_s"),
+                f("max_s"),
+                f("ns_per_cell"),
+                100.0 * gflops / peak,
+                100.0 * gflops / attainable,
+                100.0 * gflops / gemm,
+                f("peak_fma_gflops"),
+                f("gemm_gflops"),
+                f("stream_triad_gbs"),
+                gib(num(l, "rss_after_bytes")),
+                gib(num(l, "peak_rss_bytes")),
+                gib(num(l, "synthesis_estimate_bytes")),
+            );
         }
         md.push('\n');
 

@@ -29,7 +29,8 @@
 //! axes group as for the exact operator), which saves synthesis one value array: at the
 //! paper's 3.3·10⁸ cells, 2.6 GB. The exact operator contracts the first input-dependent
 //! axis for all inputs in one GEMM (kernels stacked) and folds the last one slab by slab
-//! into the maximum.
+//! into the maximum (with at most two input-dependent axes the inputs are the inner loop, so
+//! a slab's maximum stays in L1 and is written once).
 //!
 //! Determinism: every task has a fixed shape that does not depend on the number of threads;
 //! [`Par::Seq`] and [`Par::Rayon`] give bitwise identical results.
@@ -778,6 +779,54 @@ unsafe fn fold_avx512(
     }
 }
 
+/// `out[i] = g[idx[i]]`; eight at a time with a vector gather on the AVX-512 route.
+///
+/// Every index must be below `g.len()`: the portable route checks each one; the vector route
+/// relies on the table invariant, asserted where [`GatherPlan::col_idx`] is built (indices
+/// at most `M`, with `g` the row copy plus the appended zero, `M + 1` long).
+///
+/// # Panics
+/// Unless `idx.len() == out.len()`.
+#[inline]
+fn gather(g: &[f64], idx: &[u32], out: &mut [f64]) {
+    assert_eq!(idx.len(), out.len(), "gather lengths");
+    #[cfg(target_arch = "x86_64")]
+    if crate::contract::avx512bw_available() {
+        assert!(g.len() <= i32::MAX as usize, "gather source too long for 32-bit indices");
+        // SAFETY: AVX-512F detected; lengths checked; every index < g.len() (the table
+        // invariant, asserted where the table is built).
+        unsafe { gather_avx512(g, idx, out) };
+        return;
+    }
+    for (o, &i) in out.iter_mut().zip(idx) {
+        *o = g[i as usize];
+    }
+}
+
+/// See [`gather`].
+///
+/// # Safety
+/// AVX-512F must be available; `idx.len() == out.len()`, every index below `g.len()`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn gather_avx512(g: &[f64], idx: &[u32], out: &mut [f64]) {
+    use std::arch::x86_64::*;
+    let n = idx.len();
+    let mut i = 0;
+    while i + 8 <= n {
+        // SAFETY: i + 8 ≤ n for idx and out; the indices by the caller's contract.
+        unsafe {
+            let ix = _mm256_loadu_si256(idx.as_ptr().add(i) as *const __m256i);
+            _mm512_storeu_pd(out.as_mut_ptr().add(i), _mm512_i32gather_pd::<8>(ix, g.as_ptr()));
+        }
+        i += 8;
+    }
+    for i in i..n {
+        // SAFETY: as above.
+        out[i] = unsafe { *g.get_unchecked(idx[i] as usize) };
+    }
+}
+
 /// `best[i], arg[i] ← (g[idx[i]] + w_outside − δ, u)` where that is strictly larger: the
 /// one-column gather of the compatible operator, input by input. The same expression and
 /// rule as [`fold_max_const`] (an ordered `>`: NaN never wins), so the same bits on both
@@ -999,8 +1048,11 @@ pub struct CompatibleOperator {
 
 const GATHER_CHUNK: usize = 4096;
 
-/// Columns per block of the compatible operator's row gather.
-const GATHER_BLOCK: usize = 64;
+/// Columns per block of the compatible operator's row gather (on the paper grid, one
+/// backup took 4.66 s with 32, 3.9 s with 64, 3.69 s with 128, 3.53 s with 256 and 3.76 s
+/// with 512: longer row segments read main memory better until the block leaves L3's
+/// sweet spot).
+const GATHER_BLOCK: usize = 256;
 
 /// The snapped successor's flat index split as `row_off[ia·n_u + u] · M + col_off[m]` for a
 /// source cell `ia · M + m`: rows are the cells of the leading axis group that holds the
@@ -1016,6 +1068,9 @@ struct GatherPlan {
     /// `[u · a_size + ia]` as `u32`, a lost row pointing at index `a_size` (a zero appended
     /// to the gathered copy), so that the gather runs input by input without branches.
     by_input: Option<Vec<u32>>,
+    /// `col_off` as `u32` with a lost column pointing at index `M` (a zero appended to the
+    /// row copy), when `M < 2³¹`: the column part then gathers without branches.
+    col_idx: Option<Vec<u32>>,
 }
 
 impl CompatibleOperator {
@@ -1149,7 +1204,17 @@ impl CompatibleOperator {
             }
             t
         });
-        Some(GatherPlan { a_size, m_size, row_off, col_off, by_input })
+        let col_idx = (m_size < i32::MAX as usize).then(|| {
+            col_off
+                .iter()
+                .map(|&o| {
+                    // In range by construction; the unchecked gather relies on it.
+                    assert!(o == usize::MAX || o < m_size, "column offset {o} ≥ {m_size}");
+                    if o == usize::MAX { m_size as u32 } else { o as u32 }
+                })
+                .collect()
+        });
+        Some(GatherPlan { a_size, m_size, row_off, col_off, by_input, col_idx })
     }
 
     /// The flat offset of the snapped successor's indices on `axes` (input `u` where the
@@ -1204,8 +1269,17 @@ impl CompatibleOperator {
         let col_task = |buf: &mut Vec<f64>, row: &mut [f64]| {
             buf.clear();
             buf.extend_from_slice(row);
-            for (x, &o) in row.iter_mut().zip(&plan.col_off) {
-                *x = if o == usize::MAX { 0.0 } else { buf[o] };
+            match &plan.col_idx {
+                Some(idx) => {
+                    // A lost column reads the appended zero.
+                    buf.push(0.0);
+                    gather(buf, idx, row);
+                }
+                None => {
+                    for (x, &o) in row.iter_mut().zip(&plan.col_off) {
+                        *x = if o == usize::MAX { 0.0 } else { buf[o] };
+                    }
+                }
             }
         };
         // Nothing to do when every column maps to itself (e.g. a single column).
