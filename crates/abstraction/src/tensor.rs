@@ -1048,11 +1048,19 @@ pub struct CompatibleOperator {
 
 const GATHER_CHUNK: usize = 4096;
 
-/// Columns per block of the compatible operator's row gather (on the paper grid, one
+/// Most columns per block of the compatible operator's row gather (on the paper grid, one
 /// backup took 4.66 s with 32, 3.9 s with 64, 3.69 s with 128, 3.53 s with 256 and 3.76 s
-/// with 512: longer row segments read main memory better until the block leaves L3's
-/// sweet spot).
+/// with 512: longer row segments read main memory better, up to a point).
 const GATHER_BLOCK: usize = 256;
+
+/// The block width for `m_size` columns: at least 16 blocks where the columns allow (so two
+/// workers stay busy on small grids), a multiple of 8 between 16 and [`GATHER_BLOCK`]. It
+/// depends on the sizes only, never on the thread count (and the values do not depend on
+/// it: every cell's gather and maximum are the same operations whatever the block).
+fn gather_block_width(m_size: usize) -> usize {
+    let w = (m_size / 16).clamp(16, GATHER_BLOCK) / 8 * 8;
+    w.min(m_size).max(1)
+}
 
 /// The snapped successor's flat index split as `row_off[ia·n_u + u] · M + col_off[m]` for a
 /// source cell `ia · M + m`: rows are the cells of the leading axis group that holds the
@@ -1104,7 +1112,7 @@ impl CompatibleOperator {
         let mut shared = 0u128;
         if let Some((a_size, m_size)) = Self::plan_sizes(model) {
             // Row buffer, column block (+ best, argmax, δ runs), the offset tables.
-            let bw = GATHER_BLOCK.min(m_size) as u128;
+            let bw = gather_block_width(m_size) as u128;
             per_worker = per_worker.max(
                 m_size as u128
                     + 2 * a_size as u128 * bw
@@ -1167,7 +1175,7 @@ impl CompatibleOperator {
         let a_size: usize = c[..g].iter().product();
         let m_size: usize = c[g..].iter().product();
         let small =
-            a_size.saturating_mul(GATHER_BLOCK.min(m_size)) <= (1 << 16).max(a_size * m_size / 8);
+            a_size.saturating_mul(gather_block_width(m_size)) <= (1 << 16).max(a_size * m_size / 8);
         small.then_some((a_size, m_size))
     }
 
@@ -1296,7 +1304,7 @@ impl CompatibleOperator {
         let const_delta = delta.is_state_independent();
         let const_deltas: Vec<f64> =
             (0..n_inputs).map(|u| delta.delta(StateId::new(0), InputId::new(u))).collect();
-        let bw = GATHER_BLOCK.min(m_size).max(1);
+        let bw = gather_block_width(m_size);
         let n_blocks = m_size.div_ceil(bw);
         let w_ptr = SharedMut(w.as_mut_ptr());
         let argmax_ptr = argmax.map(|a| {
