@@ -373,17 +373,19 @@ pub(crate) fn run(args: &[String]) -> Result {
             md,
             "## One backup, scaling in the number of cells (`bench_large backup … --roofline`)\n\n\
              Agent axes 125 × 105 (contracted per input), simulator axes growing; 5 inputs; \
-             in-place backup as synthesis runs it; median of 3 after a warm-up. The fractions \
-             are taken against the best peak FMA ({peak:.0} GFlop/s, 2 threads), STREAM triad \
-             ({triad:.1} GB/s) and large-GEMM rate ({gemm:.0} GFlop/s) measured anywhere in this \
-             run; the last three columns before the memory ones are what was measured in the \
-             row's own process just before its backups (on a shared host one measurement can \
-             read low). The roofline is min(peak, intensity × triad), with the intensity from \
-             the modelled main-memory traffic. The STREAM arrays (1.5 GiB) set the peak RSS of \
+             in-place backup as synthesis runs it; median of 3 after a warm-up. Each row's process \
+             measures the peak FMA throughput just before and just after its backups (the \
+             larger counts), the STREAM triad and a large GEMM just before: the `(row)` columns \
+             are against those, as the row ran. On this shared host the cores' throughput \
+             changes from minute to minute, so `(best)` is the stricter reading, against the \
+             best peak FMA ({peak:.0} GFlop/s, 2 threads) and triad ({triad:.1} GB/s) measured \
+             anywhere in this run. The roofline is min(peak, intensity × triad), with the \
+             intensity from the modelled main-memory traffic; `of GEMM` is against the row's \
+             large GEMM ({gemm:.0} GFlop/s at best in the run). The STREAM arrays (1.5 GiB) set the peak RSS of \
              the small runs; the RSS after the backups is the backup's own: W, its refill copy, \
              the argmax, the operator.\n\n\
-             | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak | of roofline | of GEMM | peak FMA GFlop/s (row) | GEMM GFlop/s (row) | triad GB/s (row) | RSS after GiB | peak RSS GiB | synthesis estimate GiB |\n\
-             |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+             | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak (row) | of roofline (row) | of FMA peak (best) | of roofline (best) | of GEMM (row) | peak FMA GFlop/s (row) | GEMM GFlop/s (row) | triad GB/s (row) | RSS after GiB | peak RSS GiB | synthesis estimate GiB |\n\
+             |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
         );
         for (mode, cells, l) in &rows {
             let f = |k: &str| num(l, k).unwrap_or(f64::NAN);
@@ -392,15 +394,17 @@ pub(crate) fn run(args: &[String]) -> Result {
             let attainable = peak.min(gflops / gbs * triad);
             let _ = writeln!(
                 md,
-                "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {gflops:.1} | {gbs:.2} | {:.0} % | {:.0} % | {:.0} % | {:.0} | {:.0} | {:.1} | {} | {} | {} |",
+                "| {mode} | {cells} | {:.3e} | {:.3} | {:.3}–{:.3} | {:.2} | {gflops:.1} | {gbs:.2} | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} | {:.0} | {:.1} | {} | {} | {} |",
                 f("n_cells"),
                 f("median_s"),
                 f("min_s"),
                 f("max_s"),
                 f("ns_per_cell"),
+                100.0 * f("fraction_of_fma_peak"),
+                100.0 * f("fraction_of_roofline"),
                 100.0 * gflops / peak,
                 100.0 * gflops / attainable,
-                100.0 * gflops / gemm,
+                100.0 * f("fraction_of_gemm"),
                 f("peak_fma_gflops"),
                 f("gemm_gflops"),
                 f("stream_triad_gbs"),

@@ -220,7 +220,15 @@ fn backup(args: &[String]) -> anyhow::Result<Value> {
         "peak_rss_bytes": peak_rss_bytes(),
         "rss_after_bytes": rss_bytes(),
     });
-    if let Some(r) = roof {
+    if let Some(mut r) = roof {
+        // The FMA peak once more right after the backups (the resident-set figures above are
+        // taken first): on a shared host the cores' throughput can change during a row, and
+        // the larger of the two measurements is the reference.
+        let after = benches::roofline::peak_fma_gflops(threads());
+        let before = r["peak_fma_gflops"].as_f64().unwrap_or(f64::NAN);
+        r["peak_fma_gflops_before"] = json!(before);
+        r["peak_fma_gflops_after"] = json!(after);
+        r["peak_fma_gflops"] = json!(before.max(after));
         let peak = r["peak_fma_gflops"].as_f64().unwrap_or(f64::NAN);
         let bw = r["stream_triad_gbs"].as_f64().unwrap_or(f64::NAN);
         // Attainable throughput at this arithmetic intensity (flops per modelled byte).
