@@ -381,7 +381,10 @@ pub(crate) fn run(args: &[String]) -> Result {
              best peak FMA ({peak:.0} GFlop/s, 2 threads) and triad ({triad:.1} GB/s) measured \
              anywhere in this run. The roofline is min(peak, intensity × triad), with the \
              intensity from the modelled main-memory traffic; `of GEMM` is against the row's \
-             large GEMM ({gemm:.0} GFlop/s at best in the run). The STREAM arrays (1.5 GiB) set the peak RSS of \
+             large GEMM ({gemm:.0} GFlop/s at best in the run). The compatible operator's \
+             GFlop/s is its dense flop count over the time: its banded Toeplitz kernels let the \
+             GEMM skip all-zero steps, so it overstates the executed flops (the exact kernels \
+             have no zero entries). The STREAM arrays (1.5 GiB) set the peak RSS of \
              the small runs; the RSS after the backups is the backup's own: W, its refill copy, \
              the argmax, the operator.\n\n\
              | operator | cells | n | median s | min–max s | ns/cell | GFlop/s | GB/s (model) | of FMA peak (row) | of roofline (row) | of FMA peak (best) | of roofline (best) | of GEMM (row) | peak FMA GFlop/s (row) | GEMM GFlop/s (row) | triad GB/s (row) | RSS after GiB | peak RSS GiB | synthesis estimate GiB |\n\
