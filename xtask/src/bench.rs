@@ -54,8 +54,11 @@ struct StormCase {
     gridding: &'static str,
 }
 
-/// The largest 2-D and 4-D models tried with Storm here (80 × 80 and 10⁴ cells finished in
-/// 70 s and 36 s; these are the next sizes up, estimated to finish within 5 minutes).
+/// The 2-D and 4-D models run with Storm, up to the largest that it finishes within 5 minutes
+/// here (`bench/storm-search`): 110 × 110 (2.6·10⁸ transitions) took 238 s of build + check;
+/// 120 × 120 would take about 340 s by the same growth. 11⁴ (1.1·10⁸) took 74 s; 12⁴ needs
+/// 18 GiB for our explicit export alone (refused at 16 GiB), and Storm would hold the same
+/// matrix beside it, more than this machine's 23.5 GiB, so that row reports the refusal.
 const STORM_CASES: &[StormCase] = &[
     StormCase {
         name: "carpark2d-100x100",
@@ -64,9 +67,21 @@ const STORM_CASES: &[StormCase] = &[
         gridding: "compatible",
     },
     StormCase {
+        name: "carpark2d-110x110",
+        scenario: "carpark2d",
+        cells: "110,110",
+        gridding: "compatible",
+    },
+    StormCase {
         name: "intersection-4d-11",
         scenario: "intersection",
         cells: "11,11,11,11",
+        gridding: "compatible",
+    },
+    StormCase {
+        name: "intersection-4d-12",
+        scenario: "intersection",
+        cells: "12,12,12,12",
         gridding: "compatible",
     },
 ];

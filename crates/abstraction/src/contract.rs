@@ -95,6 +95,22 @@ impl AxisKernel {
         &self.data_t[sel * self.n * self.n..(sel + 1) * self.n * self.n]
     }
 
+    /// `dst = K[sel] · src` for row-major `n × cols` matrices `src` and `dst` (rows `cols`
+    /// apart), through [`gemm`] with the packed kernel.
+    ///
+    /// # Panics
+    /// If `src` or `dst` is shorter than `n · cols`.
+    pub(crate) fn apply(&self, sel: usize, src: &[f64], dst: &mut [f64], cols: usize) {
+        let n = self.n;
+        assert!(src.len() >= n * cols && dst.len() >= n * cols, "kernel operand sizes");
+        let a = Operand { ptr: self.matrix(sel).as_ptr(), row_stride: n, col_stride: 1 };
+        // SAFETY: A is the n × n matrix K[sel]; src and dst hold n × cols elements and are
+        // distinct (a shared and a mutable borrow).
+        unsafe {
+            gemm(n, n, cols, a, Some(self.packed(sel)), src.as_ptr(), cols, dst.as_mut_ptr(), cols)
+        };
+    }
+
     #[inline]
     pub(crate) fn row_mut(&mut self, sel: usize, i: usize) -> &mut [f64] {
         let n = self.n;
@@ -288,26 +304,10 @@ pub(crate) unsafe fn gemm(
     }
     let _flush = FlushSubnormals::new();
     #[cfg(target_arch = "x86_64")]
-    {
-        if avx512::available() {
-            PACK_BUFFERS.with(|cell| {
-                let mut bufs = cell.borrow_mut();
-                let (pa, pb) = &mut *bufs;
-                let packed: &[f64] = match a_packed {
-                    Some(p) => p,
-                    None => {
-                        pa.resize(packed_lhs_len(m, k), 0.0);
-                        // SAFETY: the caller guarantees A's elements are valid.
-                        unsafe { pack_lhs(m, k, a, pa) };
-                        pa
-                    }
-                };
-                assert_eq!(packed.len(), packed_lhs_len(m, k), "packed operand size");
-                // SAFETY: the CPU has AVX-512F (checked); pointer validity is the caller's.
-                unsafe { avx512::gemm(m, k, cols, packed, b, b_stride, c, c_stride, pb, true) };
-            });
-            return;
-        }
+    if avx512::available() {
+        // SAFETY: AVX-512F checked; pointer validity is the caller's.
+        unsafe { gemm_avx512(m, k, cols, a, a_packed, b, b_stride, c, c_stride, true) };
+        return;
     }
     // SAFETY: as documented for the caller.
     unsafe { gemm_faer(m, k, cols, a, b, b_stride, c, c_stride) }
@@ -342,28 +342,51 @@ pub(crate) unsafe fn gemm_overwriting(
             return true;
         }
         let _flush = FlushSubnormals::new();
-        PACK_BUFFERS.with(|cell| {
-            let mut bufs = cell.borrow_mut();
-            let (pa, pb) = &mut *bufs;
-            let packed: &[f64] = match a_packed {
-                Some(p) => p,
-                None => {
-                    pa.resize(packed_lhs_len(m, k), 0.0);
-                    // SAFETY: the caller guarantees A's elements are valid; nothing is
-                    // written before A is packed whole.
-                    unsafe { pack_lhs(m, k, a, pa) };
-                    pa
-                }
-            };
-            assert_eq!(packed.len(), packed_lhs_len(m, k), "packed operand size");
-            // SAFETY: AVX-512F checked; B is read through its packed chunks only (the
-            // direct-panel shortcut is off), so the overlaps documented above are safe.
-            unsafe { avx512::gemm(m, k, cols, packed, b, b_stride, c, c_stride, pb, false) };
-        });
+        // SAFETY: AVX-512F checked; B is read through its packed chunks only (the
+        // direct-panel shortcut is off), so the overlaps documented above are safe.
+        unsafe { gemm_avx512(m, k, cols, a, a_packed, b, b_stride, c, c_stride, false) };
         return true;
     }
     let _ = (m, k, cols, a, a_packed, b, b_stride, c, c_stride);
     false
+}
+
+/// The AVX-512 route of [`gemm`] and [`gemm_overwriting`]: packs `A` unless given packed
+/// (into this thread's buffer, before anything is written), then runs the register kernel;
+/// `allow_direct` lets it read an aligned one-tile `B` in place.
+///
+/// # Safety
+/// AVX-512F must be available; pointers as for the caller.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_avx512(
+    m: usize,
+    k: usize,
+    cols: usize,
+    a: Operand,
+    a_packed: Option<&[f64]>,
+    b: *const f64,
+    b_stride: usize,
+    c: *mut f64,
+    c_stride: usize,
+    allow_direct: bool,
+) {
+    PACK_BUFFERS.with(|cell| {
+        let mut bufs = cell.borrow_mut();
+        let (pa, pb) = &mut *bufs;
+        let packed: &[f64] = match a_packed {
+            Some(p) => p,
+            None => {
+                pa.resize(packed_lhs_len(m, k), 0.0);
+                // SAFETY: the caller guarantees A's elements are valid.
+                unsafe { pack_lhs(m, k, a, pa) };
+                pa
+            }
+        };
+        assert_eq!(packed.len(), packed_lhs_len(m, k), "packed operand size");
+        // SAFETY: the caller's guarantees (AVX-512F, pointers).
+        unsafe { avx512::gemm(m, k, cols, packed, b, b_stride, c, c_stride, pb, allow_direct) };
+    });
 }
 
 /// Flush-to-zero and denormals-are-zero on this thread while the guard lives (x86-64 MXCSR

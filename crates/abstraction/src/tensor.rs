@@ -463,25 +463,8 @@ impl ExactOperator {
                         None => &cur[o * wb..(o + 1) * wb],
                         Some(k) => {
                             let sel = agent_parents[g - 1].map_or(0, |p| (o / between) % shape[p]);
-                            // SAFETY: cur holds the n_last × wb slab at o·n_last·wb; the slab
-                            // buffer is distinct and n_last × wb long.
-                            unsafe {
-                                crate::contract::gemm(
-                                    n_last,
-                                    n_last,
-                                    wb,
-                                    Operand {
-                                        ptr: k.matrix(sel).as_ptr(),
-                                        row_stride: n_last,
-                                        col_stride: 1,
-                                    },
-                                    Some(k.packed(sel)),
-                                    cur.as_ptr().add(o * n_last * wb),
-                                    wb,
-                                    bufs.slab.as_mut_ptr(),
-                                    wb,
-                                )
-                            };
+                            let at = o * n_last * wb;
+                            k.apply(sel, &cur[at..at + n_last * wb], &mut bufs.slab, wb);
                             &bufs.slab
                         }
                     };
@@ -589,25 +572,7 @@ impl ExactOperator {
                     &cur[o * wb..(o + 1) * wb]
                 } else {
                     let k = &self.pool[self.agent[u][g - 1]];
-                    // SAFETY: cur holds the n_last × wb slab at o·n_last·wb; the slab buffer
-                    // is distinct and n_last × wb long.
-                    unsafe {
-                        crate::contract::gemm(
-                            n_last,
-                            n_last,
-                            wb,
-                            Operand {
-                                ptr: k.matrix(sel).as_ptr(),
-                                row_stride: n_last,
-                                col_stride: 1,
-                            },
-                            Some(k.packed(sel)),
-                            cur.as_ptr().add(o * n_last * wb),
-                            wb,
-                            slab.as_mut_ptr(),
-                            wb,
-                        )
-                    };
+                    k.apply(sel, &cur[o * slab_len..(o + 1) * slab_len], slab, wb);
                     slab
                 };
                 if const_delta {
@@ -957,21 +922,8 @@ fn contract_block(
     let between: usize = parent.map_or(1, |p| shape[p + 1..axis].iter().product());
     for o in 0..outer {
         let sel = parent.map_or(0, |p| (o / between) % shape[p]);
-        let base = o * n * inner;
-        // SAFETY: src and dst are distinct buffers holding the n × inner slab at base.
-        unsafe {
-            crate::contract::gemm(
-                n,
-                n,
-                inner,
-                Operand { ptr: kernel.matrix(sel).as_ptr(), row_stride: n, col_stride: 1 },
-                Some(kernel.packed(sel)),
-                src.as_ptr().add(base),
-                inner,
-                dst.as_mut_ptr().add(base),
-                inner,
-            )
-        };
+        let slab = o * n * inner..(o + 1) * n * inner;
+        kernel.apply(sel, &src[slab.clone()], &mut dst[slab], inner);
     }
 }
 
