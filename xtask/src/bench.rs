@@ -52,37 +52,42 @@ struct StormCase {
     scenario: &'static str,
     cells: &'static str,
     gridding: &'static str,
+    /// `--memory-limit-gib` of our export (the explicit matrix Storm reads).
+    export_limit_gib: u32,
 }
 
 /// The 2-D and 4-D models run with Storm, up to the largest that it finishes within 5 minutes
 /// here (`bench/storm-search`): 110 × 110 (2.6·10⁸ transitions) took 238 s of build + check;
 /// 120 × 120 would take about 340 s by the same growth. 11⁴ (1.1·10⁸) took 74 s; 12⁴ needs
-/// 18 GiB for our explicit export alone (refused at 16 GiB), and Storm would hold the same
-/// matrix beside it, more than this machine's 23.5 GiB, so that row reports the refusal.
+/// 18 GiB for our explicit export (hence its higher limit).
 const STORM_CASES: &[StormCase] = &[
     StormCase {
         name: "carpark2d-100x100",
         scenario: "carpark2d",
         cells: "100,100",
         gridding: "compatible",
+        export_limit_gib: 16,
     },
     StormCase {
         name: "carpark2d-110x110",
         scenario: "carpark2d",
         cells: "110,110",
         gridding: "compatible",
+        export_limit_gib: 16,
     },
     StormCase {
         name: "intersection-4d-11",
         scenario: "intersection",
         cells: "11,11,11,11",
         gridding: "compatible",
+        export_limit_gib: 16,
     },
     StormCase {
         name: "intersection-4d-12",
         scenario: "intersection",
         cells: "12,12,12,12",
         gridding: "compatible",
+        export_limit_gib: 22,
     },
 ];
 
@@ -539,7 +544,7 @@ pub(crate) fn run(args: &[String]) -> Result {
                     Command::new(&surrogate)
                         .args(["export", "--scenario", case.scenario, "--cells", case.cells])
                         .args(["--gridding", case.gridding, "--format", "drn", "--min-entry", "0"])
-                        .args(["--memory-limit-gib", "16"])
+                        .args(["--memory-limit-gib", &case.export_limit_gib.to_string()])
                         .arg("--out")
                         .arg(&drn),
                 )?;
