@@ -59,7 +59,10 @@ struct StormCase {
 /// The 2-D and 4-D models run with Storm, up to the largest that it finishes within 5 minutes
 /// here (`bench/storm-search`): 110 × 110 (2.6·10⁸ transitions) took 238 s of build + check;
 /// 120 × 120 would take about 340 s by the same growth. 11⁴ (1.1·10⁸) took 74 s; 12⁴ needs
-/// 18 GiB for our explicit export (hence its higher limit).
+/// 18 GiB for our explicit export by its (upper-bound) estimate, hence its higher limit.
+/// 13⁴ (4.7·10⁸ transitions, run by hand: `bench/storm-search/intersection-4d-13.json`) took
+/// 281 s and 20.4 GB in Storm, the largest 4-D size it finishes here; it is not in this list
+/// because its export estimate (38.6 GiB) is above the machine's memory.
 const STORM_CASES: &[StormCase] = &[
     StormCase {
         name: "carpark2d-100x100",
