@@ -826,22 +826,13 @@ fn gather_fold_max_const(
         // SAFETY: idx[i] ≤ n < g.len() (the table invariant).
         unsafe { *g.get_unchecked(idx[i] as usize) }
     };
-    match arg {
-        Some(arg) => {
-            for i in 0..n {
-                let v = at(i) + w_outside - delta;
-                if v > best[i] {
-                    best[i] = v;
-                    arg[i] = u;
-                }
-            }
-        }
-        None => {
-            for i in 0..n {
-                let v = at(i) + w_outside - delta;
-                if v > best[i] {
-                    best[i] = v;
-                }
+    let mut arg = arg;
+    for i in 0..n {
+        let v = at(i) + w_outside - delta;
+        if v > best[i] {
+            best[i] = v;
+            if let Some(a) = arg.as_deref_mut() {
+                a[i] = u;
             }
         }
     }
