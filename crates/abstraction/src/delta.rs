@@ -1,6 +1,9 @@
 //! δ over the cells of a grid with the structure the pipeline needs, filled fast.
 //!
-//! `δ(x̂, û) = constant + per_input[û] + table[x̂ restricted to some axes]`, e.g.
+//! `δ(x̂, û) = constant + per_input[û] + table[x̂ restricted to some axes]`, every sum rounded
+//! up (the parts are summed once per input and rounded up by one ulp, the table entries are
+//! stored raised by 2⁻⁵¹, which exceeds the two roundings of a sum ≤ 2), so the δ the backups
+//! subtract is never below the exact sum of the parts. E.g.
 //! δ₁(û) + δ₂(v_A, v_S) + δ₃ for the case study (δ₂ lifted to the cell by the caller, as a
 //! supremum over the cell). [`CellDelta::fill`] walks a run of cells with an incremental
 //! multi-index, so a backup pays one virtual call per run.
@@ -16,6 +19,10 @@ pub struct GridCellDelta {
     counts: Vec<usize>,
     constant: f64,
     per_input: Vec<f64>,
+    /// `constant + per_input[u]` rounded up (one entry when `per_input` is empty).
+    base_up: Vec<f64>,
+    /// The table with every non-zero entry raised by 2⁻⁵¹ (see the module docs).
+    table_up: Vec<f64>,
     table_axes: Vec<usize>,
     /// Stride in the table of each grid axis (0 for axes not in the table).
     table_strides: Vec<usize>,
@@ -80,15 +87,26 @@ impl GridCellDelta {
         } else {
             per_input.iter().copied().fold(f64::INFINITY, f64::min)
         };
+        let up = |v: f64| if v == 0.0 { 0.0 } else { v.next_up() };
+        let base_up: Vec<f64> = if per_input.is_empty() {
+            vec![constant]
+        } else {
+            per_input.iter().map(|&p| if constant == 0.0 { p } else { up(constant + p) }).collect()
+        };
+        let table_up: Vec<f64> =
+            table.iter().map(|&t| if t == 0.0 { 0.0 } else { t + 2.0 * f64::EPSILON }).collect();
+        let sum_up = |a: f64, b: f64| if a == 0.0 || b == 0.0 { a + b } else { up(a + b) };
         Ok(Self {
             counts: grid.counts().to_vec(),
             constant,
             per_input,
+            base_up,
+            table_up,
             table_axes,
             table_strides,
             table,
-            max: constant + umax + tmax,
-            min: constant + umin + tmin,
+            max: sum_up(sum_up(constant, umax), tmax),
+            min: sum_up(sum_up(constant, umin), tmin),
         })
     }
 
@@ -97,9 +115,10 @@ impl GridCellDelta {
         Self::new(grid, delta, Vec::new(), Vec::new(), Vec::new())
     }
 
+    /// `constant + per_input[input]`, rounded up.
     #[inline]
     fn input_part(&self, input: InputId) -> f64 {
-        self.constant + self.per_input.get(input.index()).copied().unwrap_or(0.0)
+        if self.per_input.is_empty() { self.base_up[0] } else { self.base_up[input.index()] }
     }
 
     /// The axes of the table.
@@ -117,7 +136,7 @@ impl CellDelta for GridCellDelta {
             rest /= self.counts[a];
             t += k * self.table_strides[a];
         }
-        self.input_part(input) + if self.table.is_empty() { 0.0 } else { self.table[t] }
+        self.input_part(input) + if self.table.is_empty() { 0.0 } else { self.table_up[t] }
     }
 
     fn fill(&self, input: InputId, first: StateId, out: &mut [f64]) {
@@ -145,10 +164,10 @@ impl CellDelta for GridCellDelta {
             }
             let run = (self.counts[last] - k_last).min(out.len() - k);
             if last_stride == 0 {
-                out[k..k + run].fill(base + self.table[t]);
+                out[k..k + run].fill(base + self.table_up[t]);
             } else {
                 for (r, o) in out[k..k + run].iter_mut().enumerate() {
-                    *o = base + self.table[t + r * last_stride];
+                    *o = base + self.table_up[t + r * last_stride];
                 }
             }
             k += run;
@@ -189,6 +208,34 @@ mod tests {
             for (k, o) in out.iter().enumerate() {
                 prop_assert_eq!(*o, d.delta(StateId::new(first + k), InputId::new(u)));
             }
+        }
+    }
+
+    /// `(s, e)` with `s = fl(a + b)` and `a + b = s + e` exactly (Knuth's two-sum).
+    fn two_sum(a: f64, b: f64) -> (f64, f64) {
+        let s = a + b;
+        let bb = s - a;
+        (s, (a - (s - bb)) + (b - bb))
+    }
+
+    proptest! {
+        /// The δ a backup subtracts is never below the exact sum of its parts.
+        #[test]
+        fn delta_is_never_below_the_exact_sum(c in 0.0f64..0.3, p in 0.0f64..0.3, t in 0.0f64..0.3) {
+            let grid = Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![2, 3]).unwrap();
+            let d = GridCellDelta::new(&grid, c, vec![p, 0.0], vec![1], vec![t; 3]).unwrap();
+            for u in 0..2 {
+                let pu = if u == 0 { p } else { 0.0 };
+                let (s1, e1) = two_sum(c, pu);
+                let (s2, e2) = two_sum(s1, t);
+                let got = d.delta(StateId::new(4), InputId::new(u));
+                // got − s2 is exact (Sterbenz: the two are within a factor 2).
+                prop_assert!(got - s2 >= e1 + e2, "{c} + {pu} + {t}: {got} < exact");
+                let mut out = [0.0; 3];
+                d.fill(InputId::new(u), StateId::new(3), &mut out);
+                prop_assert!(out.iter().all(|&o| o - s2 >= e1 + e2));
+            }
+            prop_assert!(d.max() >= c + p + t && d.min() >= 0.0);
         }
     }
 

@@ -8,12 +8,17 @@
 //!   zero (grid error ±h). When the snapped mean lies outside the grid the whole row is lost,
 //!   exactly as the toolbox drops such transitions.
 //!
-//! Every entry is multiplied by `1 − 2·NORMAL_MASS_REL_ERR`: one `NORMAL_MASS_REL_ERR` covers
-//! the error of the Gaussian interval mass, the other the rounding of the non-negative sums of
-//! the contractions (below `4 (n + 1) u ≈ 10⁻¹³` relative for the grids used here), so the
-//! computed expectation of a non-negative W never exceeds the true one; zeroed entries only
-//! remove mass. With the shift `W − w_outside` used by the operators this keeps lower bounds
-//! lower (and upper bounds upper, up to one rounding of the final `+ w_outside`).
+//! Every entry of an axis with `n` cells is multiplied by [`round_down_factor`]`(n)`
+//! `= min(1 − 2·NORMAL_MASS_REL_ERR, 1 − NORMAL_MASS_REL_ERR − γ(n + 4))` with
+//! `γ(k) = k u / (1 − k u)`, `u = 2⁻⁵³`: one `NORMAL_MASS_REL_ERR` covers the error of the
+//! Gaussian interval mass, the rest the rounding of the contraction along the axis (a sum of
+//! at most `n` non-negative products, computed with FMAs or not: relative error ≤ `γ(n)`) and
+//! of the entry itself, with room for the final subtraction of δ. Up to about 9000 cells per
+//! axis the factor is `1 − 2·10⁻¹²` (the second term only takes over beyond). So the computed
+//! expectation of a non-negative W never exceeds the true one; zeroed entries only remove
+//! mass. With the shift `W − w_outside` used by the operators this keeps lower bounds lower
+//! (and upper bounds upper, up to one rounding of the final `+ w_outside`). The argument is
+//! written out in docs/soundness.md ("rounding").
 
 use gmdp_core::normal::{NORMAL_MASS_REL_ERR, normal_interval, std_normal_interval};
 
@@ -53,28 +58,45 @@ impl GriddingMode {
     }
 }
 
-/// Factor applied to every kernel entry (rounds Gaussian masses down; see the module docs).
+/// Factor applied to every kernel entry of an axis with at most about 9000 cells (rounds
+/// Gaussian masses down; see the module docs and [`round_down_factor`]).
 pub const ROUND_DOWN: f64 = 1.0 - 2.0 * NORMAL_MASS_REL_ERR;
+
+/// `γ(k) = k u / (1 − k u)` with the unit roundoff `u = 2⁻⁵³`: the relative error bound of a
+/// floating-point sum of `k` non-negative terms (Higham, Accuracy and Stability of Numerical
+/// Algorithms, §3.1), 1 when `k u ≥ 1`.
+pub fn gamma(k: usize) -> f64 {
+    let ku = k as f64 * (f64::EPSILON / 2.0);
+    if ku >= 1.0 { 1.0 } else { ku / (1.0 - ku) }
+}
+
+/// The factor every kernel entry of an axis with `n` cells is multiplied by (module docs):
+/// [`ROUND_DOWN`] up to about 9000 cells, smaller beyond.
+pub fn round_down_factor(n: usize) -> f64 {
+    ROUND_DOWN.min(1.0 - NORMAL_MASS_REL_ERR - gamma(n + 4))
+}
 
 /// Exact masses `k(j | mean)` of every cell `j` of `axis`, rounded down.
 pub fn exact_row(grid: &Grid, axis: usize, mean: f64, std_dev: f64, out: &mut [f64]) {
     let n = grid.counts()[axis];
     assert_eq!(out.len(), n, "row length");
+    let factor = round_down_factor(n);
     for (j, o) in out.iter_mut().enumerate() {
         let lo = grid.axis_edge(axis, j as i64);
         let hi = grid.axis_edge(axis, j as i64 + 1);
-        *o = normal_interval(mean, std_dev, lo, hi) * ROUND_DOWN;
+        *o = normal_interval(mean, std_dev, lo, hi) * factor;
     }
 }
 
 /// The discretised Gaussian `c(d)` for `d = 0 … n−1` (entries below `tolerance` zeroed),
 /// rounded down.
 pub fn toeplitz_coefficients(width: f64, std_dev: f64, n: usize, tolerance: f64) -> Vec<f64> {
+    let factor = round_down_factor(n);
     (0..n)
         .map(|d| {
             let z = width / std_dev;
             let c = std_normal_interval((d as f64 - 0.5) * z, (d as f64 + 0.5) * z);
-            if c < tolerance { 0.0 } else { c * ROUND_DOWN }
+            if c < tolerance { 0.0 } else { c * factor }
         })
         .collect()
 }
@@ -97,6 +119,47 @@ mod tests {
     use super::*;
     use gmdp_core::AxisBox;
     use proptest::prelude::*;
+
+    #[test]
+    fn round_down_factor_is_the_constant_below_nine_thousand_cells() {
+        assert_eq!(round_down_factor(200), ROUND_DOWN);
+        assert_eq!(round_down_factor(9000), ROUND_DOWN);
+        assert!(round_down_factor(20_000) < ROUND_DOWN);
+        assert!(gamma(100) > 100.0 * f64::EPSILON / 2.0 && gamma(usize::MAX) == 1.0);
+    }
+
+    proptest! {
+        /// The argument of the module docs on one contraction: kernel entries up to
+        /// `NORMAL_MASS_REL_ERR` above the exact masses (the worst case of the Gaussian mass
+        /// routine), scaled by the factor, summed against non-negative values in floating
+        /// point (with FMAs, as the GEMM does) never exceed the exact sum of the exact masses
+        /// (computed with compensated summation).
+        #[test]
+        fn a_contraction_never_exceeds_the_exact_sum(
+            n in 1usize..12_000,
+            seed in any::<u64>(),
+        ) {
+            use rand::{RngExt, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let factor = round_down_factor(n);
+            let (mut computed, mut exact, mut comp) = (0.0f64, 0.0f64, 0.0f64);
+            for _ in 0..n {
+                let k: f64 = rng.random::<f64>() / n as f64;
+                let x: f64 = rng.random::<f64>();
+                let entry = (k * (1.0 + NORMAL_MASS_REL_ERR)) * factor;
+                computed = entry.mul_add(x, computed);
+                // exact += k·x, compensated (Neumaier) with the product's error term.
+                let p = k * x;
+                let perr = k.mul_add(x, -p);
+                for term in [p, perr] {
+                    let t = exact + term;
+                    comp += if exact.abs() >= term.abs() { (exact - t) + term } else { (term - t) + exact };
+                    exact = t;
+                }
+            }
+            prop_assert!(computed <= exact + comp, "n = {n}: {computed} > {}", exact + comp);
+        }
+    }
 
     proptest! {
         /// Rows are sub-probabilities and equal the interval mass minus what leaves the grid.

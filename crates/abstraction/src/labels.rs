@@ -1,17 +1,32 @@
-//! ε-labels: per cell the set of letters that are possible under the output error ε.
+//! ε-labels: per cell the set of letters that are possible under the relation's error.
 //!
-//! A letter (set of atomic propositions) is possible at a cell with centre `x̂` (output
-//! `ŷ = C x̂`, here a selection of state axes) when every proposition in it holds somewhere
-//! within ε of `ŷ` (`ŷ ∈ P ⊕ B_ε`) and every proposition not in it fails somewhere within ε
-//! (`ŷ ∉ P ⊖ B_ε`), the robust labelling of the reference toolbox. `B_ε` is the ∞-norm box
-//! `[−ε, ε]^{n_y}` (as the toolbox does; a superset of the 2-norm ball) or the 2-norm ball;
-//! boundaries are inclusive. With [`LabelFaces::Interior`] the faces of a region that lie on
-//! the boundary of the output domain are not shrunk (nothing exists beyond the domain).
+//! A concrete state related to a cell with centre `x̂` lies in the relation's set around it;
+//! its output `y` lies within that set's projection around `ŷ = C x̂` (here `C` selects state
+//! axes). A letter (set of atomic propositions) is possible at the cell when every
+//! proposition in it holds somewhere in that set (`ŷ ∈ P ⊕ B`) and every proposition not in
+//! it fails somewhere in it (`ŷ ∉ P ⊖ B`), the robust labelling of the reference toolbox.
 //!
-//! Storage is compact and geometric: per proposition and output axis one distance and one
-//! flag per grid index (`O(Σ nᵢ)` memory); a cell's letter set is computed on the fly as a
-//! base-3 code (per proposition: only in, only out, or both), so at most 3¹⁰ sets for ≤ 10
-//! propositions.
+//! `B` is a box with a half-width per axis, the **reach** of the relation along that axis:
+//! for the gridding relation's ellipsoid `‖x − x̂‖_D ≤ ε` the reach along state axis `i` is
+//! `ε √((D⁻¹)_ii)`, the exact half-width of the ellipsoid's projection (tighter than the ε
+//! box, and as sound: a box `P` contains the ellipsoid iff its centre lies in `P` shrunk by
+//! the reaches). Without a known `D` every reach is ε (the ∞-norm box `[−ε, ε]^{n_y}`, a
+//! superset of the 2-norm ball that the relation's output bound `‖y − ŷ‖ ≤ ε` gives). With
+//! [`LabelNorm::Euclidean`] a region may also hold only if its Euclidean distance is at most
+//! ε (both conditions are necessary for a point of the set, so the test stays sound).
+//! Boundaries are inclusive.
+//!
+//! **The domain.** [`LabelSpec::domain`] adds a proposition "inside the state space" over
+//! every grid axis: the concrete state of a cell near the boundary may lie outside the
+//! domain although the cell does not (nothing exists beyond the domain in the abstraction,
+//! but the concrete state does). With [`LabelFaces::All`] (the sound default) every face of
+//! every region moves, domain faces included. [`LabelFaces::Interior`] keeps the faces that
+//! lie on the domain boundary in place: a comparison convention (the reference toolbox's
+//! habit), NOT a guarantee for a concrete system that fails on leaving the domain.
+//!
+//! Storage is compact and geometric: per proposition and axis one distance and one flag per
+//! grid index (`O(Σ nᵢ)` memory); a cell's letter set is computed on the fly as a base-3 code
+//! (per proposition: only in, only out, or both), so at most 3¹⁰ sets for ≤ 10 propositions.
 
 use gmdp_core::{AxisBox, Faces, LabelTable, Labelling, Letter, LetterSetId, StateId};
 
@@ -30,23 +45,89 @@ pub enum LabelNorm {
 /// Which faces of the regions are shrunk.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LabelFaces {
-    /// Every face.
+    /// Every face (sound).
     All,
-    /// Faces on the boundary of the output domain stay.
+    /// Faces on the boundary of the domain stay (a comparison convention: NOT sound when the
+    /// concrete system fails on leaving the domain).
     Interior,
+}
+
+/// Everything that defines an ε-labelling (see the module docs).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LabelSpec {
+    /// The state axes that form the output `y` (in order).
+    pub output_axes: Vec<usize>,
+    /// The regions over the output: name and box.
+    pub regions: Vec<(String, AxisBox)>,
+    /// ε of the relation's output bound.
+    pub epsilon: f64,
+    /// Per grid axis, the relation's reach (e.g. `ε √((D⁻¹)_ii)`); `None`: ε on every axis.
+    pub reach: Option<Vec<f64>>,
+    /// The norm of the distance test.
+    pub norm: LabelNorm,
+    /// Which faces move.
+    pub faces: LabelFaces,
+    /// The name of a proposition "inside the grid's domain" over every state axis, appended
+    /// after the regions; `None`: no such proposition.
+    pub domain: Option<String>,
+}
+
+impl LabelSpec {
+    /// The reference toolbox's labelling: reach ε, no domain proposition.
+    pub fn new(
+        output_axes: Vec<usize>,
+        regions: Vec<(String, AxisBox)>,
+        epsilon: f64,
+        norm: LabelNorm,
+        faces: LabelFaces,
+    ) -> Self {
+        Self { output_axes, regions, epsilon, reach: None, norm, faces, domain: None }
+    }
+
+    /// The same with the relation's reach per grid axis.
+    pub fn with_reach(mut self, reach: Vec<f64>) -> Self {
+        self.reach = Some(reach);
+        self
+    }
+
+    /// The same with a domain proposition of this name.
+    pub fn with_domain(mut self, name: impl Into<String>) -> Self {
+        self.domain = Some(name.into());
+        self
+    }
+}
+
+/// A region's vanishing or covering status under the labelling (for reports).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RegionStatus {
+    /// The proposition.
+    pub name: String,
+    /// No cell can be sure to be inside it (the shrunk region holds no cell centre).
+    pub never_certain: bool,
+    /// No cell can be sure to be outside it (every cell lies within reach of it).
+    pub never_excluded: bool,
 }
 
 /// The ε-labelling of a grid (see the module docs).
 #[derive(Clone, Debug)]
 pub struct EpsLabelling {
     grid: Grid,
-    output_axes: Vec<usize>,
+    /// Per proposition, the grid axes its box is over (the output axes, or all axes for the
+    /// domain).
+    prop_axes: Vec<Vec<usize>>,
+    /// Per proposition, whether the Euclidean condition applies (regions over the output).
+    euclidean_applies: Vec<bool>,
     propositions: Vec<String>,
     epsilon: f64,
+    reach: Vec<f64>,
+    reach_from_relation: bool,
     norm: LabelNorm,
-    /// `dist[p][k][i]`: distance of centre `i` of output axis `k` to region `p`'s interval.
+    faces: LabelFaces,
+    /// `dist[p][k][i]`: distance of centre `i` of axis `prop_axes[p][k]` to region `p`'s
+    /// interval.
     dist: Vec<Vec<Vec<f64>>>,
-    /// `inside_shrunk[p][k][i]`: centre `i` of output axis `k` lies in the shrunk interval.
+    /// `inside_shrunk[p][k][i]`: centre `i` of axis `prop_axes[p][k]` lies in the shrunk
+    /// interval.
     inside_shrunk: Vec<Vec<Vec<bool>>>,
     /// Whether the shrunk region is empty (then every cell may be outside).
     shrunk_empty: Vec<bool>,
@@ -60,7 +141,8 @@ pub struct EpsLabelling {
 }
 
 impl EpsLabelling {
-    /// The labelling of `grid` for `regions` (name, box over the output axes).
+    /// The labelling of `grid` for `regions` (name, box over the output axes), with reach ε
+    /// on every axis and no domain proposition ([`EpsLabelling::from_spec`] for the rest).
     ///
     /// `output_axes` selects the state axes that form the output (`C` a selection matrix).
     /// At most 10 propositions.
@@ -72,11 +154,19 @@ impl EpsLabelling {
         norm: LabelNorm,
         faces: LabelFaces,
     ) -> Result<Self> {
+        Self::from_spec(grid, LabelSpec::new(output_axes, regions, epsilon, norm, faces))
+    }
+
+    /// The labelling of `grid` under `spec` (see the module docs). At most 10 propositions,
+    /// the domain proposition included.
+    pub fn from_spec(grid: &Grid, spec: LabelSpec) -> Result<Self> {
+        let LabelSpec { output_axes, regions, epsilon, reach, norm, faces, domain } = spec;
         if !(epsilon >= 0.0) || !epsilon.is_finite() {
             return Err(invalid("epsilon", format!("{epsilon} is not a finite number ≥ 0")));
         }
-        if regions.len() > 10 {
-            return Err(invalid("regions", format!("{} propositions; at most 10", regions.len())));
+        let n_props = regions.len() + usize::from(domain.is_some());
+        if n_props > 10 {
+            return Err(invalid("regions", format!("{n_props} propositions; at most 10")));
         }
         if output_axes.is_empty() || output_axes.iter().any(|&a| a >= grid.dim()) {
             return Err(invalid(
@@ -84,11 +174,23 @@ impl EpsLabelling {
                 format!("{output_axes:?} for a {}-D grid", grid.dim()),
             ));
         }
-        let out_domain = grid.domain().project(&output_axes);
-        let mut dist: Vec<Vec<Vec<f64>>> = Vec::new();
-        let mut inside_shrunk: Vec<Vec<Vec<bool>>> = Vec::new();
-        let mut shrunk_empty = Vec::new();
-        let mut propositions = Vec::new();
+        let reach_from_relation = reach.is_some();
+        let reach = match reach {
+            Some(r) => {
+                if r.len() != grid.dim() || r.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+                    return Err(invalid(
+                        "reach",
+                        format!(
+                            "{r:?}: one finite value ≥ 0 per axis of the {}-D grid",
+                            grid.dim()
+                        ),
+                    ));
+                }
+                r
+            }
+            None => vec![epsilon; grid.dim()],
+        };
+        let mut boxes: Vec<(String, Vec<usize>, AxisBox, bool)> = Vec::with_capacity(n_props);
         for (name, region) in regions {
             if region.dim() != output_axes.len() {
                 return Err(invalid(
@@ -100,13 +202,30 @@ impl EpsLabelling {
                     ),
                 ));
             }
+            boxes.push((name, output_axes.clone(), region, true));
+        }
+        if let Some(name) = domain {
+            if boxes.iter().any(|b| b.0 == name) {
+                return Err(invalid("domain", format!("'{name}' is already a region")));
+            }
+            boxes.push((name, (0..grid.dim()).collect(), grid.domain().clone(), false));
+        }
+        let mut dist: Vec<Vec<Vec<f64>>> = Vec::new();
+        let mut inside_shrunk: Vec<Vec<Vec<bool>>> = Vec::new();
+        let mut shrunk_empty = Vec::new();
+        let mut propositions = Vec::new();
+        let mut prop_axes = Vec::new();
+        let mut euclidean_applies = Vec::new();
+        for (name, axes, region, on_output) in boxes {
+            let eps: Vec<f64> = axes.iter().map(|&a| reach[a]).collect();
+            let domain_box = grid.domain().project(&axes);
             let shrunk = match faces {
-                LabelFaces::All => region.shrink(epsilon, Faces::All),
-                LabelFaces::Interior => region.shrink(epsilon, Faces::Interior(&out_domain)),
+                LabelFaces::All => region.shrink_per_axis(&eps, Faces::All),
+                LabelFaces::Interior => region.shrink_per_axis(&eps, Faces::Interior(&domain_box)),
             };
             let mut dp: Vec<Vec<f64>> = Vec::new();
             let mut sp = Vec::new();
-            for (k, &axis) in output_axes.iter().enumerate() {
+            for (k, &axis) in axes.iter().enumerate() {
                 let (lo, hi) = region.interval(k);
                 let centres = grid.axis_centres(axis);
                 dp.push(centres.iter().map(|&c| (lo - c).max(c - hi).max(0.0)).collect());
@@ -122,6 +241,8 @@ impl EpsLabelling {
             inside_shrunk.push(sp);
             shrunk_empty.push(shrunk.is_none());
             propositions.push(name);
+            prop_axes.push(axes);
+            euclidean_applies.push(on_output);
         }
         let n_props = propositions.len();
         let n_codes = 3usize.pow(n_props as u32);
@@ -129,19 +250,16 @@ impl EpsLabelling {
         let all = if n_props == 0 { 0 } else { u32::MAX >> (32 - n_props) };
         let mut grown_bits: Vec<Vec<u32>> = grid.counts().iter().map(|&n| vec![all; n]).collect();
         let mut shrunk_bits = grown_bits.clone();
-        for (k, &axis) in output_axes.iter().enumerate() {
-            for i in 0..grid.counts()[axis] {
-                let (mut g, mut sh) = (0u32, 0u32);
-                for p in 0..n_props {
-                    if dist[p][k][i] <= epsilon {
-                        g |= 1 << p;
+        for p in 0..n_props {
+            for (k, &axis) in prop_axes[p].iter().enumerate() {
+                for i in 0..grid.counts()[axis] {
+                    if !(dist[p][k][i] <= reach[axis]) {
+                        grown_bits[axis][i] &= !(1 << p);
                     }
-                    if !shrunk_empty[p] && inside_shrunk[p][k][i] {
-                        sh |= 1 << p;
+                    if shrunk_empty[p] || !inside_shrunk[p][k][i] {
+                        shrunk_bits[axis][i] &= !(1 << p);
                     }
                 }
-                grown_bits[axis][i] &= g;
-                shrunk_bits[axis][i] &= sh;
             }
         }
         let code_table = (0..(1usize << (2 * n_props)))
@@ -161,10 +279,14 @@ impl EpsLabelling {
             .collect();
         Ok(Self {
             grid: grid.clone(),
-            output_axes,
+            prop_axes,
+            euclidean_applies,
             propositions,
             epsilon,
+            reach,
+            reach_from_relation,
             norm,
+            faces,
             dist,
             inside_shrunk,
             shrunk_empty,
@@ -185,29 +307,56 @@ impl EpsLabelling {
         self.norm
     }
 
+    /// Which faces move.
+    pub fn faces(&self) -> LabelFaces {
+        self.faces
+    }
+
+    /// The reach per grid axis (the half-widths of the box the regions grow and shrink by).
+    pub fn reach(&self) -> &[f64] {
+        &self.reach
+    }
+
+    /// Whether the reach came from the relation (`ε √((D⁻¹)_ii)`) rather than ε itself.
+    pub fn reach_from_relation(&self) -> bool {
+        self.reach_from_relation
+    }
+
+    /// Per proposition: whether no cell can be certain of it, or none can exclude it (a
+    /// region that vanishes or covers everything under the reach; reports name them).
+    pub fn region_status(&self) -> Vec<RegionStatus> {
+        (0..self.propositions.len())
+            .map(|p| RegionStatus {
+                name: self.propositions[p].clone(),
+                never_certain: self.shrunk_empty[p]
+                    || self.prop_axes[p]
+                        .iter()
+                        .enumerate()
+                        .any(|(k, _)| !self.inside_shrunk[p][k].iter().any(|&b| b)),
+                never_excluded: self.prop_axes[p]
+                    .iter()
+                    .enumerate()
+                    .all(|(k, &a)| self.dist[p][k].iter().all(|&d| d <= self.reach[a])),
+            })
+            .collect()
+    }
+
     /// Whether proposition `p` may hold / may fail at the cell with multi-index `multi`.
     pub fn status(&self, p: usize, multi: &[usize]) -> (bool, bool) {
         let dp = &self.dist[p];
-        let can_in = match self.norm {
-            LabelNorm::Inf => {
-                self.output_axes.iter().enumerate().all(|(k, &a)| dp[k][multi[a]] <= self.epsilon)
-            }
-            LabelNorm::Euclidean => {
-                let s: f64 = self
-                    .output_axes
-                    .iter()
-                    .enumerate()
-                    .map(|(k, &a)| dp[k][multi[a]].powi(2))
-                    .sum();
-                s <= self.epsilon * self.epsilon
-            }
-        };
+        let axes = &self.prop_axes[p];
+        let in_box = axes.iter().enumerate().all(|(k, &a)| dp[k][multi[a]] <= self.reach[a]);
+        let can_in = in_box
+            && match self.norm {
+                LabelNorm::Euclidean if self.euclidean_applies[p] => {
+                    let s: f64 =
+                        axes.iter().enumerate().map(|(k, &a)| dp[k][multi[a]].powi(2)).sum();
+                    s <= self.epsilon * self.epsilon
+                }
+                _ => true,
+            };
         let in_shrunk = !self.shrunk_empty[p]
-            && self
-                .output_axes
-                .iter()
-                .enumerate()
-                .all(|(k, &a)| self.inside_shrunk[p][k][multi[a]]);
+            && axes.iter().enumerate().all(|(k, &a)| self.inside_shrunk[p][k][multi[a]]);
         (can_in, !in_shrunk)
     }
 
@@ -408,7 +557,117 @@ mod tests {
         assert!(!two.possible_letters(cell).contains(&1));
     }
 
+    /// The domain proposition: a cell may be outside the domain exactly when its centre lies
+    /// within the relation's reach of a domain face on some axis; interior faces keep the
+    /// old (unsound) labelling in which every cell is surely inside.
+    #[test]
+    fn domain_proposition_flags_cells_within_reach_of_the_boundary() {
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0, 0.0], vec![4.0, 4.0]).unwrap(), vec![8, 8]).unwrap();
+        let regions =
+            vec![("a".to_string(), AxisBox::new(vec![1.0, 1.0], vec![2.0, 2.0]).unwrap())];
+        let spec = LabelSpec::new(vec![0, 1], regions, 0.7, LabelNorm::Inf, LabelFaces::All)
+            .with_reach(vec![0.3, 0.6])
+            .with_domain("dom");
+        let l = EpsLabelling::from_spec(&grid, spec.clone()).unwrap();
+        assert_eq!(l.propositions(), &["a", "dom"]);
+        let mut multi = [0usize; 2];
+        for s in 0..64 {
+            grid.multi_index(StateId::new(s), &mut multi);
+            let mut c = [0.0; 2];
+            grid.cell_centre(StateId::new(s), &mut c);
+            let near = c[0].min(4.0 - c[0]) < 0.3 || c[1].min(4.0 - c[1]) < 0.6;
+            let (can_in, can_out) = l.status(1, &multi);
+            assert!(can_in, "every cell may be inside");
+            assert_eq!(can_out, near, "cell {s} at {c:?}");
+            // The letters agree: 'dom' absent from some letter iff the cell is near a face.
+            let letters = l.possible_letters(StateId::new(s));
+            assert_eq!(letters.iter().any(|x| x & 2 == 0), near, "cell {s}");
+        }
+        // Only the first and last columns (x) and the first and last rows (y: 0.25, 3.75 <
+        // 0.6 away) are near.
+        let interior =
+            EpsLabelling::from_spec(&grid, LabelSpec { faces: LabelFaces::Interior, ..spec })
+                .unwrap();
+        for s in 0..64 {
+            grid.multi_index(StateId::new(s), &mut multi);
+            assert!(!interior.status(1, &multi).1, "interior faces: cell {s} is surely inside");
+        }
+        let status = l.region_status();
+        // No cell is certainly outside the domain (every centre lies in it), some are surely in.
+        assert!(!status[1].never_certain && status[1].never_excluded);
+        // 'a' is 1 wide: shrunk by 0.6 per face along y nothing is left (reported).
+        assert!(status[0].never_certain && !status[0].never_excluded);
+    }
+
+    /// The reach replaces ε per axis: a region touched within the reach on one axis and not
+    /// on another behaves accordingly; an unknown reach is refused.
+    #[test]
+    fn reach_per_axis_and_bad_reach() {
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0, 0.0], vec![4.0, 4.0]).unwrap(), vec![8, 8]).unwrap();
+        let regions =
+            vec![("a".to_string(), AxisBox::new(vec![1.0, 1.0], vec![2.0, 2.0]).unwrap())];
+        let spec = LabelSpec::new(vec![0, 1], regions, 1.0, LabelNorm::Inf, LabelFaces::All)
+            .with_reach(vec![0.3, 0.1]);
+        let l = EpsLabelling::from_spec(&grid, spec.clone()).unwrap();
+        // Centre (2.25, 1.25): 0.25 from a along x (≤ 0.3), inside along y: may hold.
+        assert!(l.status(0, &[4, 2]).0);
+        // Centre (1.25, 2.25): 0.25 from a along y (> 0.1): cannot hold.
+        assert!(!l.status(0, &[2, 4]).0);
+        // Centre (1.75, 1.25): inside, 0.25 from the x face 2.0 (≤ 0.3, may leave).
+        assert!(l.status(0, &[3, 2]).1);
+        // Centre (1.25, 1.75): inside, 0.25 from every face along y (> 0.1) and 0.25 along x.
+        assert!(l.status(0, &[2, 3]).1);
+        assert!(
+            EpsLabelling::from_spec(&grid, LabelSpec { reach: Some(vec![0.1]), ..spec.clone() })
+                .is_err()
+        );
+        assert!(
+            EpsLabelling::from_spec(&grid, LabelSpec { reach: Some(vec![0.1, f64::NAN]), ..spec })
+                .is_err()
+        );
+    }
+
     proptest! {
+        /// The run-wise `fill_letter_sets` equals the per-cell definition (`status`), with a
+        /// per-axis reach and the domain proposition.
+        #[test]
+        fn fill_matches_definition_with_reach_and_domain(first in 0usize..150, len in 0usize..150, r in prop::collection::vec(0.0f64..0.9, 3), two in proptest::bool::ANY, interior in proptest::bool::ANY) {
+            let grid = Grid::new(AxisBox::new(vec![0.0, 0.0, -1.0], vec![4.0, 4.0, 1.0]).unwrap(), vec![5, 6, 5]).unwrap();
+            let regions = vec![
+                ("a".to_string(), AxisBox::new(vec![1.0, 1.0], vec![2.0, 2.5]).unwrap()),
+                ("b".to_string(), AxisBox::new(vec![0.0, 0.0], vec![4.0, 1.0]).unwrap()),
+            ];
+            let norm = if two { LabelNorm::Euclidean } else { LabelNorm::Inf };
+            let faces = if interior { LabelFaces::Interior } else { LabelFaces::All };
+            let spec = LabelSpec::new(vec![1, 0], regions, 0.9, norm, faces).with_reach(r.clone()).with_domain("dom");
+            let l = EpsLabelling::from_spec(&grid, spec).unwrap();
+            let len = len.min(150 - first);
+            let mut out = vec![0; len];
+            l.fill_letter_sets(StateId::new(first), &mut out);
+            let mut multi = [0; 3];
+            let mut c = [0.0; 3];
+            for k in 0..len {
+                let s = StateId::new(first + k);
+                prop_assert_eq!(out[k], l.letter_set_of(s));
+                grid.multi_index(s, &mut multi);
+                grid.cell_centre(s, &mut c);
+                let letters = &l.letter_sets()[out[k] as usize];
+                for p in 0..3 {
+                    let (can_in, can_out) = l.status(p, &multi);
+                    prop_assert_eq!(letters.iter().any(|x| x >> p & 1 == 1), can_in);
+                    prop_assert_eq!(letters.iter().any(|x| x >> p & 1 == 0), can_out);
+                }
+                // The domain: may be left iff within reach of a face (all faces move).
+                let near = (0..3).any(|a| {
+                    let (lo, hi) = grid.domain().interval(a);
+                    c[a] - lo < r[a] || hi - c[a] < r[a]
+                });
+                prop_assert_eq!(l.status(2, &multi).1, near && !interior);
+            }
+        }
+
         /// The run-wise `fill_letter_sets` equals the per-cell definition (`status`), on a grid
         /// with an axis that is not an output.
         #[test]

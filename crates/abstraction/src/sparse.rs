@@ -118,7 +118,8 @@ pub fn build_sparse(
 /// Row (cell, input) is the product of per-axis rows around `f` at the cell centre
 /// ([`GriddingMode::Exact`]: cell integrals; [`GriddingMode::Compatible`]: snapped mean,
 /// truncated Toeplitz). Product entries below `min_entry` are dropped (this only removes
-/// mass: the lower bound stays a lower bound). `mean(multi, input, out)` receives the cell's
+/// mass: the lower bound stays a lower bound), and every entry of a row with `k` entries is
+/// multiplied by `1 − γ(k + 2)` ([`crate::kernel::gamma`]) for the rounding of the row's sum. `mean(multi, input, out)` receives the cell's
 /// multi-index and the input index.
 ///
 /// Complexity: O(cells × inputs × row non-zeros); refuses before allocating when
@@ -158,6 +159,12 @@ pub fn build_sparse_from_fn(
         }
         let mut out = Vec::new();
         product_rows(grid, &nz, min_entry, &mut out);
+        // The per-axis factors cover each axis's Gaussian error and its own sum; the row's
+        // dot product sums `out.len()` terms at once: one more γ for it (docs/soundness.md).
+        let row_factor = 1.0 - crate::kernel::gamma(out.len() + 2);
+        for (_, p) in out.iter_mut() {
+            *p *= row_factor;
+        }
         out
     })
     .map_err(AbstractionError::from)

@@ -40,7 +40,7 @@ use rayon::prelude::*;
 
 use crate::contract::{AxisKernel, Operand, contract_axis};
 use crate::error::{AbstractionError, Result};
-use crate::kernel::{GriddingMode, ROUND_DOWN, toeplitz_coefficients};
+use crate::kernel::{GriddingMode, round_down_factor, toeplitz_coefficients};
 use crate::memory::{MemoryEstimate, MemoryLimit, bytes_of};
 use crate::model::FactoredModel;
 use crate::sparse::brute_force_expectation;
@@ -124,6 +124,7 @@ fn exact_kernel(model: &FactoredModel, axis: usize, input: usize) -> AxisKernel 
     let mut k = AxisKernel::zeros(n, n_sel);
     // Cell edges once; masses per (sel, i, j).
     let edges: Vec<f64> = (0..=n).map(|j| grid.axis_edge(axis, j as i64)).collect();
+    let factor = round_down_factor(n);
     for sel in 0..n_sel {
         for i in 0..n {
             let mean = model.axis_mean(axis, i, sel, input);
@@ -131,7 +132,7 @@ fn exact_kernel(model: &FactoredModel, axis: usize, input: usize) -> AxisKernel 
             for j in 0..n {
                 row[j] =
                     gmdp_core::normal::normal_interval(mean, ax.std_dev, edges[j], edges[j + 1])
-                        * ROUND_DOWN;
+                        * factor;
             }
         }
     }

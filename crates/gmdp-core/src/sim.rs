@@ -7,13 +7,26 @@
 //! horizon cap (counted as failure: a lower bound is never helped by undecided runs).
 //!
 //! Order within a time step `t`:
-//! 1. a coordinate of `x_t` with [`ExitAction::Discard`] outside its interval discards the run
-//!    (the guarantee does not cover it);
-//! 2. the monitor reads `y_t = h(x_t)`: satisfied ends the run as a success (the semantics of
-//!    `ψ₁ U ψ₂` only asks `ψ₂` now, whatever `ψ₁` says);
-//! 3. a violated verdict, or a coordinate with [`ExitAction::Fail`] outside its interval (a safe
+//! 1. the monitor reads `y_t = h(x_t)` (its verdict is kept even when the run is discarded);
+//! 2. a coordinate of `x_t` with [`ExitAction::Discard`] outside its interval discards the run
+//!    (the guarantee does not cover what follows; the paper's rule), recording the verdict of
+//!    step 1;
+//! 3. a satisfied verdict ends the run as a success (the semantics of `ψ₁ U ψ₂` only asks `ψ₂`
+//!    now, whatever `ψ₁` says);
+//! 4. a violated verdict, or a coordinate with [`ExitAction::Fail`] outside its interval (a safe
 //!    set over states the outputs do not show), ends it as a failure;
-//! 4. the controller gives `u_t` and `x_{t+1} ~ t(· | x_t, u_t)` is drawn.
+//! 5. the controller gives `u_t` and `x_{t+1} ~ t(· | x_t, u_t)` is drawn.
+//!
+//! Two statistics come out of the counts ([`McSummary`]):
+//!
+//! - the paper's conditional one, `p_empirical = success / (success + failure)` over the runs
+//!   that were not discarded;
+//! - the **bounded** one, `p_bounded = (success + discarded while undecided + discarded at a
+//!   satisfied step) / runs`, the empirical probability of the event the theorems bound: "ψ
+//!   holds, or the run leaves its region of validity before ψ is decided". A run whose exit
+//!   step also decides ψ (e.g. a longitudinal exit that makes the domain proposition false)
+//!   counts with that verdict. A lower bound `p` of the guarantee must satisfy
+//!   `p ≤ p_bounded` up to Monte-Carlo error, whatever fraction of runs is discarded.
 
 use std::collections::BTreeMap;
 
@@ -203,6 +216,8 @@ pub enum Outcome {
         steps: usize,
         /// Index into [`ValidityRegion::axes`].
         axis: usize,
+        /// The monitor's verdict after reading the output of that step.
+        verdict: Verdict,
     },
     /// Undecided at the horizon cap (counted as failure).
     HorizonReached,
@@ -229,6 +244,25 @@ pub struct McSummary {
     pub p_empirical: Option<f64>,
     /// 95 % Wilson interval of `p_empirical`.
     pub ci95: Option<(f64, f64)>,
+    /// Of `discarded`, the runs whose exit step left the specification undecided.
+    pub discarded_undecided: u64,
+    /// Of `discarded`, the runs whose exit step satisfied the specification.
+    pub discarded_satisfied: u64,
+    /// Of `discarded`, the runs whose exit step violated the specification.
+    pub discarded_violated: u64,
+    /// `(success + discarded_undecided + discarded_satisfied) / runs`: the empirical
+    /// probability of "ψ holds, or the run leaves its region of validity before ψ is
+    /// decided", the event a guarantee bounds (see the module docs).
+    pub p_bounded: f64,
+    /// 95 % Wilson interval of `p_bounded`.
+    pub ci95_bounded: (f64, f64),
+}
+
+impl McSummary {
+    /// The numerator of [`McSummary::p_bounded`].
+    pub fn bounded_successes(&self) -> u64 {
+        self.success + self.discarded_undecided + self.discarded_satisfied
+    }
 }
 
 /// A simulated trajectory (for figures).
@@ -312,11 +346,6 @@ fn episode<C: Controller, M: Monitor>(
             rec.states.push(x.clone());
             rec.outputs.push(y.clone());
         }
-        if let Some(v) = validity
-            && let Some(axis) = v.first_exit(&x, ExitAction::Discard)
-        {
-            return Outcome::Discarded { steps: t, axis };
-        }
         let verdict = match monitor_memory.as_mut() {
             None => {
                 let (m, v) = monitor.start(&y);
@@ -325,6 +354,11 @@ fn episode<C: Controller, M: Monitor>(
             }
             Some(m) => monitor.step(m, &y),
         };
+        if let Some(v) = validity
+            && let Some(axis) = v.first_exit(&x, ExitAction::Discard)
+        {
+            return Outcome::Discarded { steps: t, axis, verdict };
+        }
         if verdict == Verdict::Satisfied {
             return Outcome::Satisfied { steps: t };
         }
@@ -425,6 +459,11 @@ fn summarise(outcomes: &[Outcome], validity: Option<&ValidityRegion>) -> McSumma
         discarded_by_class: BTreeMap::new(),
         p_empirical: None,
         ci95: None,
+        discarded_undecided: 0,
+        discarded_satisfied: 0,
+        discarded_violated: 0,
+        p_bounded: 0.0,
+        ci95_bounded: (0.0, 1.0),
     };
     if let Some(v) = validity {
         for a in &v.axes {
@@ -442,8 +481,13 @@ fn summarise(outcomes: &[Outcome], validity: Option<&ValidityRegion>) -> McSumma
                 s.failure += 1;
                 s.horizon_reached += 1;
             }
-            Outcome::Discarded { axis, .. } => {
+            Outcome::Discarded { axis, verdict, .. } => {
                 s.discarded += 1;
+                match verdict {
+                    Verdict::Undecided => s.discarded_undecided += 1,
+                    Verdict::Satisfied => s.discarded_satisfied += 1,
+                    Verdict::Violated => s.discarded_violated += 1,
+                }
                 let a = &validity.expect("discard needs a validity region").axes[axis];
                 *s.discarded_by_axis.entry(a.name.clone()).or_insert(0) += 1;
                 *s.discarded_by_class.entry(a.class.clone()).or_insert(0) += 1;
@@ -454,6 +498,11 @@ fn summarise(outcomes: &[Outcome], validity: Option<&ValidityRegion>) -> McSumma
     if decided > 0 {
         s.p_empirical = Some(s.success as f64 / decided as f64);
         s.ci95 = wilson_interval(s.success, decided);
+    }
+    if s.runs > 0 {
+        let k = s.bounded_successes();
+        s.p_bounded = k as f64 / s.runs as f64;
+        s.ci95_bounded = wilson_interval(k, s.runs).unwrap_or((0.0, 1.0));
     }
     s
 }

@@ -646,6 +646,50 @@ impl Arena {
     }
 }
 
+/// Invariants: a proposition that must hold at every step until the specification is
+/// satisfied.
+impl Dfa {
+    /// The product of this automaton with the invariant "`name` holds at every step until
+    /// acceptance": the propositions gain `name` as the new highest bit; a letter with that
+    /// bit moves as before (the bit ignored), a letter without it leads to a sink, also from
+    /// the step that would accept (the state must satisfy the invariant when the
+    /// specification is decided). Accepting states stay absorbing.
+    ///
+    /// The synthesis of a model file uses it with the domain proposition, so that leaving the
+    /// state space is a violation like any other (docs/soundness.md, "the robust domain").
+    ///
+    /// # Errors
+    /// If `name` is already a proposition, or the alphabet would exceed
+    /// [`MAX_PROPOSITIONS`].
+    pub fn with_invariant(&self, name: &str) -> Result<Dfa, SynthError> {
+        if self.propositions.iter().any(|p| p == name) {
+            return Err(SynthError::BadAutomaton {
+                what: format!("the invariant '{name}' is already a proposition"),
+            });
+        }
+        let mut propositions = self.propositions.clone();
+        propositions.push(name.to_string());
+        let bit: Letter = 1 << self.propositions.len();
+        let sink = DfaStateId::new(self.n_states());
+        let accepting: Vec<DfaStateId> = (0..self.n_states())
+            .map(DfaStateId::new)
+            .filter(|&q| self.kind(q) == StateKind::Accepting)
+            .collect();
+        let mut dfa = Dfa::from_transitions(
+            propositions,
+            self.n_states() + 1,
+            self.initial,
+            &accepting,
+            |q, a| {
+                if q == sink || a & bit == 0 { sink } else { self.next(q, a & !bit) }
+            },
+        )?;
+        dfa.descriptions =
+            self.descriptions.iter().cloned().chain([format!("left '{name}'")]).collect();
+        Ok(dfa)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -830,5 +874,26 @@ mod tests {
             );
             prop_assert_eq!(rebuilt.n_states(), dfa.n_states());
         }
+    }
+
+    #[test]
+    fn invariant_product_rejects_every_letter_without_it() {
+        let props = vec!["a".to_string(), "b".to_string()];
+        let base = Dfa::from_formula_text("!b U a", &props).unwrap();
+        let guarded = base.with_invariant("dom").unwrap();
+        assert_eq!(guarded.propositions(), &["a", "b", "dom"]);
+        let dom = 0b100;
+        // Words over {a, b}: with the invariant everywhere the language is the same.
+        for word in [vec![0b01], vec![0b00, 0b01], vec![0b10], vec![0b00, 0b00, 0b11]] {
+            let with: Vec<Letter> = word.iter().map(|&l| l | dom).collect();
+            assert_eq!(guarded.accepts(&with), base.accepts(&word), "{word:?}");
+        }
+        // Leaving the domain rejects, also on the letter that would accept; after
+        // acceptance nothing matters.
+        assert!(!guarded.accepts(&[0b00 | dom, 0b00]));
+        assert!(!guarded.accepts(&[0b01]));
+        assert!(guarded.accepts(&[0b01 | dom, 0b00]));
+        assert_eq!(guarded.kind(guarded.run(&[0b00])), StateKind::Sink);
+        assert!(base.with_invariant("a").is_err());
     }
 }

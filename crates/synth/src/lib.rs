@@ -31,9 +31,11 @@
 //!   A run can be checkpointed through its [`Observer`] ([`Checkpoint`], [`SynthState`]) and
 //!   continued bit-identically with [`synthesize_from`].
 //! - [`policy`]: the stationary policy per DFA state, bit-packed.
-//! - [`refine`]: the concrete controller (concrete state → abstract point → related cell →
-//!   policy input, DFA updated from concrete outputs), the value at an initial state under
-//!   the containing-cell and best-cell-within-ε conventions, and a DFA monitor.
+//! - [`refine`]: the concrete controller (concrete state → abstract point → related cell
+//!   at the first step, then the cell the gridding relation's coupling gives → policy input,
+//!   DFA updated from concrete outputs), the value at an initial state under the
+//!   containing-cell and best-cell-within-ε conventions with the concrete first letter, and a
+//!   DFA monitor. docs/soundness.md has the proof that the bound holds for this controller.
 //!
 //! ## Features
 //!
@@ -84,8 +86,9 @@ pub use dfa::{Dfa, Scc, StateKind};
 pub use error::SynthError;
 pub use policy::{PackedInputs, Policy, bits_per_input};
 pub use refine::{
-    AbstractMap, CellChoice, DfaMonitor, EpsBall, InitialValue, LookupScratch, OutputLabelling,
-    RefinedController, RefinedMemory, choose_cell, initial_value,
+    AbstractMap, CellChoice, CouplingRule, DfaMonitor, EpsBall, InitialValue, LookupScratch,
+    MeanMap, OutputLabelling, RefinedController, RefinedMemory, Refinement, choose_cell,
+    initial_value, initial_value_unknown_letter,
 };
 pub use scltl::{Formula, ParseError};
 pub use value::{

@@ -1,17 +1,38 @@
 //! Refinement: from an abstract policy to a controller of the concrete system, the value at
 //! an initial state, and a DFA monitor for Monte Carlo.
 //!
-//! The concrete state `x = (x^A, x^E)` is mapped to the abstract point `x̂ = (F x^A, P x^E)`
-//! by a caller-given map, then to a cell of the abstraction related to it:
+//! The concrete state `x = (x^A, x^E)` is mapped to the point `z = (F x^A, P x^E)` of the
+//! continuous model the abstraction was built from, by a caller-given map. A cell `x̂` of the
+//! abstraction is *related* to `z` when `‖z − x̂‖_D ≤ ε` (the relation's ball, [`EpsBall`]).
 //!
-//! - [`CellChoice::Containing`]: the cell whose box contains `x̂`;
-//! - [`CellChoice::BestInEps`]: among the cells whose centre `c` satisfies `‖c − x̂‖ ≤ ε`
-//!   (the relation `R = {(x̂, x) : ‖x̂ − x‖ ≤ ε}`), the one of largest value (first cell on
-//!   ties). This is how the reference toolbox quotes its satisfaction probabilities.
+//! **First step** (Definition 5(a) lets the controller pick any related cell):
+//!
+//! - [`CellChoice::BestInEps`]: the value-maximising related cell (first cell on ties), how
+//!   the reference toolbox quotes its satisfaction probabilities;
+//! - [`CellChoice::Containing`]: the cell whose box contains `z`, if it is related.
+//!
+//! The DFA reads the *concrete* first letter `L(y₀)` (the initial state is known exactly), so
+//! the bound at `x₀` is `V(τ(q₀, L(y₀)), x̂₀)` ([`initial_value`]).
+//!
+//! **Later steps** ([`Refinement`]):
+//!
+//! - [`Refinement::Coupled`] (the sound default): the abstract state follows the coupling of
+//!   the gridding relation. With `e = z − x̂`, the abstract noise is `ŵ = w − G e` and the
+//!   successor cell is the cell that contains `z⁺ − Ā e − (m − m̃)`, where `Ā = A + BK + B_w G`,
+//!   `m = f̂(x̂, û)` the abstraction's mean and `m̃` the point its kernel spreads around (`m`
+//!   for exact cell integrals, the lattice cell centre of `m` for the compatible kernels).
+//!   On the coupling's support this is exactly the coupled abstract successor, so the
+//!   controller is the refinement of the proof (docs/soundness.md). When the computed cell
+//!   lies outside the grid or is not related to `z⁺`, the coupling has already failed
+//!   (its mass is counted in δ or as lost mass); the controller then re-anchors at the best
+//!   related cell, which the guarantee allows (it no longer depends on the run).
+//! - [`Refinement::PerStep`]: a related cell chosen again at every step (with best-in-ε the
+//!   reference toolbox's rule). Not covered by the proof with a stationary value and policy: a
+//!   comparison convention, reported as NOT a guarantee.
 //!
 //! The controller keeps the DFA state, updated from the concrete outputs by a caller-given
-//! labelling, and applies the policy's input of the current DFA state at the chosen cell
-//! (interface `u = û`).
+//! labelling, and applies the policy's input of the current DFA state at the current cell
+//! (interface `u = û`, plus `K e` when the relation has a feedback term).
 
 use std::sync::Arc;
 
@@ -83,6 +104,33 @@ impl EpsBall {
         &self.half_widths
     }
 
+    /// `D` row-major (`None` for the Euclidean ball).
+    pub fn weight(&self) -> Option<&[f64]> {
+        self.weight.as_deref()
+    }
+
+    /// Whether `z` (a difference of points) lies in the ball, with a relative slack of
+    /// 10⁻⁹ on `ε²` (for checks of points that are related in exact arithmetic).
+    pub fn contains_with_slack(&self, z: &[f64]) -> bool {
+        self.quadratic(z) <= self.epsilon * self.epsilon * (1.0 + 1e-9)
+    }
+
+    fn quadratic(&self, z: &[f64]) -> f64 {
+        match &self.weight {
+            None => z.iter().map(|v| v * v).sum::<f64>(),
+            Some(d) => {
+                let n = z.len();
+                let mut s = 0.0;
+                for i in 0..n {
+                    for j in 0..n {
+                        s += z[i] * d[i * n + j] * z[j];
+                    }
+                }
+                s
+            }
+        }
+    }
+
     /// Whether `z` (a difference of points) lies in the ball (boundary included).
     pub fn contains(&self, z: &[f64]) -> bool {
         let q = match &self.weight {
@@ -110,8 +158,10 @@ pub struct LookupScratch {
     diff: Vec<f64>,
 }
 
-/// The cell for `point` under `choice`; `score(cell)` ranks the candidates of
-/// [`CellChoice::BestInEps`]. `None` when no cell is related to the point.
+/// The related cell for `point` under `choice`; `score(cell)` ranks the candidates of
+/// [`CellChoice::BestInEps`]. `None` when no cell is related to the point (for
+/// [`CellChoice::Containing`]: when the containing cell is not in the ball, its value would
+/// carry no guarantee).
 pub fn choose_cell(
     locator: &dyn CellLocator,
     ball: &EpsBall,
@@ -121,7 +171,17 @@ pub fn choose_cell(
     scratch: &mut LookupScratch,
 ) -> Option<StateId> {
     match choice {
-        CellChoice::Containing => locator.containing_cell(point),
+        CellChoice::Containing => {
+            let cell = locator.containing_cell(point)?;
+            let dim = point.len();
+            scratch.centre.resize(dim, 0.0);
+            scratch.diff.resize(dim, 0.0);
+            locator.cell_centre(cell, &mut scratch.centre);
+            for i in 0..dim {
+                scratch.diff[i] = scratch.centre[i] - point[i];
+            }
+            ball.contains(&scratch.diff).then_some(cell)
+        }
         CellChoice::BestInEps => {
             let dim = point.len();
             scratch.candidates.clear();
@@ -151,20 +211,86 @@ pub fn choose_cell(
 /// The robust satisfaction probability at a concrete initial point.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct InitialValue {
-    /// The cell chosen.
-    pub cell: StateId,
-    /// `min_{a ∈ L_ε(cell)} V(τ(q₀, a), cell)`: the lower bound.
+    /// The related cell chosen (`None` when the first letter already decides the
+    /// specification and no cell is related to the point).
+    pub cell: Option<StateId>,
+    /// `V(τ(q₀, L(y₀)), cell)`: the lower bound (1 when the first letter accepts, 0 when it
+    /// rejects).
     pub value: f64,
-    /// The DFA state after reading the cell's worst-case letter.
+    /// The DFA state after reading the concrete first letter.
     pub dfa_state: DfaStateId,
     /// The policy's input there (`None` when the DFA is already accepting or in a sink).
     pub input: Option<InputId>,
 }
 
-/// The value at the abstract point `point` of a concrete initial state: the DFA starts in its
-/// initial state and reads the label of the chosen cell (worst case over the letters possible
-/// there). `None` when no cell is related to the point.
+/// The value at the point `point` of a concrete initial state whose output has the letter
+/// `first_letter`: the DFA reads that letter (the initial state is known exactly, so no
+/// worst case over ε is needed), then the value of the chosen related cell in that DFA
+/// state. `None` when the DFA is still active and no cell is related to the point.
 pub fn initial_value(
+    dfa: &Dfa,
+    values: &ValueField,
+    policy: &Policy,
+    locator: &dyn CellLocator,
+    ball: &EpsBall,
+    choice: CellChoice,
+    point: &[f64],
+    first_letter: Letter,
+) -> Option<InitialValue> {
+    let q1 = dfa.next(dfa.initial(), first_letter);
+    let score = |cell: StateId| values.get(q1, cell);
+    let cell = choose_cell(locator, ball, choice, point, &score, &mut LookupScratch::default());
+    match dfa.kind(q1) {
+        StateKind::Accepting => Some(InitialValue { cell, value: 1.0, dfa_state: q1, input: None }),
+        StateKind::Sink => Some(InitialValue { cell, value: 0.0, dfa_state: q1, input: None }),
+        StateKind::Active => {
+            let cell = cell?;
+            Some(InitialValue {
+                cell: Some(cell),
+                value: values.get(q1, cell),
+                dfa_state: q1,
+                input: policy.input(q1, cell),
+            })
+        }
+    }
+}
+
+/// How the abstract state of a [`RefinedController`] moves after the first step (see the
+/// module docs).
+#[derive(Clone)]
+pub enum Refinement {
+    /// The abstract state follows the gridding relation's coupling (the proof's rule).
+    Coupled(CouplingRule),
+    /// The cell is chosen again at every step under the controller's [`CellChoice`] (with
+    /// best-in-ε: the reference toolbox's rule). NOT a guarantee with a stationary value.
+    PerStep,
+}
+
+impl Refinement {
+    /// `coupled` or `per-step`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Refinement::Coupled(_) => "coupled",
+            Refinement::PerStep => "per-step",
+        }
+    }
+
+    /// Whether docs/soundness.md proves the bound for this rule.
+    pub fn is_proved(&self) -> bool {
+        matches!(self, Refinement::Coupled(_))
+    }
+}
+
+impl std::fmt::Debug for Refinement {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The value at `point` when the first letter is taken as unknown: the worst letter possible
+/// at the chosen cell under ε (sound, looser than [`initial_value`]; the reference toolbox's
+/// reading, kept for comparison).
+pub fn initial_value_unknown_letter(
     dfa: &Dfa,
     labels: &dyn Labelling,
     values: &ValueField,
@@ -191,7 +317,97 @@ pub fn initial_value(
         }
     }
     let input = policy.input(worst.1, cell);
-    Some(InitialValue { cell, value: worst.0, dfa_state: worst.1, input })
+    Some(InitialValue { cell: Some(cell), value: worst.0, dfa_state: worst.1, input })
+}
+
+/// The abstraction's mean `m = f̂(x̂, û)` from a cell centre and a concrete abstract input.
+pub type MeanMap = dyn Fn(&[f64], &[f64], &mut [f64]) + Send + Sync;
+
+/// The data the coupled refinement needs: the gridding relation's closed-loop error matrix
+/// `Ā = A + BK + B_w G` (so that `e⁺ = Ā e + β` with `β` the gridding error), the
+/// abstraction's mean map, whether its kernel snaps the mean to the lattice (compatible
+/// kernels) and the feedback `K` of the interface `u = û + K e`, if any.
+#[derive(Clone)]
+pub struct CouplingRule {
+    dim: usize,
+    a_bar: Vec<f64>,
+    mean: Arc<MeanMap>,
+    lattice: Option<(Vec<f64>, Vec<f64>)>,
+    feedback: Option<(usize, Vec<f64>)>,
+}
+
+impl CouplingRule {
+    /// The rule for `Ā` (row-major `dim × dim`) and the mean map `mean(centre, input, out)`.
+    ///
+    /// # Panics
+    /// If `a_bar` is not `dim × dim` (caller bug).
+    pub fn new(dim: usize, a_bar: Vec<f64>, mean: Arc<MeanMap>) -> Self {
+        assert_eq!(a_bar.len(), dim * dim, "Ā must be dim × dim");
+        Self { dim, a_bar, mean, lattice: None, feedback: None }
+    }
+
+    /// The kernel spreads the noise around the centre of the lattice cell that contains the
+    /// mean (the compatible kernels), for the lattice with cell `lower + widths · (k + ½)`
+    /// extended beyond the grid.
+    ///
+    /// # Panics
+    /// If the sizes disagree or a width is not positive (caller bug).
+    pub fn with_snapped_mean(mut self, lower: Vec<f64>, widths: Vec<f64>) -> Self {
+        assert!(lower.len() == self.dim && widths.len() == self.dim, "lattice dimension");
+        assert!(widths.iter().all(|h| *h > 0.0), "lattice widths must be positive");
+        self.lattice = Some((lower, widths));
+        self
+    }
+
+    /// The interface `u = û + K e` with `K` row-major `n_u × dim`.
+    ///
+    /// # Panics
+    /// If `k` is not `n_u × dim` (caller bug).
+    pub fn with_feedback(mut self, n_u: usize, k: Vec<f64>) -> Self {
+        assert_eq!(k.len(), n_u * self.dim, "K must be n_u × dim");
+        self.feedback = Some((n_u, k));
+        self
+    }
+
+    /// The point whose containing cell is the coupled successor:
+    /// `z⁺ − Ā e − (m − m̃)` with `e = z − centre`, written into `out`.
+    pub fn successor_point(
+        &self,
+        centre: &[f64],
+        z: &[f64],
+        input: &[f64],
+        z_next: &[f64],
+        out: &mut [f64],
+    ) {
+        let n = self.dim;
+        let mut m = vec![0.0; n];
+        (self.mean)(centre, input, &mut m);
+        for i in 0..n {
+            let mut ae = 0.0;
+            for j in 0..n {
+                ae += self.a_bar[i * n + j] * (z[j] - centre[j]);
+            }
+            let shift = match &self.lattice {
+                None => 0.0,
+                Some((lo, h)) => {
+                    let k = ((m[i] - lo[i]) / h[i]).floor();
+                    m[i] - (lo[i] + h[i] * (k + 0.5))
+                }
+            };
+            out[i] = z_next[i] - ae - shift;
+        }
+    }
+
+    /// Adds `K e` to `u` (no-op without feedback).
+    fn add_feedback(&self, centre: &[f64], z: &[f64], u: &mut [f64]) {
+        if let Some((n_u, k)) = &self.feedback {
+            for r in 0..*n_u {
+                for j in 0..self.dim {
+                    u[r] += k[r * self.dim + j] * (z[j] - centre[j]);
+                }
+            }
+        }
+    }
 }
 
 /// Maps a concrete state to its abstract point, e.g. `(F x^A, P x^E)`.
@@ -202,10 +418,11 @@ pub type OutputLabelling = dyn Fn(&[f64]) -> Letter + Send + Sync;
 
 /// A concrete controller refined from an abstract policy ([`gmdp_core::Controller`]).
 ///
-/// Memory: the DFA state before the current output is read. Each step it reads the label of
-/// the output, maps the state to a cell ([`CellChoice`]; with `BestInEps` the score is the
-/// value of the current DFA state), and applies the policy's input. When no cell is related
-/// to the state (it left the grid) or the DFA is no longer active, it applies `fallback`.
+/// Memory: the DFA state before the current output is read and the abstract state of the
+/// previous step. Each step it reads the label of the output, moves the abstract state
+/// ([`Refinement`]; the first step picks a related cell under [`CellChoice`]), and applies
+/// the policy's input of the current DFA state there. When no cell is related to the state
+/// (it left the grid) or the DFA is no longer active, it applies `fallback`.
 pub struct RefinedController {
     dfa: Arc<Dfa>,
     policy: Arc<Policy>,
@@ -213,11 +430,20 @@ pub struct RefinedController {
     locator: Arc<dyn CellLocator + Send>,
     ball: EpsBall,
     choice: CellChoice,
+    refinement: Refinement,
     abstract_map: Arc<AbstractMap>,
     output_label: Arc<OutputLabelling>,
     inputs: Vec<Vec<f64>>,
     fallback: InputId,
     abstract_dim: usize,
+}
+
+/// The abstract state a [`RefinedController`] carries from one step to the next.
+#[derive(Clone, Debug)]
+struct Tracked {
+    cell: StateId,
+    input: InputId,
+    point: Vec<f64>,
 }
 
 /// Per-episode memory of a [`RefinedController`].
@@ -227,12 +453,17 @@ pub struct RefinedMemory {
     pub dfa_state: DfaStateId,
     /// Steps at which no cell was related to the state.
     pub unrelated_steps: u64,
+    /// Steps at which the coupled successor was not related to the state (outside the grid
+    /// or beyond ε: the coupling had failed) and the controller re-anchored.
+    pub reanchored_steps: u64,
     point: Vec<f64>,
     scratch: LookupScratch,
+    tracked: Option<Tracked>,
 }
 
 impl RefinedController {
-    /// A refined controller.
+    /// A refined controller with the [`Refinement::PerStep`] rule (use
+    /// [`RefinedController::with_refinement`] for the coupled one).
     ///
     /// # Arguments
     /// - `inputs`: the concrete input of each abstract input id (`inputs.len() = n_inputs`).
@@ -268,6 +499,7 @@ impl RefinedController {
             locator,
             ball,
             choice,
+            refinement: Refinement::PerStep,
             abstract_map,
             output_label,
             inputs,
@@ -276,7 +508,75 @@ impl RefinedController {
         }
     }
 
-    /// The abstract input for state `x` with the DFA in `q` (after reading the output).
+    /// The same controller with another refinement rule.
+    ///
+    /// # Panics
+    /// If a coupled rule's dimension differs from the locator's (caller bug).
+    pub fn with_refinement(mut self, refinement: Refinement) -> Self {
+        if let Refinement::Coupled(rule) = &refinement {
+            assert_eq!(rule.dim, self.abstract_dim, "coupling rule dimension");
+        }
+        self.refinement = refinement;
+        self
+    }
+
+    /// The refinement rule.
+    pub fn refinement(&self) -> &Refinement {
+        &self.refinement
+    }
+
+    fn centre(&self, cell: StateId) -> Vec<f64> {
+        let mut c = vec![0.0; self.abstract_dim];
+        self.locator.cell_centre(cell, &mut c);
+        c
+    }
+
+    /// The cell for the abstract point in `memory.point` with the DFA in `q`: the first step
+    /// (or a re-anchoring) picks a related cell under the initial choice, later steps move
+    /// by the refinement rule.
+    fn current_cell(&self, q: DfaStateId, memory: &mut RefinedMemory) -> Option<StateId> {
+        let values = &self.values;
+        let score = |cell: StateId| values.get(q, cell);
+        let fresh = |memory: &mut RefinedMemory, choice: CellChoice| {
+            choose_cell(
+                self.locator.as_ref(),
+                &self.ball,
+                choice,
+                &memory.point,
+                &score,
+                &mut memory.scratch,
+            )
+        };
+        let (rule, prev) = match (&self.refinement, memory.tracked.take()) {
+            (Refinement::Coupled(rule), Some(prev)) => (rule, prev),
+            (Refinement::PerStep, Some(_)) => return fresh(memory, self.choice),
+            (_, None) => return fresh(memory, self.choice),
+        };
+        let centre = self.centre(prev.cell);
+        let mut target = vec![0.0; self.abstract_dim];
+        rule.successor_point(
+            &centre,
+            &prev.point,
+            &self.inputs[prev.input.index()],
+            &memory.point,
+            &mut target,
+        );
+        let related = self.locator.containing_cell(&target).filter(|&cell| {
+            let c = self.centre(cell);
+            let diff: Vec<f64> = c.iter().zip(&memory.point).map(|(a, b)| a - b).collect();
+            self.ball.contains_with_slack(&diff)
+        });
+        match related {
+            Some(cell) => Some(cell),
+            None => {
+                memory.reanchored_steps += 1;
+                fresh(memory, CellChoice::BestInEps)
+            }
+        }
+    }
+
+    /// The abstract cell and input for state `x` with the DFA in `q` (after reading the
+    /// output), advancing the controller's abstract state.
     pub fn decide(
         &self,
         q: DfaStateId,
@@ -284,20 +584,14 @@ impl RefinedController {
         memory: &mut RefinedMemory,
     ) -> Option<(StateId, InputId)> {
         if self.dfa.kind(q) != StateKind::Active {
+            memory.tracked = None;
             return None;
         }
         (self.abstract_map)(x, &mut memory.point);
-        let values = &self.values;
-        let score = |cell: StateId| values.get(q, cell);
-        let cell = choose_cell(
-            self.locator.as_ref(),
-            &self.ball,
-            self.choice,
-            &memory.point,
-            &score,
-            &mut memory.scratch,
-        )?;
-        self.policy.input(q, cell).map(|u| (cell, u))
+        let cell = self.current_cell(q, memory)?;
+        let input = self.policy.input(q, cell).unwrap_or(self.fallback);
+        memory.tracked = Some(Tracked { cell, input, point: memory.point.clone() });
+        Some((cell, input))
     }
 }
 
@@ -308,24 +602,30 @@ impl Controller for RefinedController {
         RefinedMemory {
             dfa_state: self.dfa.initial(),
             unrelated_steps: 0,
+            reanchored_steps: 0,
             point: vec![0.0; self.abstract_dim],
             scratch: LookupScratch::default(),
+            tracked: None,
         }
     }
 
     fn input(&self, memory: &mut RefinedMemory, x: &[f64], y: &[f64], u: &mut [f64]) {
         let q = self.dfa.next(memory.dfa_state, (self.output_label)(y));
         memory.dfa_state = q;
-        let input = match self.decide(q, x, memory) {
-            Some((_, input)) => input,
+        match self.decide(q, x, memory) {
+            Some((cell, input)) => {
+                u.copy_from_slice(&self.inputs[input.index()]);
+                if let Refinement::Coupled(rule) = &self.refinement {
+                    rule.add_feedback(&self.centre(cell), &memory.point, u);
+                }
+            }
             None => {
                 if self.dfa.kind(q) == StateKind::Active {
                     memory.unrelated_steps += 1;
                 }
-                self.fallback
+                u.copy_from_slice(&self.inputs[self.fallback.index()]);
             }
-        };
-        u.copy_from_slice(&self.inputs[input.index()]);
+        }
     }
 }
 
@@ -504,19 +804,20 @@ mod tests {
             synthesize(&mdp, &labels, dfa.as_ref(), &ConstCellDelta(0.0), &cfg, &mut NoObserver)
                 .unwrap();
         let x0 = [-4.1];
-        let ball = EpsBall::euclidean(1, 0.0);
+        // The containing cell of a point is related to it within half a cell width.
+        let ball = EpsBall::euclidean(1, 0.25);
         let init = initial_value(
             &dfa,
-            &labels,
             &syn.lower,
             &syn.policy,
             &line,
             &ball,
             CellChoice::Containing,
             &x0,
+            label_of(&x0),
         )
         .unwrap();
-        assert_eq!(init.cell, StateId::new(11));
+        assert_eq!(init.cell, Some(StateId::new(11)));
         assert!(init.value > 0.3 && init.value < 0.999, "{}", init.value);
         let values = Arc::new(syn.lower.clone());
         let policy = Arc::new(syn.policy.clone());
@@ -564,6 +865,91 @@ mod tests {
         assert!(worst.p_empirical.unwrap() < p - 0.1);
     }
 
+    /// The coupled successor by hand: `z⁺ − Ā e − (m − m̃)`, with and without the lattice snap.
+    #[test]
+    fn coupled_successor_point_by_hand() {
+        let mean: Arc<MeanMap> = Arc::new(|c: &[f64], u: &[f64], out: &mut [f64]| {
+            out[0] = 0.5 * c[0] + u[0];
+            out[1] = c[1] + c[0];
+        });
+        let rule = CouplingRule::new(2, vec![0.5, 0.0, 0.1, 0.9], Arc::clone(&mean));
+        let (centre, z, u, z1) = ([1.0, 2.0], [1.2, 1.9], [0.3], [1.0, 3.0]);
+        let mut out = [0.0; 2];
+        rule.successor_point(&centre, &z, &u, &z1, &mut out);
+        // e = (0.2, −0.1); Ā e = (0.1, 0.02 − 0.09); exact kernels: no snap.
+        assert!((out[0] - (1.0 - 0.1)).abs() < 1e-15 && (out[1] - (3.0 + 0.07)).abs() < 1e-15);
+        // m = (0.8, 3.0); lattice 0.5-wide from 0: m̃ = (0.75, 3.25), m − m̃ = (0.05, −0.25).
+        let snapped = rule.with_snapped_mean(vec![0.0, 0.0], vec![0.5, 0.5]);
+        snapped.successor_point(&centre, &z, &u, &z1, &mut out);
+        assert!((out[0] - 0.85).abs() < 1e-15 && (out[1] - 3.32).abs() < 1e-15, "{out:?}");
+    }
+
+    /// On the snapped line the abstraction is exact and the coupled successor of a step is
+    /// the cell of the next state (Ā = 0): the coupled controller attains the abstract value
+    /// in Monte Carlo, and its bounded statistic is not below the bound.
+    #[test]
+    fn coupled_refinement_attains_the_abstract_value() {
+        let (_, mdp, labels, system) = setup();
+        let dfa = Arc::new(Dfa::from_formula_text("(safe & !avoid) U target", &props()).unwrap());
+        let cfg = SynthConfig {
+            stopping: Stopping::Converge { threshold: 1e-12, max_sweeps: 100_000 },
+            upper_bound: false,
+            par: Par::Seq,
+        };
+        let syn =
+            synthesize(&mdp, &labels, dfa.as_ref(), &ConstCellDelta(0.0), &cfg, &mut NoObserver)
+                .unwrap();
+        let x0 = [-4.1];
+        let ball = EpsBall::euclidean(1, 0.25);
+        let line = Line { lo: -10.0, h: 0.5, n: 40 };
+        let init = initial_value(
+            &dfa,
+            &syn.lower,
+            &syn.policy,
+            &line,
+            &ball,
+            CellChoice::BestInEps,
+            &x0,
+            label_of(&x0),
+        )
+        .unwrap();
+        let mean: Arc<MeanMap> =
+            Arc::new(|c: &[f64], u: &[f64], out: &mut [f64]| out[0] = 0.9 * c[0] + 0.5 * u[0]);
+        let label: Arc<OutputLabelling> = Arc::new(label_of);
+        let controller = RefinedController::new(
+            dfa.clone(),
+            Arc::new(syn.policy.clone()),
+            Arc::new(syn.lower.clone()),
+            Arc::new(Line { lo: -10.0, h: 0.5, n: 40 }),
+            ball,
+            CellChoice::BestInEps,
+            Arc::new(|x: &[f64], out: &mut [f64]| out[0] = x[0]),
+            label.clone(),
+            INPUTS.iter().map(|&u| vec![u]).collect(),
+            InputId::new(1),
+        )
+        .with_refinement(Refinement::Coupled(CouplingRule::new(1, vec![0.0], mean)));
+        assert!(controller.refinement().is_proved());
+        let monitor = DfaMonitor::new(dfa, label);
+        let runs = 4000;
+        let config = McConfig {
+            runs,
+            seed: 11,
+            horizon: 400,
+            par: Par::Rayon,
+            params: ParamChoice::Fixed(vec![]),
+        };
+        let summary = run_monte_carlo(&system, &x0, &controller, &monitor, None, &config).unwrap();
+        let se = (init.value * (1.0 - init.value) / runs as f64).sqrt();
+        assert!(
+            (summary.p_bounded - init.value).abs() < 4.0 * se,
+            "Monte Carlo {} vs value {}",
+            summary.p_bounded,
+            init.value
+        );
+        assert!(summary.ci95_bounded.1 >= init.value);
+    }
+
     #[test]
     fn best_in_eps_initial_value_dominates_containing() {
         let (line, mdp, labels, _) = setup();
@@ -575,41 +961,70 @@ mod tests {
             let ball = EpsBall::euclidean(1, 1.0);
             let c = initial_value(
                 &dfa,
-                &labels,
                 &syn.lower,
                 &syn.policy,
                 &line,
                 &ball,
                 CellChoice::Containing,
                 &[x],
+                label_of(&[x]),
             )
             .unwrap();
             let b = initial_value(
                 &dfa,
-                &labels,
                 &syn.lower,
                 &syn.policy,
                 &line,
                 &ball,
                 CellChoice::BestInEps,
                 &[x],
+                label_of(&[x]),
             )
             .unwrap();
             assert!(b.value >= c.value, "x = {x}: best {} < containing {}", b.value, c.value);
         }
-        // Starting inside the target is worth 1 without any decision.
-        let ball = EpsBall::euclidean(1, 0.0);
+        // Starting inside the target is worth 1 without any decision: the concrete first
+        // letter decides, even where the cell's ε-labels would allow a letter without it.
+        let ball = EpsBall::euclidean(1, 0.25);
         let t = initial_value(
             &dfa,
-            &labels,
             &syn.lower,
             &syn.policy,
             &line,
             &ball,
             CellChoice::Containing,
             &[4.8],
+            label_of(&[4.8]),
         )
         .unwrap();
         assert_eq!((t.value, t.input), (1.0, None));
+        // A first letter in the avoid region rejects.
+        let r = initial_value(
+            &dfa,
+            &syn.lower,
+            &syn.policy,
+            &line,
+            &ball,
+            CellChoice::Containing,
+            &[7.0],
+            label_of(&[7.0]),
+        )
+        .unwrap();
+        assert_eq!((r.value, r.input), (0.0, None));
+        // A containing cell that is not related (ε below the half width) gives no value.
+        let tight = EpsBall::euclidean(1, 0.01);
+        assert!(
+            initial_value(
+                &dfa,
+                &syn.lower,
+                &syn.policy,
+                &line,
+                &tight,
+                CellChoice::Containing,
+                &[-3.1],
+                label_of(&[-3.1]),
+            )
+            .is_none()
+        );
     }
 }

@@ -802,7 +802,7 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                 let mut residual: f64 = 0.0;
                 for (j, &q) in scc.states.iter().enumerate() {
                     let s = first_slot + j;
-                    self.fill_w(&mut w, s, &values);
+                    self.fill_w(&mut w, s, &values, init);
                     let arg = updating.then_some(argmax.as_mut_slice());
                     let result = if in_place {
                         self.op.backup_in_place(
@@ -896,8 +896,9 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
         if self.op.n_states() < SMALL_MODEL_CELLS { Par::Seq } else { self.config.par }
     }
 
-    /// `W_q(x̂′) = min_{a ∈ L(x̂′)} V(τ(q, a), x̂′)` for the DFA state in `slot`.
-    fn fill_w(&self, w: &mut [f64], slot: usize, values: &[Vec<f64>]) {
+    /// `W_q(x̂′) = min_{a ∈ L(x̂′)} V(τ(q, a), x̂′)` for the DFA state in `slot`; a NaN entry
+    /// counts as `nan_as` (the bound's initial value: 0 for lower, 1 for upper bounds).
+    fn fill_w(&self, w: &mut [f64], slot: usize, values: &[Vec<f64>], nan_as: f64) {
         let targets = &self.targets[slot];
         let work = |(c, wc): (usize, &mut [f64])| {
             let first = c * CHUNK;
@@ -913,8 +914,13 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
             for (k, (wk, &set)) in wc.iter_mut().zip(sets).enumerate() {
                 *wk = match &targets[set as usize] {
                     Target::Const(v) => *v,
+                    // A NaN (never computed, but possible in a damaged checkpoint) must not win
+                    // the minimum: `f64::min` would skip it and could return +∞, which the
+                    // backup clips to 1. It counts as 0 for a lower bound and 1 for an upper.
                     Target::Min(list) => {
-                        list.iter().map(|&s| values[s][first + k]).fold(f64::INFINITY, f64::min)
+                        list.iter().map(|&s| values[s][first + k]).fold(f64::INFINITY, |m, v| {
+                            if v.is_nan() { m.min(nan_as) } else { m.min(v) }
+                        })
                     }
                 };
             }
@@ -1537,6 +1543,104 @@ mod tests {
         ));
     }
 
+    /// The robust value of a fixed policy with a *set* of letters per cell (the worst letter
+    /// decides, as under ε-labels), by iteration from 0.
+    fn robust_policy_value(
+        mdp: &FiniteMdp,
+        sets: &[Vec<Letter>],
+        dfa: &Dfa,
+        delta: f64,
+        pi: &dyn Fn(DfaStateId, usize) -> usize,
+    ) -> Vec<Vec<f64>> {
+        let n = sets.len();
+        let val = |v: &Vec<Vec<f64>>, q: DfaStateId, s: usize| match dfa.kind(q) {
+            StateKind::Accepting => 1.0,
+            StateKind::Sink => 0.0,
+            StateKind::Active => v[q.index()][s],
+        };
+        let mut v = vec![vec![0.0; n]; dfa.n_states()];
+        for _ in 0..200_000 {
+            let mut next = v.clone();
+            let mut change: f64 = 0.0;
+            for q in 0..dfa.n_states() {
+                let qid = DfaStateId::new(q);
+                if dfa.kind(qid) != StateKind::Active {
+                    continue;
+                }
+                for s in 0..n {
+                    let (cols, probs) = mdp.row(StateId::new(s), InputId::new(pi(qid, s)));
+                    let e: f64 = cols
+                        .iter()
+                        .zip(probs)
+                        .map(|(&c, &p)| {
+                            let w = sets[c as usize]
+                                .iter()
+                                .map(|&a| val(&v, dfa.next(qid, a), c as usize))
+                                .fold(f64::INFINITY, f64::min);
+                            p * w
+                        })
+                        .sum();
+                    let x = (e - delta).clamp(0.0, 1.0);
+                    change = change.max((x - v[q][s]).abs());
+                    next[q][s] = x;
+                }
+            }
+            v = next;
+            if change < 1e-15 {
+                break;
+            }
+        }
+        v
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        /// Policy extraction is sound after ANY number of sweeps, with robust (multi-letter)
+        /// labels and δ > 0: the stationary policy written where the value strictly improved
+        /// attains at least the computed lower bound (docs/soundness.md, "the policy of an
+        /// unfinished iteration"). A policy updated on ties instead (`>=`) can lose the bound
+        /// on a self-loop (see `ties_with_a_self_loop_do_not_fool_the_policy`).
+        #[test]
+        fn policy_attains_the_bound_after_any_sweep_count(
+            (mdp, letters) in arb_mdp(5, 3),
+            extra in prop::collection::vec(prop::sample::select(vec![0u32, 1, 2, 3]), 5),
+            robust in prop::collection::vec(proptest::bool::ANY, 5),
+            d in 0.0f64..0.15,
+            sweeps in 1usize..12,
+            formula in prop::sample::select(vec!["!b U a", "F (a & X F b)", "(a U b) | F (b & X a)"]),
+        ) {
+            let dfa = Dfa::from_formula_text(formula, &ab()).unwrap();
+            let sets: Vec<Vec<Letter>> = letters
+                .iter()
+                .enumerate()
+                .map(|(s, &a)| {
+                    let mut v = vec![a];
+                    if robust[s] && extra[s] != a {
+                        v.push(extra[s]);
+                    }
+                    v.sort_unstable();
+                    v
+                })
+                .collect();
+            let labels = LabelTable::from_cells(ab(), sets.clone());
+            let cfg = SynthConfig { stopping: Stopping::Sweeps(sweeps), upper_bound: false, par: Par::Seq };
+            let syn = run(&mdp, &labels, &dfa, &ConstCellDelta(d), &cfg);
+            let pi = |q: DfaStateId, s: usize| syn.policy.input(q, StateId::new(s)).map_or(0, |u| u.index());
+            let attained = robust_policy_value(&mdp, &sets, &dfa, d, &pi);
+            for q in 0..dfa.n_states() {
+                let qid = DfaStateId::new(q);
+                if syn.lower.array(qid).is_none() {
+                    continue;
+                }
+                for s in 0..sets.len() {
+                    let v = syn.lower.get(qid, StateId::new(s));
+                    prop_assert!(attained[q][s] >= v - 1e-12, "{formula}, {sweeps} sweeps, q{q} s{s}: policy {} < bound {v}", attained[q][s]);
+                }
+            }
+        }
+    }
+
     #[test]
     fn ties_with_a_self_loop_do_not_fool_the_policy() {
         // Cell 0: input 0 stays (a tie once V(0) = 0.5), input 1 reaches the target w.p. 0.5.
@@ -1607,6 +1711,41 @@ mod tests {
             for state in rec.states {
                 let resumed = synthesize_from(&mdp, &labels, &dfa, &delta, &cfg, &mut NoObserver, Some(state)).unwrap();
                 assert_same(&plain, &resumed);
+            }
+        }
+    }
+
+    /// A resume state full of NaN (a damaged checkpoint that passed its checksum) can only
+    /// lower the lower bound: NaN counts as 0 in W and in the monotone maximum, never as 1.
+    #[test]
+    fn nan_in_a_resume_state_never_raises_a_lower_bound() {
+        let mdp = FiniteMdp::from_rows(3, 2, |s, u| match (s.index(), u.index()) {
+            (2, _) => vec![(StateId::new(2), 1.0)],
+            (i, 0) => vec![(StateId::new(i), 1.0)],
+            (i, _) => vec![(StateId::new(i + 1), 0.6)],
+        })
+        .unwrap();
+        let labels = LabelTable::from_cells(ab(), vec![vec![0], vec![0], vec![1]]);
+        let dfa = Dfa::from_formula_text("F (a & X F b)", &ab()).unwrap();
+        let cfg = SynthConfig { stopping: Stopping::Sweeps(6), upper_bound: false, par: Par::Seq };
+        let delta = ConstCellDelta(0.02);
+        let clean = run(&mdp, &labels, &dfa, &delta, &cfg);
+        let mut rec = Recorder { every: 1, states: Vec::new() };
+        synthesize(&mdp, &labels, &dfa, &delta, &cfg, &mut rec).unwrap();
+        let mut state = rec.states.swap_remove(0);
+        for v in state.values.iter_mut() {
+            v.fill(f64::NAN);
+        }
+        let damaged =
+            synthesize_from(&mdp, &labels, &dfa, &delta, &cfg, &mut NoObserver, Some(state))
+                .unwrap();
+        for q in 0..dfa.n_states() {
+            let qid = DfaStateId::new(q);
+            let (Some(a), Some(b)) = (clean.lower.array(qid), damaged.lower.array(qid)) else {
+                continue;
+            };
+            for s in 0..3 {
+                assert!(!b[s].is_nan() && b[s] <= a[s], "q{q} s{s}: {} vs clean {}", b[s], a[s]);
             }
         }
     }
