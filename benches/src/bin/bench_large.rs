@@ -278,7 +278,7 @@ fn mc(args: &[String]) -> anyhow::Result<Value> {
     let runs: u64 = opt(args, "--runs").unwrap_or("1000").parse().context("--runs")?;
     let case = Intersection::builtin(reading(args)?);
     let t_load = Instant::now();
-    let controller = scenarios::intersection::synthesis::refined_controller(&case, &dir)?;
+    let controller = scenarios::intersection::synthesis::refined_controller(&case, &dir, None)?;
     let load_s = t_load.elapsed().as_secs_f64();
     let system = case.closed_loop()?;
     let validity = case.validity_region(DiscardRule::AllExits);

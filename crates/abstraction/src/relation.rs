@@ -140,6 +140,22 @@ pub struct GriddingRelation {
     pub solves: usize,
 }
 
+impl GriddingRelation {
+    /// The reach of the relation's ellipsoid `‖x − x̂‖_D ≤ ε` along every state axis:
+    /// `ε √((D⁻¹)_ii)`, the half-width of its projection (what the ε-labels shrink and grow
+    /// regions by; [`crate::labels::LabelSpec::with_reach`]). Rounded up by one part in 10¹²
+    /// against the rounding of the inverse. `None` when `D` is not positive definite.
+    pub fn reach(&self) -> Option<Vec<f64>> {
+        let d_inv = self.d.clone().try_inverse()?;
+        (0..self.d.nrows())
+            .map(|i| {
+                let v = d_inv[(i, i)];
+                (v > 0.0 && v.is_finite()).then(|| self.epsilon * v.sqrt() * (1.0 + 1e-12))
+            })
+            .collect()
+    }
+}
+
 /// δ of a shift bound r, rounded up: `min(1, (1 − 2Φ(−r/2)) (1 + 1e-12))`.
 pub fn delta_of_r(r: f64) -> f64 {
     (tv_shifted_unit_gaussians(r.max(0.0)) * (1.0 + NORMAL_MASS_REL_ERR)).min(1.0)

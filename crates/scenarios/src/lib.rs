@@ -12,6 +12,7 @@ pub mod modelfile;
 pub mod registry;
 pub mod report;
 pub mod reproduce;
+pub mod soundness;
 
 pub use conventions::{DiscardRule, NoiseReading};
 pub use intersection::{Intersection, IntersectionParams};

@@ -890,7 +890,7 @@ mod tests {
         }
         // Leaving the domain rejects, also on the letter that would accept; after
         // acceptance nothing matters.
-        assert!(!guarded.accepts(&[0b00 | dom, 0b00]));
+        assert!(!guarded.accepts(&[dom, 0b00]));
         assert!(!guarded.accepts(&[0b01]));
         assert!(guarded.accepts(&[0b01 | dom, 0b00]));
         assert_eq!(guarded.kind(guarded.run(&[0b00])), StateKind::Sink);

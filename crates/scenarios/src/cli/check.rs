@@ -199,7 +199,11 @@ fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<Str
     // The memory estimate without building anything: build_abstraction refuses before it
     // allocates, so a failure here is the estimate itself.
     let memory = if axes.is_ok() && std_devs.is_ok() {
-        match pipeline::build_abstraction(file, &settings, pipeline::n_active(&dfa), limit) {
+        // The labels' reach from the relation when δ is computed (as synth does).
+        let reach = pipeline::delta(file, &settings, &grid)
+            .ok()
+            .and_then(|d| pipeline::label_reach(&settings, &d));
+        match pipeline::build_abstraction(file, &settings, pipeline::n_active(&dfa), limit, reach) {
             Ok(abs) => {
                 let census = if grid.n_cells() <= CENSUS_LIMIT {
                     json!(label_census(&abs.labels, grid.n_cells()))

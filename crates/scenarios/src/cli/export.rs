@@ -110,7 +110,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map_err(|e| {
         bad_input(format!("{e} (use fewer --cells or a larger --memory-limit-gib)"))
     })?;
-    let labelling = gridding::labelling(&case, &grid, args.eps, LabelNorm::Inf, LabelFaces::All)?;
+    let labelling =
+        gridding::labelling(&case, &grid, args.eps, None, LabelNorm::Inf, LabelFaces::All)?;
     let gname = match mode {
         GriddingMode::Exact => "exact".to_string(),
         GriddingMode::Compatible { tolerance } => format!("compatible (tolerance {tolerance:e})"),
@@ -125,7 +126,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let file =
         File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut w = BufWriter::new(file);
-    write_drn(&mut w, &mdp, &|s| labels_of(&labelling, s), &[init], &meta)
+    // The domain proposition is not a label of the DRN: its `outside` state models leaving
+    // the grid (lost mass), which the formula's Pmax counts as failure.
+    let regions_only = |s| {
+        let mut l = labels_of(&labelling, s);
+        l.retain(|name| name != pipeline::DOMAIN_PROPOSITION);
+        l
+    };
+    write_drn(&mut w, &mdp, &regions_only, &[init], &meta)
         .with_context(|| format!("writing {}", args.out.display()))?;
     w.flush().with_context(|| format!("writing {}", args.out.display()))?;
     let summary = json!({
@@ -203,7 +211,7 @@ fn run_model(args: &Args, file: &ModelFile) -> anyhow::Result<()> {
         },
     )
     .map_err(|e| bad_input(format!("{e} (use fewer --cells or a larger --memory-limit-gib)")))?;
-    let labelling = pipeline::labelling(file, &settings, &grid, &axes)?;
+    let labelling = pipeline::labelling(file, &settings, &grid, &axes, None)?;
     let gname = match kernel {
         GriddingMode::Exact => "exact".to_string(),
         GriddingMode::Compatible { tolerance } => format!("compatible (tolerance {tolerance:e})"),
@@ -217,7 +225,14 @@ fn run_model(args: &Args, file: &ModelFile) -> anyhow::Result<()> {
     meta.extend(grid_metadata(&grid, &inputs, &gname));
     let f = File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut w = BufWriter::new(f);
-    write_drn(&mut w, &mdp, &|s| labels_of(&labelling, s), &[init], &meta)
+    // The domain proposition is not a label of the DRN: its `outside` state models leaving
+    // the grid (lost mass), which the formula's Pmax counts as failure.
+    let regions_only = |s| {
+        let mut l = labels_of(&labelling, s);
+        l.retain(|name| name != pipeline::DOMAIN_PROPOSITION);
+        l
+    };
+    write_drn(&mut w, &mdp, &regions_only, &[init], &meta)
         .with_context(|| format!("writing {}", args.out.display()))?;
     w.flush().with_context(|| format!("writing {}", args.out.display()))?;
     let summary = json!({

@@ -94,15 +94,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     out(format!("wrote {}", dir.display()));
     for (key, r) in &results.readings {
         out(format!(
-            "{key:9} δ₁ {:.4}  δ₂ {:.4}  δ₃ {:.4}  δ max {:.4}  p {:?}  p_empirical {:?}  discarded {:?}",
-            r.delta1_max,
-            r.delta2_max,
-            r.delta3,
-            r.delta_max,
-            r.p_robust,
-            r.p_empirical,
-            r.discarded
+            "{key:9} δ₁ {:.4}  δ₂ {:.4}  δ₃ {:.4}  δ max {:.4}",
+            r.delta1_max, r.delta2_max, r.delta3, r.delta_max,
         ));
+        for (name, c) in [("sound", &r.sound), ("paper-like", &r.paper_like)] {
+            out(format!(
+                "  {name:10} p {:?}  p_empirical {:?}  p_bounded {:?}  discarded {:?}  {}",
+                c.p_robust,
+                c.p_empirical,
+                c.p_bounded,
+                c.discarded,
+                if c.guarantee { "guarantee" } else { "NOT A GUARANTEE" }
+            ));
+        }
     }
     Ok(())
 }

@@ -18,7 +18,11 @@
 //! to the file's `[simulation]`.
 //!
 //! JSON keys (public): `runs, success, failure, discarded, discarded_lateral,
-//! discarded_longitudinal, p_empirical, ci95`; also `horizon_reached, discarded_by_axis,
+//! discarded_longitudinal, p_empirical, ci95, p_bounded, ci95_bounded`; `p_empirical` is the
+//! paper's statistic over the runs that were not discarded, `p_bounded` the probability of
+//! "ψ holds, or the environment leaves its region of validity before ψ is decided" over all
+//! runs, which is what a guarantee bounds (docs/soundness.md); also `horizon_reached,
+//! discarded_by_axis, discarded_undecided, discarded_satisfied, discarded_violated,
 //! scenario, reading, discard_rule, theta, x0, seed, horizon, controller`, and for model
 //! files `model_file, x0_name, p_robust` (the synthesis' lower bound at `x0` under its
 //! initial-cell rule, when the controller is a synthesised one), `p_robust_by_initial`,
@@ -31,7 +35,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use gmdp_core::{ConstController, McConfig, McSummary, Par, ParamChoice, run_monte_carlo};
 use serde_json::{Value, json};
-use synth::{CellChoice, RefinedController, initial_value};
+use synth::{CellChoice, RefinedController};
 
 use super::common::{self, bad_input, out};
 use crate::conventions::{DiscardRule, NoiseReading};
@@ -90,6 +94,11 @@ pub struct Args {
     /// Memory limit of the synthesis behind `--controller synth`, in GiB.
     #[arg(long, default_value = "8", value_parser = common::parse_nonnegative)]
     pub memory_limit_gib: f64,
+    /// How a `policy:` or `synth` controller follows the abstraction after the first step:
+    /// `coupled` (the proved rule; the default of a synthesis with computed δ) or `per-step`
+    /// (the best related cell again at every step; NOT a guarantee). Default: the folder's.
+    #[arg(long)]
+    pub refinement: Option<String>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -173,9 +182,33 @@ pub fn summary_json(summary: &McSummary) -> serde_json::Value {
         "discarded_longitudinal": class("longitudinal"),
         "p_empirical": summary.p_empirical,
         "ci95": summary.ci95.map(|(a, b)| vec![a, b]),
+        "p_bounded": summary.p_bounded,
+        "ci95_bounded": [summary.ci95_bounded.0, summary.ci95_bounded.1],
         "horizon_reached": summary.horizon_reached,
         "discarded_by_axis": summary.discarded_by_axis,
+        "discarded_undecided": summary.discarded_undecided,
+        "discarded_satisfied": summary.discarded_satisfied,
+        "discarded_violated": summary.discarded_violated,
     })
+}
+
+/// The text lines of the two statistics.
+fn print_statistics(
+    summary_p: Option<f64>,
+    ci: Option<(f64, f64)>,
+    bounded: f64,
+    ci_b: (f64, f64),
+) {
+    match (summary_p, ci) {
+        (Some(p), Some((lo, hi))) => out(format!(
+            "p_empirical {p:.4}  95% Wilson [{lo:.4}, {hi:.4}] over non-discarded runs (the paper's statistic)"
+        )),
+        _ => out("p_empirical undefined: every run was discarded"),
+    }
+    out(format!(
+        "p_bounded   {bounded:.4}  95% Wilson [{:.4}, {:.4}] over all runs: ψ holds or the run left its region of validity undecided (what a guarantee bounds)",
+        ci_b.0, ci_b.1
+    ));
 }
 
 /// Runs `surrogate simulate`.
@@ -217,9 +250,11 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let horizon = args.horizon.or(file.map(|f| f.horizon)).unwrap_or(200);
     let x0 = parse_x0(&case, args.x0.as_deref().unwrap_or("1"))?;
     let policy_dir = controller_text.strip_prefix("policy:").map(std::path::PathBuf::from);
+    let refinement =
+        args.refinement.as_deref().map(crate::soundness::parse_refinement).transpose()?;
     let refined = match &policy_dir {
         Some(dir) => Some(
-            crate::intersection::synthesis::refined_controller(&case, dir)
+            crate::intersection::synthesis::refined_controller(&case, dir, refinement)
                 .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?,
         ),
         None => None,
@@ -261,6 +296,9 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         obj.insert("seed".into(), json!(seed));
         obj.insert("horizon".into(), json!(horizon));
         obj.insert("controller".into(), json!(controller_text));
+        if let Some(c) = &refined {
+            obj.insert("refinement".into(), json!(c.refinement().as_str()));
+        }
         out(serde_json::to_string(&v)?);
     } else {
         out(format!(
@@ -275,11 +313,18 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             summary.discarded,
             summary.discarded_by_axis
         ));
-        match (summary.p_empirical, summary.ci95) {
-            (Some(p), Some((lo, hi))) => out(format!(
-                "p_empirical {p:.4}  95% Wilson [{lo:.4}, {hi:.4}] over non-discarded runs"
-            )),
-            _ => out("p_empirical undefined: every run was discarded"),
+        print_statistics(
+            summary.p_empirical,
+            summary.ci95,
+            summary.p_bounded,
+            summary.ci95_bounded,
+        );
+        if let Some(c) = &refined
+            && !c.refinement().is_proved()
+        {
+            out(
+                "NOT A GUARANTEE: per-step refinement (the controller re-selects its cell at every step)",
+            );
         }
     }
     Ok(())
@@ -412,10 +457,20 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
             )));
         }
     };
+    let refinement =
+        args.refinement.as_deref().map(crate::soundness::parse_refinement).transpose()?;
     let controller = match (loaded, text.as_str()) {
         (Some(l), _) => {
             let rule = l.choice;
-            let guarantee = l.header["settings"]["guarantee"].as_bool().unwrap_or(false);
+            let use_rule = refinement.unwrap_or(l.settings.conventions.refinement);
+            let coupling = match use_rule {
+                crate::soundness::RefinementKind::Coupled => l.coupling.clone(),
+                crate::soundness::RefinementKind::PerStep => None,
+            };
+            let mut settings = l.settings.clone();
+            settings.conventions.refinement = use_rule;
+            let guarantee =
+                l.header["settings"]["guarantee"].as_bool().unwrap_or(false) && coupling.is_some();
             let c = pipeline::refined_controller(
                 &l.file,
                 l.grid.clone(),
@@ -425,16 +480,19 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
                 l.inputs.clone(),
                 l.ball.clone(),
                 rule,
+                coupling,
             );
             let at = move |x: &[f64], choice: CellChoice| {
-                initial_value(
-                    &l.dfa,
+                pipeline::initial_value_at(
+                    &l.file,
+                    &settings,
                     &l.labels,
+                    l.grid.as_ref(),
+                    &l.dfa,
                     &l.values,
                     &l.policy,
-                    l.grid.as_ref(),
                     &l.ball,
-                    choice,
+                    pipeline::initial_cell_of(choice),
                     x,
                 )
                 .map(|v| v.value)
@@ -447,9 +505,16 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
             sargs.gridding = args.gridding.clone();
             sargs.sweeps = args.sweeps;
             sargs.memory_limit_gib = args.memory_limit_gib;
+            sargs.refinement = args.refinement.clone();
             let (_, r) = super::synth::run_model(&sargs, &file, &model_text)?;
             let rule = pipeline::cell_choice(r.settings.initial_cell);
-            let guarantee = r.settings.guarantee();
+            let coupling = match (r.settings.conventions.refinement, &r.delta.relation) {
+                (crate::soundness::RefinementKind::Coupled, Some(rel)) => {
+                    Some(pipeline::coupling_rule(&file, &r.settings, &r.abstraction.grid, rel))
+                }
+                _ => None,
+            };
+            let guarantee = r.settings.guarantee() && coupling.is_some();
             let grid = Arc::new(r.abstraction.grid.clone());
             let dfa = Arc::new(r.dfa.clone());
             let values = Arc::new(r.synthesis.lower.clone());
@@ -463,11 +528,24 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
                 r.abstraction.inputs.points().to_vec(),
                 r.ball.clone(),
                 rule,
+                coupling,
             );
-            let (labels, ball) = (r.abstraction.labels, r.ball);
+            let (labels, ball, settings) = (r.abstraction.labels, r.ball, r.settings);
+            let file_for_at = file.clone();
             let at = move |x: &[f64], choice: CellChoice| {
-                initial_value(&dfa, &labels, &values, &policy, grid.as_ref(), &ball, choice, x)
-                    .map(|v| v.value)
+                pipeline::initial_value_at(
+                    &file_for_at,
+                    &settings,
+                    &labels,
+                    grid.as_ref(),
+                    &dfa,
+                    &values,
+                    &policy,
+                    &ball,
+                    pipeline::initial_cell_of(choice),
+                    x,
+                )
+                .map(|v| v.value)
             };
             ModelController::Refined { controller: Box::new(c), at: Box::new(at), rule, guarantee }
         }
@@ -556,6 +634,12 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
             )),
             _ => out("p_empirical undefined"),
         }
+        out(format!(
+            "p_bounded {:.4}  95% Wilson [{:.4}, {:.4}] (over all runs)",
+            v["p_bounded"].as_f64().unwrap_or(f64::NAN),
+            v["ci95_bounded"][0].as_f64().unwrap_or(f64::NAN),
+            v["ci95_bounded"][1].as_f64().unwrap_or(f64::NAN)
+        ));
         if let Some(p) = v.get("p_robust") {
             out(format!(
                 "p_robust (the synthesis' lower bound at x0, {}) {}{}",
@@ -564,7 +648,7 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
                 if v["guarantee"] == Value::Bool(true) {
                     ""
                 } else {
-                    " — no guarantee (δ not computed or a quirk on)"
+                    " — NOT A GUARANTEE (δ not computed, a quirk on, uncertain parameters, interior labels or per-step refinement; see the synthesis' not_a_guarantee)"
                 }
             ));
         }

@@ -3,6 +3,8 @@
 //! ```text
 //! surrogate synth (--scenario NAME | --model FILE) [--cells a,b,…] [--gridding exact|compatible]
 //!                 [--eps E] [--delta none|computed|const:X] [--initial containing|best-in-eps]
+//!                 [--refinement coupled|per-step] [--label-reach relation|epsilon]
+//!                 [--first-letter concrete|worst]
 //!                 [--sweeps N | --threshold T --max-sweeps N] [--upper-bound]
 //!                 [--memory-limit-gib G] [--save DIR] [--force]
 //!                 [--checkpoint DIR [--checkpoint-every N] [--resume]] [--json]
@@ -17,7 +19,10 @@
 //!
 //! JSON keys (public): `p_robust` (one entry per initial state, the lower bound under
 //! `--initial`), `sweeps`, `residual`, `stop_reason` (`converged`, `iteration-cap`,
-//! `sweep-count`), `delta`, `wall_s`, `p_robust_by_initial`. For the intersection `delta` is
+//! `sweep-count`), `delta`, `wall_s`, `p_robust_by_initial`, `guarantee` (the bound follows
+//! from docs/soundness.md) with `not_a_guarantee` (the reasons when it does not),
+//! `conventions` (`labels`, `label_reach`, `first_letter`, `refinement`) and `label_reach`
+//! (the reach per axis that was used). For the intersection `delta` is
 //! the δ choice (`none`, `computed`, `const:X`) and the field's range is `delta_range`, with
 //! `first_input`, `scenario, reading, gridding, labels, eps, initial, cells, n_cells,
 //! n_inputs, formula, initial_states, p_upper, memory_bytes, build_s, synth_s, sccs`. For
@@ -54,6 +59,7 @@ use crate::modelfile::intersection::IntersectionFile;
 use crate::modelfile::pipeline::{self, Overrides, Run, Settings};
 use crate::modelfile::{DeltaSource, InitialCell, LabelFaces, ModelFile, SpecSource, saved};
 use crate::registry::{self, Source};
+use crate::soundness::{self, Conventions, FirstLetter, ReachSource, RefinementKind};
 
 /// Per-axis cell counts (an alias so that clap parses `a,b,c,d` as one value).
 pub type Counts = Vec<usize>;
@@ -95,6 +101,20 @@ pub struct Args {
     /// Initial abstract state: `containing` cell or `best-in-eps` (value-maximising within ε).
     #[arg(long)]
     pub initial: Option<String>,
+    /// How the refined controller follows the abstraction after the first step: `coupled`
+    /// (the gridding relation's coupling; the proved default) or `per-step` (the best related
+    /// cell again at every step; NOT a guarantee). Recorded in `--save`.
+    #[arg(long)]
+    pub refinement: Option<String>,
+    /// The reach by which ε-labels grow and shrink regions per axis: `relation` (the
+    /// relation's ellipsoid, ε √((D⁻¹)_ii), when δ is computed; default) or `epsilon` (the
+    /// ε box; sound, looser).
+    #[arg(long)]
+    pub label_reach: Option<String>,
+    /// How the first DFA step reads an initial state: `concrete` (its own letter; default) or
+    /// `worst` (the worst letter under ε at the initial cell; sound, looser).
+    #[arg(long)]
+    pub first_letter: Option<String>,
     /// A fixed number of sweeps (the reference tutorials use 60) instead of a threshold.
     #[arg(long, value_parser = common::parse_positive_usize, allow_hyphen_values = true)]
     pub sweeps: Option<usize>,
@@ -148,6 +168,9 @@ impl Args {
             delta: None,
             delta2_norm: relations::ambiguity::DeltaNorm::Mahalanobis,
             initial: None,
+            refinement: None,
+            label_reach: None,
+            first_letter: None,
             sweeps: None,
             threshold: None,
             max_sweeps: None,
@@ -343,6 +366,13 @@ pub fn model_overrides(args: &Args, file: &ModelFile) -> anyhow::Result<Override
         initial_cell,
         ignore_quirks: args.ignore_quirks,
         upper_bound: args.upper_bound,
+        refinement: args.refinement.as_deref().map(soundness::parse_refinement).transpose()?,
+        label_reach: args.label_reach.as_deref().map(soundness::parse_reach).transpose()?,
+        first_letter: args
+            .first_letter
+            .as_deref()
+            .map(soundness::parse_first_letter)
+            .transpose()?,
     })
 }
 
@@ -388,8 +418,8 @@ pub fn model_summary(
                 "p_robust": value_json(v),
                 "p_containing": value_json(i.containing),
                 "p_best_in_eps": value_json(i.best_in_eps),
-                "cell": v.map(|v| v.cell.index()),
-                "cell_centre": v.map(|v| glue::centre_of(&run.abstraction.grid, v.cell)),
+                "cell": v.and_then(|v| v.cell).map(|c| c.index()),
+                "cell_centre": v.and_then(|v| v.cell).map(|c| glue::centre_of(&run.abstraction.grid, c)),
                 "dfa_state": v.map(|v| v.dfa_state.index()),
                 "first_input": v.and_then(|v| v.input).map(|u| inputs[u.index()].clone()),
                 "p_upper": i.upper,
@@ -410,6 +440,17 @@ pub fn model_summary(
         })
     });
     let sccs = sccs_json(&run.synthesis.lower_sccs);
+    let mut voids = s.voids();
+    if s.conventions.refinement == RefinementKind::Coupled && run.delta.relation.is_none() {
+        voids.push("coupled refinement without a computed relation: the controller re-selects its cell at every step".into());
+    }
+    let regions: Vec<Value> = run
+        .abstraction
+        .labels
+        .region_status()
+        .iter()
+        .map(|r| json!({ "name": r.name, "never_certain": r.never_certain, "never_excluded": r.never_excluded }))
+        .collect();
     json!({
         "delta": run.delta.delta,
         "p_robust": chosen,
@@ -421,7 +462,11 @@ pub fn model_summary(
         "first_input": first_input,
         "delta_source": pipeline::delta_source_name(s.delta),
         "relation": relation,
-        "guarantee": s.guarantee(),
+        "guarantee": voids.is_empty(),
+        "not_a_guarantee": voids,
+        "conventions": s.conventions.json(),
+        "label_reach": run.abstraction.labels.reach(),
+        "regions": regions,
         "notes": s.notes,
         "quirk_grid_std_devs": s.quirk_grid_std_devs,
         "scenario": file.name,
@@ -528,8 +573,13 @@ fn print_model_summary(v: &Value) {
             },
         ));
     }
-    if v["guarantee"] == json!(false) {
-        out("no guarantee for the model: δ was not computed or a reproduction quirk is on");
+    if v["guarantee"] == json!(true) {
+        out(
+            "guarantee: the bounds hold for the continuous model under the refined controller (docs/soundness.md)",
+        );
+    }
+    for r in v["not_a_guarantee"].as_array().into_iter().flatten() {
+        out(format!("NOT A GUARANTEE: {}", r.as_str().unwrap_or("")));
     }
     for n in v["notes"].as_array().into_iter().flatten() {
         out(format!("note: {}", n.as_str().unwrap_or("")));
@@ -553,6 +603,24 @@ struct IntersectionOpts {
     delta: DeltaChoice,
     initial: CellChoice,
     stopping: Stopping,
+    conventions: Conventions,
+}
+
+/// The soundness conventions of the command line (labels from `labels`, the others from
+/// their flags; defaults: the sound ones).
+fn conventions_of(args: &Args, labels: &str) -> anyhow::Result<Conventions> {
+    let mut c = Conventions::SOUND;
+    c.faces = soundness::parse_faces(labels)?;
+    if let Some(r) = args.refinement.as_deref() {
+        c.refinement = soundness::parse_refinement(r)?;
+    }
+    if let Some(r) = args.label_reach.as_deref() {
+        c.reach = soundness::parse_reach(r)?;
+    }
+    if let Some(f) = args.first_letter.as_deref() {
+        c.first_letter = soundness::parse_first_letter(f)?;
+    }
+    Ok(c)
 }
 
 fn intersection_opts(
@@ -599,6 +667,7 @@ fn intersection_opts(
         Some(n) => Stopping::Sweeps(n),
         None => Stopping::Converge { threshold, max_sweeps },
     };
+    let conventions = conventions_of(args, &labels)?;
     Ok(IntersectionOpts {
         case,
         label: file.map_or("intersection".to_string(), |f| f.name.clone()),
@@ -609,6 +678,7 @@ fn intersection_opts(
         delta,
         initial,
         stopping,
+        conventions,
     })
 }
 
@@ -618,7 +688,8 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let case = &o.case;
     let choice = o.initial;
     let delta_choice = o.delta;
-    let setup = glue::AbstractionSetup::parse(
+    let conv = o.conventions;
+    let mut setup = glue::AbstractionSetup::parse(
         case,
         &o.cells,
         &o.gridding,
@@ -629,13 +700,14 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let config =
         SynthConfig { stopping: o.stopping, upper_bound: args.upper_bound, par: Par::Rayon };
     let fingerprint = format!(
-        "intersection {} | params {} | reading {} | cells {:?} | gridding {} | labels {} | eps {:e} | delta {} | delta2 {} | {:?} | upper {}",
+        "intersection {} | params {} | reading {} | cells {:?} | gridding {} | labels {} | reach {} | eps {:e} | delta {} | delta2 {} | {:?} | upper {}",
         o.label,
         saved::fingerprint(format!("{:?}", case.params()).as_bytes()),
         case.reading().as_str(),
         setup.counts,
         o.gridding,
         o.labels,
+        conv.reach.as_str(),
         o.eps,
         delta_choice.describe(),
         args.delta2_norm.as_str(),
@@ -645,6 +717,19 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let resume = prepare_outputs(args, &fingerprint)?;
     let resumed = resume.is_some();
     let resumed_at = resume.as_ref().map(sweeps_done);
+    // The gridding relation first: its ellipsoid gives the labels' reach and the coupling.
+    let relation = match delta_choice {
+        DeltaChoice::Computed => Some(
+            crate::intersection::gridding::delta3(case, &setup.counts, setup.mode, setup.eps)
+                .context("δ₃ (gridding relation)")?,
+        ),
+        _ => None,
+    };
+    if conv.reach == ReachSource::Relation
+        && let Some(rel) = &relation
+    {
+        setup.reach = rel.reach();
+    }
     let abs = glue::build_abstraction(case, &setup).context("building the abstraction")?;
     let formula = case.params().spec.formula.clone();
     let dfa = Dfa::from_formula_text(&formula, abs.labels.propositions())
@@ -653,14 +738,20 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         Box<dyn CellDelta>,
         Value,
         Option<nalgebra::DMatrix<f64>>,
-    ) = match delta_choice {
-        DeltaChoice::None => (Box::new(ConstCellDelta(0.0)), Value::Null, None),
-        DeltaChoice::Const(x) => (Box::new(ConstCellDelta(x)), Value::Null, None),
-        DeltaChoice::Computed => {
-            let (d, parts, rel_d) = glue::computed_delta(case, &setup, &abs, args.delta2_norm)?;
+    ) = match (delta_choice, &relation) {
+        (DeltaChoice::Const(x), _) => (Box::new(ConstCellDelta(x)), Value::Null, None),
+        (DeltaChoice::Computed, Some(rel)) => {
+            let (d, parts, rel_d) = glue::computed_delta(case, rel, &abs, args.delta2_norm)?;
             (d, parts, Some(rel_d))
         }
+        _ => (Box::new(ConstCellDelta(0.0)), Value::Null, None),
     };
+    let coupling_a_bar = relation.as_ref().map(|rel| {
+        let problem =
+            crate::intersection::gridding::gridding_problem(case, &abs.grid, setup.mode, setup.eps)
+                .expect("the problem was built for the relation");
+        problem.closed_loop(&rel.g, rel.k.as_ref())
+    });
     let build_s = start.elapsed().as_secs_f64();
     let n_active = dfa.sweep_order().iter().map(|s| s.states.len()).sum();
     let memory_bytes =
@@ -689,8 +780,28 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
 
     // Best-in-ε looks only at related cells: the relation's D-ellipsoid when δ is computed.
     let ball = crate::modelfile::pipeline::relation_ball(&abs.grid, o.eps, relation_d.as_ref());
-    let value_at = |values: &synth::ValueField, c: CellChoice, x0: &[f64]| {
-        initial_value(&dfa, abs.labels.as_ref(), values, &result.policy, &abs.grid, &ball, c, x0)
+    let props = dfa.propositions().to_vec();
+    let value_at = |values: &synth::ValueField, c: CellChoice, x0: &[f64]| match conv.first_letter {
+        FirstLetter::Concrete => initial_value(
+            &dfa,
+            values,
+            &result.policy,
+            &abs.grid,
+            &ball,
+            c,
+            x0,
+            glue::output_letter(case, x0, &props),
+        ),
+        FirstLetter::WorstOverEps => synth::initial_value_unknown_letter(
+            &dfa,
+            abs.labels.as_ref(),
+            values,
+            &result.policy,
+            &abs.grid,
+            &ball,
+            c,
+            x0,
+        ),
     };
     let mut initial_states = Vec::new();
     let mut p_robust = Vec::new();
@@ -700,14 +811,15 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         let iv = value_at(&result.lower, choice, &s.proxy);
         let up = result.upper.as_ref().and_then(|u| value_at(u, choice, &s.proxy));
         let u = iv.and_then(|v| v.input).map(|i| abs.inputs[i.index()].clone());
+        let cell = iv.and_then(|v| v.cell);
         p_robust.push(iv.map(|v| v.value));
         p_upper.push(up.map(|v| v.value));
         first_input.push(u.as_ref().map(|u| u[0]));
         initial_states.push(json!({
             "name": s.name,
             "x0": s.proxy,
-            "cell": iv.map(|v| v.cell.index()),
-            "cell_centre": iv.map(|v| glue::centre_of(&abs.grid, v.cell)),
+            "cell": cell.map(|c| c.index()),
+            "cell_centre": cell.map(|c| glue::centre_of(&abs.grid, c)),
             "p_robust": iv.map(|v| v.value),
             "p_upper": up.map(|v| v.value),
             "dfa_state": iv.map(|v| v.dfa_state.index()),
@@ -725,17 +837,43 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             .collect();
         by_convention.insert(c.as_str().to_string(), json!(values));
     }
+    // The guarantee: computed δ with a verified relation and the sound conventions.
+    let mut voids = conv.voids();
+    match (&delta_choice, &relation) {
+        (DeltaChoice::Computed, Some(rel)) if rel.verification.verified => {}
+        (DeltaChoice::Computed, _) => voids.push("the gridding relation did not verify".into()),
+        _ => voids.push(format!(
+            "δ = {}: not the relations' δ, nothing transfers to the concrete system",
+            delta_choice.describe()
+        )),
+    }
+    if conv.refinement == RefinementKind::Coupled && coupling_a_bar.is_none() {
+        voids.push(
+            "coupled refinement without a computed relation: the controller falls back to per-step"
+                .into(),
+        );
+    }
+    let guarantee = voids.is_empty();
+    let vanishing: Vec<Value> = abs_region_status(&abs);
     let sccs = sccs_json(&result.lower_sccs);
+    let label_reach: Vec<f64> = setup.reach.clone().unwrap_or_else(|| vec![o.eps; 4]);
     let settings = json!({
         "reading": case.reading().as_str(),
         "gridding": o.gridding,
         "labels": o.labels,
+        "label_reach": conv.reach.as_str(),
+        "label_reach_values": label_reach,
+        "first_letter": conv.first_letter.as_str(),
+        "refinement": if coupling_a_bar.is_some() { conv.refinement.as_str() } else { "per-step" },
         "eps": o.eps,
         "delta": delta_choice.describe(),
         "delta_parts": delta_parts,
         "initial": choice.as_str(),
         "delta_range": [delta.min(), delta.max()],
         "relation_d": relation_d.as_ref().map(glue::relation_d_json),
+        "coupling_a_bar": coupling_a_bar.as_ref().map(glue::relation_d_json),
+        "guarantee": guarantee,
+        "not_a_guarantee": voids,
     });
     if let Some(dir) = &args.save {
         let info = SaveInfo {
@@ -758,6 +896,11 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "wall_s": wall_s,
             "delta_parts": delta_parts,
             "p_robust_by_initial": by_convention,
+            "guarantee": guarantee,
+            "not_a_guarantee": voids,
+            "conventions": conv.json(),
+            "label_reach": label_reach,
+            "regions": vanishing,
             "scenario": o.label,
             "model_file": file.map(|f| f.origin.clone()),
             "reading": case.reading().as_str(),
@@ -786,16 +929,19 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         out(serde_json::to_string(&v)?);
     } else {
         out(format!(
-            "scenario {} | reading {} | gridding {} | labels {} | ε {} | δ {} ∈ [{:.4}, {:.4}] | initial {}",
+            "scenario {} | reading {} | gridding {} | labels {} (reach {} {:?}) | ε {} | δ {} ∈ [{:.4}, {:.4}] | initial {} | refinement {}",
             o.label,
             case.reading(),
             o.gridding,
             o.labels,
+            conv.reach.as_str(),
+            label_reach.iter().map(|r| (r * 1e4).round() / 1e4).collect::<Vec<_>>(),
             o.eps,
             delta_choice.describe(),
             delta.min(),
             delta.max(),
-            choice.as_str()
+            choice.as_str(),
+            conv.refinement.as_str()
         ));
         out(format!(
             "grid {:?} = {} cells × {} inputs | {} sweeps, {} (residual {:.3e}) | build {:.2} s, synthesis {:.2} s",
@@ -823,6 +969,14 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
                 )),
             }
         }
+        if guarantee {
+            out(
+                "guarantee: the bounds hold for the concrete closed loop A × E (docs/soundness.md)",
+            );
+        }
+        for line in soundness::not_a_guarantee_lines(&voids) {
+            out(line);
+        }
         if resumed {
             out(format!(
                 "resumed from the checkpoint in {}",
@@ -834,6 +988,15 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         }
     }
     Ok(())
+}
+
+/// The `regions` JSON key: per proposition whether it vanishes (no cell is surely inside)
+/// or covers everything (no cell is surely outside) under the labels' reach.
+fn abs_region_status(abs: &glue::Abstraction) -> Vec<Value> {
+    abs.region_status
+        .iter()
+        .map(|r| json!({ "name": r.name, "never_certain": r.never_certain, "never_excluded": r.never_excluded }))
+        .collect()
 }
 
 /// The `sccs` JSON key: per strongly connected component of the DFA, its states, whether it

@@ -11,7 +11,7 @@
 
 use abstraction::grid::{Grid, InputGrid};
 use abstraction::kernel::GriddingMode;
-use abstraction::labels::{EpsLabelling, LabelFaces, LabelNorm};
+use abstraction::labels::{EpsLabelling, LabelFaces, LabelNorm, LabelSpec};
 use abstraction::model::FactoredModel;
 use abstraction::relation::{GriddingProblem, GriddingRelation, LmiSettings, gridding_relation};
 use anyhow::Context;
@@ -73,11 +73,16 @@ pub fn factored_model(case: &Intersection, grid: Grid) -> anyhow::Result<Factore
     )?)
 }
 
-/// The ε-labels of `safe` (the domain), `collision` (P_C) and `target` (P_T) on `grid`.
+/// The ε-labels of `safe` (the domain, the output part of `P_S`), `collision` (P_C) and
+/// `target` (P_T) on `grid`, grown and shrunk by `reach` per axis (the relation's
+/// `ε √((D⁻¹)_ii)`; `None`: ε). With [`LabelFaces::All`] the faces of `safe` — the domain
+/// boundary — shrink like any other: a cell within reach of it may hold a concrete state
+/// outside the domain.
 pub fn labelling(
     case: &Intersection,
     grid: &Grid,
     eps: f64,
+    reach: Option<Vec<f64>>,
     norm: LabelNorm,
     faces: LabelFaces,
 ) -> anyhow::Result<EpsLabelling> {
@@ -86,7 +91,9 @@ pub fn labelling(
         ("collision".to_string(), case.collision_region()),
         ("target".to_string(), case.target_region()),
     ];
-    Ok(EpsLabelling::new(grid, vec![0, 1, 2, 3], regions, eps, norm, faces)?)
+    let mut spec = LabelSpec::new(vec![0, 1, 2, 3], regions, eps, norm, faces);
+    spec.reach = reach;
+    Ok(EpsLabelling::from_spec(grid, spec)?)
 }
 
 /// The gridding-relation problem of the proxy on `grid`: `B_w = diag(σ)` (standard deviations

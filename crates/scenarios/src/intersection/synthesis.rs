@@ -359,6 +359,8 @@ pub struct AbstractionSetup {
     pub faces: abstraction::labels::LabelFaces,
     /// ε of the labels.
     pub eps: f64,
+    /// The labels' reach per axis (the relation's `ε √((D⁻¹)_ii)`); `None`: ε.
+    pub reach: Option<Vec<f64>>,
     /// Memory limit (GiB).
     pub memory_limit_gib: f64,
 }
@@ -390,16 +392,8 @@ impl AbstractionSetup {
                 )));
             }
         };
-        let faces = match labels {
-            "all-faces" => abstraction::labels::LabelFaces::All,
-            "interior" => abstraction::labels::LabelFaces::Interior,
-            other => {
-                return Err(bad_input(format!(
-                    "--labels: unknown faces '{other}' (expected all-faces or interior)"
-                )));
-            }
-        };
-        Ok(Self { counts, mode, faces, eps, memory_limit_gib })
+        let faces = crate::soundness::parse_faces(labels)?;
+        Ok(Self { counts, mode, faces, eps, reach: None, memory_limit_gib })
     }
 }
 
@@ -413,11 +407,15 @@ pub struct Abstraction {
     pub operator: Box<dyn gmdp_core::BellmanOperator>,
     /// The ε-labelling over [`PROPOSITIONS`].
     pub labels: Box<dyn Labelling>,
+    /// Which regions vanish or cover everything under the labels' reach.
+    pub region_status: Vec<abstraction::labels::RegionStatus>,
+    /// The labels' reach per axis (`None`: ε).
+    pub reach: Option<Vec<f64>>,
 }
 
 /// Builds the abstraction of `(A_r × S)(θ̂, n̂)` on the grid of `setup`, from the grid,
-/// model and labels of [`super::gridding`] (labels grown and shrunk by the ∞-norm box, as
-/// the reference toolbox does).
+/// model and labels of [`super::gridding`] (labels grown and shrunk by the box of
+/// `setup.reach`, the ∞-norm ε box when it is `None`).
 pub fn build_abstraction(
     case: &Intersection,
     setup: &AbstractionSetup,
@@ -436,8 +434,23 @@ pub fn build_abstraction(
             Box::new(CompatibleOperator::new(model, tolerance, &config)?)
         }
     };
-    let labels = gridding::labelling(case, &grid, setup.eps, LabelNorm::Inf, setup.faces)?;
-    Ok(Abstraction { grid, inputs, operator, labels: Box::new(labels) })
+    let labels = gridding::labelling(
+        case,
+        &grid,
+        setup.eps,
+        setup.reach.clone(),
+        LabelNorm::Inf,
+        setup.faces,
+    )?;
+    let region_status = labels.region_status();
+    Ok(Abstraction {
+        grid,
+        inputs,
+        operator,
+        labels: Box::new(labels),
+        region_status,
+        reach: setup.reach.clone(),
+    })
 }
 
 /// Lifts the parts of δ to the cells of `grid` as a [`GridCellDelta`]:
@@ -505,17 +518,16 @@ pub fn lift_delta(
 /// ε₁ = ε₂ = 0), δ₁ per input and the δ₂ field under `norm` from [`super::deltas`], lifted by
 /// [`lift_delta`] (δ₂ depends on v_A and v_S, grid axes 0 and 2).
 ///
+/// `relation` is the gridding relation at the labels' ε ([`gridding::delta3`]).
 /// Returns the field, a JSON record of its parts and the relation's `D` (the best-in-ε cell
 /// of an initial state must lie in the ellipsoid `‖x − x̂‖_D ≤ ε` of the relation: cells in the
 /// larger Euclidean ball are not related and would not carry the guarantee).
 pub fn computed_delta(
     case: &Intersection,
-    setup: &AbstractionSetup,
+    relation: &abstraction::relation::GriddingRelation,
     abs: &Abstraction,
     norm: relations::ambiguity::DeltaNorm,
 ) -> anyhow::Result<(Box<dyn gmdp_core::CellDelta>, Value, nalgebra::DMatrix<f64>)> {
-    let relation = gridding::delta3(case, &setup.counts, setup.mode, setup.eps)
-        .context("δ₃ (gridding relation)")?;
     let delta1: Vec<f64> = super::deltas::delta1_per_input(case)
         .context("δ₁ (model-order reduction)")?
         .iter()
@@ -545,14 +557,98 @@ pub fn computed_delta(
     Ok((Box::new(lifted), parts, relation.d.clone()))
 }
 
-/// The refined controller of a saved folder for the 9-D closed loop `A × E`: the concrete
-/// state maps to `(F x^A, P x^E) = (v_A, s_A, v_E, s_x)`, the cell is chosen under the saved
-/// `initial` convention and ε, the DFA follows the concrete outputs, and the fallback (no
-/// related cell, or the DFA already decided) is the input closest to 0.
+/// The coupling rule of the proxy's gridding relation (docs/soundness.md): the closed-loop
+/// error matrix `Ā = A + B_w G` of the verified relation, the nominal proxy's mean map
+/// `f̂(x̂, û) = A x̂ + B û + c`, and for the compatible kernels the snap of the mean to the
+/// grid's lattice.
+pub fn coupling_rule(
+    case: &Intersection,
+    a_bar: &nalgebra::DMatrix<f64>,
+    mode: abstraction::kernel::GriddingMode,
+    grid: &Grid,
+) -> anyhow::Result<synth::CouplingRule> {
+    let proxy = case.proxy_nominal()?;
+    let linear = proxy.dynamics().as_linear().context("the nominal proxy is linear")?;
+    let (a, b, c) = (
+        linear.base_state_matrix().clone(),
+        linear.input_matrix().clone(),
+        linear.offset().clone(),
+    );
+    let n = a.nrows();
+    if a_bar.nrows() != n || a_bar.ncols() != n {
+        bail!("the coupling's Ā is {}×{}, the proxy has {n} axes", a_bar.nrows(), a_bar.ncols());
+    }
+    let mean: Arc<synth::MeanMap> = Arc::new(move |x: &[f64], u: &[f64], out: &mut [f64]| {
+        for i in 0..n {
+            let mut v = c[i];
+            for j in 0..n {
+                v += a[(i, j)] * x[j];
+            }
+            for (k, uk) in u.iter().enumerate() {
+                v += b[(i, k)] * uk;
+            }
+            out[i] = v;
+        }
+    });
+    let rows: Vec<f64> = (0..n).flat_map(|i| (0..n).map(move |j| a_bar[(i, j)])).collect();
+    let rule = synth::CouplingRule::new(n, rows, mean);
+    Ok(match mode {
+        abstraction::kernel::GriddingMode::Exact => rule,
+        abstraction::kernel::GriddingMode::Compatible { .. } => {
+            rule.with_snapped_mean(grid.domain().lower().to_vec(), grid.widths().to_vec())
+        }
+    })
+}
+
+/// The refined controller of the case study for the 9-D closed loop `A × E`: the concrete
+/// state maps to `(F x^A, P x^E) = (v_A, s_A, v_E, s_x)`, the first cell is chosen under
+/// `choice` in the relation's ball, later cells follow `coupling` (the proved refinement) or,
+/// without it, are chosen again at every step (NOT a guarantee); the DFA follows the
+/// concrete outputs, and the fallback (no related cell, or the DFA already decided) is the
+/// input closest to 0.
+#[allow(clippy::too_many_arguments)]
+pub fn build_controller(
+    case: &Intersection,
+    dfa: Arc<Dfa>,
+    policy: Arc<Policy>,
+    values: Arc<ValueField>,
+    grid: Arc<Grid>,
+    ball: synth::EpsBall,
+    choice: synth::CellChoice,
+    inputs: Vec<Vec<f64>>,
+    coupling: Option<synth::CouplingRule>,
+) -> anyhow::Result<synth::RefinedController> {
+    let propositions = dfa.propositions().to_vec();
+    let case_for_labels = case.clone();
+    let label: Arc<synth::OutputLabelling> =
+        Arc::new(move |y: &[f64]| output_letter(&case_for_labels, y, &propositions));
+    let map: Arc<synth::AbstractMap> = Arc::new(|x: &[f64], out: &mut [f64]| {
+        out.copy_from_slice(&Intersection::proxy_of(x));
+    });
+    let fallback = inputs
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1[0].abs().total_cmp(&b.1[0].abs()))
+        .map(|(k, _)| gmdp_core::InputId::new(k))
+        .context("no inputs")?;
+    let controller = synth::RefinedController::new(
+        dfa, policy, values, grid, ball, choice, map, label, inputs, fallback,
+    );
+    Ok(match coupling {
+        Some(rule) => controller.with_refinement(synth::Refinement::Coupled(rule)),
+        None => controller,
+    })
+}
+
+/// The refined controller of a saved folder ([`build_controller`]): the first cell under the
+/// saved `initial` convention and ε, then the saved `refinement` (`coupled` with the saved
+/// `Ā`, or `per-step`). `refinement` overrides the saved rule.
 pub fn refined_controller(
     case: &Intersection,
     dir: &Path,
+    refinement: Option<crate::soundness::RefinementKind>,
 ) -> anyhow::Result<synth::RefinedController> {
+    use crate::soundness::RefinementKind;
     let saved = load(dir)?;
     let settings = &saved.header["settings"];
     let eps = settings["eps"].as_f64().context("header settings.eps")?;
@@ -561,52 +657,65 @@ pub fn refined_controller(
         Some("best-in-eps") => synth::CellChoice::BestInEps,
         other => bail!("{}: unknown initial convention {other:?}", dir.display()),
     };
-    let propositions = saved.dfa.propositions().to_vec();
-    let case_for_labels = case.clone();
-    let label: Arc<synth::OutputLabelling> =
-        Arc::new(move |y: &[f64]| output_letter(&case_for_labels, y, &propositions));
-    let map: Arc<synth::AbstractMap> = Arc::new(|x: &[f64], out: &mut [f64]| {
-        out.copy_from_slice(&Intersection::proxy_of(x));
-    });
-    let fallback = saved
-        .inputs
-        .iter()
-        .enumerate()
-        .min_by(|a, b| a.1[0].abs().total_cmp(&b.1[0].abs()))
-        .map(|(k, _)| gmdp_core::InputId::new(k))
-        .context("no inputs")?;
+    let saved_rule = match settings["refinement"].as_str() {
+        Some("coupled") => RefinementKind::Coupled,
+        Some("per-step") | None => RefinementKind::PerStep,
+        Some(other) => bail!("{}: unknown refinement {other:?}", dir.display()),
+    };
     let d = relation_d_of(settings)?;
     let ball = crate::modelfile::pipeline::relation_ball(&saved.grid, eps, d.as_ref());
-    Ok(synth::RefinedController::new(
+    let coupling = match refinement.unwrap_or(saved_rule) {
+        RefinementKind::PerStep => None,
+        RefinementKind::Coupled => {
+            let a_bar = matrix_of(settings, "coupling_a_bar")?.with_context(|| {
+                format!(
+                    "{}: the folder has no coupling (δ was not computed): --refinement coupled needs the gridding relation",
+                    dir.display()
+                )
+            })?;
+            let mode = match settings["gridding"].as_str() {
+                Some("exact") => abstraction::kernel::GriddingMode::Exact,
+                Some("compatible") => abstraction::kernel::GriddingMode::COMPATIBLE_DEFAULT,
+                other => bail!("{}: unknown gridding {other:?}", dir.display()),
+            };
+            Some(coupling_rule(case, &a_bar, mode, &saved.grid)?)
+        }
+    };
+    build_controller(
+        case,
         saved.dfa,
         saved.policy,
         saved.values,
         saved.grid,
         ball,
         choice,
-        map,
-        label,
         saved.inputs,
-        fallback,
-    ))
+        coupling,
+    )
 }
 
 /// The relation's `D` recorded in a saved header (`settings.relation_d`, rows), when δ was
 /// computed; `None` otherwise (then the ε-ball is Euclidean and no guarantee is transferred).
 pub fn relation_d_of(settings: &Value) -> anyhow::Result<Option<nalgebra::DMatrix<f64>>> {
-    let Some(rows) = settings.get("relation_d").and_then(Value::as_array) else { return Ok(None) };
+    matrix_of(settings, "relation_d")
+}
+
+/// A square matrix recorded as rows under `settings.<key>`; `None` when absent.
+pub fn matrix_of(settings: &Value, key: &str) -> anyhow::Result<Option<nalgebra::DMatrix<f64>>> {
+    let Some(rows) = settings.get(key).and_then(Value::as_array) else { return Ok(None) };
     let n = rows.len();
     let mut d = nalgebra::DMatrix::zeros(n, n);
     for (i, row) in rows.iter().enumerate() {
-        let row =
-            row.as_array().with_context(|| format!("settings.relation_d[{i}] is not a row"))?;
+        let row = row.as_array().with_context(|| format!("settings.{key}[{i}] is not a row"))?;
         if row.len() != n {
-            bail!("settings.relation_d[{i}] has {} entries, expected {n}", row.len());
+            bail!("settings.{key}[{i}] has {} entries, expected {n}", row.len());
         }
         for (j, v) in row.iter().enumerate() {
-            d[(i, j)] = v
+            let v = v
                 .as_f64()
-                .with_context(|| format!("settings.relation_d[{i}][{j}] is not a number"))?;
+                .filter(|v| v.is_finite())
+                .with_context(|| format!("settings.{key}[{i}][{j}] is not a finite number"))?;
+            d[(i, j)] = v;
         }
     }
     Ok(Some(d))
@@ -709,7 +818,7 @@ mod tests {
                 .ends_with(".tmp"))
         );
         // The refined controller builds from the folder; a damaged folder is an error.
-        refined_controller(&case, &dir).unwrap();
+        refined_controller(&case, &dir, None).unwrap();
         std::fs::write(dir.join("value_q0.f64"), [0u8; 12]).unwrap();
         let err = load(&dir).err().unwrap();
         assert!(format!("{err:#}").contains("12 bytes"), "{err:#}");

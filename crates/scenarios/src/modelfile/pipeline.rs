@@ -17,31 +17,35 @@
 //!    of the operator and of the synthesis is checked against the limit **before** anything
 //!    of the size of the grid is allocated.
 //! 3. [`automaton`]: the DFA of the scLTL formula (formula progression) or of the
-//!    hand-written DFA.
+//!    hand-written DFA, in product with the invariant "inside the state space"
+//!    ([`DOMAIN_PROPOSITION`], [`synth::Dfa::with_invariant`]): leaving the state space is a
+//!    violation, as the Monte Carlo counts it.
 //! 4. [`delta`]: δ of the gridding relation `R = {‖x − x̂‖_D ≤ ε}` between the nominal
-//!    model and its grid abstraction (§5 of docs/syscore-semantics.md; an
-//!    `(ε, δ)`-sub-simulation relation, Definition 5 of the paper), from the
-//!    coupling-compensator LMI and re-verified; or none, or a constant.
+//!    model and its grid abstraction (docs/toolbox-semantics.md; an `(ε, δ)`-sub-simulation
+//!    relation, Definition 5 of the paper), from the coupling-compensator LMI and
+//!    re-verified; or none, or a constant. Its ellipsoid gives the labels' reach per axis.
 //! 5. [`synthesize_run`]: robust value iteration on the DFA product (converged or a fixed
 //!    sweep count), optionally continued from a checkpoint.
 //! 6. [`initial_values`]: the lower bound at each initial state under the containing-cell
-//!    and the best-cell-within-ε conventions (the relation's ellipsoid when δ was computed).
-//! 7. [`refined_controller`] and [`monte_carlo`]: the concrete controller and closed-loop
-//!    runs of the continuous model `x⁺ = A(θ) x + B u + c + w` (with its possibly truncated
-//!    noise), monitored by the DFA on `y = C x`. Leaving the state space counts as a
-//!    failure, as lost mass does in the abstraction.
+//!    and the best-cell-within-ε conventions (the relation's ellipsoid when δ was computed),
+//!    with the DFA reading the initial state's own letter.
+//! 7. [`refined_controller`] and [`monte_carlo`]: the concrete controller (first cell in the
+//!    relation's ball, then the relation's coupling) and closed-loop runs of the continuous
+//!    model `x⁺ = A(θ) x + B u + c + w` (with its possibly truncated noise), monitored by the
+//!    DFA on `y = C x`. Leaving the state space counts as a failure, as the domain
+//!    proposition does in the abstraction.
 //!
-//! Soundness: the abstraction is of the nominal model `A(θ̂)`; δ covers the gridding
-//! relation only. With uncertain parameters the bound is that of the nominal model (the
-//! paper's δ₂ for ambiguity needs the intersection template); with `delta = "none"` the value
-//! is the abstraction's, with no transfer to the continuous model.
+//! Soundness (docs/soundness.md): the abstraction is of the nominal model `A(θ̂)`; δ covers
+//! the gridding relation only. The bound is reported as a guarantee (`guarantee: true`) only
+//! with a computed δ, no quirk, no uncertain parameters and the sound conventions
+//! ([`crate::soundness::Conventions`]); every other run says NOT A GUARANTEE and why.
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use abstraction::grid::{Grid, InputGrid};
 use abstraction::kernel::GriddingMode as Kernel;
-use abstraction::labels::{EpsLabelling, LabelFaces as AbsFaces, LabelNorm as AbsNorm};
+use abstraction::labels::{EpsLabelling, LabelFaces as AbsFaces, LabelNorm as AbsNorm, LabelSpec};
 use abstraction::memory::{MemoryEstimate, MemoryLimit, synthesis_memory_estimate};
 use abstraction::model::FactoredModel;
 use abstraction::relation::{GriddingProblem, GriddingRelation, LmiSettings, gridding_relation};
@@ -63,6 +67,11 @@ use synth::{
 
 use super::{DeltaSource, GriddingMode, InitialCell, LabelFaces, LabelNorm, ModelFile, SpecSource};
 use crate::cli::bad_input;
+use crate::soundness::{Conventions, FirstLetter, ReachSource, RefinementKind};
+
+/// The name of the domain proposition of model files: "the state lies in the state space"
+/// (not a valid region name, so it never clashes with one).
+pub const DOMAIN_PROPOSITION: &str = "@domain";
 
 /// Command-line overrides of a model file's settings (`None`: the file's value).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -87,6 +96,12 @@ pub struct Overrides {
     pub ignore_quirks: bool,
     /// `--upper-bound`.
     pub upper_bound: bool,
+    /// `--refinement`.
+    pub refinement: Option<RefinementKind>,
+    /// `--label-reach`.
+    pub label_reach: Option<ReachSource>,
+    /// `--first-letter`.
+    pub first_letter: Option<FirstLetter>,
 }
 
 /// The settings of one run: the file's, with the overrides applied.
@@ -118,6 +133,8 @@ pub struct Settings {
     pub notes: Vec<String>,
     /// The model has uncertain parameters θ (the abstraction is of `A(θ̂)` only).
     pub uncertain_params: bool,
+    /// The soundness conventions (labels, reach, first letter, refinement).
+    pub conventions: Conventions,
 }
 
 impl Settings {
@@ -182,8 +199,18 @@ impl Settings {
                     .to_string(),
             );
         }
+        let conventions = Conventions {
+            faces: match file.abstraction.labels {
+                LabelFaces::AllFaces => AbsFaces::All,
+                LabelFaces::Interior => AbsFaces::Interior,
+            },
+            reach: overrides.label_reach.unwrap_or(ReachSource::Relation),
+            first_letter: overrides.first_letter.unwrap_or(FirstLetter::Concrete),
+            refinement: overrides.refinement.unwrap_or(RefinementKind::Coupled),
+        };
         Ok(Settings {
             uncertain_params,
+            conventions,
             cells,
             gridding,
             truncation: file.abstraction.truncation,
@@ -207,12 +234,31 @@ impl Settings {
         }
     }
 
-    /// Whether the computed value transfers to the model: a computed δ, no quirk and no
-    /// uncertain parameters.
+    /// Whether the computed value transfers to the model: a computed δ, no quirk, no
+    /// uncertain parameters and the sound conventions (docs/soundness.md).
     pub fn guarantee(&self) -> bool {
-        self.quirk_grid_std_devs.is_none()
-            && self.delta == DeltaSource::Computed
-            && !self.uncertain_params
+        self.voids().is_empty()
+    }
+
+    /// Why the value does not transfer to the model (empty: it does).
+    pub fn voids(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if self.delta != DeltaSource::Computed {
+            v.push(format!(
+                "δ = {}: not the gridding relation's δ, nothing transfers to the model",
+                delta_source_name(self.delta)
+            ));
+        }
+        if let Some(q) = &self.quirk_grid_std_devs {
+            v.push(format!("the reproduction quirk abstraction.quirk_grid_std_devs = {q:?} is on"));
+        }
+        if self.uncertain_params {
+            v.push(
+                "uncertain parameters: the abstraction and δ are those of the nominal A(θ̂)".into(),
+            );
+        }
+        v.extend(self.conventions.voids());
+        v
     }
 
     /// The synthesis configuration.
@@ -223,12 +269,13 @@ impl Settings {
     /// A stable text of everything that influences the value iteration (for checkpoints).
     pub fn fingerprint(&self) -> String {
         format!(
-            "cells={:?};gridding={:?};truncation={:e};labels={:?};label_norm={:?};eps={:e};delta={:?};stopping={:?};upper={};quirk={:?}",
+            "cells={:?};gridding={:?};truncation={:e};labels={:?};label_norm={:?};reach={:?};eps={:e};delta={:?};stopping={:?};upper={};quirk={:?}",
             self.cells,
             self.gridding,
             self.truncation,
             self.labels,
             self.label_norm,
+            self.conventions.reach,
             self.epsilon,
             self.delta,
             self.stopping,
@@ -268,6 +315,14 @@ pub fn cell_choice(rule: InitialCell) -> CellChoice {
     match rule {
         InitialCell::Containing => CellChoice::Containing,
         InitialCell::BestInEps => CellChoice::BestInEps,
+    }
+}
+
+/// The initial-cell rule of a refinement cell choice.
+pub fn initial_cell_of(choice: CellChoice) -> InitialCell {
+    match choice {
+        CellChoice::Containing => InitialCell::Containing,
+        CellChoice::BestInEps => InitialCell::BestInEps,
     }
 }
 
@@ -388,12 +443,14 @@ fn memory_error(
 }
 
 /// Builds the abstraction (see the module docs); `n_active` is the number of active DFA
-/// states (value arrays of the synthesis, for the memory estimate).
+/// states (value arrays of the synthesis, for the memory estimate); `reach` the labels'
+/// reach per axis ([`label_reach`]).
 pub fn build_abstraction(
     file: &ModelFile,
     settings: &Settings,
     n_active: usize,
     limit: MemoryLimit,
+    reach: Option<Vec<f64>>,
 ) -> anyhow::Result<Abstraction> {
     let axes = output_axes(file)?;
     let std_devs = grid_std_devs(file, settings)?;
@@ -483,7 +540,7 @@ pub fn build_abstraction(
             (Box::new(mdp), "sparse")
         }
     };
-    let labels = labelling(file, settings, &grid, &axes)?;
+    let labels = labelling(file, settings, &grid, &axes, reach)?;
     Ok(Abstraction {
         grid,
         inputs,
@@ -495,34 +552,51 @@ pub fn build_abstraction(
     })
 }
 
-/// The ε-labels of the regions on `grid` (output axes `axes`).
+/// The ε-labels of the regions and of the domain ([`DOMAIN_PROPOSITION`], appended last) on
+/// `grid` (output axes `axes`), grown and shrunk by `reach` per axis (`None`: ε).
 pub fn labelling(
     file: &ModelFile,
     settings: &Settings,
     grid: &Grid,
     axes: &[usize],
+    reach: Option<Vec<f64>>,
 ) -> anyhow::Result<EpsLabelling> {
     let norm = match settings.label_norm {
         LabelNorm::Inf => AbsNorm::Inf,
         LabelNorm::Two => AbsNorm::Euclidean,
     };
-    let faces = match settings.labels {
-        LabelFaces::AllFaces => AbsFaces::All,
-        LabelFaces::Interior => AbsFaces::Interior,
-    };
-    EpsLabelling::new(grid, axes.to_vec(), file.regions.clone(), settings.epsilon, norm, faces)
-        .map_err(|e| file_error(file, "regions", e.to_string()))
+    let mut spec = LabelSpec::new(
+        axes.to_vec(),
+        file.regions.clone(),
+        settings.epsilon,
+        norm,
+        settings.conventions.faces,
+    )
+    .with_domain(DOMAIN_PROPOSITION);
+    spec.reach = reach;
+    EpsLabelling::from_spec(grid, spec).map_err(|e| file_error(file, "regions", e.to_string()))
 }
 
-/// The specification automaton over the regions (in their bit order).
+/// The labels' reach per state axis: the relation's `ε √((D⁻¹)_ii)` when δ was computed
+/// and the settings ask for it, else `None` (ε on every axis).
+pub fn label_reach(settings: &Settings, delta: &DeltaOutcome) -> Option<Vec<f64>> {
+    match (settings.conventions.reach, &delta.relation) {
+        (ReachSource::Relation, Some(rel)) => rel.reach(),
+        _ => None,
+    }
+}
+
+/// The specification automaton over the regions (in their bit order), in product with the
+/// invariant [`DOMAIN_PROPOSITION`] (its bit follows the regions').
 pub fn automaton(file: &ModelFile) -> anyhow::Result<Dfa> {
     let props = file.proposition_names();
-    match &file.spec {
+    let spec = match &file.spec {
         SpecSource::Formula(text) => Dfa::from_formula_text(text, &props)
-            .map_err(|e| file_error(file, "spec.formula", format!("{e}"))),
+            .map_err(|e| file_error(file, "spec.formula", format!("{e}")))?,
         SpecSource::Dfa(d) => super::guard::hand_dfa(d, &props)
-            .map_err(|e| file_error(file, "spec.dfa", format!("{e:#}"))),
-    }
+            .map_err(|e| file_error(file, "spec.dfa", format!("{e:#}")))?,
+    };
+    spec.with_invariant(DOMAIN_PROPOSITION).map_err(|e| file_error(file, "spec", format!("{e}")))
 }
 
 /// Number of active DFA states (value arrays of a synthesis).
@@ -658,7 +732,35 @@ impl InitialResult {
     }
 }
 
-/// The values at the file's initial states under both conventions.
+/// The letter of a concrete state `x` of the model: its regions (over `y = C x`) and the
+/// domain bit when `x` lies in the state space.
+pub fn state_letter(file: &ModelFile, x: &[f64]) -> Letter {
+    let y = &file.model.c * nalgebra::DVector::from_column_slice(x);
+    let mut letter = region_letter(file, y.as_slice());
+    if file.model.state_space.contains(x) {
+        letter |= domain_bit(file);
+    }
+    letter
+}
+
+/// The bit of [`DOMAIN_PROPOSITION`] (after the regions').
+pub fn domain_bit(file: &ModelFile) -> Letter {
+    1 << file.regions.len()
+}
+
+fn region_letter(file: &ModelFile, y: &[f64]) -> Letter {
+    let mut letter: Letter = 0;
+    for (bit, r) in file.regions.iter().enumerate() {
+        if r.1.contains(y) {
+            letter |= 1 << bit;
+        }
+    }
+    letter
+}
+
+/// The values at the file's initial states under both conventions, with the DFA reading the
+/// initial state's own letter (or, with [`FirstLetter::WorstOverEps`], the worst letter at
+/// the cell).
 pub fn initial_values(
     file: &ModelFile,
     settings: &Settings,
@@ -671,14 +773,16 @@ pub fn initial_values(
         .iter()
         .map(|(name, x0)| {
             let at = |values: &ValueField, rule: InitialCell| {
-                initial_value(
-                    dfa,
+                initial_value_at(
+                    file,
+                    settings,
                     &abs.labels,
+                    &abs.grid,
+                    dfa,
                     values,
                     &result.policy,
-                    &abs.grid,
                     ball,
-                    cell_choice(rule),
+                    rule,
                     x0,
                 )
             };
@@ -697,11 +801,54 @@ pub fn initial_values(
         .collect()
 }
 
-/// The letter of a concrete output `y` (closed region boxes, bit `i` = region `i`).
+/// The value at one concrete initial state `x0` under `rule` and the settings' first-letter
+/// convention.
+#[allow(clippy::too_many_arguments)]
+pub fn initial_value_at(
+    file: &ModelFile,
+    settings: &Settings,
+    labels: &EpsLabelling,
+    grid: &Grid,
+    dfa: &Dfa,
+    values: &ValueField,
+    policy: &Policy,
+    ball: &EpsBall,
+    rule: InitialCell,
+    x0: &[f64],
+) -> Option<InitialValue> {
+    match settings.conventions.first_letter {
+        FirstLetter::Concrete => initial_value(
+            dfa,
+            values,
+            policy,
+            grid,
+            ball,
+            cell_choice(rule),
+            x0,
+            state_letter(file, x0),
+        ),
+        FirstLetter::WorstOverEps => synth::initial_value_unknown_letter(
+            dfa,
+            labels,
+            values,
+            policy,
+            grid,
+            ball,
+            cell_choice(rule),
+            x0,
+        ),
+    }
+}
+
+/// The letter of a concrete output `y` for the controller and the monitor: its regions
+/// (closed boxes, bit `i` = region `i`) and the domain bit, set: a run that leaves the state
+/// space ends there as a failure ([`validity`]), so the DFA only reads outputs of states
+/// inside it.
 pub fn output_labelling(file: &ModelFile) -> Arc<OutputLabelling> {
     let regions: Vec<AxisBox> = file.regions.iter().map(|r| r.1.clone()).collect();
+    let domain = domain_bit(file);
     Arc::new(move |y: &[f64]| {
-        let mut letter: Letter = 0;
+        let mut letter: Letter = domain;
         for (bit, r) in regions.iter().enumerate() {
             if r.contains(y) {
                 letter |= 1 << bit;
@@ -722,8 +869,56 @@ pub fn fallback_input(file: &ModelFile, inputs: &[Vec<f64>]) -> InputId {
     InputId::new(best)
 }
 
-/// The refined controller: the concrete state is its own abstract point, the cell is chosen
-/// under `choice` and the ε-ball, the DFA follows the concrete outputs.
+/// The coupling rule of the gridding relation on `grid` (docs/soundness.md): `Ā = A + B_w G`
+/// of the verified relation, the nominal mean `A(θ̂) x̂ + B û + c` and, for the compatible
+/// kernels, the snap of the mean to the grid's lattice.
+pub fn coupling_rule(
+    file: &ModelFile,
+    settings: &Settings,
+    grid: &Grid,
+    relation: &GriddingRelation,
+) -> synth::CouplingRule {
+    let problem = gridding_problem(file, settings, grid);
+    let a_bar = problem.closed_loop(&relation.g, relation.k.as_ref());
+    coupling_rule_from(file, settings.gridding, grid, &a_bar)
+}
+
+/// [`coupling_rule`] from a recorded `Ā`.
+pub fn coupling_rule_from(
+    file: &ModelFile,
+    gridding: GriddingMode,
+    grid: &Grid,
+    a_bar: &DMatrix<f64>,
+) -> synth::CouplingRule {
+    let n = grid.dim();
+    let a = file.model.nominal_a();
+    let b = file.model.b.clone();
+    let c = file.model.offset.clone();
+    let mean: Arc<synth::MeanMap> = Arc::new(move |x: &[f64], u: &[f64], out: &mut [f64]| {
+        for i in 0..n {
+            let mut v = c[i];
+            for j in 0..n {
+                v += a[(i, j)] * x[j];
+            }
+            for (k, uk) in u.iter().enumerate() {
+                v += b[(i, k)] * uk;
+            }
+            out[i] = v;
+        }
+    });
+    let rows: Vec<f64> = (0..n).flat_map(|i| (0..n).map(move |j| a_bar[(i, j)])).collect();
+    let rule = synth::CouplingRule::new(n, rows, mean);
+    match gridding {
+        GriddingMode::Exact => rule,
+        GriddingMode::Compatible => {
+            rule.with_snapped_mean(grid.domain().lower().to_vec(), grid.widths().to_vec())
+        }
+    }
+}
+
+/// The refined controller: the concrete state is its own abstract point, the first cell is
+/// chosen under `choice` in the ε-ball, later cells follow `coupling` (the proved rule) or,
+/// without it, are chosen again at every step; the DFA follows the concrete outputs.
 #[allow(clippy::too_many_arguments)]
 pub fn refined_controller(
     file: &ModelFile,
@@ -734,11 +929,12 @@ pub fn refined_controller(
     inputs: Vec<Vec<f64>>,
     ball: EpsBall,
     choice: CellChoice,
+    coupling: Option<synth::CouplingRule>,
 ) -> RefinedController {
     let fallback = fallback_input(file, &inputs);
     let map: Arc<synth::AbstractMap> =
         Arc::new(|x: &[f64], out: &mut [f64]| out.copy_from_slice(x));
-    RefinedController::new(
+    let controller = RefinedController::new(
         dfa,
         policy,
         values,
@@ -749,7 +945,11 @@ pub fn refined_controller(
         output_labelling(file),
         inputs,
         fallback,
-    )
+    );
+    match coupling {
+        Some(rule) => controller.with_refinement(synth::Refinement::Coupled(rule)),
+        None => controller,
+    }
 }
 
 /// The continuous model `x⁺ = A(θ) x + B u + c + w`, `y = C x` with the file's noise.
@@ -807,9 +1007,9 @@ pub fn monte_carlo<C: gmdp_core::Controller>(
 /// Wall-clock times of a run's stages, in seconds.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Timings {
-    /// Abstraction (grid, operator, labels) and automaton.
+    /// Abstraction (grid, operator, labels).
     pub build_s: f64,
-    /// The gridding relation.
+    /// The automaton and the gridding relation.
     pub relation_s: f64,
     /// The value iteration.
     pub synth_s: f64,
@@ -845,11 +1045,16 @@ pub fn run(
 ) -> anyhow::Result<Run> {
     let t = Instant::now();
     let dfa = automaton(file)?;
-    let abstraction = build_abstraction(file, &settings, n_active(&dfa), limit)?;
-    let build_s = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let delta = delta(file, &settings, &abstraction.grid)?;
+    // What the abstraction needs of the model, checked before the relation is sought.
+    output_axes(file)?;
+    grid_std_devs(file, &settings)?;
+    let (grid, _) = grid_and_inputs(file, &settings)?;
+    let delta = delta(file, &settings, &grid)?;
     let relation_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let reach = label_reach(&settings, &delta);
+    let abstraction = build_abstraction(file, &settings, n_active(&dfa), limit, reach)?;
+    let build_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let synthesis = synthesize_run(&abstraction, &dfa, &settings, delta.delta, observer, resume)?;
     let synth_s = t.elapsed().as_secs_f64();

@@ -109,6 +109,11 @@ pub fn settings_json(settings: &Settings) -> Value {
         "stopping": format!("{:?}", settings.stopping),
         "quirk_grid_std_devs": settings.quirk_grid_std_devs,
         "guarantee": settings.guarantee(),
+        "not_a_guarantee": settings.voids(),
+        "labels": crate::soundness::faces_name(settings.conventions.faces),
+        "label_reach": settings.conventions.reach.as_str(),
+        "first_letter": settings.conventions.first_letter.as_str(),
+        "refinement": settings.conventions.refinement.as_str(),
         "notes": settings.notes,
         "fingerprint": settings.fingerprint(),
     })
@@ -152,6 +157,11 @@ pub fn save(
         "bits_per_input": synth::bits_per_input(run.abstraction.inputs.len()),
         "settings": settings_json(&run.settings),
         "relation_d": run.delta.relation.as_ref().map(|r| pipeline::matrix_rows(&r.d)),
+        "coupling_a_bar": run.delta.relation.as_ref().map(|r| {
+            let problem = pipeline::gridding_problem(file, &run.settings, grid);
+            pipeline::matrix_rows(&problem.closed_loop(&r.g, r.k.as_ref()))
+        }),
+        "label_reach_values": run.abstraction.labels.reach(),
         "delta": run.delta.delta,
         "sweeps": result.sweeps,
         "residual": result.stop.residual(),
@@ -274,6 +284,8 @@ pub struct SavedModelController {
     pub labels: abstraction::labels::EpsLabelling,
     /// The settings of the run, as far as the folder records them.
     pub settings: Settings,
+    /// The coupling of the gridding relation, when δ was computed (the proved refinement).
+    pub coupling: Option<synth::CouplingRule>,
 }
 
 fn num_list(v: &Value, what: &str) -> anyhow::Result<Vec<f64>> {
@@ -398,21 +410,55 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
         .transpose()
         .map_err(anyhow::Error::msg)?
         .with_context(|| format!("{}: settings.gridding", hp.display()))?;
+    let word = |key: &str| settings[key].as_str();
     let overrides = pipeline::Overrides {
         cells: Some(counts),
         gridding: Some(gridding),
         epsilon: Some(eps),
-        initial_cell: Some(match choice {
-            CellChoice::Containing => super::InitialCell::Containing,
-            CellChoice::BestInEps => super::InitialCell::BestInEps,
+        initial_cell: Some(pipeline::initial_cell_of(choice)),
+        // Folders written before the soundness review recorded none of these: they ran the
+        // per-step rule with the ε box and the worst first letter.
+        refinement: Some(match word("refinement") {
+            Some(r) => crate::soundness::parse_refinement(r)?,
+            None => crate::soundness::RefinementKind::PerStep,
+        }),
+        label_reach: Some(match word("label_reach") {
+            Some(r) => crate::soundness::parse_reach(r)?,
+            None => crate::soundness::ReachSource::Epsilon,
+        }),
+        first_letter: Some(match word("first_letter") {
+            Some(f) => crate::soundness::parse_first_letter(f)?,
+            None => crate::soundness::FirstLetter::WorstOverEps,
         }),
         ..pipeline::Overrides::default()
     };
     let run_settings = Settings::resolve(&file, &overrides)?;
     let axes = pipeline::output_axes(&file)?;
-    let labels = pipeline::labelling(&file, &run_settings, &grid, &axes)?;
+    let reach = match header["label_reach_values"].as_array() {
+        Some(_) => Some(num_list(&header["label_reach_values"], "label_reach_values")?),
+        None => None,
+    };
+    let labels = pipeline::labelling(&file, &run_settings, &grid, &axes, reach)?;
+    let coupling = match header["coupling_a_bar"].as_array() {
+        Some(rows) => {
+            let rows: Vec<Vec<f64>> = rows
+                .iter()
+                .map(|r| num_list(r, "coupling_a_bar"))
+                .collect::<anyhow::Result<_>>()?;
+            let dim = grid.dim();
+            if rows.len() != dim
+                || rows.iter().any(|r| r.len() != dim || r.iter().any(|v| !v.is_finite()))
+            {
+                bail!("{}: coupling_a_bar is not a finite {dim} × {dim} matrix", hp.display());
+            }
+            let a_bar = nalgebra::DMatrix::from_fn(dim, dim, |i, j| rows[i][j]);
+            Some(pipeline::coupling_rule_from(&file, gridding, &grid, &a_bar))
+        }
+        None => None,
+    };
     Ok(SavedModelController {
         labels,
+        coupling,
         settings: run_settings,
         header,
         text,

@@ -131,11 +131,16 @@ fn check_policy_on_reachable(file: &ModelFile, r: &Run) {
     let mut seen: BTreeSet<(usize, usize)> = BTreeSet::new();
     let mut stack = Vec::new();
     for init in &r.initial {
-        let Some(iv) = init.containing else { continue };
-        for &a in &sets[labels.letter_set_of(iv.cell) as usize] {
+        // The cell of x₀ (on grids this coarse it need not be related under ε: the check is
+        // about the policy on every product state reachable from it).
+        let Some(cell) = gmdp_core::CellLocator::containing_cell(&r.abstraction.grid, &init.x0)
+        else {
+            continue;
+        };
+        for &a in &sets[labels.letter_set_of(cell) as usize] {
             let q = dfa.next(dfa.initial(), a);
-            if dfa.kind(q) == StateKind::Active && seen.insert((q.index(), iv.cell.index())) {
-                stack.push((q, iv.cell));
+            if dfa.kind(q) == StateKind::Active && seen.insert((q.index(), cell.index())) {
+                stack.push((q, cell));
             }
         }
     }
@@ -173,6 +178,10 @@ fn check_monte_carlo(file: &ModelFile, r: &Run, runs: u64) -> gmdp_core::McSumma
         r.abstraction.inputs.points().to_vec(),
         r.ball.clone(),
         pipeline::cell_choice(r.settings.initial_cell),
+        r.delta
+            .relation
+            .as_ref()
+            .map(|rel| pipeline::coupling_rule(file, &r.settings, &r.abstraction.grid, rel)),
     );
     let config = McConfig {
         runs,
@@ -263,7 +272,7 @@ fn carpark2d_end_to_end_and_the_fixed_sweep_count() {
     assert_eq!(r60.synthesis.stop.as_str(), "sweep-count");
     let r5 = run(&file, settings(&file, GriddingMode::Compatible, Some(cells), Some(5)));
     let q = r5.dfa.initial();
-    let cell = r5.initial[0].containing.unwrap().cell;
+    let cell = r5.initial[0].containing.unwrap().cell.unwrap();
     assert!(r5.synthesis.lower.get(q, cell) <= r60.synthesis.lower.get(q, cell));
 }
 

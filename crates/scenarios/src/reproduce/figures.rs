@@ -181,7 +181,14 @@ pub fn report_markdown(results: &Results, figures: &[(NoiseReading, usize)]) -> 
     let _ = writeln!(
         md,
         "Grid: {} cells ({:?} over v_A, s_A, v_S, s_S), {} inputs, {} gridding, labels with {} faces, \
-         initial cell: {}.\n",
+         initial cell: {}.\n\n\
+         The *sound* columns follow docs/soundness.md: every face of every region, the domain P_S \
+         included, shrinks by the relation's reach; the DFA reads the initial state's own letter; the \
+         controller follows the gridding relation's coupling. Their bound is a guarantee for the \
+         event \"ψ holds, or the environment leaves its region of validity X^E before ψ is decided\", \
+         whose Monte-Carlo estimate is p_bounded. The *paper-like* columns use the conventions of the \
+         reference toolbox (interior faces, the ε box, the worst first letter, the best related cell \
+         at every step): NOT A GUARANTEE.\n",
         results.grid.cells,
         results.grid.per_axis,
         results.grid.n_inputs,
@@ -193,7 +200,9 @@ pub fn report_markdown(results: &Results, figures: &[(NoiseReading, usize)]) -> 
     md.push_str(&results.table());
     let _ = writeln!(
         md,
-        "\np_real cells give the empirical probability over non-discarded runs with its 95 % Wilson interval.\n"
+        "\np_real cells give the empirical probability over non-discarded runs (the paper's statistic) with its \
+         95 % Wilson interval; p_bounded cells the probability over all runs that ψ held or the run left X^E \
+         while ψ was undecided, with its interval: the statistic the bound must not exceed.\n"
     );
     let _ = writeln!(md, "## Conventions\n");
     for (k, v) in &results.conventions {
@@ -203,26 +212,30 @@ pub fn report_markdown(results: &Results, figures: &[(NoiseReading, usize)]) -> 
     md.push_str(&results.gaps());
     let _ = writeln!(md, "\n## The guarantee against the simulation\n");
     for (key, r) in &results.readings {
-        for k in 0..2 {
-            let verdict = match r.bound_check[k] {
-                Some(true) => "holds",
-                Some(false) => "VIOLATED (a bug: please report it)",
-                None => "not checked (no bound or no decided run)",
-            };
-            let _ = writeln!(
-                md,
-                "- {key}, x₀{}: p_robust {} ≤ p_empirical {} + margin: {verdict}.",
-                ["¹", "²"][k],
-                r.p_robust[k].map_or("—".into(), |p| format!("{p:.4}")),
-                r.p_empirical[k].map_or("—".into(), |p| format!("{p:.4}")),
-            );
+        for (name, c) in [("sound", &r.sound), ("paper-like", &r.paper_like)] {
+            for k in 0..2 {
+                let verdict = match (c.bound_check[k], c.guarantee) {
+                    (Some(true), _) => "holds",
+                    (Some(false), true) => "VIOLATED (a bug: please report it)",
+                    (Some(false), false) => "violated (the convention is NOT a guarantee)",
+                    (None, _) => "not checked (no bound)",
+                };
+                let _ = writeln!(
+                    md,
+                    "- {key}, {name}, x₀{}: p_robust {} ≤ p_bounded {} (95 % upper {:.4}): {verdict}.",
+                    ["¹", "²"][k],
+                    c.p_robust[k].map_or("—".into(), |p| format!("{p:.4}")),
+                    format_args!("{:.4}", c.p_bounded[k]),
+                    c.monte_carlo[k].ci95_bounded.1,
+                );
+            }
         }
         let _ = writeln!(
             md,
-            "- {key}: value iteration {} after {} sweeps (residual {:.2e}); δ ∈ [{:.4}, {:.4}]; inclusion {} {}; δ₃ by {} ({}).",
-            r.stop_reason,
-            r.sweeps,
-            r.residual,
+            "- {key}: value iteration (sound) {} after {} sweeps (residual {:.2e}); δ ∈ [{:.4}, {:.4}]; inclusion {} {}; δ₃ by {} ({}).",
+            r.sound.stop_reason,
+            r.sound.sweeps,
+            r.sound.residual,
             r.delta_min,
             r.delta_max,
             if r.bi_holds { "proved" } else { "NOT proved" },

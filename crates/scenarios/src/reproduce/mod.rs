@@ -27,13 +27,15 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use relations::ambiguity::DeltaNorm;
 use synth::{CellChoice, Dfa, DfaMonitor, Stopping, SynthConfig, initial_value, synthesize};
 
+use crate::soundness::{Conventions, FirstLetter};
+
 use crate::cli::bad_input;
 use crate::conventions::{DiscardRule, NoiseReading};
 use crate::intersection::{Intersection, deltas, gridding, synthesis as glue};
 use crate::report::manifest::{
     Manifest, StageClock, git_commit, peak_rss_bytes, utc_now_rfc3339, utc_stamp,
 };
-use results::{GridInfo, McRecord, ReadingResults, Results};
+use results::{ConventionRun, GridInfo, McRecord, ReadingResults, Results};
 
 /// Settings of a reproduction.
 #[derive(Clone, Debug)]
@@ -164,14 +166,7 @@ fn run_reading(
     let (_, delta2_argmax) = delta2_grid.argmax();
     let delta2_max = gmdp_core::DeltaField::sup(&delta2);
 
-    // 5: the grid and its relation.
-    let abs_setup = glue::AbstractionSetup {
-        counts: opts.cells.clone(),
-        mode: opts.gridding,
-        faces: abstraction::labels::LabelFaces::Interior,
-        eps: EPSILON,
-        memory_limit_gib: opts.memory_limit_gib,
-    };
+    // 5: the grid and its relation (first: its ellipsoid gives the labels' reach).
     let relation = clock.time(&format!("{tag}: δ₃ (gridding relation)"), || {
         gridding::delta3(&case, &opts.cells, opts.gridding, EPSILON - eps1)
     })?;
@@ -182,8 +177,25 @@ fn run_reading(
         );
     }
     let eps = eps1 + 0.0 + relation.epsilon;
+    let abs_setup = glue::AbstractionSetup {
+        counts: opts.cells.clone(),
+        mode: opts.gridding,
+        faces: abstraction::labels::LabelFaces::All,
+        eps: EPSILON,
+        reach: relation.reach(),
+        memory_limit_gib: opts.memory_limit_gib,
+    };
     let abs = clock
         .time(&format!("{tag}: abstraction"), || glue::build_abstraction(&case, &abs_setup))?;
+    // The paper-like labels on the same grid: interior faces, the ε box.
+    let paper_labels = gridding::labelling(
+        &case,
+        &abs.grid,
+        EPSILON,
+        None,
+        abstraction::labels::LabelNorm::Inf,
+        abstraction::labels::LabelFaces::Interior,
+    )?;
 
     // 6: transitivity, δ lifted to the cells.
     let lifted = glue::lift_delta(
@@ -197,174 +209,41 @@ fn run_reading(
         &abs.inputs,
     )?;
     let delta2_max_lifted = lifted.max() - relation.delta - delta1_max;
-
-    // 7: synthesis.
     let dfa =
         Arc::new(Dfa::from_formula_text(&case.params().spec.formula, abs.labels.propositions())?);
-    let config = SynthConfig {
-        stopping: Stopping::Converge { threshold: 1e-6, max_sweeps: 10_000 },
-        upper_bound: false,
-        par: Par::Rayon,
-    };
-    // The nominal (δ = 0) policy, kept only as the controller's fallback where the robust bound
-    // is 0 (`Policy::with_fallback`: no guarantee is claimed there, none is weakened elsewhere).
-    let nominal_policy =
-        clock.time(&format!("{tag}: nominal synthesis (fallback policy)"), || {
-            synthesize(
-                abs.operator.as_ref(),
-                abs.labels.as_ref(),
-                &dfa,
-                &gmdp_core::ConstCellDelta(0.0),
-                &config,
-                &mut synth::NoObserver,
-            )
-            .map(|r| r.policy)
-        })?;
-    let bar = progress.bar(100, &format!("{tag}: synthesis"));
-    let result = clock.time(&format!("{tag}: synthesis"), || {
-        synthesize(
-            abs.operator.as_ref(),
-            abs.labels.as_ref(),
-            &dfa,
-            &lifted,
-            &config,
-            &mut SweepBar(&bar),
-        )
-    })?;
-    bar.finish_and_clear();
-    let (sweeps, stop) = (result.sweeps, result.stop);
-    // The value field and the policy are the largest arrays of the run: share them, never copy.
-    let lower = Arc::new(result.lower);
-    let policy = Arc::new(result.policy);
-    let controller_policy = Arc::new(policy.with_fallback(&lower, &nominal_policy));
-    drop(nominal_policy);
-
-    // 8: values at the initial states.
     // Best-in-ε and the refined controller look only at related cells (the D-ellipsoid).
     let ball =
         crate::modelfile::pipeline::relation_ball(&abs.grid, relation.epsilon, Some(&relation.d));
+    let problem = gridding::gridding_problem(&case, &abs.grid, opts.gridding, relation.epsilon)?;
+    let a_bar = problem.closed_loop(&relation.g, relation.k.as_ref());
+    let coupling = glue::coupling_rule(&case, &a_bar, opts.gridding, &abs.grid)?;
     let x0s: Vec<[f64; 4]> = case.params().initial_states.iter().map(|s| s.proxy).collect();
     if x0s.len() < 2 {
         bail!("the scenario needs two initial states, it has {}", x0s.len());
     }
-    let value_at = |choice: CellChoice, x0: &[f64; 4]| {
-        initial_value(&dfa, abs.labels.as_ref(), &lower, &policy, &abs.grid, &ball, choice, x0)
+    let shared = Shared {
+        case: &case,
+        tag,
+        abs: &abs,
+        lifted: &lifted,
+        dfa: &dfa,
+        ball: &ball,
+        x0s: &x0s,
+        opts,
+        progress,
     };
-    let mut p_best = [None, None];
-    let mut p_cont = [None, None];
-    let mut first_input = [None, None];
-    for k in 0..2 {
-        let best = value_at(CellChoice::BestInEps, &x0s[k]);
-        p_best[k] = best.map(|v| v.value);
-        p_cont[k] = value_at(CellChoice::Containing, &x0s[k]).map(|v| v.value);
-        first_input[k] = best.and_then(|v| v.input).map(|i| abs.inputs[i.index()][0]);
-    }
 
-    // 9: Monte Carlo of A × E under the refined controller.
-    let grid = Arc::new(abs.grid.clone());
-    let props = dfa.propositions().to_vec();
-    let case_for_labels = case.clone();
-    let label: Arc<synth::OutputLabelling> =
-        Arc::new(move |y: &[f64]| glue::output_letter(&case_for_labels, y, &props));
-    let map: Arc<synth::AbstractMap> =
-        Arc::new(|x: &[f64], out: &mut [f64]| out.copy_from_slice(&Intersection::proxy_of(x)));
-    let fallback = abs
-        .inputs
-        .iter()
-        .enumerate()
-        .min_by(|a, b| a.1[0].abs().total_cmp(&b.1[0].abs()))
-        .map(|(k, _)| gmdp_core::InputId::new(k))
-        .context("no inputs")?;
-    let controller = synth::RefinedController::new(
-        Arc::clone(&dfa),
-        controller_policy,
-        Arc::clone(&lower),
-        grid,
-        ball.clone(),
-        CellChoice::BestInEps,
-        map,
-        Arc::clone(&label),
-        abs.inputs.clone(),
-        fallback,
-    );
-    let monitor = DfaMonitor::new(Arc::clone(&dfa), label);
-    let system = case.closed_loop()?;
-    let validity = case.validity_region(DiscardRule::AllExits);
-    let params = ParamChoice::Fixed(case.theta_nominal());
-    let mc_config = McConfig {
-        runs: opts.runs,
-        seed: opts.seed,
-        horizon: 200,
-        par: Par::Rayon,
-        params: params.clone(),
-    };
-    let mut monte_carlo = Vec::new();
-    let mut trajectories = Vec::new();
-    for (k, x0) in x0s.iter().take(2).enumerate() {
-        let x9 = case.initial_state(*x0);
-        let summary = clock.time(&format!("{tag}: Monte Carlo x0_{}", k + 1), || {
-            run_monte_carlo(&system, &x9, &controller, &monitor, Some(&validity), &mc_config)
-        })?;
-        let class = |n: &str| summary.discarded_by_class.get(n).copied().unwrap_or(0);
-        // The Monte-Carlo margin of the bound check: the upper half-width of the Wilson
-        // interval (the bound is violated only when even the interval's top lies below it).
-        let margin = match (summary.p_empirical, summary.ci95) {
-            (Some(p), Some((_, hi))) => Some(hi - p),
-            _ => None,
-        };
-        monte_carlo.push(McRecord {
-            runs: summary.runs,
-            success: summary.success,
-            failure: summary.failure,
-            discarded: summary.discarded,
-            discarded_lateral: class("lateral"),
-            discarded_longitudinal: class("longitudinal"),
-            p_empirical: summary.p_empirical,
-            ci95: summary.ci95,
-            margin,
-        });
-        let mut runs = Vec::new();
-        for run in 0..TRAJECTORIES {
-            let t = simulate_trajectory(
-                &system,
-                &x9,
-                &controller,
-                &monitor,
-                Some(&validity),
-                200,
-                &params,
-                opts.seed,
-                run,
-            )?;
-            runs.push(t);
-        }
-        trajectories.push(runs);
-    }
-    let bound_check: Vec<Option<bool>> = (0..2)
-        .map(|k| match (p_best[k], monte_carlo[k].p_empirical, monte_carlo[k].ci95) {
-            // The guarantee: p_empirical ≥ p_robust up to Monte-Carlo error. With the Wilson
-            // interval [lo, hi] of the empirical value, the bound is violated only if hi < p.
-            (Some(p), Some(_), Some((_, hi))) => Some(hi >= p),
-            _ => None,
-        })
-        .collect();
-
-    // 10: the figure data.
-    let slices = clock.time(&format!("{tag}: figure data"), || {
-        (0..2)
-            .map(|k| {
-                figures::ValueSlice::compute(
-                    &case,
-                    &abs.grid,
-                    &|p: &[f64; 4]| value_at(CellChoice::BestInEps, p).map_or(0.0, |v| v.value),
-                    x0s[k],
-                    &trajectories[k],
-                    60,
-                )
-            })
-            .collect::<Vec<_>>()
-    });
-    let mc: [McRecord; 2] = [monte_carlo[0].clone(), monte_carlo[1].clone()];
+    // 7–10 under the sound conventions (with figures), then under the paper-like ones.
+    let (sound, slices) = run_convention(
+        &shared,
+        Conventions::SOUND,
+        abs.labels.as_ref(),
+        Some(coupling),
+        clock,
+        true,
+    )?;
+    let (paper_like, _) =
+        run_convention(&shared, Conventions::PAPER_LIKE, &paper_labels, None, clock, false)?;
     Ok(ReadingArtefacts {
         results: ReadingResults {
             bi_holds,
@@ -382,11 +261,212 @@ fn run_reading(
             delta3_verified: relation.verification.verified,
             delta_max: lifted.max(),
             delta_min: lifted.min(),
+            sound,
+            paper_like,
+        },
+        figures: slices,
+        delta2: delta2_grid,
+    })
+}
+
+/// What every convention of one reading shares.
+struct Shared<'a> {
+    case: &'a Intersection,
+    tag: &'a str,
+    abs: &'a glue::Abstraction,
+    lifted: &'a abstraction::delta::GridCellDelta,
+    dfa: &'a Arc<Dfa>,
+    ball: &'a synth::EpsBall,
+    x0s: &'a [[f64; 4]],
+    opts: &'a Options,
+    progress: &'a Progress,
+}
+
+/// Steps 7–10 of the chain under one set of conventions: the nominal synthesis (fallback
+/// policy), the robust synthesis, the bounds at both initial states, the Monte Carlo of the
+/// concrete closed loop under the refined controller and, when asked, the figure data.
+fn run_convention(
+    sh: &Shared<'_>,
+    conv: Conventions,
+    labels: &dyn gmdp_core::Labelling,
+    coupling: Option<synth::CouplingRule>,
+    clock: &mut StageClock,
+    with_figures: bool,
+) -> anyhow::Result<(ConventionRun, Vec<figures::ValueSlice>)> {
+    let (case, abs, dfa, opts) = (sh.case, sh.abs, sh.dfa, sh.opts);
+    let name = if conv == Conventions::SOUND { "sound" } else { "paper-like" };
+    let tag = format!("{} {name}", sh.tag);
+    let config = SynthConfig {
+        stopping: Stopping::Converge { threshold: 1e-6, max_sweeps: 10_000 },
+        upper_bound: false,
+        par: Par::Rayon,
+    };
+    // The nominal (δ = 0) policy, kept only as the controller's fallback where the robust bound
+    // is 0 (`Policy::with_fallback`: no guarantee is claimed there, none is weakened elsewhere).
+    let nominal_policy =
+        clock.time(&format!("{tag}: nominal synthesis (fallback policy)"), || {
+            synthesize(
+                abs.operator.as_ref(),
+                labels,
+                dfa,
+                &gmdp_core::ConstCellDelta(0.0),
+                &config,
+                &mut synth::NoObserver,
+            )
+            .map(|r| r.policy)
+        })?;
+    let bar = sh.progress.bar(100, &format!("{tag}: synthesis"));
+    let result = clock.time(&format!("{tag}: synthesis"), || {
+        synthesize(abs.operator.as_ref(), labels, dfa, sh.lifted, &config, &mut SweepBar(&bar))
+    })?;
+    bar.finish_and_clear();
+    let (sweeps, stop) = (result.sweeps, result.stop);
+    // The value field and the policy are the largest arrays of the run: share them, never copy.
+    let lower = Arc::new(result.lower);
+    let policy = Arc::new(result.policy);
+    let controller_policy = Arc::new(policy.with_fallback(&lower, &nominal_policy));
+    drop(nominal_policy);
+
+    // 8: values at the initial states.
+    let props = dfa.propositions().to_vec();
+    let value_at = |choice: CellChoice, x0: &[f64; 4]| match conv.first_letter {
+        FirstLetter::Concrete => initial_value(
+            dfa,
+            &lower,
+            &policy,
+            &abs.grid,
+            sh.ball,
+            choice,
+            x0,
+            glue::output_letter(case, x0, &props),
+        ),
+        FirstLetter::WorstOverEps => synth::initial_value_unknown_letter(
+            dfa, labels, &lower, &policy, &abs.grid, sh.ball, choice, x0,
+        ),
+    };
+    let mut p_best = [None, None];
+    let mut p_cont = [None, None];
+    let mut first_input = [None, None];
+    for k in 0..2 {
+        let best = value_at(CellChoice::BestInEps, &sh.x0s[k]);
+        p_best[k] = best.map(|v| v.value);
+        p_cont[k] = value_at(CellChoice::Containing, &sh.x0s[k]).map(|v| v.value);
+        first_input[k] = best.and_then(|v| v.input).map(|i| abs.inputs[i.index()][0]);
+    }
+
+    // 9: Monte Carlo of A × E under the refined controller.
+    let controller = glue::build_controller(
+        case,
+        Arc::clone(dfa),
+        controller_policy,
+        Arc::clone(&lower),
+        Arc::new(abs.grid.clone()),
+        sh.ball.clone(),
+        CellChoice::BestInEps,
+        abs.inputs.clone(),
+        coupling,
+    )?;
+    let propositions = dfa.propositions().to_vec();
+    let case_for_labels = case.clone();
+    let label: Arc<synth::OutputLabelling> =
+        Arc::new(move |y: &[f64]| glue::output_letter(&case_for_labels, y, &propositions));
+    let monitor = DfaMonitor::new(Arc::clone(dfa), label);
+    let system = case.closed_loop()?;
+    let validity = case.validity_region(DiscardRule::AllExits);
+    let params = ParamChoice::Fixed(case.theta_nominal());
+    let mc_config = McConfig {
+        runs: opts.runs,
+        seed: opts.seed,
+        horizon: 200,
+        par: Par::Rayon,
+        params: params.clone(),
+    };
+    let mut monte_carlo = Vec::new();
+    let mut trajectories = Vec::new();
+    for (k, x0) in sh.x0s.iter().take(2).enumerate() {
+        let x9 = case.initial_state(*x0);
+        let summary = clock.time(&format!("{tag}: Monte Carlo x0_{}", k + 1), || {
+            run_monte_carlo(&system, &x9, &controller, &monitor, Some(&validity), &mc_config)
+        })?;
+        let class = |n: &str| summary.discarded_by_class.get(n).copied().unwrap_or(0);
+        monte_carlo.push(McRecord {
+            runs: summary.runs,
+            success: summary.success,
+            failure: summary.failure,
+            discarded: summary.discarded,
+            discarded_lateral: class("lateral"),
+            discarded_longitudinal: class("longitudinal"),
+            p_empirical: summary.p_empirical,
+            ci95: summary.ci95,
+            discarded_undecided: summary.discarded_undecided,
+            discarded_satisfied: summary.discarded_satisfied,
+            p_bounded: summary.p_bounded,
+            ci95_bounded: summary.ci95_bounded,
+            margin: Some(summary.ci95_bounded.1 - summary.p_bounded),
+        });
+        if with_figures {
+            let mut runs = Vec::new();
+            for run in 0..TRAJECTORIES {
+                let t = simulate_trajectory(
+                    &system,
+                    &x9,
+                    &controller,
+                    &monitor,
+                    Some(&validity),
+                    200,
+                    &params,
+                    opts.seed,
+                    run,
+                )?;
+                runs.push(t);
+            }
+            trajectories.push(runs);
+        }
+    }
+    // The guarantee: p_bounded ≥ p_robust up to Monte-Carlo error. With the Wilson interval
+    // [lo, hi] of the bounded statistic, the bound is violated only if hi < p.
+    let bound_check: Vec<Option<bool>> =
+        (0..2).map(|k| p_best[k].map(|p| monte_carlo[k].ci95_bounded.1 >= p)).collect();
+
+    // 10: the figure data (the bound over the plane of initial positions).
+    let slices = if with_figures {
+        clock.time(&format!("{tag}: figure data"), || {
+            (0..2)
+                .map(|k| {
+                    figures::ValueSlice::compute(
+                        case,
+                        &abs.grid,
+                        &|p: &[f64; 4]| value_at(CellChoice::BestInEps, p).map_or(0.0, |v| v.value),
+                        sh.x0s[k],
+                        &trajectories[k],
+                        60,
+                    )
+                })
+                .collect::<Vec<_>>()
+        })
+    } else {
+        Vec::new()
+    };
+    let mc: [McRecord; 2] = [monte_carlo[0].clone(), monte_carlo[1].clone()];
+    let voids = conv.voids();
+    let label_reach = match conv.reach {
+        crate::soundness::ReachSource::Relation => {
+            sh.abs_reach().unwrap_or_else(|| vec![EPSILON; 4])
+        }
+        crate::soundness::ReachSource::Epsilon => vec![EPSILON; 4],
+    };
+    Ok((
+        ConventionRun {
+            conventions: conv.json(),
+            guarantee: voids.is_empty(),
+            not_a_guarantee: voids,
+            label_reach,
             p_robust: p_best,
             p_robust_containing: p_cont,
             p_robust_best_in_eps: p_best,
             first_input,
             p_empirical: [mc[0].p_empirical, mc[1].p_empirical],
+            p_bounded: [mc[0].p_bounded, mc[1].p_bounded],
             discarded: [mc[0].discarded, mc[1].discarded],
             monte_carlo: mc,
             sweeps,
@@ -394,9 +474,15 @@ fn run_reading(
             stop_reason: stop.as_str().to_string(),
             bound_check: [bound_check[0], bound_check[1]],
         },
-        figures: slices,
-        delta2: delta2_grid,
-    })
+        slices,
+    ))
+}
+
+impl Shared<'_> {
+    /// The reach of the sound labels (the relation's, as the abstraction was built with).
+    fn abs_reach(&self) -> Option<Vec<f64>> {
+        self.abs.reach.clone()
+    }
 }
 
 /// Runs the reproduction and writes every file into a new folder under `opts.results_root`;
@@ -432,7 +518,22 @@ pub fn run(opts: &Options) -> anyhow::Result<(PathBuf, Results)> {
             }
         ),
     );
-    conventions.insert("labels".into(), "∞-norm box, interior faces (domain faces stay)".into());
+    conventions.insert(
+        "labels".into(),
+        "sound: every face shrinks by the relation's reach ε √((D⁻¹)_ii) (the domain's too); paper-like: ∞-norm ε box, interior faces (domain faces stay; NOT a guarantee)".into(),
+    );
+    conventions.insert(
+        "first_letter".into(),
+        "sound: the DFA reads the initial state's own letter; paper-like: the worst letter under ε at the initial cell".into(),
+    );
+    conventions.insert(
+        "refinement".into(),
+        "sound: the abstract state follows the gridding relation's coupling after the first step; paper-like: the best related cell at every step (NOT a guarantee)".into(),
+    );
+    conventions.insert(
+        "statistics".into(),
+        "p_real (p_empirical) over the non-discarded runs (the paper's); p_bounded over all runs, a discarded run counting as a success when ψ was still undecided at its exit (what the theorems bound)".into(),
+    );
     conventions.insert(
         "initial_cell".into(),
         "best-in-eps (value-maximising cell in the D-ellipsoid of the relation)".into(),
@@ -453,7 +554,7 @@ pub fn run(opts: &Options) -> anyhow::Result<(PathBuf, Results)> {
             per_axis: opts.cells.clone(),
             n_inputs: case.input_points().len(),
             gridding: gridding_name(opts.gridding).into(),
-            labels: "interior".into(),
+            labels: "all-faces (sound) | interior (paper-like)".into(),
             initial: "best-in-eps".into(),
         },
         paper: (&case.params().paper).into(),

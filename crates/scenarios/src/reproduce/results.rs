@@ -2,7 +2,11 @@
 //!
 //! `results.json` keys (public): top level `grid` (with `cells`), `paper`, and
 //! `readings.variance` / `readings.std_dev`, each with `delta1_max, delta2_max, eps, delta3,
-//! delta_max, p_robust[2], first_input[2], p_empirical[2], discarded[2]`; further keys are
+//! delta_max, p_robust[2], first_input[2], p_empirical[2], discarded[2]` and `p_bounded[2]`
+//! (the bounded Monte-Carlo statistic that the guarantee bounds), `guarantee` and
+//! `not_a_guarantee`; these are the numbers of the sound conventions. `paper_like` holds the
+//! same numbers under the paper-like conventions (interior faces, the ε box, the worst first
+//! letter, the best cell at every step), which are NOT a guarantee. Further keys are
 //! additions.
 
 use std::fmt::Write as _;
@@ -43,12 +47,64 @@ pub struct McRecord {
     pub discarded_lateral: u64,
     /// Discards that left longitudinally.
     pub discarded_longitudinal: u64,
-    /// `success / (success + failure)`.
+    /// `success / (success + failure)` (the paper's statistic).
     pub p_empirical: Option<f64>,
     /// 95 % Wilson interval.
     pub ci95: Option<(f64, f64)>,
-    /// The Monte-Carlo margin used in the bound check: half-width of the interval below p.
+    /// Of the discarded runs, those whose exit step left ψ undecided (they count for
+    /// `p_bounded`); the others were decided at that step and count with their verdict.
+    #[serde(default)]
+    pub discarded_undecided: u64,
+    /// Of the discarded runs, those whose exit step satisfied ψ (they count for `p_bounded`).
+    #[serde(default)]
+    pub discarded_satisfied: u64,
+    /// `(success + discarded while undecided + discarded at a satisfied step) / runs`.
+    #[serde(default)]
+    pub p_bounded: f64,
+    /// 95 % Wilson interval of `p_bounded`.
+    #[serde(default)]
+    pub ci95_bounded: (f64, f64),
+    /// The Monte-Carlo margin used in the bound check: the upper half-width of the Wilson
+    /// interval of `p_bounded` (the bound is violated only when the interval's top lies below
+    /// it).
     pub margin: Option<f64>,
+}
+
+/// The synthesis, bounds and Monte Carlo of one reading under one set of conventions.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ConventionRun {
+    /// The conventions (`labels`, `label_reach`, `first_letter`, `refinement`).
+    pub conventions: serde_json::Value,
+    /// Whether the bound follows from docs/soundness.md.
+    pub guarantee: bool,
+    /// Why not, when it does not.
+    pub not_a_guarantee: Vec<String>,
+    /// The labels' reach per proxy axis.
+    pub label_reach: Vec<f64>,
+    /// Robust satisfaction probability at the two initial states (the report's convention).
+    pub p_robust: [Option<f64>; 2],
+    /// The same at the containing cell.
+    pub p_robust_containing: [Option<f64>; 2],
+    /// The same at the best cell within ε.
+    pub p_robust_best_in_eps: [Option<f64>; 2],
+    /// The controller's first input at the two initial states.
+    pub first_input: [Option<f64>; 2],
+    /// Empirical satisfaction probability (non-discarded runs; the paper's statistic).
+    pub p_empirical: [Option<f64>; 2],
+    /// The bounded statistic (all runs; what the guarantee bounds).
+    pub p_bounded: [f64; 2],
+    /// Discarded runs.
+    pub discarded: [u64; 2],
+    /// The full Monte-Carlo records.
+    pub monte_carlo: [McRecord; 2],
+    /// Sweeps of the value iteration.
+    pub sweeps: usize,
+    /// Residual of the last sweep.
+    pub residual: f64,
+    /// Why it stopped.
+    pub stop_reason: String,
+    /// Whether every bounded empirical probability is at least its bound minus the margin.
+    pub bound_check: [Option<bool>; 2],
 }
 
 /// Everything computed under one noise reading.
@@ -84,28 +140,11 @@ pub struct ReadingResults {
     pub delta_max: f64,
     /// min of the total δ.
     pub delta_min: f64,
-    /// Robust satisfaction probability at the two initial states (the report's convention).
-    pub p_robust: [Option<f64>; 2],
-    /// The same at the containing cell.
-    pub p_robust_containing: [Option<f64>; 2],
-    /// The same at the best cell within ε.
-    pub p_robust_best_in_eps: [Option<f64>; 2],
-    /// The controller's first input at the two initial states.
-    pub first_input: [Option<f64>; 2],
-    /// Empirical satisfaction probability (non-discarded runs).
-    pub p_empirical: [Option<f64>; 2],
-    /// Discarded runs.
-    pub discarded: [u64; 2],
-    /// The full Monte-Carlo records.
-    pub monte_carlo: [McRecord; 2],
-    /// Sweeps of the value iteration.
-    pub sweeps: usize,
-    /// Residual of the last sweep.
-    pub residual: f64,
-    /// Why it stopped.
-    pub stop_reason: String,
-    /// Whether every empirical probability is at least its bound minus the margin.
-    pub bound_check: [Option<bool>; 2],
+    /// The run under the sound conventions (its keys sit at the reading's level).
+    #[serde(flatten)]
+    pub sound: ConventionRun,
+    /// The run under the paper-like conventions (NOT a guarantee).
+    pub paper_like: ConventionRun,
 }
 
 /// A whole reproduction.
@@ -179,61 +218,79 @@ impl Results {
         (&self.readings["variance"], &self.readings["std_dev"])
     }
 
-    /// The Markdown table of every number the paper states.
+    /// The Markdown table of every number the paper states: the paper, then per reading the
+    /// sound conventions (a guarantee) and the paper-like ones (NOT a guarantee).
     pub fn table(&self) -> String {
         let (v, s) = self.pair();
         let p = &self.paper;
         let mut t = String::new();
-        t.push_str("| quantity | paper | ours (variance reading) | ours (std-dev reading) |\n");
-        t.push_str("| --- | --- | --- | --- |\n");
-        let mut row = |name: &str, paper: String, a: String, b: String| {
-            let _ = writeln!(t, "| {name} | {paper} | {a} | {b} |");
+        t.push_str("| quantity | paper | variance, sound | variance, paper-like | std-dev, sound | std-dev, paper-like |\n");
+        t.push_str("| --- | --- | --- | --- | --- | --- |\n");
+        let mut row = |name: &str, paper: String, cells: [String; 4]| {
+            let _ = writeln!(
+                t,
+                "| {name} | {paper} | {} | {} | {} | {} |",
+                cells[0], cells[1], cells[2], cells[3]
+            );
         };
-        row(
-            "grid cells",
-            format!("{:.3e}", p.grid_cells),
-            format!("{:.3e} ({:?})", self.grid.cells as f64, self.grid.per_axis),
-            format!("{:.3e} ({:?})", self.grid.cells as f64, self.grid.per_axis),
-        );
-        row(
-            "inputs",
-            p.n_inputs.to_string(),
-            self.grid.n_inputs.to_string(),
-            self.grid.n_inputs.to_string(),
-        );
-        row("δ₁ (max over inputs)", pct(p.delta1_max), pct(v.delta1_max), pct(s.delta1_max));
-        row("δ₂ max", pct(p.delta2_max), pct(v.delta2_max), pct(s.delta2_max));
+        let both = |a: String, b: String| [a.clone(), a, b.clone(), b];
+        let grid = format!("{:.3e} ({:?})", self.grid.cells as f64, self.grid.per_axis);
+        row("grid cells", format!("{:.3e}", p.grid_cells), both(grid.clone(), grid));
+        let n = self.grid.n_inputs.to_string();
+        row("inputs", p.n_inputs.to_string(), both(n.clone(), n));
+        row("δ₁ (max over inputs)", pct(p.delta1_max), both(pct(v.delta1_max), pct(s.delta1_max)));
+        row("δ₂ max", pct(p.delta2_max), both(pct(v.delta2_max), pct(s.delta2_max)));
         row(
             "δ₂ max lifted to cells",
             "—".into(),
-            pct(v.delta2_max_lifted),
-            pct(s.delta2_max_lifted),
+            both(pct(v.delta2_max_lifted), pct(s.delta2_max_lifted)),
         );
-        row("ε (= ε₃)", format!("{}", p.eps), format!("{}", v.eps), format!("{}", s.eps));
-        row("δ₃", pct(p.delta3), pct(v.delta3), pct(s.delta3));
-        row("δ max", pct(p.delta_max), pct(v.delta_max), pct(s.delta_max));
+        row("ε (= ε₃)", format!("{}", p.eps), both(format!("{}", v.eps), format!("{}", s.eps)));
+        row("δ₃", pct(p.delta3), both(pct(v.delta3), pct(s.delta3)));
+        row("δ max", pct(p.delta_max), both(pct(v.delta_max), pct(s.delta_max)));
+        let reach = |r: &ConventionRun| {
+            r.label_reach.iter().map(|x| format!("{x:.3}")).collect::<Vec<_>>().join(", ")
+        };
+        row(
+            "label reach (v_A, s_A, v_S, s_S)",
+            "—".into(),
+            [reach(&v.sound), reach(&v.paper_like), reach(&s.sound), reach(&s.paper_like)],
+        );
+        let cells = |f: &dyn Fn(&ConventionRun) -> String| {
+            [f(&v.sound), f(&v.paper_like), f(&s.sound), f(&s.paper_like)]
+        };
         for k in 0..2 {
-            row(
-                &format!("p at x₀{}", ["¹", "²"][k]),
-                pct(p.p_robust[k]),
-                opt_pct(v.p_robust[k]),
-                opt_pct(s.p_robust[k]),
-            );
+            let x = ["¹", "²"][k];
+            row(&format!("p at x₀{x}"), pct(p.p_robust[k]), cells(&|r| opt_pct(r.p_robust[k])));
         }
         for k in 0..2 {
+            let x = ["¹", "²"][k];
             row(
-                &format!("p_real at x₀{}", ["¹", "²"][k]),
+                &format!("p_real at x₀{x} (non-discarded runs)"),
                 pct(p.p_empirical[k]),
-                mc_cell(&v.monte_carlo[k]),
-                mc_cell(&s.monte_carlo[k]),
+                cells(&|r| mc_cell(&r.monte_carlo[k])),
             );
         }
+        for k in 0..2 {
+            let x = ["¹", "²"][k];
+            row(
+                &format!("p_bounded at x₀{x} (all runs)"),
+                "—".into(),
+                cells(&|r| bounded_cell(&r.monte_carlo[k])),
+            );
+        }
+        row(
+            "guarantee",
+            "claimed".into(),
+            cells(&|r| if r.guarantee { "yes".into() } else { "NOT A GUARANTEE".into() }),
+        );
         t
     }
 
     /// Explanations of each gap, derived from the computed numbers.
     pub fn gaps(&self) -> String {
         let (v, s) = self.pair();
+        let (vs, ss) = (&v.sound, &s.sound);
         let p = &self.paper;
         let mut out = String::new();
         let mut say = |line: String| {
@@ -303,24 +360,29 @@ impl Results {
         for k in 0..2 {
             let name = format!("x₀{}", ["¹", "²"][k]);
             say(format!(
-                "p at {name}: paper {}, ours {} (variance) and {} (std-dev), at the {} cell. \
-                 Differences follow from the δ's above, the grid, and the initial-cell convention \
-                 (containing cell: {} and {}).",
+                "p at {name}: paper {}, ours {} (variance) and {} (std-dev) under the sound conventions, \
+                 {} and {} under the paper-like ones, at the {} cell (containing cell, sound: {} and {}). \
+                 Differences follow from the δ's above, the grid, the initial-cell convention and the \
+                 robust domain: with all faces shrunk a cell within the relation's reach of the domain \
+                 boundary may hold a concrete state outside P_S.",
                 pct(p.p_robust[k]),
-                opt_pct(v.p_robust[k]),
-                opt_pct(s.p_robust[k]),
+                opt_pct(vs.p_robust[k]),
+                opt_pct(ss.p_robust[k]),
+                opt_pct(v.paper_like.p_robust[k]),
+                opt_pct(s.paper_like.p_robust[k]),
                 self.grid.initial,
-                opt_pct(v.p_robust_containing[k]),
-                opt_pct(s.p_robust_containing[k]),
+                opt_pct(vs.p_robust_containing[k]),
+                opt_pct(ss.p_robust_containing[k]),
             ));
         }
         for k in 0..2 {
             let name = format!("x₀{}", ["¹", "²"][k]);
-            let (mv, ms) = (&v.monte_carlo[k], &s.monte_carlo[k]);
+            let (mv, ms) = (&vs.monte_carlo[k], &ss.monte_carlo[k]);
             say(format!(
-                "p_real at {name}: paper {}, ours {} and {} over the non-discarded runs; {} and {} of {} runs were \
+                "p_real at {name}: paper {}, ours {} and {} over the non-discarded runs (sound controller); {} and {} of {} runs were \
                  discarded because the environment left its region of validity (lateral {} / {}, longitudinal {} / {}). \
-                 The paper does not report its discards.",
+                 The paper does not report its discards. The theorems bound the probability that ψ holds or the \
+                 environment leaves X^E before ψ is decided: p_bounded {} and {} over all runs.",
                 pct(p.p_empirical[k]),
                 opt_pct(mv.p_empirical),
                 opt_pct(ms.p_empirical),
@@ -331,10 +393,22 @@ impl Results {
                 ms.discarded_lateral,
                 mv.discarded_longitudinal,
                 ms.discarded_longitudinal,
+                pct(mv.p_bounded),
+                pct(ms.p_bounded),
             ));
         }
         out
     }
+}
+
+fn bounded_cell(m: &McRecord) -> String {
+    format!(
+        "{} [{:.1}, {:.1}] ({} undecided exits)",
+        pct(m.p_bounded),
+        100.0 * m.ci95_bounded.0,
+        100.0 * m.ci95_bounded.1,
+        m.discarded_undecided
+    )
 }
 
 fn mc_cell(m: &McRecord) -> String {
@@ -365,7 +439,32 @@ mod tests {
             discarded_longitudinal: 30,
             p_empirical: Some(p),
             ci95: Some((p - 0.03, p + 0.03)),
+            discarded_undecided: 80,
+            discarded_satisfied: 0,
+            p_bounded: p * 0.9 + 0.08,
+            ci95_bounded: (p * 0.9 + 0.05, p * 0.9 + 0.11),
             margin: Some(0.03),
+        }
+    }
+
+    fn conv_run(guarantee: bool) -> ConventionRun {
+        ConventionRun {
+            conventions: serde_json::json!({}),
+            guarantee,
+            not_a_guarantee: vec![],
+            label_reach: vec![0.1, 0.2, 0.1, 0.2],
+            p_robust: [Some(0.5), Some(0.1)],
+            p_robust_containing: [Some(0.4), Some(0.05)],
+            p_robust_best_in_eps: [Some(0.5), Some(0.1)],
+            first_input: [Some(-2.5), Some(2.5)],
+            p_empirical: [Some(0.7), Some(0.4)],
+            p_bounded: [0.71, 0.44],
+            discarded: [100, 100],
+            monte_carlo: [mc(0.7), mc(0.4)],
+            sweeps: 7,
+            residual: 0.0,
+            stop_reason: "converged".into(),
+            bound_check: [Some(true), Some(true)],
         }
     }
 
@@ -391,17 +490,8 @@ mod tests {
             delta3_verified: true,
             delta_max: d1 + 0.21,
             delta_min: 0.15,
-            p_robust: [Some(0.5), Some(0.1)],
-            p_robust_containing: [Some(0.4), Some(0.05)],
-            p_robust_best_in_eps: [Some(0.5), Some(0.1)],
-            first_input: [Some(-2.5), Some(2.5)],
-            p_empirical: [Some(0.7), Some(0.4)],
-            discarded: [100, 100],
-            monte_carlo: [mc(0.7), mc(0.4)],
-            sweeps: 7,
-            residual: 0.0,
-            stop_reason: "converged".into(),
-            bound_check: [Some(true), Some(true)],
+            sound: conv_run(true),
+            paper_like: conv_run(false),
         }
     }
 
@@ -448,6 +538,8 @@ mod tests {
             "p at x₀²",
             "p_real at x₀¹",
             "p_real at x₀²",
+            "p_bounded at x₀¹",
+            "NOT A GUARANTEE",
         ] {
             assert!(t.contains(q), "{q} missing from\n{t}");
         }
@@ -464,6 +556,9 @@ mod tests {
             "first_input",
             "p_empirical",
             "discarded",
+            "p_bounded",
+            "guarantee",
+            "paper_like",
         ] {
             assert!(json["readings"]["variance"].get(key).is_some(), "{key}");
             assert!(json["readings"]["std_dev"].get(key).is_some(), "{key}");

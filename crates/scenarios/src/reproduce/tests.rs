@@ -42,25 +42,37 @@ fn tiny_pipeline_report_matches_json_and_bounds_hold() {
                 "{key}: {v} not in the report"
             );
         }
+        assert!(r.sound.guarantee && r.sound.not_a_guarantee.is_empty(), "{key}: sound run");
+        assert!(!r.paper_like.guarantee && r.paper_like.not_a_guarantee.len() == 2);
+        for c in [&r.sound, &r.paper_like] {
+            for k in 0..2 {
+                if let Some(p) = c.p_robust[k] {
+                    assert!((0.0..=1.0).contains(&p));
+                    assert!(
+                        report.contains(&format!("{:.2} %", 100.0 * p)),
+                        "{key}: p {p} not in the report"
+                    );
+                }
+                let m = &c.monte_carlo[k];
+                assert!(report.contains(&format!("{:.2} %", 100.0 * m.p_bounded)), "{key}");
+                assert_eq!(m.p_bounded, c.p_bounded[k]);
+            }
+        }
         for k in 0..2 {
-            if let Some(p) = r.p_robust[k] {
-                assert!((0.0..=1.0).contains(&p));
-                assert!(
-                    report.contains(&format!("{:.2} %", 100.0 * p)),
-                    "{key}: p {p} not in the report"
-                );
+            // The guarantee is a lower bound of the bounded statistic: it may not lie above
+            // the statistic's Wilson interval.
+            let m = &r.sound.monte_carlo[k];
+            if let Some(p) = r.sound.p_robust[k] {
+                assert!(m.ci95_bounded.1 >= p, "{key} x0_{}: bounded {m:?} < bound {p}", k + 1);
             }
-            // The guarantee is a lower bound: the empirical probability may not fall below it
-            // by more than the Monte-Carlo margin.
-            if let (Some(p), Some(e), Some(m)) =
-                (r.p_robust[k], r.monte_carlo[k].p_empirical, r.monte_carlo[k].margin)
-            {
-                assert!(e + m >= p, "{key} x0_{}: empirical {e} + margin {m} < bound {p}", k + 1);
-            }
+            assert_eq!(r.sound.bound_check[k], r.sound.p_robust[k].map(|_| true));
+            // The bounded statistic counts successes, undecided exits and exits at a satisfied
+            // step over all runs.
             assert_eq!(
-                r.bound_check[k],
-                r.p_robust[k].and(r.monte_carlo[k].p_empirical).map(|_| true)
+                (m.p_bounded * m.runs as f64).round() as u64,
+                m.success + m.discarded_undecided + m.discarded_satisfied,
             );
+            assert!(m.discarded_undecided + m.discarded_satisfied <= m.discarded);
         }
     }
     // A second run with the same name refuses without --force.

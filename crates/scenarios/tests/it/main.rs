@@ -2,5 +2,6 @@
 
 mod bad_inputs;
 mod checkpoint;
+mod soundness;
 mod support;
 mod walkthrough;

@@ -120,10 +120,12 @@ fn the_intersection_template_runs_the_case_study() {
         "5,6,5,6",
         "--delta",
         "const:0.01",
+        // A cell is related to x₀ only within ε (the containing one too): on this coarse grid
+        // ε must reach the nearest centre (half a cell diagonal is 0.69).
         "--eps",
-        "0",
+        "0.7",
         "--initial",
-        "containing",
+        "best-in-eps",
         "--json",
     ];
     let file = concat!(env!("CARGO_MANIFEST_DIR"), "/data/intersection-model.toml");
