@@ -115,6 +115,10 @@ pub struct Args {
     /// `worst` (the worst letter under ε at the initial cell; sound, looser).
     #[arg(long)]
     pub first_letter: Option<String>,
+    /// Intersection: extend the grid by this many cells beyond every face of the proxy
+    /// domain (the states beyond P_S become unsafe cells instead of lost mass).
+    #[arg(long, default_value = "0")]
+    pub grid_margin: usize,
     /// A fixed number of sweeps (the reference tutorials use 60) instead of a threshold.
     #[arg(long, value_parser = common::parse_positive_usize, allow_hyphen_values = true)]
     pub sweeps: Option<usize>,
@@ -171,6 +175,7 @@ impl Args {
             refinement: None,
             label_reach: None,
             first_letter: None,
+            grid_margin: 0,
             sweeps: None,
             threshold: None,
             max_sweeps: None,
@@ -343,6 +348,9 @@ pub fn model_overrides(args: &Args, file: &ModelFile) -> anyhow::Result<Override
             "--labels: set abstraction.labels in the model file {} instead",
             file.origin
         )));
+    }
+    if args.grid_margin != 0 {
+        return Err(bad_input("--grid-margin: applies to the intersection case study"));
     }
     let gridding = super::common::parse_gridding_arg(args.gridding.as_deref())?;
     let initial_cell = match args.initial.as_deref().map(parse_initial).transpose()? {
@@ -697,14 +705,16 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         o.eps,
         args.memory_limit_gib,
     )?;
+    setup.margin = args.grid_margin;
     let config =
         SynthConfig { stopping: o.stopping, upper_bound: args.upper_bound, par: Par::Rayon };
     let fingerprint = format!(
-        "intersection {} | params {} | reading {} | cells {:?} | gridding {} | labels {} | reach {} | eps {:e} | delta {} | delta2 {} | {:?} | upper {}",
+        "intersection {} | params {} | reading {} | cells {:?} | margin {} | gridding {} | labels {} | reach {} | eps {:e} | delta {} | delta2 {} | {:?} | upper {}",
         o.label,
         saved::fingerprint(format!("{:?}", case.params()).as_bytes()),
         case.reading().as_str(),
         setup.counts,
+        setup.margin,
         o.gridding,
         o.labels,
         conv.reach.as_str(),
@@ -910,6 +920,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "delta": delta_choice.describe(),
             "initial": choice.as_str(),
             "cells": abs.grid.counts(),
+            "grid_margin": setup.margin,
             "n_cells": abs.grid.n_cells(),
             "n_inputs": abs.inputs.len(),
             "formula": formula,

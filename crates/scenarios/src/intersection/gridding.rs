@@ -53,6 +53,27 @@ pub fn proxy_grid(case: &Intersection, counts: &[usize]) -> anyhow::Result<Grid>
         .map_err(|e| crate::cli::bad_input(format!("--cells {counts:?}: {e}")))
 }
 
+/// The grid over the proxy state space with `counts` cells per axis, extended by `margin`
+/// cells of the same width beyond every face: the states beyond `P_S` are then cells labelled
+/// unsafe instead of lost mass (the same values, docs/soundness.md; kept to show it).
+pub fn proxy_grid_with_margin(
+    case: &Intersection,
+    counts: &[usize],
+    margin: usize,
+) -> anyhow::Result<Grid> {
+    let inner = proxy_grid(case, counts)?;
+    if margin == 0 {
+        return Ok(inner);
+    }
+    let d = inner.domain();
+    let m = margin as f64;
+    let lower: Vec<f64> = (0..4).map(|a| d.lower()[a] - m * inner.widths()[a]).collect();
+    let upper: Vec<f64> = (0..4).map(|a| d.upper()[a] + m * inner.widths()[a]).collect();
+    let counts: Vec<usize> = counts.iter().map(|c| c + 2 * margin).collect();
+    Grid::new(gmdp_core::AxisBox::new(lower, upper)?, counts)
+        .map_err(|e| crate::cli::bad_input(format!("--grid-margin {margin}: {e}")))
+}
+
 /// The inputs `{−5, −2.5, 0, 2.5, 5}` (endpoints included).
 pub fn proxy_inputs(case: &Intersection) -> anyhow::Result<InputGrid> {
     let points: Vec<Vec<f64>> = case.input_points().into_iter().map(|u| vec![u]).collect();
@@ -165,6 +186,45 @@ mod tests {
         assert!(m.is_input_dependent(0) && !m.is_input_dependent(2));
         assert!((m.axes()[0].std_dev - 0.2f64.sqrt()).abs() < 1e-15);
         assert!(proxy_grid(&case, &[4, 5]).is_err());
+    }
+
+    /// The robust domain of the case study: with the relation's reach, `safe` may fail exactly
+    /// at the cells whose centre lies within the reach of a domain face (the related concrete
+    /// state may be outside the domain there); cells farther in are surely safe. Interior
+    /// faces (the comparison convention) call every cell surely safe.
+    #[test]
+    fn safe_may_fail_exactly_within_the_reach_of_the_domain_boundary() {
+        use gmdp_core::{CellLocator, StateId};
+        let case = Intersection::builtin(NoiseReading::StdDev);
+        let counts = [20, 17, 20, 32];
+        let quick = LmiSettings { lambda_grid: 8, refine_steps: 8, tighten: 1e-6 };
+        let rel = delta3_with(&case, &counts, GriddingMode::Exact, 0.2, &quick).unwrap();
+        let reach = rel.reach().unwrap();
+        assert!(reach.iter().all(|r| *r > 0.0 && *r <= 0.2), "{reach:?}");
+        let grid = proxy_grid(&case, &counts).unwrap();
+        let sound =
+            labelling(&case, &grid, 0.2, Some(reach.clone()), LabelNorm::Inf, LabelFaces::All)
+                .unwrap();
+        let interior =
+            labelling(&case, &grid, 0.2, Some(reach.clone()), LabelNorm::Inf, LabelFaces::Interior)
+                .unwrap();
+        let domain = case.proxy_state_space();
+        let (mut near, mut far) = (0, 0);
+        let mut multi = [0usize; 4];
+        let mut c = [0.0; 4];
+        for s in 0..grid.n_cells() {
+            grid.multi_index(StateId::new(s), &mut multi);
+            grid.cell_centre(StateId::new(s), &mut c);
+            let within = (0..4).any(|a| {
+                let (lo, hi) = domain.interval(a);
+                c[a] - lo < reach[a] || hi - c[a] < reach[a]
+            });
+            let (_, may_fail) = sound.status(0, &multi);
+            assert_eq!(may_fail, within, "cell {s} at {c:?}");
+            assert!(!interior.status(0, &multi).1, "interior faces: cell {s} surely safe");
+            if within { near += 1 } else { far += 1 }
+        }
+        assert!(near > 0 && far > 0, "{near} near, {far} far");
     }
 
     #[test]

@@ -361,6 +361,8 @@ pub struct AbstractionSetup {
     pub eps: f64,
     /// The labels' reach per axis (the relation's `ε √((D⁻¹)_ii)`); `None`: ε.
     pub reach: Option<Vec<f64>>,
+    /// Cells added beyond every face of the proxy domain (0: the grid is `P_S`).
+    pub margin: usize,
     /// Memory limit (GiB).
     pub memory_limit_gib: f64,
 }
@@ -393,7 +395,7 @@ impl AbstractionSetup {
             }
         };
         let faces = crate::soundness::parse_faces(labels)?;
-        Ok(Self { counts, mode, faces, eps, reach: None, memory_limit_gib })
+        Ok(Self { counts, mode, faces, eps, reach: None, margin: 0, memory_limit_gib })
     }
 }
 
@@ -424,7 +426,7 @@ pub fn build_abstraction(
     use abstraction::memory::MemoryLimit;
     use abstraction::tensor::{CompatibleOperator, ExactOperator, OperatorConfig};
 
-    let grid = gridding::proxy_grid(case, &setup.counts)?;
+    let grid = gridding::proxy_grid_with_margin(case, &setup.counts, setup.margin)?;
     let inputs: Vec<Vec<f64>> = gridding::proxy_inputs(case)?.points().to_vec();
     let model = gridding::factored_model(case, grid.clone())?;
     let config = OperatorConfig::with_limit(MemoryLimit::gib(setup.memory_limit_gib));

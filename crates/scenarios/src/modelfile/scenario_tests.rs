@@ -396,3 +396,44 @@ fn containing_and_best_in_eps_choices_follow_the_settings() {
     let i = &r.initial[0];
     assert_eq!(i.under(super::InitialCell::Containing), i.containing);
 }
+
+/// The robust domain of a linear model file: the domain proposition may fail exactly at the
+/// cells within the relation's reach of a face of the state space; farther in it holds
+/// surely; with `abstraction.labels = "interior"` it holds everywhere (not a guarantee).
+#[test]
+fn the_domain_may_be_left_exactly_within_the_reach_of_its_faces() {
+    use gmdp_core::CellLocator;
+    let file = load("my-robot");
+    let cells = vec![60, 150];
+    let s = settings(&file, GriddingMode::Exact, Some(cells), Some(1));
+    let (grid, _) = pipeline::grid_and_inputs(&file, &s).unwrap();
+    let delta = pipeline::delta(&file, &s, &grid).unwrap();
+    let reach = pipeline::label_reach(&s, &delta).unwrap();
+    let axes = pipeline::output_axes(&file).unwrap();
+    let labels = pipeline::labelling(&file, &s, &grid, &axes, Some(reach.clone())).unwrap();
+    let dom = labels.propositions().iter().position(|p| p == pipeline::DOMAIN_PROPOSITION).unwrap();
+    let x = &file.model.state_space;
+    let mut multi = [0usize; 2];
+    let mut c = [0.0; 2];
+    let (mut near, mut far) = (0, 0);
+    for cell in 0..grid.n_cells() {
+        grid.multi_index(StateId::new(cell), &mut multi);
+        grid.cell_centre(StateId::new(cell), &mut c);
+        let within = (0..2).any(|a| {
+            let (lo, hi) = x.interval(a);
+            c[a] - lo < reach[a] || hi - c[a] < reach[a]
+        });
+        assert_eq!(labels.status(dom, &multi).1, within, "cell {cell} at {c:?}");
+        if within { near += 1 } else { far += 1 }
+    }
+    assert!(near > 0 && far > 0);
+    let mut interior = s.clone();
+    interior.conventions.faces = abstraction::labels::LabelFaces::Interior;
+    let l2 = pipeline::labelling(&file, &interior, &grid, &axes, Some(reach)).unwrap();
+    for cell in 0..grid.n_cells() {
+        grid.multi_index(StateId::new(cell), &mut multi);
+        assert!(!l2.status(dom, &multi).1);
+    }
+    assert!(!interior.guarantee() && interior.voids().iter().any(|v| v.contains("interior")));
+    assert!(s.guarantee());
+}

@@ -183,6 +183,7 @@ fn run_reading(
         faces: abstraction::labels::LabelFaces::All,
         eps: EPSILON,
         reach: relation.reach(),
+        margin: 0,
         memory_limit_gib: opts.memory_limit_gib,
     };
     let abs = clock
