@@ -277,7 +277,7 @@ mod tests {
         .unwrap()
     }
 
-    /// The closed form of the isotropic case (syscore-semantics §5): r* = max(0, g − (1 − a) ε).
+    /// The closed form of the isotropic case (toolbox-semantics §5): r* = max(0, g − (1 − a) ε).
     #[test]
     fn isotropic_closed_form() {
         let m_hat = model("m̂", 0.9, 0.5, 0.0);

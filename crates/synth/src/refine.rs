@@ -791,8 +791,13 @@ mod tests {
         assert!(narrow.contains(&[0.6]) && !narrow.contains(&[0.61]));
     }
 
-    #[test]
-    fn refined_controller_attains_the_abstract_value_in_monte_carlo() {
+    /// The converged synthesis of the snapped line, the value at `x0` under `choice`, the
+    /// refined controller with `refinement` (`None`: per step), its monitor and the system.
+    fn line_controller(
+        choice: CellChoice,
+        refinement: Option<Refinement>,
+        x0: f64,
+    ) -> (InitialValue, RefinedController, DfaMonitor, Gmdp) {
         let (line, mdp, labels, system) = setup();
         let dfa = Arc::new(Dfa::from_formula_text("(safe & !avoid) U target", &props()).unwrap());
         let cfg = SynthConfig {
@@ -803,7 +808,6 @@ mod tests {
         let syn =
             synthesize(&mdp, &labels, dfa.as_ref(), &ConstCellDelta(0.0), &cfg, &mut NoObserver)
                 .unwrap();
-        let x0 = [-4.1];
         // The containing cell of a point is related to it within half a cell width.
         let ball = EpsBall::euclidean(1, 0.25);
         let init = initial_value(
@@ -812,40 +816,57 @@ mod tests {
             &syn.policy,
             &line,
             &ball,
-            CellChoice::Containing,
-            &x0,
-            label_of(&x0),
+            choice,
+            &[x0],
+            label_of(&[x0]),
         )
         .unwrap();
-        assert_eq!(init.cell, Some(StateId::new(11)));
-        assert!(init.value > 0.3 && init.value < 0.999, "{}", init.value);
-        let values = Arc::new(syn.lower.clone());
-        let policy = Arc::new(syn.policy.clone());
         let label: Arc<OutputLabelling> = Arc::new(label_of);
         let controller = RefinedController::new(
             dfa.clone(),
-            policy,
-            values,
-            Arc::new(Line { lo: -10.0, h: 0.5, n: 40 }),
+            Arc::new(syn.policy.clone()),
+            Arc::new(syn.lower.clone()),
+            Arc::new(line),
             ball,
-            CellChoice::Containing,
+            choice,
             Arc::new(|x: &[f64], out: &mut [f64]| out[0] = x[0]),
             label.clone(),
             INPUTS.iter().map(|&u| vec![u]).collect(),
             InputId::new(1),
         );
-        let monitor = DfaMonitor::new(dfa, label);
-        let runs = 4000;
+        let controller = match refinement {
+            Some(r) => controller.with_refinement(r),
+            None => controller,
+        };
+        (init, controller, DfaMonitor::new(dfa, label), system)
+    }
+
+    fn line_mc<C: gmdp_core::Controller>(
+        system: &Gmdp,
+        controller: &C,
+        monitor: &DfaMonitor,
+        x0: f64,
+        seed: u64,
+    ) -> gmdp_core::McSummary {
         let config = McConfig {
-            runs,
-            seed: 7,
+            runs: 4000,
+            seed,
             horizon: 400,
             par: Par::Rayon,
             params: ParamChoice::Fixed(vec![]),
         };
-        let summary = run_monte_carlo(&system, &x0, &controller, &monitor, None, &config).unwrap();
+        run_monte_carlo(system, &[x0], controller, monitor, None, &config).unwrap()
+    }
+
+    #[test]
+    fn refined_controller_attains_the_abstract_value_in_monte_carlo() {
+        let (init, controller, monitor, system) =
+            line_controller(CellChoice::Containing, None, -4.1);
+        assert_eq!(init.cell, Some(StateId::new(11)));
+        assert!(init.value > 0.3 && init.value < 0.999, "{}", init.value);
+        let summary = line_mc(&system, &controller, &monitor, -4.1, 7);
         let p = summary.p_empirical.unwrap();
-        let se = (init.value * (1.0 - init.value) / runs as f64).sqrt();
+        let se = (init.value * (1.0 - init.value) / summary.runs as f64).sqrt();
         assert!(
             (p - init.value).abs() < 4.0 * se,
             "Monte Carlo {p} vs value {} (4σ = {})",
@@ -853,15 +874,7 @@ mod tests {
             4.0 * se
         );
         // A constant controller does worse than the synthesised one.
-        let worst = run_monte_carlo(
-            &system,
-            &x0,
-            &gmdp_core::ConstController(vec![-1.0]),
-            &monitor,
-            None,
-            &config,
-        )
-        .unwrap();
+        let worst = line_mc(&system, &gmdp_core::ConstController(vec![-1.0]), &monitor, -4.1, 7);
         assert!(worst.p_empirical.unwrap() < p - 0.1);
     }
 
@@ -889,58 +902,14 @@ mod tests {
     /// in Monte Carlo, and its bounded statistic is not below the bound.
     #[test]
     fn coupled_refinement_attains_the_abstract_value() {
-        let (_, mdp, labels, system) = setup();
-        let dfa = Arc::new(Dfa::from_formula_text("(safe & !avoid) U target", &props()).unwrap());
-        let cfg = SynthConfig {
-            stopping: Stopping::Converge { threshold: 1e-12, max_sweeps: 100_000 },
-            upper_bound: false,
-            par: Par::Seq,
-        };
-        let syn =
-            synthesize(&mdp, &labels, dfa.as_ref(), &ConstCellDelta(0.0), &cfg, &mut NoObserver)
-                .unwrap();
-        let x0 = [-4.1];
-        let ball = EpsBall::euclidean(1, 0.25);
-        let line = Line { lo: -10.0, h: 0.5, n: 40 };
-        let init = initial_value(
-            &dfa,
-            &syn.lower,
-            &syn.policy,
-            &line,
-            &ball,
-            CellChoice::BestInEps,
-            &x0,
-            label_of(&x0),
-        )
-        .unwrap();
         let mean: Arc<MeanMap> =
             Arc::new(|c: &[f64], u: &[f64], out: &mut [f64]| out[0] = 0.9 * c[0] + 0.5 * u[0]);
-        let label: Arc<OutputLabelling> = Arc::new(label_of);
-        let controller = RefinedController::new(
-            dfa.clone(),
-            Arc::new(syn.policy.clone()),
-            Arc::new(syn.lower.clone()),
-            Arc::new(Line { lo: -10.0, h: 0.5, n: 40 }),
-            ball,
-            CellChoice::BestInEps,
-            Arc::new(|x: &[f64], out: &mut [f64]| out[0] = x[0]),
-            label.clone(),
-            INPUTS.iter().map(|&u| vec![u]).collect(),
-            InputId::new(1),
-        )
-        .with_refinement(Refinement::Coupled(CouplingRule::new(1, vec![0.0], mean)));
+        let rule = Refinement::Coupled(CouplingRule::new(1, vec![0.0], mean));
+        let (init, controller, monitor, system) =
+            line_controller(CellChoice::BestInEps, Some(rule), -4.1);
         assert!(controller.refinement().is_proved());
-        let monitor = DfaMonitor::new(dfa, label);
-        let runs = 4000;
-        let config = McConfig {
-            runs,
-            seed: 11,
-            horizon: 400,
-            par: Par::Rayon,
-            params: ParamChoice::Fixed(vec![]),
-        };
-        let summary = run_monte_carlo(&system, &x0, &controller, &monitor, None, &config).unwrap();
-        let se = (init.value * (1.0 - init.value) / runs as f64).sqrt();
+        let summary = line_mc(&system, &controller, &monitor, -4.1, 11);
+        let se = (init.value * (1.0 - init.value) / summary.runs as f64).sqrt();
         assert!(
             (summary.p_bounded - init.value).abs() < 4.0 * se,
             "Monte Carlo {} vs value {}",

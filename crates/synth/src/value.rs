@@ -1219,18 +1219,30 @@ mod tests {
         delta: &dyn CellDelta,
         pi: &dyn Fn(DfaStateId, usize) -> usize,
     ) -> Vec<Vec<f64>> {
-        let n = letters.len();
-        let nq = dfa.n_states();
+        let sets: Vec<Vec<Letter>> = letters.iter().map(|&a| vec![a]).collect();
+        robust_policy_value(mdp, &sets, dfa, delta, pi)
+    }
+
+    /// The robust value of a fixed policy with a *set* of letters per cell (the worst letter
+    /// decides, as under ε-labels), by iteration from 0.
+    fn robust_policy_value(
+        mdp: &FiniteMdp,
+        sets: &[Vec<Letter>],
+        dfa: &Dfa,
+        delta: &dyn CellDelta,
+        pi: &dyn Fn(DfaStateId, usize) -> usize,
+    ) -> Vec<Vec<f64>> {
+        let n = sets.len();
         let val = |v: &Vec<Vec<f64>>, q: DfaStateId, s: usize| match dfa.kind(q) {
             StateKind::Accepting => 1.0,
             StateKind::Sink => 0.0,
             StateKind::Active => v[q.index()][s],
         };
-        let mut v = vec![vec![0.0; n]; nq];
+        let mut v = vec![vec![0.0; n]; dfa.n_states()];
         for _ in 0..200_000 {
             let mut next = v.clone();
             let mut change: f64 = 0.0;
-            for q in 0..nq {
+            for q in 0..dfa.n_states() {
                 let qid = DfaStateId::new(q);
                 if dfa.kind(qid) != StateKind::Active {
                     continue;
@@ -1241,7 +1253,13 @@ mod tests {
                     let e: f64 = cols
                         .iter()
                         .zip(probs)
-                        .map(|(&c, &p)| p * val(&v, dfa.next(qid, letters[c as usize]), c as usize))
+                        .map(|(&c, &p)| {
+                            let w = sets[c as usize]
+                                .iter()
+                                .map(|&a| val(&v, dfa.next(qid, a), c as usize))
+                                .fold(f64::INFINITY, f64::min);
+                            p * w
+                        })
                         .sum();
                     let x = (e - delta.delta(StateId::new(s), InputId::new(u))).clamp(0.0, 1.0);
                     change = change.max((x - v[q][s]).abs());
@@ -1543,56 +1561,6 @@ mod tests {
         ));
     }
 
-    /// The robust value of a fixed policy with a *set* of letters per cell (the worst letter
-    /// decides, as under ε-labels), by iteration from 0.
-    fn robust_policy_value(
-        mdp: &FiniteMdp,
-        sets: &[Vec<Letter>],
-        dfa: &Dfa,
-        delta: f64,
-        pi: &dyn Fn(DfaStateId, usize) -> usize,
-    ) -> Vec<Vec<f64>> {
-        let n = sets.len();
-        let val = |v: &Vec<Vec<f64>>, q: DfaStateId, s: usize| match dfa.kind(q) {
-            StateKind::Accepting => 1.0,
-            StateKind::Sink => 0.0,
-            StateKind::Active => v[q.index()][s],
-        };
-        let mut v = vec![vec![0.0; n]; dfa.n_states()];
-        for _ in 0..200_000 {
-            let mut next = v.clone();
-            let mut change: f64 = 0.0;
-            for q in 0..dfa.n_states() {
-                let qid = DfaStateId::new(q);
-                if dfa.kind(qid) != StateKind::Active {
-                    continue;
-                }
-                for s in 0..n {
-                    let (cols, probs) = mdp.row(StateId::new(s), InputId::new(pi(qid, s)));
-                    let e: f64 = cols
-                        .iter()
-                        .zip(probs)
-                        .map(|(&c, &p)| {
-                            let w = sets[c as usize]
-                                .iter()
-                                .map(|&a| val(&v, dfa.next(qid, a), c as usize))
-                                .fold(f64::INFINITY, f64::min);
-                            p * w
-                        })
-                        .sum();
-                    let x = (e - delta).clamp(0.0, 1.0);
-                    change = change.max((x - v[q][s]).abs());
-                    next[q][s] = x;
-                }
-            }
-            v = next;
-            if change < 1e-15 {
-                break;
-            }
-        }
-        v
-    }
-
     proptest! {
         #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
@@ -1627,7 +1595,7 @@ mod tests {
             let cfg = SynthConfig { stopping: Stopping::Sweeps(sweeps), upper_bound: false, par: Par::Seq };
             let syn = run(&mdp, &labels, &dfa, &ConstCellDelta(d), &cfg);
             let pi = |q: DfaStateId, s: usize| syn.policy.input(q, StateId::new(s)).map_or(0, |u| u.index());
-            let attained = robust_policy_value(&mdp, &sets, &dfa, d, &pi);
+            let attained = robust_policy_value(&mdp, &sets, &dfa, &ConstCellDelta(d), &pi);
             for q in 0..dfa.n_states() {
                 let qid = DfaStateId::new(q);
                 if syn.lower.array(qid).is_none() {

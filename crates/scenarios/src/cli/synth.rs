@@ -554,6 +554,14 @@ fn print_model_summary(v: &Value) {
         v["initial"].as_str().unwrap_or("?"),
     ));
     out(format!(
+        "labels {} (reach {} {}) | first letter {} | refinement {}",
+        v["conventions"]["labels"].as_str().unwrap_or("?"),
+        v["conventions"]["label_reach"].as_str().unwrap_or("?"),
+        v["label_reach"],
+        v["conventions"]["first_letter"].as_str().unwrap_or("?"),
+        v["conventions"]["refinement"].as_str().unwrap_or("?"),
+    ));
+    out(format!(
         "grid {} = {} cells × {} inputs ({} operator) | {} sweeps, {} (residual {:.3e}) | build {:.2} s, relation {:.2} s, synthesis {:.2} s",
         v["cells"],
         v["n_cells"],

@@ -571,35 +571,20 @@ pub fn coupling_rule(
 ) -> anyhow::Result<synth::CouplingRule> {
     let proxy = case.proxy_nominal()?;
     let linear = proxy.dynamics().as_linear().context("the nominal proxy is linear")?;
-    let (a, b, c) = (
-        linear.base_state_matrix().clone(),
-        linear.input_matrix().clone(),
-        linear.offset().clone(),
-    );
+    let a = linear.base_state_matrix();
     let n = a.nrows();
     if a_bar.nrows() != n || a_bar.ncols() != n {
         bail!("the coupling's Ā is {}×{}, the proxy has {n} axes", a_bar.nrows(), a_bar.ncols());
     }
-    let mean: Arc<synth::MeanMap> = Arc::new(move |x: &[f64], u: &[f64], out: &mut [f64]| {
-        for i in 0..n {
-            let mut v = c[i];
-            for j in 0..n {
-                v += a[(i, j)] * x[j];
-            }
-            for (k, uk) in u.iter().enumerate() {
-                v += b[(i, k)] * uk;
-            }
-            out[i] = v;
-        }
-    });
-    let rows: Vec<f64> = (0..n).flat_map(|i| (0..n).map(move |j| a_bar[(i, j)])).collect();
-    let rule = synth::CouplingRule::new(n, rows, mean);
-    Ok(match mode {
-        abstraction::kernel::GriddingMode::Exact => rule,
-        abstraction::kernel::GriddingMode::Compatible { .. } => {
-            rule.with_snapped_mean(grid.domain().lower().to_vec(), grid.widths().to_vec())
-        }
-    })
+    let c = nalgebra::DMatrix::from_column_slice(n, 1, linear.offset().as_slice());
+    Ok(crate::modelfile::pipeline::linear_coupling_rule(
+        a,
+        linear.input_matrix(),
+        &c,
+        a_bar,
+        matches!(mode, abstraction::kernel::GriddingMode::Compatible { .. }),
+        grid,
+    ))
 }
 
 /// The refined controller of the case study for the 9-D closed loop `A × E`: the concrete

@@ -890,13 +890,33 @@ pub fn coupling_rule_from(
     grid: &Grid,
     a_bar: &DMatrix<f64>,
 ) -> synth::CouplingRule {
+    let c = DMatrix::from_column_slice(file.model.offset.len(), 1, file.model.offset.as_slice());
+    linear_coupling_rule(
+        &file.model.nominal_a(),
+        &file.model.b,
+        &c,
+        a_bar,
+        gridding == GriddingMode::Compatible,
+        grid,
+    )
+}
+
+/// The coupling rule of a linear abstraction with mean `A x̂ + B û + c` (`c` a column) and
+/// closed-loop error matrix `a_bar`; `snapped`: the kernel spreads around the lattice cell
+/// centre of the mean (compatible kernels).
+pub fn linear_coupling_rule(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    a_bar: &DMatrix<f64>,
+    snapped: bool,
+    grid: &Grid,
+) -> synth::CouplingRule {
     let n = grid.dim();
-    let a = file.model.nominal_a();
-    let b = file.model.b.clone();
-    let c = file.model.offset.clone();
+    let (a, b, c) = (a.clone(), b.clone(), c.clone());
     let mean: Arc<synth::MeanMap> = Arc::new(move |x: &[f64], u: &[f64], out: &mut [f64]| {
         for i in 0..n {
-            let mut v = c[i];
+            let mut v = c[(i, 0)];
             for j in 0..n {
                 v += a[(i, j)] * x[j];
             }
@@ -908,11 +928,10 @@ pub fn coupling_rule_from(
     });
     let rows: Vec<f64> = (0..n).flat_map(|i| (0..n).map(move |j| a_bar[(i, j)])).collect();
     let rule = synth::CouplingRule::new(n, rows, mean);
-    match gridding {
-        GriddingMode::Exact => rule,
-        GriddingMode::Compatible => {
-            rule.with_snapped_mean(grid.domain().lower().to_vec(), grid.widths().to_vec())
-        }
+    if snapped {
+        rule.with_snapped_mean(grid.domain().lower().to_vec(), grid.widths().to_vec())
+    } else {
+        rule
     }
 }
 

@@ -227,13 +227,26 @@ pub fn report_markdown(file: &ModelFile, run: &Run, summary: &Value) -> String {
         run.synthesis.stop.residual()
     ));
     md.push_str(&format!(
-        "- guarantee for the model: {}\n",
-        if s.guarantee() {
-            "yes (computed δ, no quirk, no uncertain parameters)"
-        } else {
-            "no (see the notes)"
-        }
+        "- conventions: labels {}, label reach {} {:?}, first letter {}, refinement {}\n",
+        crate::soundness::faces_name(s.conventions.faces),
+        s.conventions.reach.as_str(),
+        run.abstraction.labels.reach(),
+        s.conventions.first_letter.as_str(),
+        s.conventions.refinement.as_str()
     ));
+    let voids = summary
+        .get("not_a_guarantee")
+        .and_then(Value::as_array)
+        .map(|a| a.iter().filter_map(Value::as_str).map(str::to_string).collect::<Vec<_>>())
+        .unwrap_or_else(|| s.voids());
+    if voids.is_empty() {
+        md.push_str(
+            "- guarantee for the model: yes — P(ψ holds with the state inside X until it is decided) ≥ p_robust under the refined controller (docs/soundness.md)\n",
+        );
+    }
+    for v in &voids {
+        md.push_str(&format!("- NOT A GUARANTEE: {v}\n"));
+    }
     for n in &s.notes {
         md.push_str(&format!("- note: {n}\n"));
     }
