@@ -22,10 +22,10 @@
 //!   `m = f̂(x̂, û)` the abstraction's mean and `m̃` the point its kernel spreads around (`m`
 //!   for exact cell integrals, the lattice cell centre of `m` for the compatible kernels).
 //!   On the coupling's support this is exactly the coupled abstract successor, so the
-//!   controller is the refinement of the proof (docs/soundness.md). When the computed cell
-//!   lies outside the grid or is not related to `z⁺`, the coupling has already failed
-//!   (its mass is counted in δ or as lost mass); the controller then re-anchors at the best
-//!   related cell, which the guarantee allows (it no longer depends on the run).
+//!   controller is the refinement of the proof (docs/soundness.md). The relation's invariance
+//!   keeps that cell related to `z⁺` for every noise value; when it lies outside the grid the
+//!   abstraction's mass there is lost (counted as failure), and the controller re-anchors at
+//!   the best related cell, which the guarantee allows (it no longer depends on the run).
 //! - [`Refinement::PerStep`]: a related cell chosen again at every step (with best-in-ε the
 //!   reference toolbox's rule). Not covered by the proof with a stationary value and policy: a
 //!   comparison convention, reported as NOT a guarantee.
@@ -453,8 +453,12 @@ pub struct RefinedMemory {
     pub dfa_state: DfaStateId,
     /// Steps at which no cell was related to the state.
     pub unrelated_steps: u64,
-    /// Steps at which the coupled successor was not related to the state (outside the grid
-    /// or beyond ε: the coupling had failed) and the controller re-anchored.
+    /// Steps at which the coupled successor cell lay outside the grid (the abstraction's
+    /// mass there is lost) and the controller re-anchored at the best related cell.
+    pub left_grid_steps: u64,
+    /// Steps at which the coupled successor cell was not related to the state (beyond ε);
+    /// the relation's invariance makes this impossible in exact arithmetic, so a count here
+    /// reveals a wrong `Ā` or mean map. The controller re-anchored.
     pub reanchored_steps: u64,
     point: Vec<f64>,
     scratch: LookupScratch,
@@ -561,18 +565,18 @@ impl RefinedController {
             &memory.point,
             &mut target,
         );
-        let related = self.locator.containing_cell(&target).filter(|&cell| {
-            let c = self.centre(cell);
-            let diff: Vec<f64> = c.iter().zip(&memory.point).map(|(a, b)| a - b).collect();
-            self.ball.contains_with_slack(&diff)
-        });
-        match related {
-            Some(cell) => Some(cell),
-            None => {
+        match self.locator.containing_cell(&target) {
+            Some(cell) => {
+                let c = self.centre(cell);
+                let diff: Vec<f64> = c.iter().zip(&memory.point).map(|(a, b)| a - b).collect();
+                if self.ball.contains_with_slack(&diff) {
+                    return Some(cell);
+                }
                 memory.reanchored_steps += 1;
-                fresh(memory, CellChoice::BestInEps)
             }
+            None => memory.left_grid_steps += 1,
         }
+        fresh(memory, CellChoice::BestInEps)
     }
 
     /// The abstract cell and input for state `x` with the DFA in `q` (after reading the
@@ -602,6 +606,7 @@ impl Controller for RefinedController {
         RefinedMemory {
             dfa_state: self.dfa.initial(),
             unrelated_steps: 0,
+            left_grid_steps: 0,
             reanchored_steps: 0,
             point: vec![0.0; self.abstract_dim],
             scratch: LookupScratch::default(),

@@ -869,6 +869,65 @@ mod tests {
         );
     }
 
+    /// The coupled refinement on the 9-D closed loop: the environment's true θ and witness
+    /// (β, Ψ) differ from the nominal proxy, but the rule reads the nominal noise off the
+    /// concrete step, so the relation's invariance keeps its cell related at every step in
+    /// which it lies in the grid. Followed over runs of up to 40 steps under constant inputs,
+    /// on a grid extended past P_S (a wrong Ā, mean or state map makes the error leave the
+    /// ellipsoid within a few steps: checked with Ā = A).
+    #[test]
+    fn coupled_cells_stay_related_on_the_concrete_closed_loop() {
+        let case = Intersection::builtin(NoiseReading::StdDev);
+        let counts = [20, 17, 20, 32];
+        let quick =
+            abstraction::relation::LmiSettings { lambda_grid: 8, refine_steps: 8, tighten: 1e-6 };
+        let mode = abstraction::kernel::GriddingMode::Exact;
+        let rel = gridding::delta3_with(&case, &counts, mode, 0.2, &quick).unwrap();
+        // Ten more cells beyond every face, so that runs can be followed past P_S.
+        let grid = gridding::proxy_grid_with_margin(&case, &counts, 10).unwrap();
+        let problem = gridding::gridding_problem(&case, &grid, mode, 0.2).unwrap();
+        let ball = crate::modelfile::pipeline::relation_ball(&grid, 0.2, Some(&rel.d));
+        let system = case.closed_loop().unwrap();
+        let follow = |a_bar: &nalgebra::DMatrix<f64>| -> (usize, usize) {
+            let rule = coupling_rule(&case, a_bar, mode, &grid).unwrap();
+            let (mut steps, mut lost) = (0, 0);
+            for run in 0..40u64 {
+                let mut rng = gmdp_core::rng::seeded(5, run);
+                let u = &[-1.0, -0.5, 0.0, 0.5, 1.0][run as usize % 5];
+                let r = |k: u64| ((run * 7 + k * 13) % 10) as f64 / 10.0;
+                let x0 = [0.3 + 2.4 * r(1), 0.2 + 2.0 * r(2), 1.5 + 2.0 * r(3), 0.2 + 3.0 * r(4)];
+                let mut x = case.initial_state(x0);
+                let mut z = Intersection::proxy_of(&x);
+                let mut cell = grid.containing_cell(&z).unwrap();
+                let mut next = vec![0.0; x.len()];
+                let mut target = [0.0; 4];
+                for _ in 0..40 {
+                    system.sample_next(&x, &[*u], &[], &[], &[0.79, 0.81], &mut rng, &mut next);
+                    std::mem::swap(&mut x, &mut next);
+                    let z1 = Intersection::proxy_of(&x);
+
+                    rule.successor_point(&centre_of(&grid, cell), &z, &[*u], &z1, &mut target);
+                    let Some(c1) = grid.containing_cell(&target) else { break };
+                    let diff: Vec<f64> =
+                        centre_of(&grid, c1).iter().zip(&z1).map(|(a, b)| a - b).collect();
+                    if !ball.contains_with_slack(&diff) {
+                        lost += 1;
+                        break;
+                    }
+                    (z, cell) = (z1, c1);
+                    steps += 1;
+                }
+            }
+            (steps, lost)
+        };
+        let (steps, lost) = follow(&problem.closed_loop(&rel.g, rel.k.as_ref()));
+        assert!(steps > 80, "{steps} coupled steps");
+        assert_eq!(lost, 0, "the coupled cell left the relation");
+        // The same with G = 0 (Ā = A): the error is no longer kept in the ellipsoid.
+        let (_, lost_wrong) = follow(&problem.a);
+        assert!(lost_wrong > 0, "a wrong Ā went unnoticed");
+    }
+
     #[test]
     fn output_letters_follow_the_regions() {
         let case = Intersection::builtin(NoiseReading::Variance);

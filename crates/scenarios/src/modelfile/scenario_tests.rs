@@ -437,3 +437,53 @@ fn the_domain_may_be_left_exactly_within_the_reach_of_its_faces() {
     assert!(!interior.guarantee() && interior.voids().iter().any(|v| v.contains("interior")));
     assert!(s.guarantee());
 }
+
+/// The coupled refinement never loses its cell while the state stays in the grid: the
+/// relation's invariance holds for every noise value, so the successor cell it computes is
+/// related to the new state (re-anchoring would reveal a wrong Ā or mean). Checked along
+/// closed-loop runs of carpark2d in both gridding modes.
+#[test]
+fn the_coupled_cell_stays_related_along_closed_loop_runs() {
+    use gmdp_core::Controller;
+    let file = load("carpark2d");
+    for mode in [GriddingMode::Exact, GriddingMode::Compatible] {
+        let r = run(&file, settings(&file, mode, Some(vec![80, 80]), Some(20)));
+        let rel = r.delta.relation.as_ref().expect("δ computed");
+        let controller = pipeline::refined_controller(
+            &file,
+            Arc::new(r.abstraction.grid.clone()),
+            Arc::new(r.dfa.clone()),
+            Arc::new(r.synthesis.lower.clone()),
+            Arc::new(r.synthesis.policy.clone()),
+            r.abstraction.inputs.points().to_vec(),
+            r.ball.clone(),
+            CellChoice::BestInEps,
+            Some(pipeline::coupling_rule(&file, &r.settings, &r.abstraction.grid, rel)),
+        );
+        let system = pipeline::concrete_system(&file).unwrap();
+        let (mut steps, mut left) = (0, 0);
+        for run_id in 0..40u64 {
+            let mut rng = gmdp_core::rng::seeded(1, run_id);
+            let mut x = vec![-4.0, -5.0];
+            let mut y = x.clone();
+            let mut mem = controller.start(&x, &y);
+            let mut u = vec![0.0; 2];
+            let mut next = vec![0.0; 2];
+            for _ in 0..30 {
+                if !file.model.state_space.contains(&x) {
+                    break;
+                }
+                controller.input(&mut mem, &x, &y, &mut u);
+                system.sample_next(&x, &u, &[], &[], &[], &mut rng, &mut next);
+                std::mem::swap(&mut x, &mut next);
+                y.copy_from_slice(&x);
+                steps += 1;
+            }
+            // The computed cell may leave the grid near its faces; inside, it is always related.
+            assert_eq!(mem.reanchored_steps, 0, "{mode:?}, run {run_id}");
+            left += mem.left_grid_steps;
+        }
+        assert!(steps > 100);
+        assert!(left * 10 < steps, "{left} of {steps} steps left the grid");
+    }
+}
