@@ -16,6 +16,17 @@
 //!
 //! The automaton accepts exactly the good (informative) prefixes of the formula
 //! ([`crate::scltl::Formula::is_good_prefix`]); accepting states are absorbing.
+//!
+//! Bounds: a formula's automaton may have at most [`MAX_STATES`] states and
+//! [`MAX_TRANSITIONS`] transitions (states × letters) during the construction; a formula
+//! whose automaton would be larger (e.g. `F (a & X X … X b)`, which must remember the last
+//! positions where `a` held) is refused with both caps, the formula's size and the number of
+//! propositions named, as soon as the construction reaches the cap. Every step is
+//! (quasi-)linear in the transitions it produces: the progression of an obligation on a
+//! letter is computed once (memoised, over the letter's bits that the formula reads),
+//! normalisation indexes clauses by their least obligation, minimisation is the
+//! O(m log n) partition refinement of Valmari and Lehtinen, and the SCCs come from an
+//! iterative Tarjan.
 
 use std::collections::BTreeMap;
 
@@ -26,6 +37,13 @@ use crate::scltl::Formula;
 
 /// At most this many propositions for an explicit alphabet (65 536 letters).
 pub const MAX_PROPOSITIONS: usize = 16;
+
+/// At most this many states in an automaton (formula automata during their construction,
+/// hand-written ones as given).
+pub const MAX_STATES: usize = 4096;
+
+/// At most this many transitions (states × letters) in an automaton.
+pub const MAX_TRANSITIONS: usize = 1 << 22;
 
 /// The role of a DFA state in synthesis.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -77,6 +95,10 @@ impl Dfa {
                 max: MAX_PROPOSITIONS,
             });
         }
+        let depth = formula.depth();
+        if depth > crate::scltl::MAX_DEPTH {
+            return Err(SynthError::FormulaTooDeep { depth, max: crate::scltl::MAX_DEPTH });
+        }
         for name in formula.propositions() {
             if !propositions.contains(&name) {
                 return Err(SynthError::UnknownProposition {
@@ -86,26 +108,59 @@ impl Dfa {
             }
         }
         let n_letters = 1usize << propositions.len();
+        let too_large = |states: usize| SynthError::AutomatonTooLarge {
+            states,
+            max_states: MAX_STATES,
+            max_transitions: MAX_TRANSITIONS,
+            formula_size: formula.size(),
+            propositions: propositions.len(),
+        };
         let mut arena = Arena::default();
         let root = arena.intern(formula, propositions);
         let initial = arena.defer(root);
+        // Only the letter bits the formula reads matter: successors are computed once per
+        // distinct masked letter and copied to the others.
+        let used: Letter = arena
+            .nodes
+            .iter()
+            .filter_map(|n| match n {
+                Node::Lit { bit, .. } => Some(1 << bit),
+                _ => None,
+            })
+            .fold(0, |m, b| m | b);
+        let masked: Vec<Letter> = (0..n_letters).map(|a| a as Letter & used).collect();
         // Breadth-first construction over DNF states.
         let mut index: BTreeMap<Dnf, usize> = BTreeMap::new();
         let mut states: Vec<Dnf> = Vec::new();
         index.insert(initial.clone(), 0);
         states.push(initial);
         let mut next: Vec<usize> = Vec::new();
+        let mut succ_of_masked: BTreeMap<Letter, usize> = BTreeMap::new();
         let mut cursor = 0;
         while cursor < states.len() {
+            if (cursor + 1).saturating_mul(n_letters) > MAX_TRANSITIONS {
+                return Err(too_large(states.len()));
+            }
             let state = states[cursor].clone();
-            for letter in 0..n_letters {
-                let succ = arena.progress_state(&state, letter as Letter);
-                let id = match index.get(&succ) {
+            succ_of_masked.clear();
+            for &letter in &masked {
+                let id = match succ_of_masked.get(&letter) {
                     Some(&id) => id,
                     None => {
-                        let id = states.len();
-                        index.insert(succ.clone(), id);
-                        states.push(succ);
+                        let succ = arena.progress_state(&state, letter);
+                        let id = match index.get(&succ) {
+                            Some(&id) => id,
+                            None => {
+                                if states.len() >= MAX_STATES {
+                                    return Err(too_large(states.len() + 1));
+                                }
+                                let id = states.len();
+                                index.insert(succ.clone(), id);
+                                states.push(succ);
+                                id
+                            }
+                        };
+                        succ_of_masked.insert(letter, id);
                         id
                     }
                 };
@@ -114,8 +169,11 @@ impl Dfa {
             cursor += 1;
         }
         let accepting: Vec<bool> = states.iter().map(is_true).collect();
-        let descriptions: Vec<String> = states.iter().map(|s| arena.describe_dnf(s)).collect();
-        Ok(Self::minimised(propositions.to_vec(), n_letters, &next, 0, &accepting, &descriptions))
+        // Descriptions only of the states that survive minimisation (a description can be
+        // as long as the formula).
+        Ok(Self::minimised(propositions.to_vec(), n_letters, &next, 0, &accepting, &|q| {
+            arena.describe_dnf(&states[q])
+        }))
     }
 
     /// A hand-written DFA: `next(q, a)` for every state `q < n_states` and letter
@@ -141,6 +199,13 @@ impl Dfa {
             });
         }
         let n_letters = 1usize << propositions.len();
+        if n_states > MAX_STATES || n_states.saturating_mul(n_letters) > MAX_TRANSITIONS {
+            return Err(SynthError::BadAutomaton {
+                what: format!(
+                    "{n_states} states over {n_letters} letters; at most {MAX_STATES} states and {MAX_TRANSITIONS} transitions"
+                ),
+            });
+        }
         let mut table = Vec::with_capacity(n_states * n_letters);
         for q in 0..n_states {
             for a in 0..n_letters {
@@ -183,29 +248,10 @@ impl Dfa {
         next: &[usize],
         initial: usize,
         accepting: &[bool],
-        descriptions: &[String],
+        describe: &dyn Fn(usize) -> String,
     ) -> Dfa {
         let n = accepting.len();
-        // Moore refinement.
-        let mut class: Vec<usize> = accepting.iter().map(|&a| usize::from(!a)).collect();
-        let mut n_classes = class.iter().copied().max().map_or(0, |m| m + 1);
-        loop {
-            let mut sigs: BTreeMap<Vec<usize>, usize> = BTreeMap::new();
-            let mut new_class = vec![0; n];
-            for q in 0..n {
-                let mut sig = Vec::with_capacity(n_letters + 1);
-                sig.push(class[q]);
-                sig.extend((0..n_letters).map(|a| class[next[q * n_letters + a]]));
-                let len = sigs.len();
-                new_class[q] = *sigs.entry(sig).or_insert(len);
-            }
-            let count = sigs.len();
-            class = new_class;
-            if count == n_classes {
-                break;
-            }
-            n_classes = count;
-        }
+        let (class, n_classes) = refine_partition(n_letters, next, accepting);
         // Renumber classes breadth-first from the initial class (canonical numbering).
         let mut rep = vec![usize::MAX; n_classes];
         for q in (0..n).rev() {
@@ -236,7 +282,7 @@ impl Dfa {
                 table.push(DfaStateId::new(order[class[next[q * n_letters + a]]]));
             }
             acc.push(accepting[q]);
-            desc.push(descriptions[q].clone());
+            desc.push(describe(q));
         }
         let kinds = classify(n_letters, &table, &acc);
         Dfa {
@@ -331,38 +377,25 @@ impl Dfa {
         let active: Vec<bool> =
             (0..n).map(|q| reach[q] && self.kinds[q] == StateKind::Active).collect();
         let mut succ: Vec<Vec<usize>> = vec![Vec::new(); n];
+        let mut seen = vec![usize::MAX; n];
         for q in 0..n {
             if !active[q] {
                 continue;
             }
             for a in 0..self.n_letters {
                 let t = self.next[q * self.n_letters + a].index();
-                if active[t] && !succ[q].contains(&t) {
+                if active[t] && seen[t] != q {
+                    seen[t] = q;
                     succ[q].push(t);
                 }
             }
             succ[q].sort_unstable();
         }
-        let mut tarjan = Tarjan {
-            succ: &succ,
-            index: vec![usize::MAX; n],
-            low: vec![0; n],
-            on_stack: vec![false; n],
-            stack: Vec::new(),
-            counter: 0,
-            out: Vec::new(),
-        };
-        for q in 0..n {
-            if active[q] && tarjan.index[q] == usize::MAX {
-                tarjan.visit(q);
-            }
-        }
-        tarjan
-            .out
+        tarjan(&succ, &active)
             .into_iter()
             .map(|mut states| {
                 states.sort_unstable();
-                let cyclic = states.len() > 1 || succ[states[0]].contains(&states[0]);
+                let cyclic = states.len() > 1 || succ[states[0]].binary_search(&states[0]).is_ok();
                 Scc { states: states.into_iter().map(DfaStateId::new).collect(), cyclic }
             })
             .collect()
@@ -401,43 +434,216 @@ fn classify(n_letters: usize, table: &[DfaStateId], accepting: &[bool]) -> Vec<S
         .collect()
 }
 
-struct Tarjan<'a> {
-    succ: &'a [Vec<usize>],
-    index: Vec<usize>,
-    low: Vec<usize>,
-    on_stack: Vec<bool>,
-    stack: Vec<usize>,
-    counter: usize,
-    out: Vec<Vec<usize>>,
-}
-
-impl Tarjan<'_> {
-    fn visit(&mut self, v: usize) {
-        self.index[v] = self.counter;
-        self.low[v] = self.counter;
-        self.counter += 1;
-        self.stack.push(v);
-        self.on_stack[v] = true;
-        for k in 0..self.succ[v].len() {
-            let w = self.succ[v][k];
-            if self.index[w] == usize::MAX {
-                self.visit(w);
-                self.low[v] = self.low[v].min(self.low[w]);
-            } else if self.on_stack[w] {
-                self.low[v] = self.low[v].min(self.index[w]);
+/// Tarjan's SCC algorithm without recursion (an explicit stack of `(state, next
+/// successor)` frames), over the states marked in `include`, roots in increasing order.
+/// The components come out in reverse topological order, each in the order the recursive
+/// algorithm would pop it.
+fn tarjan(succ: &[Vec<usize>], include: &[bool]) -> Vec<Vec<usize>> {
+    let n = succ.len();
+    let mut index = vec![usize::MAX; n];
+    let mut low = vec![0; n];
+    let mut on_stack = vec![false; n];
+    let mut stack: Vec<usize> = Vec::new();
+    let mut frames: Vec<(usize, usize)> = Vec::new();
+    let mut counter = 0;
+    let mut out = Vec::new();
+    for root in 0..n {
+        if !include[root] || index[root] != usize::MAX {
+            continue;
+        }
+        index[root] = counter;
+        low[root] = counter;
+        counter += 1;
+        stack.push(root);
+        on_stack[root] = true;
+        frames.push((root, 0));
+        while let Some(&mut (v, ref mut k)) = frames.last_mut() {
+            if *k < succ[v].len() {
+                let w = succ[v][*k];
+                *k += 1;
+                if index[w] == usize::MAX {
+                    index[w] = counter;
+                    low[w] = counter;
+                    counter += 1;
+                    stack.push(w);
+                    on_stack[w] = true;
+                    frames.push((w, 0));
+                } else if on_stack[w] {
+                    low[v] = low[v].min(index[w]);
+                }
+                continue;
+            }
+            frames.pop();
+            if let Some(&(parent, _)) = frames.last() {
+                low[parent] = low[parent].min(low[v]);
+            }
+            if low[v] == index[v] {
+                let mut comp = Vec::new();
+                while let Some(w) = stack.pop() {
+                    on_stack[w] = false;
+                    comp.push(w);
+                    if w == v {
+                        break;
+                    }
+                }
+                out.push(comp);
             }
         }
-        if self.low[v] == self.index[v] {
-            let mut comp = Vec::new();
-            loop {
-                let w = self.stack.pop().expect("Tarjan stack");
-                self.on_stack[w] = false;
-                comp.push(w);
-                if w == v {
-                    break;
+    }
+    out
+}
+
+/// The coarsest partition of the states of a complete DFA (`next[q · n_letters + a]`) that
+/// separates accepting from non-accepting states and is compatible with the transitions:
+/// the partition refinement of Valmari and Lehtinen ("Efficient minimization of DFAs with
+/// partial transition functions", 2008; "Fast brief practical DFA minimization", 2012),
+/// O(m log n) for m transitions. Returns each state's class and the number of classes (the
+/// class numbers are arbitrary; the caller renumbers them canonically).
+fn refine_partition(n_letters: usize, next: &[usize], accepting: &[bool]) -> (Vec<usize>, usize) {
+    let n = accepting.len();
+    let m = n * n_letters;
+    // Transition t = q · n_letters + a: tail q, label a, head next[t].
+    let tail = |t: usize| t / n_letters;
+    let label = |t: usize| t % n_letters;
+    let mut blocks = Refinable::new(n);
+    let mut cords = Refinable::new(m);
+    // Worksets shared by both partitions (sized for the larger).
+    let mut marked = vec![0usize; m.max(n) + 1];
+    let mut touched: Vec<usize> = Vec::new();
+    // Initial partition: accepting states form their own block.
+    for q in 0..n {
+        if accepting[q] {
+            blocks.mark(q, &mut marked, &mut touched);
+        }
+    }
+    blocks.split(&mut marked, &mut touched);
+    // Transitions grouped by label (one cord per letter).
+    if m > 0 {
+        cords.elems.sort_by_key(|&t| label(t));
+        for (i, &t) in cords.elems.iter().enumerate() {
+            cords.loc[t] = i;
+        }
+        cords.sets = 0;
+        let mut start = 0;
+        for i in 0..=m {
+            if i == m || (i > start && label(cords.elems[i]) != label(cords.elems[start])) {
+                let s = cords.sets;
+                cords.first[s] = start;
+                cords.past[s] = i;
+                for j in start..i {
+                    cords.set[cords.elems[j]] = s;
+                }
+                cords.sets += 1;
+                start = i;
+            }
+        }
+    }
+    // Incoming transitions of each state (by head).
+    let mut in_start = vec![0usize; n + 1];
+    for &h in next {
+        in_start[h + 1] += 1;
+    }
+    for q in 0..n {
+        in_start[q + 1] += in_start[q];
+    }
+    let mut incoming = vec![0usize; m];
+    let mut fill = in_start.clone();
+    for (t, &h) in next.iter().enumerate() {
+        incoming[fill[h]] = t;
+        fill[h] += 1;
+    }
+    let (mut b, mut c) = (1, 0);
+    while c < cords.sets {
+        for i in cords.first[c]..cords.past[c] {
+            blocks.mark(tail(cords.elems[i]), &mut marked, &mut touched);
+        }
+        blocks.split(&mut marked, &mut touched);
+        c += 1;
+        while b < blocks.sets {
+            for i in blocks.first[b]..blocks.past[b] {
+                let q = blocks.elems[i];
+                for &t in &incoming[in_start[q]..in_start[q + 1]] {
+                    cords.mark(t, &mut marked, &mut touched);
                 }
             }
-            self.out.push(comp);
+            cords.split(&mut marked, &mut touched);
+            b += 1;
+        }
+    }
+    let sets = blocks.sets;
+    (blocks.set, sets)
+}
+
+/// A refinable partition of `0..n` (Valmari–Lehtinen): the elements of set `s` are
+/// `elems[first[s]..past[s]]`, `loc[e]` is the position of `e`, `set[e]` its set.
+struct Refinable {
+    sets: usize,
+    elems: Vec<usize>,
+    loc: Vec<usize>,
+    set: Vec<usize>,
+    first: Vec<usize>,
+    past: Vec<usize>,
+}
+
+impl Refinable {
+    fn new(n: usize) -> Self {
+        let mut first = vec![0; n.max(1)];
+        let mut past = vec![0; n.max(1)];
+        past[0] = n;
+        first[0] = 0;
+        Self {
+            sets: usize::from(n > 0),
+            elems: (0..n).collect(),
+            loc: (0..n).collect(),
+            set: vec![0; n],
+            first,
+            past,
+        }
+    }
+
+    /// Moves `e` to the marked front part of its set.
+    fn mark(&mut self, e: usize, marked: &mut [usize], touched: &mut Vec<usize>) {
+        let s = self.set[e];
+        let i = self.loc[e];
+        let j = self.first[s] + marked[s];
+        if i < j {
+            return; // already marked
+        }
+        self.elems[i] = self.elems[j];
+        self.loc[self.elems[i]] = i;
+        self.elems[j] = e;
+        self.loc[e] = j;
+        if marked[s] == 0 {
+            touched.push(s);
+        }
+        marked[s] += 1;
+    }
+
+    /// Splits every touched set into its marked and unmarked parts (the smaller part gets
+    /// the new set number).
+    fn split(&mut self, marked: &mut [usize], touched: &mut Vec<usize>) {
+        while let Some(s) = touched.pop() {
+            let j = self.first[s] + marked[s];
+            if j == self.past[s] {
+                marked[s] = 0;
+                continue;
+            }
+            let z = self.sets;
+            if marked[s] <= self.past[s] - j {
+                self.first[z] = self.first[s];
+                self.past[z] = j;
+                self.first[s] = j;
+            } else {
+                self.past[z] = self.past[s];
+                self.first[z] = j;
+                self.past[s] = j;
+            }
+            for i in self.first[z]..self.past[z] {
+                self.set[self.elems[i]] = z;
+            }
+            marked[s] = 0;
+            marked[z] = 0;
+            self.sets += 1;
         }
     }
 }
@@ -457,9 +663,25 @@ fn normalise(mut d: Dnf) -> Dnf {
     }
     d.sort_by(|x, y| x.len().cmp(&y.len()).then_with(|| x.cmp(y)));
     d.dedup();
+    if d.first().is_some_and(|c| c.is_empty()) {
+        // `true` absorbs every other clause.
+        return vec![vec![]];
+    }
+    // Absorption: only a strictly shorter clause can absorb another (equal ones are gone);
+    // with one clause length there is nothing to do.
+    if d.first().map(Vec::len) == d.last().map(Vec::len) {
+        return d;
+    }
+    // A kept clause that is a subset of `c` has its least obligation in `c`, so only the
+    // kept clauses indexed under an obligation of `c` are candidates.
+    let mut by_least: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
     let mut out: Dnf = Vec::with_capacity(d.len());
     for c in d {
-        if !out.iter().any(|kept| is_subset(kept, &c)) {
+        let absorbed = c.iter().any(|o| {
+            by_least.get(o).is_some_and(|kept| kept.iter().any(|&k| is_subset(&out[k], &c)))
+        });
+        if !absorbed {
+            by_least.entry(c[0]).or_default().push(out.len());
             out.push(c);
         }
     }
@@ -510,6 +732,8 @@ enum Node {
 #[derive(Default)]
 struct Arena {
     nodes: Vec<Node>,
+    /// `progress(node, letter)`, computed once per (letter, node).
+    progressed: std::cell::RefCell<BTreeMap<(Letter, usize), std::rc::Rc<Dnf>>>,
     /// Whether a node holds on every word from its first position on, syntactically
     /// (`true`, `X` of such, `U` with such a right side, `∧`/`∨` of such).
     trivially_true: Vec<bool>,
@@ -572,8 +796,12 @@ impl Arena {
         }
     }
 
-    fn progress(&self, id: usize, letter: Letter) -> Dnf {
-        match self.nodes[id] {
+    /// `prog(id, letter)` (module docs), memoised.
+    fn progress(&self, id: usize, letter: Letter) -> std::rc::Rc<Dnf> {
+        if let Some(d) = self.progressed.borrow().get(&(letter, id)) {
+            return d.clone();
+        }
+        let d = match self.nodes[id] {
             Node::True => vec![vec![]],
             Node::Lit { bit, positive } => {
                 if (letter & (1 << bit) != 0) == positive {
@@ -583,18 +811,27 @@ impl Arena {
                 }
             }
             Node::And(a, b) => dnf_and(&self.progress(a, letter), &self.progress(b, letter)),
-            Node::Or(a, b) => dnf_or(self.progress(a, letter), self.progress(b, letter)),
+            Node::Or(a, b) => {
+                dnf_or(self.progress(a, letter).as_ref().clone(), self.progress(b, letter).to_vec())
+            }
             Node::Next(a) => self.defer(a),
             Node::Until(a, b) => {
                 let stay = dnf_and(&self.progress(a, letter), &vec![vec![id]]);
-                dnf_or(self.progress(b, letter), stay)
+                dnf_or(self.progress(b, letter).as_ref().clone(), stay)
             }
-        }
+        };
+        let d = std::rc::Rc::new(d);
+        self.progressed.borrow_mut().insert((letter, id), d.clone());
+        d
     }
 
     fn progress_state(&self, state: &Dnf, letter: Letter) -> Dnf {
         let mut out: Dnf = Vec::new();
         for clause in state {
+            if let [ob] = clause.as_slice() {
+                out.extend(self.progress(*ob, letter).iter().cloned());
+                continue;
+            }
             let mut acc: Dnf = vec![vec![]];
             for &ob in clause {
                 acc = dnf_and(&acc, &self.progress(ob, letter));
@@ -812,6 +1049,170 @@ mod tests {
         }
     }
 
+    /// Moore's refinement (the construction before the partition refinement), as an oracle.
+    fn moore_classes(n_letters: usize, next: &[usize], accepting: &[bool]) -> Vec<usize> {
+        let n = accepting.len();
+        let mut class: Vec<usize> = accepting.iter().map(|&a| usize::from(!a)).collect();
+        let mut n_classes = class.iter().copied().max().map_or(0, |m| m + 1);
+        loop {
+            let mut sigs: BTreeMap<Vec<usize>, usize> = BTreeMap::new();
+            let mut new_class = vec![0; n];
+            for q in 0..n {
+                let mut sig = vec![class[q]];
+                sig.extend((0..n_letters).map(|a| class[next[q * n_letters + a]]));
+                let len = sigs.len();
+                new_class[q] = *sigs.entry(sig).or_insert(len);
+            }
+            let count = sigs.len();
+            class = new_class;
+            if count == n_classes {
+                return class;
+            }
+            n_classes = count;
+        }
+    }
+
+    /// Recursive Tarjan (the construction before the iterative one), as an oracle.
+    fn tarjan_recursive(succ: &[Vec<usize>], include: &[bool]) -> Vec<Vec<usize>> {
+        struct T<'a> {
+            succ: &'a [Vec<usize>],
+            index: Vec<usize>,
+            low: Vec<usize>,
+            on: Vec<bool>,
+            stack: Vec<usize>,
+            counter: usize,
+            out: Vec<Vec<usize>>,
+        }
+        fn visit(t: &mut T<'_>, v: usize) {
+            t.index[v] = t.counter;
+            t.low[v] = t.counter;
+            t.counter += 1;
+            t.stack.push(v);
+            t.on[v] = true;
+            for k in 0..t.succ[v].len() {
+                let w = t.succ[v][k];
+                if t.index[w] == usize::MAX {
+                    visit(t, w);
+                    t.low[v] = t.low[v].min(t.low[w]);
+                } else if t.on[w] {
+                    t.low[v] = t.low[v].min(t.index[w]);
+                }
+            }
+            if t.low[v] == t.index[v] {
+                let mut comp = Vec::new();
+                loop {
+                    let w = t.stack.pop().unwrap();
+                    t.on[w] = false;
+                    comp.push(w);
+                    if w == v {
+                        break;
+                    }
+                }
+                t.out.push(comp);
+            }
+        }
+        let n = succ.len();
+        let mut t = T {
+            succ,
+            index: vec![usize::MAX; n],
+            low: vec![0; n],
+            on: vec![false; n],
+            stack: vec![],
+            counter: 0,
+            out: vec![],
+        };
+        for q in 0..n {
+            if include[q] && t.index[q] == usize::MAX {
+                visit(&mut t, q);
+            }
+        }
+        t.out
+    }
+
+    /// Two partitions are the same when they relate the same pairs.
+    fn same_partition(a: &[usize], b: &[usize]) -> bool {
+        (0..a.len()).all(|p| (0..a.len()).all(|q| (a[p] == a[q]) == (b[p] == b[q])))
+    }
+
+    fn arb_table() -> impl Strategy<Value = (usize, Vec<usize>, Vec<bool>)> {
+        (1usize..24, 1usize..4).prop_flat_map(|(n, letters)| {
+            (
+                Just(letters),
+                prop::collection::vec(0..n, n * letters),
+                prop::collection::vec(any::<bool>(), n),
+            )
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+        /// The partition refinement finds Moore's partition on random complete DFAs.
+        #[test]
+        fn partition_refinement_matches_moore((letters, next, acc) in arb_table()) {
+            let (fast, count) = refine_partition(letters, &next, &acc);
+            let slow = moore_classes(letters, &next, &acc);
+            prop_assert!(same_partition(&fast, &slow), "{fast:?} vs {slow:?}");
+            prop_assert_eq!(count, slow.iter().copied().max().unwrap() + 1);
+        }
+
+        /// The iterative Tarjan gives the recursive one's components, in the same order.
+        #[test]
+        fn iterative_tarjan_matches_the_recursive_one((letters, next, acc) in arb_table()) {
+            let n = acc.len();
+            let succ: Vec<Vec<usize>> = (0..n)
+                .map(|q| {
+                    let mut s: Vec<usize> = next[q * letters..(q + 1) * letters].to_vec();
+                    s.sort_unstable();
+                    s.dedup();
+                    s
+                })
+                .collect();
+            let include: Vec<bool> = acc.iter().map(|a| !a).collect();
+            let succ: Vec<Vec<usize>> = succ
+                .iter()
+                .map(|s| s.iter().copied().filter(|&t| include[t]).collect())
+                .collect();
+            prop_assert_eq!(tarjan(&succ, &include), tarjan_recursive(&succ, &include));
+        }
+    }
+
+    #[test]
+    fn large_automata_are_refused_at_the_cap_and_fast() {
+        let props = vec!["dock".to_string(), "hazard".into()];
+        // F (dock & X^k hazard) must remember the last k positions where dock held: 2^k states.
+        let t = std::time::Instant::now();
+        let text = format!("F (dock & {}hazard)", "X ".repeat(20));
+        let err = Dfa::from_formula_text(&text, &props).unwrap_err();
+        assert!(matches!(err, SynthError::AutomatonTooLarge { max_states: MAX_STATES, .. }));
+        let msg = err.to_string();
+        assert!(msg.contains("4096 states") && msg.contains("24 operators"), "{msg}");
+        // Below the cap the same family builds (2^k + a few states after minimisation).
+        let ok = Dfa::from_formula_text(&format!("F (dock & {}hazard)", "X ".repeat(8)), &props)
+            .unwrap();
+        assert!(ok.n_states() > 256 && ok.n_states() < 4096, "{}", ok.n_states());
+        // A long U chain at the depth limit builds quickly.
+        let chain: Vec<&str> =
+            (0..250).map(|i| if i % 2 == 0 { "dock" } else { "hazard" }).collect();
+        let dfa = Dfa::from_formula_text(&chain.join(" U "), &props).unwrap();
+        assert!(dfa.n_states() >= 3);
+        assert!(t.elapsed().as_secs_f64() < 20.0, "{:?}", t.elapsed());
+        // Hand-written automata obey the same caps.
+        assert!(
+            Dfa::from_transitions(vec![], MAX_STATES + 1, DfaStateId::new(0), &[], |q, _| q)
+                .is_err()
+        );
+    }
+
+    #[test]
+    fn formula_trees_deeper_than_the_limit_are_refused() {
+        let mut f = Formula::Prop("a".into());
+        for _ in 0..crate::scltl::MAX_DEPTH {
+            f = Formula::Next(Box::new(f));
+        }
+        let err = Dfa::from_formula(&f, &abc()).unwrap_err();
+        assert!(matches!(err, SynthError::FormulaTooDeep { depth: 257, max: 256 }), "{err}");
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
         /// Language equivalence on every word of length ≤ 6 over three propositions.
@@ -826,7 +1227,7 @@ mod tests {
                 &dfa.next.iter().map(|q| q.index()).collect::<Vec<_>>(),
                 dfa.initial.index(),
                 &dfa.kinds.iter().map(|k| *k == StateKind::Accepting).collect::<Vec<_>>(),
-                &dfa.descriptions,
+                &|q| dfa.descriptions[q].clone(),
             );
             prop_assert_eq!(rebuilt.n_states(), dfa.n_states());
         }

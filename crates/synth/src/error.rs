@@ -29,6 +29,44 @@ pub enum SynthError {
         /// The limit.
         max: usize,
     },
+    /// A formula tree nests deeper than the parser's limit (built by hand, not parsed).
+    #[error("the formula nests {depth} levels deep; at most {max}")]
+    FormulaTooDeep {
+        /// Its depth.
+        depth: usize,
+        /// The limit ([`crate::scltl::MAX_DEPTH`]).
+        max: usize,
+    },
+    /// A formula's automaton would exceed the caps.
+    #[error(
+        "the formula's automaton needs more than {max_states} states or {max_transitions} transitions (reached {states} states; formula of {formula_size} operators and atoms over {propositions} propositions): simplify the formula or split it"
+    )]
+    AutomatonTooLarge {
+        /// States constructed when the cap was reached.
+        states: usize,
+        /// The state cap ([`crate::dfa::MAX_STATES`]).
+        max_states: usize,
+        /// The transition cap ([`crate::dfa::MAX_TRANSITIONS`]).
+        max_transitions: usize,
+        /// Nodes of the formula tree.
+        formula_size: usize,
+        /// Propositions of the alphabet.
+        propositions: usize,
+    },
+    /// A policy table holds an entry that is not an input index (e.g. a damaged file).
+    #[error(
+        "policy table {table}: cell {cell} holds input {entry}, but there are {n_inputs} inputs"
+    )]
+    InvalidPolicy {
+        /// The DFA state of the table.
+        table: usize,
+        /// The cell.
+        cell: usize,
+        /// The entry.
+        entry: u32,
+        /// Number of inputs.
+        n_inputs: usize,
+    },
     /// A hand-written automaton is malformed.
     #[error("DFA: {what}")]
     BadAutomaton {

@@ -5,6 +5,8 @@
 
 use gmdp_core::{DfaStateId, InputId, StateId};
 
+use crate::error::SynthError;
+
 /// Bits per entry for `n_inputs` inputs: `⌈log₂ n_inputs⌉` (0 for a single input).
 pub fn bits_per_input(n_inputs: usize) -> u32 {
     if n_inputs <= 1 { 0 } else { usize::BITS - (n_inputs - 1).leading_zeros() }
@@ -35,6 +37,57 @@ impl PackedInputs {
         let n_words = (n_cells as u64 * bits as u64).div_ceil(64) as usize;
         assert_eq!(words.len(), n_words, "packed policy: word count");
         Self { n_cells, bits, words }
+    }
+
+    /// From stored words, checked: the word count must match, every entry must be an input
+    /// index below `n_inputs` and the padding bits after the last entry must be 0, so that a
+    /// damaged or crafted table is refused here rather than met by the controller. `table` is
+    /// the DFA state the table belongs to (for the error).
+    ///
+    /// # Errors
+    /// [`SynthError::SizeMismatch`] for a wrong word count, [`SynthError::InvalidPolicy`] for
+    /// an entry out of range or set padding bits (reported as the cell after the last).
+    pub fn try_from_words(
+        n_cells: usize,
+        n_inputs: usize,
+        words: Vec<u64>,
+        table: usize,
+    ) -> Result<Self, SynthError> {
+        let bits = bits_per_input(n_inputs);
+        let n_words = (n_cells as u64 * bits as u64).div_ceil(64) as usize;
+        if words.len() != n_words {
+            return Err(SynthError::SizeMismatch {
+                field: "packed policy words",
+                expected: n_words,
+                got: words.len(),
+            });
+        }
+        let invalid =
+            |cell: usize, entry: u32| SynthError::InvalidPolicy { table, cell, entry, n_inputs };
+        if n_inputs == 0 {
+            return match n_cells {
+                0 => Ok(Self { n_cells, bits, words }),
+                _ => Err(invalid(0, 0)),
+            };
+        }
+        // Entries ≥ n_inputs are possible only when n_inputs is not a power of two.
+        if !n_inputs.is_power_of_two() {
+            for cell in 0..n_cells {
+                let entry = get_bits(&words, bits, cell);
+                if entry as usize >= n_inputs {
+                    return Err(invalid(cell, entry));
+                }
+            }
+        }
+        let used = n_cells as u64 * bits as u64;
+        if !used.is_multiple_of(64) {
+            let last = words[words.len() - 1];
+            let padding = last >> (used % 64);
+            if padding != 0 {
+                return Err(invalid(n_cells, padding as u32));
+            }
+        }
+        Ok(Self { n_cells, bits, words })
     }
 
     /// Number of cells.
@@ -146,6 +199,36 @@ impl Policy {
         Self { n_cells, n_inputs, tables }
     }
 
+    /// From stored tables (index = DFA state), checked: every table must have `n_cells`
+    /// entries of `bits_per_input(n_inputs)` bits (build them with
+    /// [`PackedInputs::try_from_words`], which checks the entries).
+    ///
+    /// # Errors
+    /// [`SynthError::SizeMismatch`] when a table's shape differs.
+    pub fn try_from_tables(
+        n_cells: usize,
+        n_inputs: usize,
+        tables: Vec<Option<PackedInputs>>,
+    ) -> Result<Self, SynthError> {
+        for t in tables.iter().flatten() {
+            if t.len() != n_cells {
+                return Err(SynthError::SizeMismatch {
+                    field: "policy table cells",
+                    expected: n_cells,
+                    got: t.len(),
+                });
+            }
+            if t.bits() != bits_per_input(n_inputs) {
+                return Err(SynthError::SizeMismatch {
+                    field: "policy table bits per entry",
+                    expected: bits_per_input(n_inputs) as usize,
+                    got: t.bits() as usize,
+                });
+            }
+        }
+        Ok(Self { n_cells, n_inputs, tables })
+    }
+
     /// Number of cells.
     pub fn n_cells(&self) -> usize {
         self.n_cells
@@ -230,6 +313,29 @@ mod tests {
         assert_eq!(PackedInputs::zeros(327_000_000, 5).bytes(), 122_625_000);
     }
 
+    #[test]
+    fn checked_tables_refuse_out_of_range_entries_and_padding() {
+        // 5 inputs, 3 bits: 0b111 = 7 is not an input.
+        let mut p = PackedInputs::zeros(10, 5);
+        p.set(3, 4);
+        assert!(PackedInputs::try_from_words(10, 5, p.words().to_vec(), 2).is_ok());
+        let e = PackedInputs::try_from_words(10, 5, vec![u64::MAX], 2).unwrap_err();
+        assert_eq!(e, SynthError::InvalidPolicy { table: 2, cell: 0, entry: 7, n_inputs: 5 });
+        // Words of 0xFF: entry 2 (bits 6..9) is 0b011 = 3 < 5, entry 0 is 7.
+        let e = PackedInputs::try_from_words(10, 5, vec![0xFF], 1).unwrap_err();
+        assert!(e.to_string().contains("holds input 7"), "{e}");
+        // Four inputs fill their bits: only the padding can be wrong (20 of 64 bits used).
+        assert!(PackedInputs::try_from_words(10, 4, vec![(1 << 20) - 1], 0).is_ok());
+        let e = PackedInputs::try_from_words(10, 4, vec![1 << 20], 0).unwrap_err();
+        assert!(matches!(e, SynthError::InvalidPolicy { cell: 10, .. }), "{e}");
+        // Word count.
+        let e = PackedInputs::try_from_words(10, 5, vec![0, 0], 0).unwrap_err();
+        assert!(matches!(e, SynthError::SizeMismatch { expected: 1, got: 2, .. }), "{e}");
+        // Tables of the wrong shape.
+        let e = Policy::try_from_tables(11, 5, vec![Some(p)]).unwrap_err();
+        assert!(matches!(e, SynthError::SizeMismatch { expected: 11, got: 10, .. }), "{e}");
+    }
+
     proptest! {
         /// Packing is a bijection: what is set is read back, neighbours are untouched.
         #[test]
@@ -251,7 +357,9 @@ mod tests {
                 prop_assert_eq!(p.get(k), (v + 1) % n_inputs as u32);
             }
             let q = PackedInputs::from_words(n, n_inputs, p.words().to_vec());
-            prop_assert_eq!(q, p);
+            prop_assert_eq!(&q, &p);
+            let checked = PackedInputs::try_from_words(n, n_inputs, p.words().to_vec(), 0).unwrap();
+            prop_assert_eq!(checked, p);
         }
     }
 }

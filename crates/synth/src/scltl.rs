@@ -11,6 +11,12 @@
 //! are operators and cannot name propositions. Propositions are identifiers
 //! `[A-Za-z_][A-Za-z0-9_.]*`.
 //!
+//! Formulas are bounded: a formula's tree nests at most [`MAX_DEPTH`] levels (operators
+//! inside operators), its text nests parentheses and prefix operators at most
+//! `2 × MAX_DEPTH` deep, and it has at most [`MAX_LENGTH`] bytes; deeper or longer texts are
+//! refused with the limit named, before anything recursive runs on them (the parser, the
+//! automaton construction and the evaluator all recurse over the tree).
+//!
 //! Formulas outside scLTL are rejected with a message that points at the offending token:
 //! a negation of anything but an atomic proposition, `G`/`□` (always), `R`, `W`, `M`,
 //! implication and equivalence, and `false`.
@@ -48,10 +54,61 @@ pub enum Formula {
     Eventually(Box<Formula>),
 }
 
+/// The deepest nesting a formula may have: a proposition has depth 1, every operator and
+/// every pair of parentheses around a formula adds one.
+pub const MAX_DEPTH: usize = 256;
+
+/// The longest formula text, in bytes.
+pub const MAX_LENGTH: usize = 64 * 1024;
+
 impl Formula {
-    /// Parses a formula (see the module docs for the grammar).
+    /// Parses a formula (see the module docs for the grammar and the limits).
     pub fn parse(text: &str) -> Result<Formula, ParseError> {
+        if text.len() > MAX_LENGTH {
+            return Err(ParseError::new(
+                text,
+                MAX_LENGTH,
+                format!("the formula has {} bytes; at most {MAX_LENGTH}", text.len()),
+            ));
+        }
         Parser::new(text)?.parse_all()
+    }
+
+    /// The nesting depth of the tree (a proposition has depth 1), computed without
+    /// recursion so that it is safe on any tree.
+    pub fn depth(&self) -> usize {
+        let mut max = 0;
+        let mut stack = vec![(self, 1usize)];
+        while let Some((f, d)) = stack.pop() {
+            max = max.max(d);
+            match f {
+                Formula::True | Formula::Prop(_) | Formula::NotProp(_) => {}
+                Formula::Or(a, b) | Formula::And(a, b) | Formula::Until(a, b) => {
+                    stack.push((a, d + 1));
+                    stack.push((b, d + 1));
+                }
+                Formula::Next(a) | Formula::Eventually(a) => stack.push((a, d + 1)),
+            }
+        }
+        max
+    }
+
+    /// The number of nodes of the tree (operators and atoms), computed without recursion.
+    pub fn size(&self) -> usize {
+        let mut n = 0;
+        let mut stack = vec![self];
+        while let Some(f) = stack.pop() {
+            n += 1;
+            match f {
+                Formula::True | Formula::Prop(_) | Formula::NotProp(_) => {}
+                Formula::Or(a, b) | Formula::And(a, b) | Formula::Until(a, b) => {
+                    stack.push(a);
+                    stack.push(b);
+                }
+                Formula::Next(a) | Formula::Eventually(a) => stack.push(a),
+            }
+        }
+        n
     }
 
     /// The atomic propositions the formula names, sorted and without duplicates.
@@ -244,12 +301,17 @@ struct Parser<'a> {
     text: &'a str,
     toks: Vec<(Tok, usize)>,
     pos: usize,
+    /// Nesting of the recursive calls in progress (parentheses and prefix operators).
+    nesting: usize,
 }
+
+/// A parsed sub-formula with its depth.
+type Parsed = (Formula, usize);
 
 impl<'a> Parser<'a> {
     fn new(text: &'a str) -> Result<Self, ParseError> {
         let toks = lex(text)?;
-        Ok(Self { text, toks, pos: 0 })
+        Ok(Self { text, toks, pos: 0, nesting: 0 })
     }
 
     fn peek(&self) -> &Tok {
@@ -272,11 +334,37 @@ impl<'a> Parser<'a> {
         ParseError::new(self.text, byte, message)
     }
 
+    fn too_deep(&self, byte: usize) -> ParseError {
+        self.err(
+            byte,
+            format!("the formula nests more than {MAX_DEPTH} levels deep (at most {MAX_DEPTH})"),
+        )
+    }
+
+    /// A node of depth `depth` ending at `byte`, refused when deeper than the limit.
+    fn node(&self, f: Formula, depth: usize, byte: usize) -> Result<Parsed, ParseError> {
+        if depth > MAX_DEPTH {
+            return Err(self.too_deep(byte));
+        }
+        Ok((f, depth))
+    }
+
+    /// Enters a recursive call. The parser's own stack is bounded too: by twice the depth
+    /// limit, since the fully parenthesised form of a tree of depth `d` (its `Display`)
+    /// nests parentheses and right-hand sides of `U` up to `2d` deep.
+    fn enter(&mut self, byte: usize) -> Result<(), ParseError> {
+        self.nesting += 1;
+        if self.nesting > 2 * MAX_DEPTH {
+            return Err(self.too_deep(byte));
+        }
+        Ok(())
+    }
+
     fn parse_all(mut self) -> Result<Formula, ParseError> {
         if *self.peek() == Tok::End {
             return Err(self.err(0, "empty formula"));
         }
-        let f = self.parse_or()?;
+        let (f, _) = self.parse_or()?;
         match self.peek() {
             Tok::End => Ok(f),
             Tok::RParen => Err(self.err(self.at(), "unmatched ')'")),
@@ -287,44 +375,53 @@ impl<'a> Parser<'a> {
         }
     }
 
-    fn parse_or(&mut self) -> Result<Formula, ParseError> {
-        let mut lhs = self.parse_and()?;
+    fn parse_or(&mut self) -> Result<Parsed, ParseError> {
+        let (mut lhs, mut depth) = self.parse_and()?;
         while *self.peek() == Tok::Or {
+            let at = self.at();
             self.bump();
-            let rhs = self.parse_and()?;
-            lhs = Formula::Or(Box::new(lhs), Box::new(rhs));
+            let (rhs, d) = self.parse_and()?;
+            (lhs, depth) =
+                self.node(Formula::Or(Box::new(lhs), Box::new(rhs)), depth.max(d) + 1, at)?;
         }
-        Ok(lhs)
+        Ok((lhs, depth))
     }
 
-    fn parse_and(&mut self) -> Result<Formula, ParseError> {
-        let mut lhs = self.parse_until()?;
+    fn parse_and(&mut self) -> Result<Parsed, ParseError> {
+        let (mut lhs, mut depth) = self.parse_until()?;
         while *self.peek() == Tok::And {
+            let at = self.at();
             self.bump();
-            let rhs = self.parse_until()?;
-            lhs = Formula::And(Box::new(lhs), Box::new(rhs));
+            let (rhs, d) = self.parse_until()?;
+            (lhs, depth) =
+                self.node(Formula::And(Box::new(lhs), Box::new(rhs)), depth.max(d) + 1, at)?;
         }
-        Ok(lhs)
+        Ok((lhs, depth))
     }
 
-    fn parse_until(&mut self) -> Result<Formula, ParseError> {
-        let lhs = self.parse_unary()?;
+    fn parse_until(&mut self) -> Result<Parsed, ParseError> {
+        let (lhs, depth) = self.parse_unary()?;
         if *self.peek() == Tok::Until {
+            let at = self.at();
             self.bump();
-            let rhs = self.parse_until()?;
-            return Ok(Formula::Until(Box::new(lhs), Box::new(rhs)));
+            self.enter(at)?;
+            let (rhs, d) = self.parse_until()?;
+            self.nesting -= 1;
+            return self.node(Formula::Until(Box::new(lhs), Box::new(rhs)), depth.max(d) + 1, at);
         }
-        Ok(lhs)
+        Ok((lhs, depth))
     }
 
-    fn parse_unary(&mut self) -> Result<Formula, ParseError> {
+    fn parse_unary(&mut self) -> Result<Parsed, ParseError> {
         let at = self.at();
         match self.peek().clone() {
             Tok::Not => {
                 self.bump();
-                let operand = self.parse_unary()?;
+                self.enter(at)?;
+                let (operand, _) = self.parse_unary()?;
+                self.nesting -= 1;
                 match operand {
-                    Formula::Prop(p) => Ok(Formula::NotProp(p)),
+                    Formula::Prop(p) => Ok((Formula::NotProp(p), 1)),
                     other => Err(self.err(
                         at,
                         format!(
@@ -333,28 +430,35 @@ impl<'a> Parser<'a> {
                     )),
                 }
             }
-            Tok::Next => {
+            Tok::Next | Tok::Eventually => {
+                let next = *self.peek() == Tok::Next;
                 self.bump();
-                Ok(Formula::Next(Box::new(self.parse_unary()?)))
-            }
-            Tok::Eventually => {
-                self.bump();
-                Ok(Formula::Eventually(Box::new(self.parse_unary()?)))
+                self.enter(at)?;
+                let (operand, d) = self.parse_unary()?;
+                self.nesting -= 1;
+                let f = if next {
+                    Formula::Next(Box::new(operand))
+                } else {
+                    Formula::Eventually(Box::new(operand))
+                };
+                self.node(f, d + 1, at)
             }
             Tok::True => {
                 self.bump();
-                Ok(Formula::True)
+                Ok((Formula::True, 1))
             }
             Tok::Ident(name) => {
                 self.bump();
-                Ok(Formula::Prop(name))
+                Ok((Formula::Prop(name), 1))
             }
             Tok::LParen => {
                 self.bump();
                 if *self.peek() == Tok::RParen {
                     return Err(self.err(self.at(), "empty parentheses"));
                 }
+                self.enter(at)?;
                 let inner = self.parse_or()?;
+                self.nesting -= 1;
                 if *self.peek() != Tok::RParen {
                     return Err(self.err(
                         self.at(),
@@ -578,6 +682,34 @@ pub(crate) mod tests {
         assert!(!Formula::parse("a").unwrap().is_good_prefix(&[], &props));
         // A proposition missing from the list is false everywhere.
         assert!(Formula::parse("!zz").unwrap().is_good_prefix(&[a], &props));
+    }
+
+    #[test]
+    fn nesting_beyond_the_limits_is_refused_without_recursing_into_it() {
+        // Tree depth: 256 is allowed, 257 is not (prefix operators and binary chains alike).
+        let ok = format!("{}a", "X ".repeat(MAX_DEPTH - 1));
+        assert_eq!(Formula::parse(&ok).unwrap().depth(), MAX_DEPTH);
+        for text in [
+            format!("{}a", "X ".repeat(MAX_DEPTH)),
+            format!("{}a", "F ".repeat(10_000)),
+            vec!["a"; MAX_DEPTH + 1].join(" | "),
+            vec!["a"; MAX_DEPTH + 1].join(" & "),
+            vec!["a"; MAX_DEPTH + 1].join(" U "),
+            format!("{}a{}", "(".repeat(10_000), ")".repeat(10_000)),
+            format!("{}a", "!".repeat(10_000)),
+        ] {
+            let err = Formula::parse(&text).unwrap_err();
+            assert!(err.message().contains("at most 256"), "{}", err.message());
+        }
+        // Long texts are refused by length.
+        let long = vec!["a"; 40_000].join("|");
+        assert!(Formula::parse(&long).unwrap_err().message().contains("at most 65536"));
+        // The fully parenthesised form of a formula at the depth limit parses back.
+        let chain = vec!["a"; MAX_DEPTH].join(" U ");
+        let f = Formula::parse(&chain).unwrap();
+        assert_eq!(f.depth(), MAX_DEPTH);
+        assert_eq!(Formula::parse(&f.to_string()).unwrap(), f);
+        assert_eq!(f.size(), 2 * MAX_DEPTH - 1);
     }
 
     /// Random scLTL formulas over `a, b, c` (also used by the DFA tests).
