@@ -45,6 +45,16 @@ pub enum AbstractionError {
         /// Why.
         reason: String,
     },
+    /// A numerical routine (SVD, symmetric eigen-decomposition, Cholesky, the SDP) failed or
+    /// produced a non-finite result on the named quantity (e.g. entries so large that
+    /// products overflow).
+    #[error("numerical failure in {what}: {reason}")]
+    Numeric {
+        /// The quantity (matrix) the routine ran on.
+        what: &'static str,
+        /// What happened, with the offending value when there is one.
+        reason: String,
+    },
     /// A DRN file could not be parsed.
     #[error("DRN line {line}: {reason}")]
     Drn {

@@ -173,6 +173,27 @@ impl GriddingProblem {
         if !(self.epsilon > 0.0) || !self.epsilon.is_finite() {
             return bad("epsilon", format!("{} is not > 0", self.epsilon));
         }
+        for (field, m) in [("A", &self.a), ("B_w", &self.b_w), ("C", &self.c)] {
+            if let Some(k) = m.iter().position(|x| !(x.abs() <= MAX_ENTRY_MAGNITUDE)) {
+                let (i, j) = (k % m.nrows(), k / m.nrows());
+                return bad(
+                    field,
+                    format!(
+                        "entry ({i}, {j}) = {:e} is not finite or beyond ±{MAX_ENTRY_MAGNITUDE:e}",
+                        m[(i, j)]
+                    ),
+                );
+            }
+        }
+        if let Some(h) = self.error_half_widths.iter().find(|h| !(**h <= MAX_ENTRY_MAGNITUDE)) {
+            return bad(
+                "error half-widths",
+                format!("{h} is not finite or beyond {MAX_ENTRY_MAGNITUDE:e}"),
+            );
+        }
+        if self.epsilon > MAX_ENTRY_MAGNITUDE {
+            return bad("epsilon", format!("{:e} is beyond {MAX_ENTRY_MAGNITUDE:e}", self.epsilon));
+        }
         // Necessary for any relation: e = 0 must map into the ellipsoid, and ‖β‖_D ≥ ‖C β‖.
         let worst_output = self.vertices().iter().map(|b| (&self.c * b).norm()).fold(0.0, f64::max);
         if worst_output > self.epsilon {
@@ -228,24 +249,81 @@ impl GriddingProblem {
     }
 }
 
-fn sym_eigen(m: &DMatrix<f64>) -> SymmetricEigen<f64, nalgebra::Dyn> {
-    let s = (m + m.transpose()) * 0.5;
-    SymmetricEigen::new(s)
+/// The largest magnitude an entry of a gridding problem may have: products of a few such
+/// entries (the SDP data, `FᵀF`, the whitened matrices) stay finite in f64.
+pub const MAX_ENTRY_MAGNITUDE: f64 = 1e100;
+
+/// Iteration cap of the eigen-decompositions and SVDs (they converge in a few dozen
+/// sweeps on the small matrices here; the cap turns a stall into an error).
+const MAX_NITER: usize = 10_000;
+
+fn numeric(what: &'static str, reason: impl Into<String>) -> AbstractionError {
+    AbstractionError::Numeric { what, reason: reason.into() }
 }
 
-fn spectral_norm(m: &DMatrix<f64>) -> f64 {
-    if m.nrows() == 0 || m.ncols() == 0 {
-        return 0.0;
+fn require_finite(what: &'static str, m: &DMatrix<f64>) -> Result<()> {
+    match m.iter().position(|x| !x.is_finite()) {
+        None => Ok(()),
+        Some(k) => {
+            let (i, j) = (k % m.nrows().max(1), k / m.nrows().max(1));
+            Err(numeric(what, format!("entry ({i}, {j}) is {:e} (overflow)", m[(i, j)])))
+        }
     }
-    m.clone().svd(false, false).singular_values.max()
+}
+
+fn sym_eigen(what: &'static str, m: &DMatrix<f64>) -> Result<SymmetricEigen<f64, nalgebra::Dyn>> {
+    require_finite(what, m)?;
+    let s = (m + m.transpose()) * 0.5;
+    let eig = SymmetricEigen::try_new(s, f64::EPSILON, MAX_NITER)
+        .ok_or_else(|| numeric(what, "the symmetric eigen-decomposition did not converge"))?;
+    if eig.eigenvalues.iter().chain(eig.eigenvectors.iter()).any(|x| !x.is_finite()) {
+        return Err(numeric(what, "the eigen-decomposition produced a non-finite value"));
+    }
+    Ok(eig)
+}
+
+/// `(U, σ, Vᵀ)` of `m` (singular values in no particular order).
+fn svd(
+    what: &'static str,
+    m: &DMatrix<f64>,
+) -> Result<(DMatrix<f64>, nalgebra::DVector<f64>, DMatrix<f64>)> {
+    require_finite(what, m)?;
+    let svd = m
+        .clone()
+        .try_svd_unordered(true, true, f64::EPSILON, MAX_NITER)
+        .ok_or_else(|| numeric(what, "the SVD did not converge"))?;
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
+        return Err(numeric(what, "the SVD returned no singular vectors"));
+    };
+    let s = svd.singular_values;
+    if s.iter().chain(u.iter()).chain(vt.iter()).any(|x| !x.is_finite()) {
+        return Err(numeric(what, "the SVD produced a non-finite value"));
+    }
+    Ok((u, s, vt))
+}
+
+fn spectral_norm(what: &'static str, m: &DMatrix<f64>) -> Result<f64> {
+    if m.nrows() == 0 || m.ncols() == 0 {
+        return Ok(0.0);
+    }
+    require_finite(what, m)?;
+    let svd = m
+        .clone()
+        .try_svd_unordered(false, false, f64::EPSILON, MAX_NITER)
+        .ok_or_else(|| numeric(what, "the SVD did not converge"))?;
+    let s = svd.singular_values.iter().copied().fold(0.0, f64::max);
+    if !s.is_finite() || svd.singular_values.iter().any(|x| x.is_nan()) {
+        return Err(numeric(what, format!("the spectral norm is {s}")));
+    }
+    Ok(s)
 }
 
 /// Upper bound and attained value of `max_{‖z‖ ≤ 1} ‖F z + g‖²`.
-fn trust_region_max(f: &DMatrix<f64>, g: &DVector<f64>) -> (f64, f64) {
+fn trust_region_max(f: &DMatrix<f64>, g: &DVector<f64>) -> Result<(f64, f64)> {
     let h = f.transpose() * f;
     let q = f.transpose() * g;
     let gg = g.dot(g);
-    let eig = sym_eigen(&h);
+    let eig = sym_eigen("FᵀF of the invariance check", &h)?;
     let lam = &eig.eigenvalues;
     let v = &eig.eigenvectors;
     let qt = v.transpose() * &q;
@@ -306,16 +384,23 @@ fn trust_region_max(f: &DMatrix<f64>, g: &DVector<f64>) -> (f64, f64) {
     if q.norm() > 0.0 {
         eval(&(&q / q.norm()));
     }
-    (upper, attained.min(upper))
+    if !upper.is_finite() {
+        return Err(numeric("the invariance check", format!("the worst case is {upper}")));
+    }
+    Ok((upper, attained.min(upper)))
 }
 
 /// Re-verifies `(D, G, K)` for `problem` (see the module docs).
+///
+/// # Errors
+/// [`AbstractionError::Numeric`] when a decomposition fails or overflows (a `D` that is not
+/// positive definite is not an error: the verification fails).
 pub fn verify(
     problem: &GriddingProblem,
     d: &DMatrix<f64>,
     g: &DMatrix<f64>,
     k: Option<&DMatrix<f64>>,
-) -> Verification {
+) -> Result<Verification> {
     let eps = problem.epsilon;
     let method =
         "exact worst case (trust-region dual bound) per vertex; λ_min(D − CᵀC); r = ε‖G L⁻ᵀ‖₂";
@@ -329,13 +414,14 @@ pub fn verify(
     };
     let dsym = (d + d.transpose()) * 0.5;
     let ctc = problem.c.transpose() * &problem.c;
-    let output_margin = sym_eigen(&(&dsym - &ctc)).eigenvalues.min();
+    let output_margin = sym_eigen("D − CᵀC", &(&dsym - &ctc))?.eigenvalues.min();
+    require_finite("D", &dsym)?;
     let Some(chol) = dsym.clone().cholesky() else {
-        return fail(output_margin);
+        return Ok(fail(output_margin));
     };
     let l = chol.l();
     let Some(l_inv) = l.clone().try_inverse() else {
-        return fail(output_margin);
+        return Ok(fail(output_margin));
     };
     let l_inv_t = l_inv.transpose();
     let abar = problem.closed_loop(g, k);
@@ -344,21 +430,21 @@ pub fn verify(
     let mut worst_attained: f64 = 0.0;
     for beta in problem.vertices() {
         let gvec = l.transpose() * &beta;
-        let (up, at) = trust_region_max(&f, &gvec);
+        let (up, at) = trust_region_max(&f, &gvec)?;
         worst = worst.max(up);
         worst_attained = worst_attained.max(at);
     }
     let invariance_ratio = worst.sqrt() / eps;
     let invariance_ratio_attained = worst_attained.sqrt() / eps;
-    let r = eps * spectral_norm(&(g * &l_inv_t)) * (1.0 + 1e-12);
-    Verification {
+    let r = eps * spectral_norm("G L⁻ᵀ", &(g * &l_inv_t))? * (1.0 + 1e-12);
+    Ok(Verification {
         verified: invariance_ratio <= 1.0 && output_margin >= 0.0 && r.is_finite(),
         invariance_ratio,
         invariance_ratio_attained,
         output_margin,
         r,
         method,
-    }
+    })
 }
 
 /// Verifies a candidate and packages it (shared by the routes).
@@ -371,10 +457,10 @@ pub(crate) fn finish_pub(
     lambda: Option<f64>,
     route: Route,
     solves: usize,
-) -> GriddingRelation {
-    let verification = verify(problem, &d, &g, k.as_ref());
+) -> Result<GriddingRelation> {
+    let verification = verify(problem, &d, &g, k.as_ref())?;
     let delta = if verification.verified { delta_of_r(verification.r) } else { 1.0 };
-    GriddingRelation {
+    Ok(GriddingRelation {
         epsilon: problem.epsilon,
         delta,
         r: verification.r,
@@ -386,7 +472,7 @@ pub(crate) fn finish_pub(
         route,
         verification,
         solves,
-    }
+    })
 }
 
 /// The norm-bound route (no SDP solver needed); see the module docs.
@@ -408,7 +494,7 @@ pub fn norm_bound_relation(problem: &GriddingProblem) -> Result<GriddingRelation
         });
     };
     let ctc = problem.c.transpose() * &problem.c;
-    let c = sym_eigen(&ctc).eigenvalues.max().max(1e-300) * (1.0 + 1e-12);
+    let c = sym_eigen("CᵀC", &ctc)?.eigenvalues.max().max(1e-300) * (1.0 + 1e-12);
     let rho = problem.epsilon / c.sqrt();
     // A margin of 1e-9 so that the padded re-verification passes.
     let kappa = 1.0 - problem.vertex_norm() / rho - 1e-9;
@@ -421,26 +507,25 @@ pub fn norm_bound_relation(problem: &GriddingProblem) -> Result<GriddingRelation
             ),
         });
     }
-    let project = |m: &DMatrix<f64>| -> DMatrix<f64> {
-        let svd = m.clone().svd(true, true);
-        let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
-        let s = svd.singular_values.map(|x| x.min(kappa * (1.0 - 1e-12)));
-        u * DMatrix::from_diagonal(&s) * vt
+    let project = |m: &DMatrix<f64>| -> Result<DMatrix<f64>> {
+        let (u, s, vt) = svd("Ā (projection onto ‖Ā‖₂ ≤ κ)", m)?;
+        let s = s.map(|x| x.min(kappa * (1.0 - 1e-12)));
+        Ok(u * DMatrix::from_diagonal(&s) * vt)
     };
-    let objective = |abar: &DMatrix<f64>| spectral_norm(&(&w * (abar - &problem.a)));
-    let mut abar = project(&problem.a);
+    let objective =
+        |abar: &DMatrix<f64>| spectral_norm("B_w⁻¹ (Ā − A)", &(&w * (abar - &problem.a)));
+    let mut abar = project(&problem.a)?;
     let mut best = abar.clone();
-    let mut best_val = objective(&abar);
-    let step0 = 0.5 * (best_val.max(1e-12))
-        / (spectral_norm(&w).max(1e-300) * spectral_norm(&w).max(1e-300));
+    let mut best_val = objective(&abar)?;
+    let w_norm = spectral_norm("B_w⁻¹", &w)?.max(1e-300);
+    let step0 = 0.5 * (best_val.max(1e-12)) / (w_norm * w_norm);
     for t in 0..4000 {
         let x = &w * (&abar - &problem.a);
-        let svd = x.clone().svd(true, true);
-        let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
-        let imax = svd.singular_values.imax();
+        let (u, s, vt) = svd("B_w⁻¹ (Ā − A)", &x)?;
+        let imax = s.imax();
         let grad = w.transpose() * (u.column(imax) * vt.row(imax));
-        abar = project(&(&abar - grad * (step0 / ((t + 1) as f64).sqrt())));
-        let val = objective(&abar);
+        abar = project(&(&abar - grad * (step0 / ((t + 1) as f64).sqrt())))?;
+        let val = objective(&abar)?;
         if val < best_val {
             best_val = val;
             best = abar.clone();
@@ -448,7 +533,7 @@ pub fn norm_bound_relation(problem: &GriddingProblem) -> Result<GriddingRelation
     }
     let g = &w * (&best - &problem.a);
     let d = DMatrix::identity(n, n) * c;
-    Ok(finish_pub(problem, d, g, None, rho * best_val, None, Route::NormBound, 0))
+    finish_pub(problem, d, g, None, rho * best_val, None, Route::NormBound, 0)
 }
 
 /// The gridding relation by the best available route: the LMI line search when the `sdp`
@@ -487,16 +572,38 @@ mod tests {
         }
     }
 
+    /// Entries so large that products overflow are errors naming the matrix, never panics
+    /// (nalgebra's SVD panics on the NaN such products make; the checked routes do not run it).
+    #[test]
+    fn huge_entries_are_errors_not_panics() {
+        let mut p = iso(0.5, 0.5, &[0.01, 0.01], 0.1);
+        p.a = DMatrix::from_row_slice(2, 2, &[1e308, 0.0, 1.0, 1.0]);
+        let e = gridding_relation(&p, &LmiSettings::DEFAULT).unwrap_err();
+        assert!(e.to_string().contains("A: entry (0, 0) = 1e308"), "{e}");
+        let e = norm_bound_relation(&p).unwrap_err();
+        assert!(e.to_string().contains("A: entry"), "{e}");
+        // Below the entry limit but overflowing in products: a numeric error.
+        let m = DMatrix::from_row_slice(2, 2, &[f64::INFINITY, 0.0, 1.0, 1.0]);
+        let e = spectral_norm("M", &m).unwrap_err();
+        assert!(e.to_string().contains("numerical failure in M"), "{e}");
+        let e = sym_eigen("M", &m).unwrap_err();
+        assert!(matches!(e, AbstractionError::Numeric { what: "M", .. }), "{e}");
+        let big = DMatrix::from_row_slice(2, 2, &[1e300, 1e300, 1e300, 1e300]);
+        let e = verify(&p, &DMatrix::identity(2, 2), &big, None);
+        assert!(e.is_err() || !e.unwrap().verified);
+    }
+
     #[test]
     fn verification_rejects_a_bad_certificate() {
         let p = iso(0.95, 0.5, &[0.05, 0.05], 0.2);
         // G = 0 leaves Ā = 0.95 I: 0.95·0.2 + 0.0707 > 0.2, not invariant.
-        let v = verify(&p, &DMatrix::identity(2, 2), &DMatrix::zeros(2, 2), None);
+        let v = verify(&p, &DMatrix::identity(2, 2), &DMatrix::zeros(2, 2), None).unwrap();
         assert!(!v.verified && v.invariance_ratio > 1.0);
         assert!((v.invariance_ratio - (0.95 + 0.0707107 / 0.2)).abs() < 1e-6);
         // D below CᵀC fails the output check.
         let v =
-            verify(&p, &(DMatrix::identity(2, 2) * 0.5), &(DMatrix::identity(2, 2) * -1.0), None);
+            verify(&p, &(DMatrix::identity(2, 2) * 0.5), &(DMatrix::identity(2, 2) * -1.0), None)
+                .unwrap();
         assert!(!v.verified && v.output_margin < 0.0);
     }
 

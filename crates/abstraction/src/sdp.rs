@@ -376,7 +376,7 @@ pub(crate) fn lmi_relation(
             Some(best_l),
             Route::Lmi,
             solves,
-        );
+        )?;
         if rel.verification.verified {
             return Ok(rel);
         }

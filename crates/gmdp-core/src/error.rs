@@ -62,6 +62,19 @@ pub enum CoreError {
         /// The value.
         value: f64,
     },
+    /// A finite value whose use in f64 overflows or underflows (e.g. a standard deviation
+    /// whose square, the variance, is 0 or ∞ in f64).
+    #[error("{field}[{index}] = {value:e}: {reason}")]
+    Unrepresentable {
+        /// The field.
+        field: &'static str,
+        /// Index inside the field.
+        index: usize,
+        /// The value as given.
+        value: f64,
+        /// What goes wrong.
+        reason: &'static str,
+    },
     /// A covariance matrix is not symmetric.
     #[error(
         "covariance is not symmetric: entry ({row}, {col}) = {upper} but ({col}, {row}) = {lower}"

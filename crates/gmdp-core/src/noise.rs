@@ -27,9 +27,20 @@ pub struct Covariance {
 }
 
 impl Covariance {
-    /// Σ = diag(variances). Every variance must be finite and > 0.
+    /// Σ = diag(variances). Every variance must be finite and > 0, and not subnormal (below
+    /// `f64::MIN_POSITIVE` ≈ 2.2e-308, where it has lost its precision).
     pub fn from_variances(variances: &[f64]) -> Result<Self> {
         check_positive("variances", variances)?;
+        for (index, &value) in variances.iter().enumerate() {
+            if value < f64::MIN_POSITIVE {
+                return Err(CoreError::Unrepresentable {
+                    field: "variances",
+                    index,
+                    value,
+                    reason: "subnormal in f64 (below 2.2e-308)",
+                });
+            }
+        }
         let n = variances.len();
         let matrix = DMatrix::from_diagonal(&DVector::from_column_slice(variances));
         let chol_lower =
@@ -37,9 +48,29 @@ impl Covariance {
         Ok(Self { matrix, chol_lower, diagonal: true })
     }
 
-    /// Σ = diag(std_devs²). Every standard deviation must be finite and > 0.
+    /// Σ = diag(std_devs²). Every standard deviation must be finite and > 0, and its square
+    /// (the variance) a finite, normal f64: σ between about 1.5e-154 and 1.3e154.
     pub fn from_std_devs(std_devs: &[f64]) -> Result<Self> {
         check_positive("std_devs", std_devs)?;
+        for (index, &value) in std_devs.iter().enumerate() {
+            let var = value * value;
+            if var < f64::MIN_POSITIVE {
+                return Err(CoreError::Unrepresentable {
+                    field: "std_devs",
+                    index,
+                    value,
+                    reason: "its square, the variance, underflows in f64 (σ must be ≥ 1.5e-154)",
+                });
+            }
+            if !var.is_finite() {
+                return Err(CoreError::Unrepresentable {
+                    field: "std_devs",
+                    index,
+                    value,
+                    reason: "its square, the variance, overflows in f64 (σ must be ≤ 1.3e154)",
+                });
+            }
+        }
         let n = std_devs.len();
         let matrix =
             DMatrix::from_diagonal(&DVector::from_iterator(n, std_devs.iter().map(|s| s * s)));
@@ -435,6 +466,19 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn covariance_rejects_magnitudes_that_underflow_or_overflow() {
+        let e = Covariance::from_std_devs(&[1.0, 1e-300]).unwrap_err();
+        assert!(matches!(e, CoreError::Unrepresentable { field: "std_devs", index: 1, .. }), "{e}");
+        assert!(
+            e.to_string().contains("std_devs[1] = 1e-300") && e.to_string().contains("underflows")
+        );
+        let e = Covariance::from_std_devs(&[1e200]).unwrap_err();
+        assert!(e.to_string().contains("1e200") && e.to_string().contains("overflows"), "{e}");
+        assert!(Covariance::from_variances(&[1e-310]).is_err());
+        assert!(Covariance::from_std_devs(&[1e-150, 1e150]).is_ok());
+    }
 
     #[test]
     fn covariance_rejects_bad_input() {

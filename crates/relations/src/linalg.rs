@@ -49,16 +49,25 @@ pub(crate) fn norm_upper(v: &[Interval]) -> f64 {
 
 /// An upper bound of the spectral norm `‖M‖₂`: the largest singular value from a
 /// backward-stable SVD, inflated by a relative 1e-10 (far above its rounding error for the
-/// small matrices used here) and capped by the Frobenius norm, which is a sound bound.
+/// small matrices used here) and capped by the Frobenius norm, which is a sound bound (and
+/// the answer when the SVD fails, e.g. on non-finite entries: never a panic).
 pub(crate) fn spectral_norm_upper(m: &DMatrix<f64>) -> f64 {
     if m.is_empty() {
         return 0.0;
     }
     let entries: Vec<Interval> = m.iter().map(|x| Interval::point(*x)).collect();
     let frobenius = norm_upper(&entries);
-    let svd = m.clone().svd(false, false);
-    let sigma = svd.singular_values.iter().copied().fold(0.0, f64::max);
-    (sigma * (1.0 + 1e-10)).next_up().min(frobenius)
+    // An SVD that fails (does not converge, or meets values whose products overflow)
+    // leaves the Frobenius norm, which is sound on its own (∞ for such entries).
+    let sigma = m
+        .clone()
+        .try_svd_unordered(false, false, f64::EPSILON, 10_000)
+        .map(|svd| svd.singular_values.iter().copied().fold(0.0, f64::max))
+        .filter(|s| s.is_finite());
+    match sigma {
+        Some(sigma) => (sigma * (1.0 + 1e-10)).next_up().min(frobenius),
+        None => frobenius,
+    }
 }
 
 /// `A(θ)ᵢⱼ = A₀ᵢⱼ + Σₖ θₖ Aₖᵢⱼ` as an interval (θ a point).

@@ -122,19 +122,44 @@ enum Node {
     Sin(Expr),
 }
 
-/// An expression tree (cheap to clone: nodes are shared).
+/// An expression tree (cheap to clone: nodes are shared), with its depth.
 #[derive(Clone, Debug)]
-pub struct Expr(Arc<Node>);
+pub struct Expr(Arc<Node>, u32);
+
+/// The deepest expression that [`ExprDynamics::new`] and [`ExprAdversaryFamily::new`]
+/// accept: evaluation, substitution, rendering and normalisation recurse over the tree, so
+/// the depth bounds their stack (a constant or variable has depth 1).
+pub const MAX_EXPR_DEPTH: usize = 256;
 
 impl Expr {
     fn node(n: Node) -> Self {
-        Expr(Arc::new(n))
+        let child = |e: &Expr| e.1;
+        let depth = match &n {
+            Node::Const(_) | Node::Var(_) => 0,
+            Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) => child(a).max(child(b)),
+            Node::Neg(a) | Node::Recip(a) | Node::Cos(a) | Node::Sin(a) => child(a),
+        };
+        Expr(Arc::new(n), depth.saturating_add(1))
+    }
+
+    /// The depth of the tree (1 for a constant or a variable).
+    pub fn depth(&self) -> usize {
+        self.1 as usize
+    }
+
+    /// The constant `c`, or an error naming `field` when `c` is not finite (for constants
+    /// computed from user data, e.g. a product of physical parameters that overflows).
+    pub fn try_constant(c: f64, field: &'static str) -> crate::error::Result<Self> {
+        if !c.is_finite() {
+            return Err(crate::error::CoreError::NotFinite { field, index: 0, value: c });
+        }
+        Ok(Self::constant(c))
     }
 
     /// The constant `c`.
     ///
     /// # Panics
-    /// If `c` is not finite (caller bug).
+    /// If `c` is not finite (caller bug; [`Expr::try_constant`] reports it instead).
     pub fn constant(c: f64) -> Self {
         assert!(c.is_finite(), "expression constant must be finite, got {c}");
         // Normalise −0 to 0 so that structurally equal constants compare equal.

@@ -149,6 +149,13 @@ fn check_vars(
     exprs: &[Expr],
     allowed: &dyn Fn(Slot) -> Option<usize>,
 ) -> Result<()> {
+    if let Some(e) = exprs.iter().find(|e| e.depth() > super::MAX_EXPR_DEPTH) {
+        return Err(CoreError::OutOfRange {
+            field: "expression depth",
+            value: e.depth() as f64,
+            range: "[1, 256] (MAX_EXPR_DEPTH)",
+        });
+    }
     for e in exprs {
         for v in e.vars() {
             match allowed(v.slot) {
@@ -179,8 +186,9 @@ pub struct ExprDynamics {
 impl ExprDynamics {
     /// Dynamics with argument sizes `dims` and components `exprs` (one per state axis).
     ///
-    /// Fails when the number of expressions differs from `dims.state` or an expression reads
-    /// a variable outside the declared sizes (or a `Hidden`/`Aux` variable).
+    /// Fails when the number of expressions differs from `dims.state`, an expression reads
+    /// a variable outside the declared sizes (or a `Hidden`/`Aux` variable) or is deeper than
+    /// [`super::MAX_EXPR_DEPTH`].
     pub fn new(name: impl Into<String>, dims: Dims, exprs: Vec<Expr>) -> Result<Self> {
         if exprs.len() != dims.state {
             return Err(CoreError::DimensionMismatch {
@@ -367,6 +375,25 @@ impl LinearDynamics {
 mod tests {
     use super::*;
     use nalgebra::DMatrix;
+
+    #[test]
+    fn expressions_deeper_than_the_limit_are_refused() {
+        let mut e = Expr::state(0);
+        for _ in 1..super::super::MAX_EXPR_DEPTH {
+            e = e.cos();
+        }
+        assert_eq!(e.depth(), super::super::MAX_EXPR_DEPTH);
+        let dims = Dims { state: 1, input: 0, observation: 0, disturbance: 0, param: 0 };
+        assert!(ExprDynamics::new("ok", dims, vec![e.clone()]).is_ok());
+        let deeper = e.sin() + 1.0;
+        assert_eq!(deeper.depth(), super::super::MAX_EXPR_DEPTH + 2);
+        let err = ExprDynamics::new("deep", dims, vec![deeper]).unwrap_err();
+        assert!(err.to_string().contains("expression depth"), "{err}");
+        assert!(
+            Expr::try_constant(f64::INFINITY, "k_psi").unwrap_err().to_string().contains("k_psi")
+        );
+        assert_eq!(Expr::try_constant(2.0, "k").unwrap().as_const(), Some(2.0));
+    }
 
     #[test]
     fn compiled_program_matches_tree_evaluation() {
