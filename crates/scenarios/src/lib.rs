@@ -7,6 +7,7 @@
 
 pub mod cli;
 pub mod conventions;
+pub mod folder;
 pub mod intersection;
 pub mod modelfile;
 pub mod registry;

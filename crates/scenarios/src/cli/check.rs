@@ -47,7 +47,7 @@ pub struct Args {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Cells per state axis (overrides the file's grid).
-    #[arg(long, value_parser = common::parse_count_list)]
+    #[arg(long, value_parser = common::parse_count_list, allow_hyphen_values = true)]
     pub cells: Option<common::CellCounts>,
     /// The gridding mode the memory estimate and the verdict refer to (default: the file's).
     #[arg(long)]
@@ -59,7 +59,7 @@ pub struct Args {
     #[arg(long, value_parser = common::parse_reading)]
     pub reading: Option<NoiseReading>,
     /// Memory limit of the synthesis, in GiB.
-    #[arg(long, default_value = "8", value_parser = common::parse_nonnegative)]
+    #[arg(long, default_value = "8", value_parser = common::parse_gib, allow_hyphen_values = true)]
     pub memory_limit_gib: f64,
     /// Print one JSON object.
     #[arg(long)]

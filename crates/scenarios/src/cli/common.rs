@@ -70,6 +70,85 @@ pub fn out(line: impl AsRef<str>) {
 /// one value rather than as repeated occurrences.
 pub type CellCounts = Vec<usize>;
 
+/// The most worker threads `--threads` accepts (each reserves a stack; more threads than
+/// this cannot make a run faster on any machine this tool targets).
+pub const MAX_THREADS: usize = 1024;
+
+/// The most sweeps a run may ask for (`--sweeps`, `--max-sweeps`, `--checkpoint-every`, the
+/// model file's `synthesis.max_sweeps` / `fixed_sweeps`); a checkpoint claiming more is
+/// implausible and refused.
+pub const MAX_SWEEPS: usize = 100_000_000;
+
+/// The longest Monte-Carlo episode (`--horizon`, `simulation.horizon`).
+pub const MAX_HORIZON: usize = 1_000_000_000;
+
+/// The most simulated steps (runs × horizon) of one Monte-Carlo call: at about 10⁷ steps per
+/// second and thread, more is hours of computation.
+pub const MAX_SIMULATED_STEPS: u128 = 10_000_000_000;
+
+/// Points per axis of the δ₂ grid of `surrogate deltas --grid` (N² evaluations).
+pub const MAX_DELTA2_GRID: usize = 4096;
+
+/// `--threads`: 1 to [`MAX_THREADS`].
+pub fn parse_threads(s: &str) -> Result<usize, String> {
+    let n = parse_positive_usize(s)?;
+    if n > MAX_THREADS {
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        return Err(format!(
+            "{n} worker threads exceed the cap of {MAX_THREADS} (each reserves a stack of about 2 MiB, {} MiB in all; this machine has {cores} cores)",
+            n.saturating_mul(2)
+        ));
+    }
+    Ok(n)
+}
+
+/// A sweep count: 1 to [`MAX_SWEEPS`].
+pub fn parse_sweeps(s: &str) -> Result<usize, String> {
+    let n = parse_positive_usize(s)?;
+    if n > MAX_SWEEPS {
+        return Err(format!("{n} sweeps exceed the cap of {MAX_SWEEPS}"));
+    }
+    Ok(n)
+}
+
+/// A horizon: 1 to [`MAX_HORIZON`].
+pub fn parse_horizon(s: &str) -> Result<usize, String> {
+    let n = parse_positive_usize(s)?;
+    if n > MAX_HORIZON {
+        return Err(format!("{n} steps exceed the cap of {MAX_HORIZON}"));
+    }
+    Ok(n)
+}
+
+/// Refuses a Monte-Carlo run before anything is allocated when its outcomes would not fit
+/// in `memory_limit_gib` (one [`gmdp_core::Outcome`] is kept per episode) or it would
+/// simulate more than [`MAX_SIMULATED_STEPS`] steps; `runs_from` and `horizon_from` name
+/// where the numbers came from (a flag or the model file's field).
+pub fn check_monte_carlo(
+    runs: u64,
+    horizon: usize,
+    memory_limit_gib: f64,
+    runs_from: &str,
+    horizon_from: &str,
+) -> anyhow::Result<()> {
+    let per_run = std::mem::size_of::<gmdp_core::Outcome>() as u128;
+    let bytes = runs as u128 * per_run;
+    let limit = (memory_limit_gib * (1u64 << 30) as f64) as u128;
+    if bytes > limit {
+        return Err(bad_input(format!(
+            "{runs_from} {runs}: the outcomes need about {bytes} bytes ({:.1} GiB, {per_run} bytes per run), over the memory limit of {limit} bytes; refused before allocating (lower the runs or raise --memory-limit-gib)",
+            bytes as f64 / (1u64 << 30) as f64
+        )));
+    }
+    let steps = runs as u128 * horizon as u128;
+    if steps > MAX_SIMULATED_STEPS {
+        return Err(bad_input(format!(
+            "{runs_from} {runs} × {horizon_from} {horizon} = {steps} simulated steps exceed the cap of {MAX_SIMULATED_STEPS} (at about 10⁷ steps per second and thread that is hours); lower the runs or the horizon"
+        )));
+    }
+    Ok(())
+}
+
 /// `usize ≥ 1`.
 pub fn parse_positive_usize(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
@@ -109,13 +188,17 @@ pub fn parse_number_list(s: &str) -> Result<Vec<f64>, String> {
         .collect()
 }
 
-/// A comma-separated list of positive integers (grid cell counts per axis).
+/// A comma-separated list of positive integers (grid cell counts per axis, each at most
+/// 4294967295; their product is checked against the memory limit where it is used).
 pub fn parse_count_list(s: &str) -> Result<Vec<usize>, String> {
     s.split(',')
         .map(|p| {
             let p = p.trim();
             match p.parse::<usize>() {
                 Ok(0) => Err(format!("cell count 0 in '{s}': every axis needs at least one cell")),
+                Ok(n) if n > u32::MAX as usize => {
+                    Err(format!("cell count {n} in '{s}' exceeds 4294967295"))
+                }
                 Ok(n) => Ok(n),
                 Err(_) => Err(format!("'{p}' in '{s}' is not a positive integer")),
             }
@@ -138,6 +221,14 @@ pub fn parse_probability(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
         _ => Err(format!("'{s}' is not a number in [0, 1]")),
+    }
+}
+
+/// A memory limit in GiB: a finite number ≥ 0 (at most 1 PiB).
+pub fn parse_gib(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=1024.0 * 1024.0).contains(&v) => Ok(v),
+        _ => Err(format!("'{s}' is not a number of GiB in [0, 1048576]")),
     }
 }
 

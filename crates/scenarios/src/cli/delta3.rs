@@ -29,7 +29,7 @@ pub struct Args {
     #[arg(long)]
     pub scenario: String,
     /// Cells per axis `a,b,c,d` (default: the paper-size grid 125,105,125,200).
-    #[arg(long, value_parser = common::parse_count_list)]
+    #[arg(long, value_parser = common::parse_count_list, allow_hyphen_values = true)]
     pub cells: Option<common::CellCounts>,
     /// Gridding error: `exact` (±h/2, cell integrals) or `compatible` (±h, snapped mean).
     #[arg(long, default_value = "exact")]
@@ -38,7 +38,7 @@ pub struct Args {
     #[arg(long, default_value = "variance", value_parser = common::parse_reading)]
     pub reading: NoiseReading,
     /// ε₃ (output distance).
-    #[arg(long, default_value = "0.2", value_parser = common::parse_nonnegative)]
+    #[arg(long, default_value = "0.2", value_parser = common::parse_nonnegative, allow_hyphen_values = true)]
     pub eps: f64,
     /// `auto` (the LMI route when built with it, else the norm bound) or `norm-bound`.
     #[arg(long, default_value = "auto")]

@@ -61,12 +61,24 @@ pub struct Args {
     #[arg(long, conflicts_with = "csv")]
     pub no_csv: bool,
     /// Points per axis of the δ₂ grid over (v̂_A, v̂_S), endpoints included (≥ 2).
-    #[arg(long, default_value = "61", value_parser = common::parse_positive_usize)]
+    #[arg(long, default_value = "61", value_parser = parse_grid, allow_hyphen_values = true)]
     pub grid: usize,
     /// The adversary's hidden box H as `βlo,βhi,Ψlo,Ψhi` (default X_β^E × X_Ψ^E); used by
     /// the inclusion check and by δ₂.
     #[arg(long, allow_hyphen_values = true)]
     pub hidden: Option<String>,
+}
+
+fn parse_grid(s: &str) -> Result<usize, String> {
+    let n = common::parse_positive_usize(s)?;
+    if n > common::MAX_DELTA2_GRID {
+        return Err(format!(
+            "{n} points per axis exceed the cap of {} ({} evaluations of δ₂)",
+            common::MAX_DELTA2_GRID,
+            n as u128 * n as u128
+        ));
+    }
+    Ok(n)
 }
 
 fn parse_norm(s: &str) -> Result<DeltaNorm, String> {

@@ -45,7 +45,7 @@ pub struct Args {
     pub model: Option<std::path::PathBuf>,
     /// Cells per axis (intersection default 6,6,6,6: explicit rows are dense, keep exports
     /// small; model files: the file's grid).
-    #[arg(long, value_parser = common::parse_count_list)]
+    #[arg(long, value_parser = common::parse_count_list, allow_hyphen_values = true)]
     pub cells: Option<common::CellCounts>,
     /// `exact` (cell integrals) or `compatible` (snapped mean, Toeplitz; tolerance 1e-6 for
     /// the intersection, `abstraction.truncation` for model files). Default: exact, or the
@@ -62,17 +62,17 @@ pub struct Args {
     #[arg(long, value_parser = common::parse_reading)]
     pub reading: Option<NoiseReading>,
     /// ε of the labels (0: plain labels).
-    #[arg(long, default_value = "0", value_parser = common::parse_nonnegative)]
+    #[arg(long, default_value = "0", value_parser = common::parse_nonnegative, allow_hyphen_values = true)]
     pub eps: f64,
     /// The initial state: an index (1-based), a name of the model file's initial states, or
     /// coordinates (intersection `vA,sA,vE,sE`); `init` labels the cell containing it.
     #[arg(long, default_value = "1", allow_hyphen_values = true)]
     pub init: String,
     /// Transitions below this probability are dropped (lost mass goes to `outside`).
-    #[arg(long, default_value = "1e-12", value_parser = common::parse_probability)]
+    #[arg(long, default_value = "1e-12", value_parser = common::parse_probability, allow_hyphen_values = true)]
     pub min_entry: f64,
     /// Refuse to build when the explicit model would need more memory than this (GiB).
-    #[arg(long, default_value = "4", value_parser = common::parse_nonnegative)]
+    #[arg(long, default_value = "4", value_parser = common::parse_gib, allow_hyphen_values = true)]
     pub memory_limit_gib: f64,
     /// Print one JSON object.
     #[arg(long)]

@@ -3,6 +3,13 @@
 //! Contract: flags and JSON keys named by the issues are public; they are added to, never
 //! renamed. Every subcommand exits with code 2 and a one-line message on bad input, and 1 on
 //! a failure that is not the user's input (e.g. a file that cannot be written).
+//!
+//! No panic escapes [`main`]: a panic is a bug, and the panic hook prints one line
+//! (`surrogate: internal error: panicked at FILE:LINE:COL: message`) for the first panic of
+//! the process and nothing for later ones (so that a bug met by every worker thread is not
+//! reported thousands of times), and the command exits with code [`EXIT_INTERNAL`] (70, as
+//! `EX_SOFTWARE` of sysexits). `SURROGATE_TEST_PANIC=main|workers` makes a command panic on
+//! purpose (in the main thread, or in every worker thread), for the test of this mapping.
 
 use clap::{Parser, Subcommand};
 
@@ -22,7 +29,7 @@ pub use common::{BadInput, bad_input};
 #[command(name = "surrogate", version, about, long_about = None)]
 pub struct Cli {
     /// Worker threads (default: all cores). Results do not depend on it.
-    #[arg(long, global = true, value_parser = common::parse_positive_usize)]
+    #[arg(long, global = true, value_parser = common::parse_threads, allow_hyphen_values = true)]
     pub threads: Option<usize>,
     /// The subcommand.
     #[command(subcommand)]
@@ -48,8 +55,58 @@ pub enum Command {
     Reproduce(reproduce::Args),
 }
 
-/// Parses the command line, runs it and returns the process exit code.
+/// The exit code of an internal error (a caught panic).
+pub const EXIT_INTERNAL: i32 = 70;
+
+/// Installs the one-line panic hook (module docs).
+pub fn install_panic_hook() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    static REPORTED: AtomicBool = AtomicBool::new(false);
+    std::panic::set_hook(Box::new(|info| {
+        if REPORTED.swap(true, Ordering::SeqCst) {
+            return;
+        }
+        let location = info.location().map_or_else(
+            || "an unknown place".to_string(),
+            |l| format!("{}:{}:{}", l.file(), l.line(), l.column()),
+        );
+        let payload = info.payload();
+        let message = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "(no message)".into());
+        common::print_error_line(&format!(
+            "internal error: panicked at {location}: {message} (a bug of surrogate; please report it with the command line)"
+        ));
+    }));
+}
+
+/// Parses the command line, runs it and returns the process exit code; a panic anywhere
+/// in the command is caught and mapped to [`EXIT_INTERNAL`] with one line on stderr.
 pub fn main() -> i32 {
+    install_panic_hook();
+    std::panic::catch_unwind(run_cli).unwrap_or(EXIT_INTERNAL)
+}
+
+/// A deliberate panic for the test of the panic mapping (`SURROGATE_TEST_PANIC`).
+fn injected_panic() {
+    match std::env::var("SURROGATE_TEST_PANIC").as_deref() {
+        Ok("main") => panic!("injected panic (SURROGATE_TEST_PANIC=main)"),
+        Ok("workers") => {
+            use rayon::prelude::*;
+            let n = rayon::current_num_threads() * 64;
+            (0..n).into_par_iter().for_each(|i| {
+                if i < n {
+                    panic!("injected panic in a worker (SURROGATE_TEST_PANIC=workers)");
+                }
+            });
+        }
+        _ => {}
+    }
+}
+
+fn run_cli() -> i32 {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
@@ -76,6 +133,7 @@ pub fn main() -> i32 {
         // A second initialisation can only fail if a pool exists already; keep it then.
         let _ = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global();
     }
+    injected_panic();
     let result = match cli.command {
         Command::Simulate(args) => simulate::run(args),
         Command::Synth(args) => synth::run(args),

@@ -22,7 +22,7 @@ pub struct Args {
     #[arg(long)]
     pub full: bool,
     /// Cells per axis of (v_A, s_A, v_S, s_S); overrides --full.
-    #[arg(long, value_parser = common::parse_count_list)]
+    #[arg(long, value_parser = common::parse_count_list, allow_hyphen_values = true)]
     pub cells: Option<common::CellCounts>,
     /// Gridding of the transition probabilities.
     #[arg(long, default_value = "exact")]
@@ -40,13 +40,13 @@ pub struct Args {
     #[arg(long)]
     pub quiet: bool,
     /// Monte-Carlo episodes per initial state.
-    #[arg(long, default_value = "1000", value_parser = common::parse_positive_u64)]
+    #[arg(long, default_value = "1000", value_parser = common::parse_positive_u64, allow_hyphen_values = true)]
     pub runs: u64,
     /// Seed of the Monte Carlo.
-    #[arg(long, default_value = "0")]
+    #[arg(long, default_value = "0", allow_hyphen_values = true)]
     pub seed: u64,
     /// Memory limit of abstraction and synthesis, GiB.
-    #[arg(long, default_value = "16")]
+    #[arg(long, default_value = "16", value_parser = common::parse_gib, allow_hyphen_values = true)]
     pub memory_limit_gib: f64,
 }
 
@@ -78,6 +78,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.memory_limit_gib
         )));
     }
+    // The Monte Carlo of every reading and initial state runs `--runs` episodes of 200 steps.
+    common::check_monte_carlo(args.runs, 200, args.memory_limit_gib, "--runs", "horizon")?;
     let opts = Options {
         results_root: args.results.clone(),
         name: args.name.clone(),

@@ -76,19 +76,19 @@ pub struct Args {
     #[arg(long, default_value = "nominal")]
     pub theta: String,
     /// Step cap of an episode (undecided runs count as failures; default 200, or the file's).
-    #[arg(long, value_parser = common::parse_positive_usize, allow_hyphen_values = true)]
+    #[arg(long, value_parser = common::parse_horizon, allow_hyphen_values = true)]
     pub horizon: Option<usize>,
     /// Cells per axis of the synthesis behind `--controller synth`.
-    #[arg(long, value_parser = common::parse_count_list)]
-    pub cells: Option<Vec<usize>>,
+    #[arg(long, value_parser = common::parse_count_list, allow_hyphen_values = true)]
+    pub cells: Option<common::CellCounts>,
     /// Gridding of the synthesis behind `--controller synth`.
     #[arg(long)]
     pub gridding: Option<String>,
     /// A fixed sweep count for the synthesis behind `--controller synth`.
-    #[arg(long, value_parser = common::parse_positive_usize)]
+    #[arg(long, value_parser = common::parse_sweeps, allow_hyphen_values = true)]
     pub sweeps: Option<usize>,
     /// Memory limit of the synthesis behind `--controller synth`, in GiB.
-    #[arg(long, default_value = "8", value_parser = common::parse_nonnegative)]
+    #[arg(long, default_value = "8", value_parser = common::parse_gib, allow_hyphen_values = true)]
     pub memory_limit_gib: f64,
     /// Print one JSON object.
     #[arg(long)]
@@ -183,7 +183,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let policy_dir =
         args.controller.as_deref().and_then(|c| c.strip_prefix("policy:")).map(PathBuf::from);
     let source = match (&args.scenario, &args.model, &policy_dir) {
-        (None, None, Some(dir)) if saved::is_model_folder(dir) => None,
+        (None, None, Some(dir)) => {
+            // The folder alone: its manifest says which kind it is (and a damaged or
+            // incomplete folder is named with what is wrong).
+            let folder = crate::folder::Verified::open(dir)
+                .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?;
+            match folder.folder_format() {
+                Some(saved::SAVE_FORMAT) => None,
+                Some(crate::intersection::synthesis::SAVE_FORMAT) => {
+                    return Err(bad_input(format!(
+                        "--controller policy:{}: an intersection controller; give --scenario intersection (or --model FILE of the intersection template) with it",
+                        dir.display()
+                    )));
+                }
+                other => {
+                    return Err(bad_input(format!(
+                        "--controller policy:{}: {}: unknown folder format {other:?}",
+                        dir.display(),
+                        dir.join(crate::folder::MANIFEST).display()
+                    )));
+                }
+            }
+        }
         _ => Some(registry::resolve(args.scenario.as_deref(), args.model.as_deref())?),
     };
     match source {
@@ -229,6 +250,13 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         None => Some(parse_const_controller(&case, &controller_text)?),
     };
     let theta = parse_theta(&case, &args.theta)?;
+    common::check_monte_carlo(
+        runs,
+        horizon,
+        args.memory_limit_gib,
+        if args.runs.is_some() { "--runs" } else { "simulation.runs" },
+        if args.horizon.is_some() { "--horizon" } else { "simulation.horizon" },
+    )?;
     let system = case.closed_loop().context("building A × E")?;
     let validity = case.validity_region(args.discard);
     let config = McConfig { runs, seed, horizon, par: Par::Rayon, params: theta };
@@ -412,6 +440,25 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
             )));
         }
     };
+    // Where the numbers come from: the flag, or the file's field with its line.
+    let from = |given: bool, flag: &str, field: &str| {
+        if given {
+            flag.to_string()
+        } else {
+            file.error(field, "").to_string().trim_end_matches([' ', ':']).to_string()
+        }
+    };
+    let (runs_from, horizon_from) = (
+        from(args.runs.is_some(), "--runs", "simulation.runs"),
+        from(args.horizon.is_some(), "--horizon", "simulation.horizon"),
+    );
+    common::check_monte_carlo(
+        args.runs.unwrap_or(file.simulation.runs),
+        args.horizon.unwrap_or(file.simulation.horizon),
+        args.memory_limit_gib,
+        &runs_from,
+        &horizon_from,
+    )?;
     let controller = match (loaded, text.as_str()) {
         (Some(l), _) => {
             let rule = l.choice;

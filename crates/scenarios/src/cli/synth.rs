@@ -31,7 +31,9 @@
 //! `--checkpoint-every` sweeps (atomically: temporary file, then rename); `--resume`
 //! continues from it bit-identically. `--save DIR` and `--checkpoint DIR` refuse to write
 //! into an existing, non-empty folder without `--force` (`--resume` reuses its checkpoint
-//! folder by design).
+//! folder by design), and both are checked writable before any work. `--save` writes the
+//! folder as a unit ([`crate::folder`]): a kill leaves the old or the new controller, never a
+//! mix; `--force` replaces only a folder that holds nothing but a saved controller.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -47,6 +49,7 @@ use synth::{
 
 use super::common::{self, bad_input, out};
 use crate::conventions::NoiseReading;
+use crate::folder::Staging;
 use crate::intersection::Intersection;
 use crate::intersection::synthesis::{self as glue, SaveInfo};
 use crate::modelfile::checkpoint::{self, CheckpointWriter};
@@ -96,19 +99,19 @@ pub struct Args {
     #[arg(long)]
     pub initial: Option<String>,
     /// A fixed number of sweeps (the reference tutorials use 60) instead of a threshold.
-    #[arg(long, value_parser = common::parse_positive_usize, allow_hyphen_values = true)]
+    #[arg(long, value_parser = common::parse_sweeps, allow_hyphen_values = true)]
     pub sweeps: Option<usize>,
     /// Convergence threshold on the sup-norm change of a sweep.
     #[arg(long, value_parser = common::parse_nonnegative, allow_hyphen_values = true)]
     pub threshold: Option<f64>,
     /// Sweep cap when iterating to the threshold (reaching it is reported, never silent).
-    #[arg(long, value_parser = common::parse_positive_usize, allow_hyphen_values = true)]
+    #[arg(long, value_parser = common::parse_sweeps, allow_hyphen_values = true)]
     pub max_sweeps: Option<usize>,
     /// Also compute an upper bound (interval iteration).
     #[arg(long)]
     pub upper_bound: bool,
     /// Memory limit of the operator and synthesis, in GiB (checked before allocating).
-    #[arg(long, default_value = "8", value_parser = common::parse_nonnegative, allow_hyphen_values = true)]
+    #[arg(long, default_value = "8", value_parser = common::parse_gib, allow_hyphen_values = true)]
     pub memory_limit_gib: f64,
     /// Write the value field, the policy and grid metadata into this folder.
     #[arg(long)]
@@ -120,7 +123,7 @@ pub struct Args {
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
     /// Sweeps between checkpoints.
-    #[arg(long, default_value = "25", value_parser = common::parse_positive_usize, requires = "checkpoint")]
+    #[arg(long, default_value = "25", value_parser = common::parse_sweeps, requires = "checkpoint", allow_hyphen_values = true)]
     pub checkpoint_every: usize,
     /// Continue from the checkpoint in `--checkpoint DIR`.
     #[arg(long, requires = "checkpoint")]
@@ -233,17 +236,55 @@ fn memory_limit(gib: f64) -> MemoryLimit {
     MemoryLimit::gib(gib)
 }
 
-/// Checks `--save` and `--checkpoint` before any work, returns the state to resume from.
-fn prepare_outputs(args: &Args, fingerprint: &str) -> anyhow::Result<Option<SynthState>> {
-    if let Some(dir) = &args.save {
-        saved::check_output_dir(dir, "--save", args.force)?;
-        if args.checkpoint.as_deref() == Some(dir.as_path()) {
-            return Err(bad_input("--save and --checkpoint must name different folders"));
-        }
+/// What [`prepare_outputs`] sets up before any work.
+struct Outputs {
+    /// The staging folder of `--save` (created now, so an unwritable place fails early).
+    stage: Option<Staging>,
+    /// The state to resume from (`--resume`), checked.
+    resume: Option<SynthState>,
+}
+
+/// Checks `--save` and `--checkpoint` before any work (both must be writable: the save's
+/// staging folder is created and the checkpoint folder probed), and reads and checks the
+/// state to resume from against the sweep cap of `stopping`.
+fn prepare_outputs(args: &Args, fingerprint: &str, stopping: Stopping) -> anyhow::Result<Outputs> {
+    if let Some(dir) = &args.save
+        && args.checkpoint.as_deref() == Some(dir.as_path())
+    {
+        return Err(bad_input("--save and --checkpoint must name different folders"));
     }
-    match &args.checkpoint {
-        Some(dir) => checkpoint::prepare(dir, args.resume, args.force, fingerprint),
-        None => Ok(None),
+    let resume = match &args.checkpoint {
+        Some(dir) => {
+            let cap = match stopping {
+                Stopping::Sweeps(n) => n,
+                Stopping::Converge { max_sweeps, .. } => max_sweeps,
+            };
+            if !args.resume {
+                checkpoint::probe_writable(dir)?;
+            }
+            let state = checkpoint::prepare(dir, args.resume, args.force, fingerprint, cap)?;
+            if args.resume {
+                checkpoint::probe_writable(dir)?;
+            }
+            state
+        }
+        None => None,
+    };
+    let stage = match &args.save {
+        Some(dir) => Some(Staging::prepare(dir, "--save", args.force)?),
+        None => None,
+    };
+    Ok(Outputs { stage, resume })
+}
+
+/// A resume state that does not fit the run is the user's input (exit code 2), named with
+/// the checkpoint file.
+fn resume_error(args: &Args, e: anyhow::Error) -> anyhow::Error {
+    match (e.downcast_ref::<synth::SynthError>(), &args.checkpoint) {
+        (Some(synth::SynthError::BadResume { .. }), Some(dir)) => {
+            bad_input(format!("--resume: {}: {e}", checkpoint::state_path(dir).display()))
+        }
+        _ => e,
     }
 }
 
@@ -458,18 +499,19 @@ pub fn run_model(args: &Args, file: &ModelFile, text: &str) -> anyhow::Result<(V
     let overrides = model_overrides(args, file)?;
     let settings = Settings::resolve(file, &overrides)?;
     let fingerprint = model_fingerprint(text, &settings);
-    let resume = prepare_outputs(args, &fingerprint)?;
+    let Outputs { stage, resume } = prepare_outputs(args, &fingerprint, settings.stopping)?;
     let resumed_at = resume.as_ref().map(sweeps_done);
     let mut obs = observer(args, &fingerprint)?;
-    let run = pipeline::run(file, settings, memory_limit(args.memory_limit_gib), &mut obs, resume)?;
+    let run = pipeline::run(file, settings, memory_limit(args.memory_limit_gib), &mut obs, resume)
+        .map_err(|e| resume_error(args, e))?;
     let mut summary =
         model_summary(file, &run, args, resumed_at.is_some(), start.elapsed().as_secs_f64());
     let obj = summary.as_object_mut().expect("object");
     obj.insert("resumed_at_sweep".into(), json!(resumed_at));
     obj.insert("sweeps_this_run".into(), json!(obs.sweeps));
     obj.insert("checkpoints_written".into(), json!(obs.writer.as_ref().map(|w| w.written)));
-    if let Some(dir) = &args.save {
-        saved::save(dir, file, text, &run, &summary)
+    if let (Some(dir), Some(stage)) = (&args.save, stage) {
+        saved::save(stage, file, text, &run, &summary)
             .with_context(|| format!("--save {}", dir.display()))?;
     }
     Ok((summary, run))
@@ -642,13 +684,21 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         o.stopping,
         args.upper_bound
     );
-    let resume = prepare_outputs(args, &fingerprint)?;
+    let Outputs { stage, resume } = prepare_outputs(args, &fingerprint, o.stopping)?;
     let resumed = resume.is_some();
     let resumed_at = resume.as_ref().map(sweeps_done);
-    let abs = glue::build_abstraction(case, &setup).context("building the abstraction")?;
+    let mut obs = observer(args, &fingerprint)?;
+    // The automaton first: a formula whose automaton is too large is refused before the
+    // abstraction is built.
     let formula = case.params().spec.formula.clone();
-    let dfa = Dfa::from_formula_text(&formula, abs.labels.propositions())
-        .with_context(|| format!("the specification '{formula}'"))?;
+    let propositions: Vec<String> = glue::PROPOSITIONS.iter().map(|p| p.to_string()).collect();
+    let dfa = Dfa::from_formula_text(&formula, &propositions).map_err(|e| {
+        bad_input(format!(
+            "{}: spec.formula: '{formula}': {e}",
+            file.map_or("data/intersection.toml", |f| f.origin.as_str())
+        ))
+    })?;
+    let abs = glue::build_abstraction(case, &setup).context("building the abstraction")?;
     let (delta, delta_parts, relation_d): (
         Box<dyn CellDelta>,
         Value,
@@ -674,7 +724,6 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             args.memory_limit_gib
         )));
     }
-    let mut obs = observer(args, &fingerprint)?;
     let t_synth = Instant::now();
     let result: Synthesis = synthesize_from(
         abs.operator.as_ref(),
@@ -684,7 +733,8 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         &config,
         &mut obs,
         resume,
-    )?;
+    )
+    .map_err(|e| resume_error(args, e.into()))?;
     let synth_s = t_synth.elapsed().as_secs_f64();
 
     // Best-in-ε looks only at related cells: the relation's D-ellipsoid when δ is computed.
@@ -737,13 +787,14 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         "delta_range": [delta.min(), delta.max()],
         "relation_d": relation_d.as_ref().map(glue::relation_d_json),
     });
-    if let Some(dir) = &args.save {
+    if let (Some(dir), Some(stage)) = (&args.save, stage) {
         let info = SaveInfo {
             scenario: o.label.clone(),
             formula: formula.clone(),
             settings: settings.clone(),
+            model_fingerprint: glue::params_fingerprint(case),
         };
-        glue::save(dir, &info, &abs.grid, &abs.inputs, abs.labels.as_ref(), &dfa, &result)
+        glue::save(stage, &info, &abs.grid, &abs.inputs, abs.labels.as_ref(), &dfa, &result)
             .with_context(|| format!("--save {}", dir.display()))?;
     }
     let wall_s = start.elapsed().as_secs_f64();

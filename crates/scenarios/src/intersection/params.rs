@@ -1,6 +1,6 @@
 //! The parameter file of the intersection case study (`data/intersection.toml`).
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use serde::Deserialize;
 
 /// The built-in parameter file.
@@ -161,36 +161,76 @@ impl IntersectionParams {
         Ok(p)
     }
 
-    pub(crate) fn validate(&self) -> anyhow::Result<()> {
-        fn interval(field: &str, iv: [f64; 2]) -> anyhow::Result<()> {
-            if !iv[0].is_finite() || !iv[1].is_finite() {
-                bail!("{field} = [{}, {}] has a non-finite bound", iv[0], iv[1]);
+    pub(crate) fn validate(&self) -> Result<(), ParamError> {
+        let bad = |field: String, message: String| Err(ParamError { field, message });
+        // Every number: finite and of a magnitude that keeps the model meaningful in f64.
+        let num = |field: &str, v: f64| -> Result<(), ParamError> {
+            if !v.is_finite() {
+                return bad(field.into(), format!("{v} is not a finite number"));
             }
+            if v.abs() > MAX_MAGNITUDE {
+                return bad(
+                    field.into(),
+                    format!(
+                        "{v:e} is beyond ±{MAX_MAGNITUDE:e}: rescale the model (numbers this large make it meaningless in f64)"
+                    ),
+                );
+            }
+            Ok(())
+        };
+        let interval = |field: &str, iv: [f64; 2]| -> Result<(), ParamError> {
+            num(field, iv[0])?;
+            num(field, iv[1])?;
             if iv[0] > iv[1] {
-                bail!("{field} = [{}, {}] is inverted", iv[0], iv[1]);
+                return bad(field.into(), format!("[{}, {}] is inverted", iv[0], iv[1]));
             }
             Ok(())
-        }
-        fn positive(field: &str, v: f64) -> anyhow::Result<()> {
-            if !(v > 0.0) || !v.is_finite() {
-                bail!("{field} = {v} must be finite and > 0");
+        };
+        // Strictly positive physical quantities: within [1e-9, 1e9].
+        let positive = |field: &str, v: f64| -> Result<(), ParamError> {
+            num(field, v)?;
+            if !(v > 0.0) {
+                return bad(field.into(), format!("{v} must be > 0"));
+            }
+            if v < MIN_POSITIVE {
+                return bad(
+                    field.into(),
+                    format!(
+                        "{v:e} is below {MIN_POSITIVE:e}: rescale the model (a quantity this small makes it meaningless in f64)"
+                    ),
+                );
             }
             Ok(())
-        }
+        };
         positive("tau", self.tau)?;
+        for (f, v) in [
+            ("agent.a1", self.agent.a1),
+            ("agent.a2", self.agent.a2),
+            ("agent.a3", self.agent.a3),
+            ("agent.b", self.agent.b),
+            ("environment.a4", self.environment.a4),
+            ("environment.a5", self.environment.a5),
+        ] {
+            num(f, v)?;
+        }
         interval("agent.theta", self.agent.theta)?;
         interval("environment.theta", self.environment.theta)?;
+        num("agent.theta_nominal", self.agent.theta_nominal)?;
+        num("environment.theta_nominal", self.environment.theta_nominal)?;
         if !(self.agent.theta[0] <= self.agent.theta_nominal
             && self.agent.theta_nominal <= self.agent.theta[1])
         {
-            bail!("agent.theta_nominal = {} is outside agent.theta", self.agent.theta_nominal);
+            return bad(
+                "agent.theta_nominal".into(),
+                format!("{} is outside agent.theta", self.agent.theta_nominal),
+            );
         }
         if !(self.environment.theta[0] <= self.environment.theta_nominal
             && self.environment.theta_nominal <= self.environment.theta[1])
         {
-            bail!(
-                "environment.theta_nominal = {} is outside environment.theta",
-                self.environment.theta_nominal
+            return bad(
+                "environment.theta_nominal".into(),
+                format!("{} is outside environment.theta", self.environment.theta_nominal),
             );
         }
         for (i, iv) in self.agent.state_space.iter().enumerate() {
@@ -219,14 +259,34 @@ impl IntersectionParams {
         ] {
             positive(name, v)?;
         }
+        // The constants of the environment's expressions (deltas::environment_exprs).
+        let e = &self.environment;
+        let k_beta = e.cornering * e.gravity * e.friction;
+        let k_psi = e.cornering * e.gravity * e.wheelbase * e.friction * e.mass / e.yaw_inertia;
+        for (name, v) in [("C g μ", k_beta), ("C g l μ m / I_z", k_psi)] {
+            if !(v.abs() <= MAX_MAGNITUDE) || v == 0.0 {
+                return bad(
+                    "environment".into(),
+                    format!(
+                        "the product {name} = {v:e} of its parameters is 0, not finite or beyond ±{MAX_MAGNITUDE:e}: rescale the parameters"
+                    ),
+                );
+            }
+        }
         if self.environment.state_space[3][0] <= 0.0 {
-            bail!(
-                "environment.state_space[3] (velocity) must stay > 0, got lower bound {}",
-                self.environment.state_space[3][0]
+            return bad(
+                "environment.state_space[3]".into(),
+                format!(
+                    "the velocity must stay > 0, got lower bound {}",
+                    self.environment.state_space[3][0]
+                ),
             );
         }
-        if self.proxy.n_inputs < 1 {
-            bail!("proxy.n_inputs = {} must be ≥ 1", self.proxy.n_inputs);
+        if self.proxy.n_inputs < 1 || self.proxy.n_inputs > 65_536 {
+            return bad(
+                "proxy.n_inputs".into(),
+                format!("{} must be in 1..=65536", self.proxy.n_inputs),
+            );
         }
         for (i, iv) in self.regions.collision.iter().enumerate() {
             interval(&format!("regions.collision[{i}]"), *iv)?;
@@ -235,13 +295,36 @@ impl IntersectionParams {
             interval(&format!("regions.target[{i}]"), *iv)?;
         }
         if self.initial_states.is_empty() {
-            bail!("initial_states is empty");
+            return bad("initial_states".into(), "is empty".into());
         }
-        for s in &self.initial_states {
-            if s.proxy.iter().any(|v| !v.is_finite()) {
-                bail!("initial state '{}' has a non-finite coordinate", s.name);
+        for (k, s) in self.initial_states.iter().enumerate() {
+            for v in s.proxy {
+                num(&format!("initial_states[{k}].state"), v)?;
             }
         }
         Ok(())
     }
 }
+
+/// The largest magnitude of a parameter (as for linear model files).
+pub const MAX_MAGNITUDE: f64 = crate::modelfile::MAX_MAGNITUDE;
+
+/// The smallest strictly positive physical quantity (τ, noise, C, g, μ, l, m, I_z).
+pub const MIN_POSITIVE: f64 = 1e-9;
+
+/// An invalid parameter: the field (e.g. `environment.wheelbase`) and what is wrong.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParamError {
+    /// The field, relative to the parameter file's top level.
+    pub field: String,
+    /// What is wrong, with the value.
+    pub message: String,
+}
+
+impl std::fmt::Display for ParamError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.field, self.message)
+    }
+}
+
+impl std::error::Error for ParamError {}

@@ -3,8 +3,9 @@
 //! (value fields and policy with grid metadata) that `surrogate simulate --controller
 //! policy:DIR` loads back.
 //!
-//! Saved folder (`surrogate synth --save DIR`), every file written atomically (temporary
-//! file, then rename):
+//! Saved folder (`surrogate synth --save DIR`), written as a unit ([`crate::folder`]: a
+//! temporary sibling swapped into place, sealed by `manifest.json` with every file's size and
+//! checksum, the fingerprint of the case study's parameters and the grid):
 //!
 //! | file | content |
 //! | --- | --- |
@@ -14,7 +15,7 @@
 //! | `p_initial.f64` | per cell, the value when the cell is the initial state (DFA in its initial state, the cell's label read first, worst letter under ε) |
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -26,6 +27,7 @@ use serde_json::{Value, json};
 use synth::{Dfa, PackedInputs, Policy, StateKind, Synthesis, ValueField};
 
 use super::{Intersection, gridding};
+use crate::folder::{Staging, Verified};
 
 /// The format tag of saved folders.
 pub const SAVE_FORMAT: &str = "surrogate-synth/1";
@@ -93,7 +95,7 @@ pub fn write_atomic(
     Ok(())
 }
 
-fn write_f64s(w: &mut impl Write, values: &[f64]) -> std::io::Result<()> {
+fn write_f64s(w: &mut dyn Write, values: &[f64]) -> std::io::Result<()> {
     for chunk in values.chunks(1 << 16) {
         let mut buf = Vec::with_capacity(chunk.len() * 8);
         for v in chunk {
@@ -104,7 +106,7 @@ fn write_f64s(w: &mut impl Write, values: &[f64]) -> std::io::Result<()> {
     Ok(())
 }
 
-fn write_u64s(w: &mut impl Write, values: &[u64]) -> std::io::Result<()> {
+fn write_u64s(w: &mut dyn Write, values: &[u64]) -> std::io::Result<()> {
     for chunk in values.chunks(1 << 16) {
         let mut buf = Vec::with_capacity(chunk.len() * 8);
         for v in chunk {
@@ -113,35 +115,13 @@ fn write_u64s(w: &mut impl Write, values: &[u64]) -> std::io::Result<()> {
         w.write_all(&buf)?;
     }
     Ok(())
-}
-
-fn read_le_words(path: &Path, expected: usize) -> anyhow::Result<Vec<[u8; 8]>> {
-    let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    let len = file.metadata()?.len();
-    if len != expected as u64 * 8 {
-        bail!(
-            "{}: {} bytes, expected {} ({} words of 8 bytes)",
-            path.display(),
-            len,
-            expected * 8,
-            expected
-        );
-    }
-    let mut r = BufReader::with_capacity(1 << 20, file);
-    let mut out = Vec::with_capacity(expected);
-    let mut buf = [0u8; 8];
-    for _ in 0..expected {
-        r.read_exact(&mut buf)?;
-        out.push(buf);
-    }
-    Ok(out)
 }
 
 /// Writes the value arrays (`value_q{q}.f64`), the packed policy tables (`policy_q{q}.u64`) and
-/// the initial-state field (`p_initial.f64`) of a synthesis into `dir`, each atomically; returns
+/// the initial-state field (`p_initial.f64`) of a synthesis into the staging folder; returns
 /// the header's `files.values` and `files.policy` maps. Shared by every saver.
 pub fn write_arrays(
-    dir: &Path,
+    stage: &mut Staging,
     n: usize,
     labels: &dyn Labelling,
     dfa: &Dfa,
@@ -153,16 +133,16 @@ pub fn write_arrays(
         let qid = DfaStateId::new(q);
         if let Some(values) = result.lower.array(qid) {
             let name = format!("value_q{q}.f64");
-            write_atomic(&dir.join(&name), |w| write_f64s(w, values))?;
+            stage.write(&name, |w| write_f64s(w, values))?;
             value_files.insert(format!("{q}"), json!(name));
         }
         if let Some(table) = result.policy.table(qid) {
             let name = format!("policy_q{q}.u64");
-            write_atomic(&dir.join(&name), |w| write_u64s(w, table.words()))?;
+            stage.write(&name, |w| write_u64s(w, table.words()))?;
             policy_files.insert(format!("{q}"), json!(name));
         }
     }
-    write_atomic(&dir.join("p_initial.f64"), |w| {
+    stage.write("p_initial.f64", |w| {
         let mut buf = vec![0.0; 1 << 16];
         let mut first = 0;
         while first < n {
@@ -176,6 +156,18 @@ pub fn write_arrays(
     Ok((value_files, policy_files))
 }
 
+/// The `grid` object of headers and manifests.
+pub fn grid_json(grid: &Grid) -> Value {
+    let domain = grid.domain();
+    json!({ "lower": domain.lower(), "upper": domain.upper(), "counts": grid.counts() })
+}
+
+/// The fingerprint of the case study's parameters (what the manifest of an intersection
+/// folder records as its model).
+pub fn params_fingerprint(case: &Intersection) -> String {
+    crate::modelfile::saved::fingerprint(format!("{:?}", case.params()).as_bytes())
+}
+
 /// What the header records besides the synthesis itself.
 #[derive(Clone, Debug)]
 pub struct SaveInfo {
@@ -185,11 +177,14 @@ pub struct SaveInfo {
     pub formula: String,
     /// Conventions and settings (merged into the header as they are).
     pub settings: Value,
+    /// The fingerprint of the case study's parameters ([`params_fingerprint`]).
+    pub model_fingerprint: String,
 }
 
-/// Saves values, policy and the initial-state field with grid metadata into `dir`.
+/// Saves values, policy and the initial-state field with grid metadata into the staging
+/// folder and puts it in place ([`Staging::commit`]).
 pub fn save(
-    dir: &Path,
+    stage: Staging,
     info: &SaveInfo,
     grid: &Grid,
     inputs: &[Vec<f64>],
@@ -197,9 +192,9 @@ pub fn save(
     dfa: &Dfa,
     result: &Synthesis,
 ) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut stage = stage;
     let n = grid.n_cells();
-    let (value_files, policy_files) = write_arrays(dir, n, labels, dfa, result)?;
+    let (value_files, policy_files) = write_arrays(&mut stage, n, labels, dfa, result)?;
     let kinds: Vec<&str> = (0..dfa.n_states())
         .map(|q| match dfa.kind(DfaStateId::new(q)) {
             StateKind::Accepting => "accepting",
@@ -207,7 +202,6 @@ pub fn save(
             StateKind::Active => "active",
         })
         .collect();
-    let domain = grid.domain();
     let header = json!({
         "format": SAVE_FORMAT,
         "byte_order": "little-endian",
@@ -215,7 +209,7 @@ pub fn save(
         "formula": info.formula,
         "propositions": dfa.propositions(),
         "dfa": { "n_states": dfa.n_states(), "initial": dfa.initial().index(), "kinds": kinds },
-        "grid": { "lower": domain.lower(), "upper": domain.upper(), "counts": grid.counts() },
+        "grid": grid_json(grid),
         "n_cells": n,
         "n_inputs": inputs.len(),
         "inputs": inputs,
@@ -226,17 +220,21 @@ pub fn save(
         "stop_reason": result.stop.as_str(),
         "files": { "values": value_files, "policy": policy_files, "p_initial": "p_initial.f64" },
     });
-    write_atomic(&dir.join("header.json"), |w| {
-        w.write_all(serde_json::to_string_pretty(&header).expect("json").as_bytes())?;
+    stage.write("header.json", |w| {
+        w.write_all(
+            serde_json::to_string_pretty(&header).map_err(std::io::Error::other)?.as_bytes(),
+        )?;
         w.write_all(b"\n")
     })?;
-    Ok(())
+    stage.commit(SAVE_FORMAT, &info.model_fingerprint, grid_json(grid), n)
 }
 
 /// A controller loaded from a saved folder.
 pub struct SavedController {
     /// The header as written.
     pub header: Value,
+    /// The model fingerprint the manifest records.
+    pub manifest_fingerprint: String,
     /// The grid (a [`CellLocator`]).
     pub grid: Arc<Grid>,
     /// The automaton rebuilt from the formula.
@@ -261,13 +259,16 @@ fn f64_list(v: &Value, what: &str) -> anyhow::Result<Vec<f64>> {
         .collect()
 }
 
-/// Loads a folder written by [`save`]; checks the format, sizes and the automaton.
+/// Loads a folder written by [`save`]: verifies the manifest and every file's size and
+/// checksum ([`Verified`]), then the format, sizes, the automaton, the value ranges and the
+/// policy entries, and that the manifest's grid is the header's. The caller compares the
+/// manifest's model fingerprint with its case ([`refined_controller`] does).
 pub fn load(dir: &Path) -> anyhow::Result<SavedController> {
+    let mut folder = Verified::open(dir)?;
     let header_path = dir.join("header.json");
-    let text = std::fs::read_to_string(&header_path)
-        .with_context(|| format!("reading {}", header_path.display()))?;
+    let text = folder.read_text("header.json")?;
     let header: Value = serde_json::from_str(&text)
-        .with_context(|| format!("parsing {}", header_path.display()))?;
+        .map_err(|e| anyhow::anyhow!("{}: not valid JSON ({e})", header_path.display()))?;
     let format = field(&header, "format", &header_path)?.as_str().unwrap_or("");
     if format != SAVE_FORMAT {
         bail!("{}: format '{format}', expected '{SAVE_FORMAT}'", header_path.display());
@@ -275,21 +276,26 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedController> {
     let g = field(&header, "grid", &header_path)?;
     let lower = f64_list(&g["lower"], "grid.lower")?;
     let upper = f64_list(&g["upper"], "grid.upper")?;
-    let counts: Vec<usize> =
-        f64_list(&g["counts"], "grid.counts")?.into_iter().map(|c| c as usize).collect();
-    let grid =
-        Grid::new(AxisBox::new(lower, upper)?, counts).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let counts = count_list(&g["counts"], "grid.counts")?;
+    let grid = AxisBox::new(lower, upper)
+        .map_err(anyhow::Error::from)
+        .and_then(|b| Grid::new(b, counts).map_err(|e| anyhow::anyhow!("{e}")))
+        .with_context(|| format!("{}: grid", header_path.display()))?;
     let n = grid.n_cells();
     let n_cells = field(&header, "n_cells", &header_path)?.as_u64().unwrap_or(0) as usize;
     if n_cells != n {
         bail!("{}: n_cells = {n_cells} but the grid has {n} cells", header_path.display());
     }
+    folder.expect(g, n, None)?;
     let inputs: Vec<Vec<f64>> = field(&header, "inputs", &header_path)?
         .as_array()
         .context("inputs is not a list")?
         .iter()
         .map(|u| f64_list(u, "inputs[k]"))
         .collect::<anyhow::Result<_>>()?;
+    if inputs.is_empty() || inputs.len() > 65_536 {
+        bail!("{}: {} inputs (expected 1 to 65536)", header_path.display(), inputs.len());
+    }
     let propositions: Vec<String> = field(&header, "propositions", &header_path)?
         .as_array()
         .context("propositions is not a list")?
@@ -298,7 +304,8 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedController> {
         .collect::<anyhow::Result<_>>()?;
     let formula =
         field(&header, "formula", &header_path)?.as_str().context("formula is not a string")?;
-    let dfa = Dfa::from_formula_text(formula, &propositions)?;
+    let dfa = Dfa::from_formula_text(formula, &propositions)
+        .map_err(|e| anyhow::anyhow!("{}: formula: {e}", header_path.display()))?;
     let dfa_states = header["dfa"]["n_states"].as_u64().unwrap_or(0) as usize;
     if dfa_states != dfa.n_states() {
         bail!(
@@ -316,25 +323,54 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedController> {
     for q in 0..dfa.n_states() {
         let key = format!("{q}");
         if let Some(name) = files["values"].get(&key).and_then(Value::as_str) {
-            let words = read_le_words(&dir.join(name), n)?;
-            arrays[q] = Some(words.into_iter().map(f64::from_le_bytes).collect::<Vec<f64>>());
+            let bytes = folder.read(name)?;
+            arrays[q] = Some(crate::folder::f64_array(&dir.join(name), &bytes, n)?);
         }
         if let Some(name) = files["policy"].get(&key).and_then(Value::as_str) {
-            let words = read_le_words(&dir.join(name), n_words)?;
-            let words: Vec<u64> = words.into_iter().map(u64::from_le_bytes).collect();
-            tables[q] = Some(PackedInputs::from_words(n, inputs.len(), words));
+            let bytes = folder.read(name)?;
+            let words = crate::folder::u64_array(&dir.join(name), &bytes, n_words)?;
+            tables[q] = Some(
+                PackedInputs::try_from_words(n, inputs.len(), words, q)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", dir.join(name).display()))?,
+            );
+        }
+        if kinds[q] == StateKind::Active && arrays[q].is_none() != tables[q].is_none() {
+            bail!(
+                "{}: DFA state {q} has a value file but no policy file, or the reverse",
+                header_path.display()
+            );
         }
     }
+    folder.finish()?;
     let values = ValueField::from_arrays(n, kinds, arrays, 0.0);
-    let policy = Policy::from_tables(n, inputs.len(), tables);
+    let policy = Policy::try_from_tables(n, inputs.len(), tables)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", header_path.display()))?;
     Ok(SavedController {
         header,
+        manifest_fingerprint: folder.manifest["model_fingerprint"]
+            .as_str()
+            .unwrap_or("")
+            .to_string(),
         grid: Arc::new(grid),
         dfa: Arc::new(dfa),
         values: Arc::new(values),
         policy: Arc::new(policy),
         inputs,
     })
+}
+
+/// A list of cell counts (positive integers).
+pub(crate) fn count_list(v: &Value, what: &str) -> anyhow::Result<Vec<usize>> {
+    v.as_array()
+        .with_context(|| format!("{what} is not a list"))?
+        .iter()
+        .map(|x| {
+            x.as_u64()
+                .filter(|c| (1..=u32::MAX as u64).contains(c))
+                .map(|c| c as usize)
+                .with_context(|| format!("{what}: {x} is not a cell count in 1..=4294967295"))
+        })
+        .collect()
 }
 
 /// The cell centre of `cell` (for reports).
@@ -554,6 +590,14 @@ pub fn refined_controller(
     dir: &Path,
 ) -> anyhow::Result<synth::RefinedController> {
     let saved = load(dir)?;
+    if saved.manifest_fingerprint != params_fingerprint(case) {
+        bail!(
+            "{}: the controller was synthesised for other intersection parameters (fingerprint {}, these {})",
+            dir.join(crate::folder::MANIFEST).display(),
+            saved.manifest_fingerprint,
+            params_fingerprint(case)
+        );
+    }
     let settings = &saved.header["settings"];
     let eps = settings["eps"].as_f64().context("header settings.eps")?;
     let choice = match settings["initial"].as_str() {
@@ -682,25 +726,28 @@ mod tests {
         )
         .unwrap();
         let dir = std::env::temp_dir().join(format!("synth-save-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
         let info = SaveInfo {
             scenario: "intersection".into(),
             formula: case.params().spec.formula.clone(),
             settings: json!({ "eps": 0.2, "initial": "containing" }),
+            model_fingerprint: params_fingerprint(&case),
         };
-        save(&dir, &info, &abs.grid, &abs.inputs, abs.labels.as_ref(), &dfa, &result).unwrap();
+        let stage = Staging::prepare(&dir, "--save", false).unwrap();
+        save(stage, &info, &abs.grid, &abs.inputs, abs.labels.as_ref(), &dfa, &result).unwrap();
         let loaded = load(&dir).unwrap();
         assert_eq!(loaded.values.as_ref(), &result.lower);
         assert_eq!(loaded.policy.as_ref(), &result.policy);
         assert_eq!(loaded.inputs, abs.inputs);
         assert_eq!(loaded.grid.counts(), abs.grid.counts());
         // The initial-state field is the value before reading each cell's label.
-        let words = read_le_words(&dir.join("p_initial.f64"), abs.grid.n_cells()).unwrap();
+        let bytes = std::fs::read(dir.join("p_initial.f64")).unwrap();
         let mut expected = vec![0.0; abs.grid.n_cells()];
         initial_field_chunk(&dfa, abs.labels.as_ref(), &result.lower, 0, &mut expected);
-        let got: Vec<f64> = words.into_iter().map(f64::from_le_bytes).collect();
+        let got = crate::folder::f64_array(&dir, &bytes, abs.grid.n_cells()).unwrap();
         assert_eq!(got, expected);
-        assert!(got.iter().any(|&v| v > 0.0) && got.iter().all(|&v| (0.0..=1.0).contains(&v)));
-        // No temporary file is left behind.
+        assert!(got.iter().any(|&v| v > 0.0));
+        // No temporary file or folder is left behind.
         assert!(
             std::fs::read_dir(&dir).unwrap().all(|e| !e
                 .unwrap()
@@ -708,8 +755,14 @@ mod tests {
                 .to_string_lossy()
                 .ends_with(".tmp"))
         );
-        // The refined controller builds from the folder; a damaged folder is an error.
+        // The refined controller builds from the folder; a damaged folder is an error; a
+        // folder of other parameters is refused.
         refined_controller(&case, &dir).unwrap();
+        let mut other = case.params().clone();
+        other.tau *= 2.0;
+        let other = Intersection::new(other, NoiseReading::Variance);
+        let err = refined_controller(&other, &dir).err().unwrap();
+        assert!(format!("{err:#}").contains("other intersection parameters"), "{err:#}");
         std::fs::write(dir.join("value_q0.f64"), [0u8; 12]).unwrap();
         let err = load(&dir).err().unwrap();
         assert!(format!("{err:#}").contains("12 bytes"), "{err:#}");

@@ -12,6 +12,12 @@
 //! inputs (length-prefixed UTF-8: the model file, the settings, the δ), the state, and a
 //! trailing FNV-1a checksum of everything before it. A checkpoint whose fingerprint differs
 //! from the current run's is refused: resuming it would not continue the same iteration.
+//!
+//! Before a resume the decoded state is checked as well ([`validate`]): every value (of the
+//! bound being iterated and of a finished lower one) is a number in [0, 1], every policy
+//! entry an input index, every residual a number ≥ 0 (or ∞), and no sweep count exceeds the
+//! run's sweep cap; a state that fails is refused with the file and the first offending
+//! entry. `state.bin` must be a regular file.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -257,18 +263,30 @@ pub fn decode(bytes: &[u8]) -> anyhow::Result<(SynthState, String)> {
 /// Checks the checkpoint folder before a run: without `--resume` it must not hold a
 /// checkpoint unless `--force`; with `--resume` it must hold one. Returns the state to
 /// resume from.
+///
+/// `sweep_cap` is the run's cap on the sweeps of one SCC (the fixed sweep count or the
+/// maximum): a checkpoint that claims more is refused.
 pub fn prepare(
     dir: &Path,
     resume: bool,
     force: bool,
     fingerprint: &str,
+    sweep_cap: usize,
 ) -> anyhow::Result<Option<SynthState>> {
     let path = state_path(dir);
     if resume {
+        match std::fs::metadata(&path) {
+            Ok(m) if !m.is_file() => {
+                return Err(bad_input(format!("--resume: {}: not a regular file", path.display())));
+            }
+            _ => {}
+        }
         let bytes = std::fs::read(&path).map_err(|e| {
             bad_input(format!("--resume: no checkpoint to resume in {} ({e})", dir.display()))
         })?;
         let (state, found) = decode(&bytes)
+            .map_err(|e| bad_input(format!("--resume: {}: {e:#}", path.display())))?;
+        validate(&state, sweep_cap)
             .map_err(|e| bad_input(format!("--resume: {}: {e:#}", path.display())))?;
         if found != fingerprint {
             return Err(bad_input(format!(
@@ -285,6 +303,63 @@ pub fn prepare(
         crate::modelfile::saved::check_output_dir(dir, "--checkpoint", false)?;
     }
     Ok(None)
+}
+
+/// Checks a decoded state's content (module docs): values in [0, 1], policy entries below
+/// the number of inputs, residuals not NaN and ≥ 0, sweep counts within `sweep_cap`.
+pub fn validate(state: &SynthState, sweep_cap: usize) -> anyhow::Result<()> {
+    let arrays = |what: &str, arrays: &[Vec<f64>]| -> anyhow::Result<()> {
+        for (k, a) in arrays.iter().enumerate() {
+            if let Some((cell, v)) = a.iter().enumerate().find(|(_, v)| !(0.0..=1.0).contains(*v)) {
+                bail!("{what} array {k}, cell {cell}: {v} is not a probability in [0, 1]");
+            }
+        }
+        Ok(())
+    };
+    let reports = |what: &str, reports: &[SccReport]| -> anyhow::Result<()> {
+        for (k, r) in reports.iter().enumerate() {
+            if r.sweeps > sweep_cap {
+                bail!(
+                    "{what} SCC report {k}: {} sweeps, more than the run's cap of {sweep_cap}",
+                    r.sweeps
+                );
+            }
+            let res = r.stop.residual();
+            if !(res >= 0.0) {
+                bail!("{what} SCC report {k}: residual {res} is not a number ≥ 0");
+            }
+        }
+        Ok(())
+    };
+    arrays("value", &state.values)?;
+    reports("finished", &state.reports)?;
+    if state.sweep > sweep_cap {
+        bail!("{} sweeps in the current SCC, more than the run's cap of {sweep_cap}", state.sweep);
+    }
+    if let Some((lower, lower_reports)) = &state.lower {
+        arrays("lower-bound value", lower)?;
+        reports("lower-bound", lower_reports)?;
+    }
+    let p = &state.policy;
+    for q in 0..p.n_dfa_states() {
+        if let Some(t) = p.table(DfaStateId::new(q)) {
+            PackedInputs::try_from_words(p.n_cells(), p.n_inputs(), t.words().to_vec(), q)?;
+        }
+    }
+    Ok(())
+}
+
+/// Checks that checkpoints can be written into `dir` (created when missing) before the run
+/// starts: a probe file is written and removed.
+pub fn probe_writable(dir: &Path) -> anyhow::Result<()> {
+    let fail = |e: std::io::Error| {
+        bad_input(format!("--checkpoint {}: not writable ({e})", dir.display()))
+    };
+    std::fs::create_dir_all(dir).map_err(fail)?;
+    let probe = dir.join(format!(".probe-{}.tmp", std::process::id()));
+    std::fs::write(&probe, b"probe").map_err(fail)?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
 }
 
 /// An observer that writes a checkpoint every `every` sweeps (and forwards nothing else).

@@ -206,7 +206,18 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
         initial_states,
         paper: m.paper.unwrap_or_else(|| IntersectionParams::builtin().paper),
     };
-    params.validate().map_err(|e| err(model_span.clone(), "model", format!("{e:#}")))?;
+    params.validate().map_err(|e| {
+        // The field's own line: agent, environment, proxy and tau live under [model].
+        let field = if e.field.starts_with("regions") || e.field.starts_with("initial_states") {
+            e.field.clone()
+        } else {
+            format!("model.{}", e.field)
+        };
+        let path: Vec<&str> = field.split('.').map(|k| k.split('[').next().unwrap_or(k)).collect();
+        let line = super::schema::line_of_path(text, &path)
+            .unwrap_or_else(|| line_of(text, model_span.start));
+        ModelFileError { file: origin.to_string(), line: Some(line), field, message: e.message }
+    })?;
     for (i, s) in params.initial_states.iter().enumerate() {
         let domain =
             crate::intersection::Intersection::new(params.clone(), reading).proxy_state_space();
@@ -315,13 +326,18 @@ mod tests {
                 "state = [9.0, 1.387, 2.296, 0.014]",
                 "initial_states[0].state",
             ),
-            ("theta_nominal = 0.8", "theta_nominal = 0.9", "model"),
+            ("theta_nominal = 0.8", "theta_nominal = 0.9", "model.agent.theta_nominal"),
+            ("wheelbase = 2.579", "wheelbase = 1e308", "model.environment.wheelbase"),
+            ("mass = 1093.0", "mass = 1e-300", "model.environment.mass"),
         ];
         for (from, to, field) in cases {
             assert!(TEXT.contains(from), "test setup: {from}");
-            let e = parse(&TEXT.replacen(from, to, 1), "bad.toml").unwrap_err();
+            let text = TEXT.replacen(from, to, 1);
+            let e = parse(&text, "bad.toml").unwrap_err();
             assert_eq!(e.field, *field, "{to}: {e}");
-            assert!(e.line.is_some(), "{e}");
+            // The line is that of the edited field, not of its table.
+            let want = text[..text.find(to).unwrap()].matches('\n').count() + 1;
+            assert_eq!(e.line, Some(want), "{e}");
         }
     }
 }

@@ -248,17 +248,59 @@ pub struct ModelFile {
     pub simulation: SimulationSpec,
 }
 
+/// The largest model file (bytes): a model file is a page of TOML; anything near this size
+/// is a mistake (e.g. `--model /dev/zero` or a data file).
+pub const MAX_MODEL_FILE_BYTES: u64 = 16 << 20;
+
+/// The largest magnitude of any number in a model file: beyond it products of a few
+/// entries lose all precision or overflow in f64, and the abstraction is meaningless.
+pub const MAX_MAGNITUDE: f64 = 1e9;
+
+/// The range of standard deviations (`std_devs`, `quirk_grid_std_devs`): narrower or wider
+/// noise than this makes the Gaussian cell masses all 0/1 or all lost, and its square leaves
+/// the precision of f64 arithmetic with the other numbers.
+pub const STD_DEV_RANGE: (f64, f64) = (1e-9, 1e9);
+
+/// Reads a model file's text: a regular file (not a device, FIFO or folder: those would
+/// block or never end) of at most [`MAX_MODEL_FILE_BYTES`], in UTF-8.
+pub fn read_model_text(path: &Path) -> Result<String, ModelFileError> {
+    use std::io::Read;
+    let origin = path.display().to_string();
+    let err = |message: String| ModelFileError {
+        file: origin.clone(),
+        line: None,
+        field: "file".into(),
+        message,
+    };
+    let meta = std::fs::metadata(path).map_err(|e| err(format!("cannot read: {e}")))?;
+    if !meta.is_file() {
+        let kind = if meta.is_dir() { "a folder" } else { "a device, FIFO or socket" };
+        return Err(err(format!("cannot read: {kind}, not a regular file")));
+    }
+    if meta.len() > MAX_MODEL_FILE_BYTES {
+        return Err(err(format!(
+            "{} bytes: model files are at most {MAX_MODEL_FILE_BYTES} bytes (16 MiB)",
+            meta.len()
+        )));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_MODEL_FILE_BYTES + 1).read_to_end(&mut bytes))
+        .map_err(|e| err(format!("cannot read: {e}")))?;
+    if bytes.len() as u64 > MAX_MODEL_FILE_BYTES {
+        return Err(err(format!(
+            "more than {MAX_MODEL_FILE_BYTES} bytes: model files are at most 16 MiB"
+        )));
+    }
+    String::from_utf8(bytes)
+        .map_err(|e| err(format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to())))
+}
+
 impl ModelFile {
-    /// Reads and validates a file.
+    /// Reads ([`read_model_text`]) and validates a file.
     pub fn load(path: &Path) -> Result<Self, ModelFileError> {
-        let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ModelFileError {
-            file: origin.clone(),
-            line: None,
-            field: "file".into(),
-            message: format!("cannot read: {e}"),
-        })?;
-        Self::parse(&text, &origin)
+        let text = read_model_text(path)?;
+        Self::parse(&text, &path.display().to_string())
     }
 
     /// Parses and validates text; `origin` names it in errors.
@@ -334,22 +376,10 @@ pub enum AnyModelFile {
 }
 
 impl AnyModelFile {
-    /// Reads and validates a file of any template.
+    /// Reads ([`read_model_text`]) and validates a file of any template.
     pub fn load(path: &Path) -> Result<(Self, String), ModelFileError> {
-        let origin = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|e| ModelFileError {
-            file: origin.clone(),
-            line: None,
-            field: "file".into(),
-            message: format!("cannot read: {e}"),
-        })?;
-        let text = String::from_utf8(bytes).map_err(|e| ModelFileError {
-            file: origin.clone(),
-            line: None,
-            field: "file".into(),
-            message: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
-        })?;
-        Ok((Self::parse(&text, &origin)?, text))
+        let text = read_model_text(path)?;
+        Ok((Self::parse(&text, &path.display().to_string())?, text))
     }
 
     /// Parses text of any template; `model.kind` decides.

@@ -1,7 +1,9 @@
 //! Saved controllers of model files (`surrogate synth --model FILE --save DIR`) and their
 //! loading back (`surrogate simulate --controller policy:DIR`).
 //!
-//! Folder, every file written atomically (temporary file, then rename):
+//! Folder, written as a unit ([`crate::folder`]: a temporary sibling swapped into place,
+//! sealed by `manifest.json` with every file's size and checksum, the model fingerprint and
+//! the grid; loading verifies all of it, then the value ranges and the policy entries):
 //!
 //! | file | content |
 //! | --- | --- |
@@ -11,12 +13,14 @@
 //! | `policy_q{q}.u64` | the packed policy of `q`, little-endian u64 words |
 //! | `p_initial.f64` | per cell, the value with the DFA in its initial state before reading the cell's label |
 //! | `report.md` | the run in words: model, settings, δ, sweeps, the values at the initial states |
+//! | `manifest.json` | the seal: format, folder format, model fingerprint, grid, each file's size and checksum |
+//!
+//! The header is read by key: keys it does not know are ignored, so later versions may add
+//! fields (the format tag changes only when a known key changes its meaning).
 //!
 //! The value and policy files have the layout of the intersection's folders
 //! ([`crate::intersection::synthesis`]), so `xtask/storm_check.py` reads both.
 
-use std::fs::File;
-use std::io::{BufReader, Read, Write};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -29,7 +33,7 @@ use synth::{CellChoice, Dfa, EpsBall, PackedInputs, Policy, StateKind, ValueFiel
 use super::pipeline::{self, Run, Settings};
 use super::{ModelFile, SpecSource};
 use crate::cli::bad_input;
-use crate::intersection::synthesis::write_atomic;
+use crate::folder::{Staging, Verified};
 
 /// The format tag of model-file folders.
 pub const SAVE_FORMAT: &str = "surrogate-model-synth/1";
@@ -42,26 +46,6 @@ pub fn fingerprint(bytes: &[u8]) -> String {
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
     format!("{h:016x}")
-}
-
-fn read_words(path: &Path, expected: usize) -> anyhow::Result<Vec<[u8; 8]>> {
-    let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    let len = file.metadata()?.len();
-    if len != expected as u64 * 8 {
-        bail!(
-            "{}: {len} bytes, expected {} ({expected} words of 8 bytes)",
-            path.display(),
-            expected * 8
-        );
-    }
-    let mut r = BufReader::with_capacity(1 << 20, file);
-    let mut out = Vec::with_capacity(expected);
-    let mut buf = [0u8; 8];
-    for _ in 0..expected {
-        r.read_exact(&mut buf)?;
-        out.push(buf);
-    }
-    Ok(out)
 }
 
 /// Refuses to write into an existing, non-empty folder unless `force` (the `--force` rule).
@@ -114,23 +98,29 @@ pub fn settings_json(settings: &Settings) -> Value {
     })
 }
 
-/// Saves a run into `dir` (which the caller checked with [`check_output_dir`]); `text` is
-/// the model file's text and `summary` the JSON summary of the run (merged as `summary`).
+/// Saves a run through `stage` (from [`Staging::prepare`], before the run) and puts the
+/// folder in place; `text` is the model file's text and `summary` the JSON summary of the
+/// run (merged as `summary`).
 pub fn save(
-    dir: &Path,
+    stage: Staging,
     file: &ModelFile,
     text: &str,
     run: &Run,
     summary: &Value,
 ) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut stage = stage;
     let grid = &run.abstraction.grid;
     let dfa = &run.dfa;
     let result = &run.synthesis;
     let n = grid.n_cells();
-    let (value_files, policy_files) =
-        crate::intersection::synthesis::write_arrays(dir, n, &run.abstraction.labels, dfa, result)?;
-    write_atomic(&dir.join("model.toml"), |w| w.write_all(text.as_bytes()))?;
+    let (value_files, policy_files) = crate::intersection::synthesis::write_arrays(
+        &mut stage,
+        n,
+        &run.abstraction.labels,
+        dfa,
+        result,
+    )?;
+    stage.write("model.toml", |w| w.write_all(text.as_bytes()))?;
     let formula = match &file.spec {
         SpecSource::Formula(f) => json!(f),
         SpecSource::Dfa(_) => Value::Null,
@@ -159,14 +149,15 @@ pub fn save(
         "files": { "values": value_files, "policy": policy_files, "p_initial": "p_initial.f64" },
         "summary": summary,
     });
-    write_atomic(&dir.join("header.json"), |w| {
+    stage.write("header.json", |w| {
         w.write_all(
             serde_json::to_string_pretty(&header).map_err(std::io::Error::other)?.as_bytes(),
         )
     })?;
     let report = report_markdown(file, run, summary);
-    write_atomic(&dir.join("report.md"), |w| w.write_all(report.as_bytes()))?;
-    Ok(())
+    stage.write("report.md", |w| w.write_all(report.as_bytes()))?;
+    let grid_json = crate::intersection::synthesis::grid_json(grid);
+    stage.commit(SAVE_FORMAT, &fingerprint(text.as_bytes()), grid_json, n)
 }
 
 /// The run in words (the folder's `report.md`).
@@ -284,26 +275,25 @@ fn num_list(v: &Value, what: &str) -> anyhow::Result<Vec<f64>> {
         .collect()
 }
 
-/// Whether `dir` holds a model-file folder (as opposed to an intersection folder).
+/// Whether `dir` holds a model-file folder (as opposed to an intersection folder), by its
+/// manifest's folder format.
 pub fn is_model_folder(dir: &Path) -> bool {
-    std::fs::read_to_string(dir.join("header.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-        .is_some_and(|h| h["format"].as_str() == Some(SAVE_FORMAT))
+    Verified::open(dir).is_ok_and(|v| v.folder_format() == Some(SAVE_FORMAT))
 }
 
-/// Loads a folder written by [`save`]; checks format, sizes and the automaton.
+/// Loads a folder written by [`save`]: the manifest and every file's size and checksum
+/// ([`Verified`]), the format, the model's fingerprint, the grid, the sizes, the automaton,
+/// the value ranges and the policy entries.
 pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
+    let mut folder = Verified::open(dir)?;
     let hp = dir.join("header.json");
-    let header: Value = serde_json::from_str(
-        &std::fs::read_to_string(&hp).with_context(|| format!("reading {}", hp.display()))?,
-    )
-    .with_context(|| format!("parsing {}", hp.display()))?;
+    let header: Value = serde_json::from_str(&folder.read_text("header.json")?)
+        .map_err(|e| anyhow::anyhow!("{}: not valid JSON ({e})", hp.display()))?;
     if header["format"].as_str() != Some(SAVE_FORMAT) {
         bail!("{}: format {}, expected '{SAVE_FORMAT}'", hp.display(), header["format"]);
     }
     let mp = dir.join("model.toml");
-    let text = std::fs::read_to_string(&mp).with_context(|| format!("reading {}", mp.display()))?;
+    let text = folder.read_text("model.toml")?;
     if header["model_fingerprint"].as_str() != Some(fingerprint(text.as_bytes()).as_str()) {
         bail!(
             "{}: does not match the fingerprint in header.json (edited after saving?)",
@@ -313,10 +303,10 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
     let file =
         ModelFile::parse(&text, &mp.display().to_string()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let g = &header["grid"];
-    let counts: Vec<usize> =
-        num_list(&g["counts"], "grid.counts")?.into_iter().map(|c| c as usize).collect();
+    let counts = crate::intersection::synthesis::count_list(&g["counts"], "grid.counts")
+        .with_context(|| format!("{}", hp.display()))?;
     let grid = Grid::new(file.model.state_space.clone(), counts.clone())
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(|e| anyhow::anyhow!("{}: grid: {e}", hp.display()))?;
     if num_list(&g["lower"], "grid.lower")? != grid.domain().lower()
         || num_list(&g["upper"], "grid.upper")? != grid.domain().upper()
     {
@@ -326,6 +316,8 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
     if header["n_cells"].as_u64() != Some(n as u64) {
         bail!("{}: n_cells = {} but the grid has {n} cells", hp.display(), header["n_cells"]);
     }
+    let model_fp = fingerprint(text.as_bytes());
+    folder.expect(g, n, Some((&model_fp, "model.toml")))?;
     let inputs: Vec<Vec<f64>> = header["inputs"]
         .as_array()
         .context("header inputs is not a list")?
@@ -352,16 +344,16 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
     for q in 0..dfa.n_states() {
         let key = q.to_string();
         if let Some(name) = header["files"]["values"].get(&key).and_then(Value::as_str) {
-            let words = read_words(&dir.join(name), n)?;
-            arrays[q] = Some(words.into_iter().map(f64::from_le_bytes).collect::<Vec<f64>>());
+            let bytes = folder.read(name)?;
+            arrays[q] = Some(crate::folder::f64_array(&dir.join(name), &bytes, n)?);
         }
         if let Some(name) = header["files"]["policy"].get(&key).and_then(Value::as_str) {
-            let words = read_words(&dir.join(name), n_words)?;
-            tables[q] = Some(PackedInputs::from_words(
-                n,
-                inputs.len(),
-                words.into_iter().map(u64::from_le_bytes).collect(),
-            ));
+            let bytes = folder.read(name)?;
+            let words = crate::folder::u64_array(&dir.join(name), &bytes, n_words)?;
+            tables[q] = Some(
+                PackedInputs::try_from_words(n, inputs.len(), words, q)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", dir.join(name).display()))?,
+            );
         }
         if kinds[q] == StateKind::Active && (arrays[q].is_none()) != (tables[q].is_none()) {
             bail!(
@@ -370,8 +362,10 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedModelController> {
             );
         }
     }
+    folder.finish()?;
     let values = ValueField::from_arrays(n, kinds, arrays, 0.0);
-    let policy = Policy::from_tables(n, inputs.len(), tables);
+    let policy = Policy::try_from_tables(n, inputs.len(), tables)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", hp.display()))?;
     let settings = &header["settings"];
     let eps = settings["eps"].as_f64().context("header settings.eps")?;
     let choice = match settings["initial"].as_str() {

@@ -10,8 +10,8 @@ use toml::Spanned;
 
 use super::{
     AbstractionSpec, DeltaSource, GriddingMode, HandDfa, InitialCell, LabelFaces, LabelNorm,
-    LinearModel, ModelFile, ModelFileError, RelationSpec, SimulationSpec, SpecSource,
-    SynthesisSpec, build_noise,
+    LinearModel, MAX_MAGNITUDE, ModelFile, ModelFileError, RelationSpec, STD_DEV_RANGE,
+    SimulationSpec, SpecSource, SynthesisSpec, build_noise,
 };
 
 /// The supported format version.
@@ -164,11 +164,22 @@ impl Ctx<'_> {
         }
     }
 
+    /// Every value finite and within ±[`MAX_MAGNITUDE`].
     fn finite(
         &self,
         span: &Range<usize>,
         field: &str,
         values: &[f64],
+    ) -> Result<(), ModelFileError> {
+        self.finite_within(span, field, values, MAX_MAGNITUDE)
+    }
+
+    fn finite_within(
+        &self,
+        span: &Range<usize>,
+        field: &str,
+        values: &[f64],
+        limit: f64,
     ) -> Result<(), ModelFileError> {
         for (i, v) in values.iter().enumerate() {
             if !v.is_finite() {
@@ -176,6 +187,39 @@ impl Ctx<'_> {
                     span,
                     format!("{field}[{i}]"),
                     format!("{v} is not a finite number"),
+                ));
+            }
+            if v.abs() > limit {
+                return Err(self.err(
+                    span,
+                    format!("{field}[{i}]"),
+                    format!(
+                        "{v:e} is beyond ±{limit:e}: rescale the model (numbers this large make the abstraction meaningless in f64)"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Strictly positive values (those that are > 0; the sign is the constructor's to
+    /// report) must lie in `[lo, hi]`.
+    fn positive_within(
+        &self,
+        span: &Range<usize>,
+        field: &str,
+        values: &[f64],
+        (lo, hi): (f64, f64),
+        what: &str,
+    ) -> Result<(), ModelFileError> {
+        for (i, v) in values.iter().enumerate() {
+            if *v > 0.0 && !(lo <= *v && *v <= hi) {
+                return Err(self.err(
+                    span,
+                    format!("{field}[{i}]"),
+                    format!(
+                        "{v:e} is outside [{lo:e}, {hi:e}]: {what} this narrow or wide makes the model meaningless in f64"
+                    ),
                 ));
             }
         }
@@ -188,6 +232,17 @@ impl Ctx<'_> {
         field: &str,
         rows: Option<usize>,
         cols: Option<usize>,
+    ) -> Result<DMatrix<f64>, ModelFileError> {
+        self.matrix_within(m, field, rows, cols, MAX_MAGNITUDE)
+    }
+
+    fn matrix_within(
+        &self,
+        m: &Spanned<Vec<Vec<f64>>>,
+        field: &str,
+        rows: Option<usize>,
+        cols: Option<usize>,
+        limit: f64,
     ) -> Result<DMatrix<f64>, ModelFileError> {
         let span = m.span();
         let rows_v = m.get_ref();
@@ -213,7 +268,7 @@ impl Ctx<'_> {
                     format!("row has {} entries, expected {ncols}", row.len()),
                 ));
             }
-            self.finite(&span, &format!("{field}[{i}]"), row)?;
+            self.finite_within(&span, &format!("{field}[{i}]"), row, limit)?;
         }
         Ok(DMatrix::from_fn(rows_v.len(), ncols, |i, j| rows_v[i][j]))
     }
@@ -294,6 +349,57 @@ pub(crate) fn identifiers(text: &str) -> Vec<String> {
         }
     }
     out
+}
+
+/// The 1-based line of the value at a dotted `path` of a TOML text (e.g.
+/// `["model", "environment", "wheelbase"]`), or of its deepest parent that exists; `None`
+/// when the text does not parse or not even the first key exists.
+pub(crate) fn line_of_path(text: &str, path: &[&str]) -> Option<usize> {
+    use toml::de::{DeTable, DeValue};
+    let doc = DeTable::parse(text).ok()?;
+    let mut table = doc.get_ref();
+    let mut line = None;
+    for key in path {
+        let (_, value) = table.iter().find(|(k, _)| k.get_ref().as_ref() == *key)?;
+        let at = value.span().start.min(text.len());
+        line = Some(text[..at].bytes().filter(|b| *b == b'\n').count() + 1);
+        match value.get_ref() {
+            DeValue::Table(t) => table = t,
+            _ => break,
+        }
+    }
+    line
+}
+
+/// The most transitions a hand-written DFA may list.
+pub(crate) const MAX_DFA_TRANSITIONS: usize = 4096;
+
+/// The longest guard of a hand-written DFA transition (bytes).
+pub(crate) const MAX_GUARD_BYTES: usize = 4096;
+
+/// The most guard text of a hand-written DFA in all (bytes): every guard is evaluated on
+/// every letter, so this bounds the construction.
+pub(crate) const MAX_GUARD_BYTES_TOTAL: usize = 64 * 1024;
+
+/// The words of the formula syntax that cannot name a region.
+pub(crate) const KEYWORDS: [&str; 9] = ["true", "false", "U", "X", "F", "G", "R", "W", "M"];
+
+/// Checks a region name: an identifier of the formula syntax (ASCII letters, digits and
+/// `_`, not starting with a digit) that is not one of its keywords.
+pub(crate) fn region_name(name: &str) -> Result<(), String> {
+    if KEYWORDS.contains(&name) {
+        return Err(format!(
+            "'{name}' is a keyword of the formula syntax ({}) and cannot name a region",
+            KEYWORDS.join(", ")
+        ));
+    }
+    if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+        return Err(format!("'{name}': a region name is ASCII letters, digits and _"));
+    }
+    if name.starts_with(|c: char| c.is_ascii_digit()) {
+        return Err(format!("'{name}': a region name cannot start with a digit"));
+    }
+    Ok(())
 }
 
 /// `model.kind` of a text, when it is TOML with such a string.
@@ -434,6 +540,15 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                 format!("has {} entries, expected {n}", v.get_ref().len()),
             ));
         }
+        cx.finite_within(&v.span(), "model.noise.variances", v.get_ref(), f64::MAX)?;
+        let (lo, hi) = STD_DEV_RANGE;
+        cx.positive_within(
+            &v.span(),
+            "model.noise.variances",
+            v.get_ref(),
+            (lo * lo, hi * hi),
+            "noise",
+        )?;
         Covariance::from_variances(v.get_ref())
             .map_err(|e| cx.err(&v.span(), "model.noise.variances", e.to_string()))?
     } else if let Some(s) = &noise_raw.std_devs {
@@ -444,11 +559,22 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                 format!("has {} entries, expected {n}", s.get_ref().len()),
             ));
         }
+        cx.finite_within(&s.span(), "model.noise.std_devs", s.get_ref(), f64::MAX)?;
+        cx.positive_within(&s.span(), "model.noise.std_devs", s.get_ref(), STD_DEV_RANGE, "noise")?;
         Covariance::from_std_devs(s.get_ref())
             .map_err(|e| cx.err(&s.span(), "model.noise.std_devs", e.to_string()))?
     } else {
         let cm = noise_raw.cov.as_ref().expect("one of three");
-        let mat = cx.matrix(cm, "model.noise.cov", Some(n), Some(n))?;
+        let (lo, hi) = STD_DEV_RANGE;
+        let mat = cx.matrix_within(cm, "model.noise.cov", Some(n), Some(n), hi * hi)?;
+        let diag: Vec<f64> = (0..n).map(|i| mat[(i, i)]).collect();
+        cx.positive_within(
+            &cm.span(),
+            "model.noise.cov (diagonal)",
+            &diag,
+            (lo * lo, hi * hi),
+            "noise",
+        )?;
         Covariance::from_matrix(mat)
             .map_err(|e| cx.err(&cm.span(), "model.noise.cov", e.to_string()))?
     };
@@ -483,12 +609,8 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
     }
     let mut regions = Vec::new();
     for (name, b) in raw.regions.get_ref() {
-        if identifiers(name) != vec![name.clone()] {
-            return Err(cx.err(
-                &b.span(),
-                format!("regions.{name}"),
-                "a region name is letters, digits and _",
-            ));
+        if let Err(why) = region_name(name) {
+            return Err(cx.err(&b.span(), format!("regions.{name}"), why));
         }
         regions.push((name.clone(), cx.boxes(b, &format!("regions.{name}"), ny, false)?));
     }
@@ -549,7 +671,6 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                 }
                 Ok(v as usize)
             };
-            let _ = &span;
             let initial = state(*d.initial.get_ref(), &d.initial.span(), "spec.dfa.initial")?;
             let accepting = d
                 .accepting
@@ -564,10 +685,35 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                     "no accepting state",
                 ));
             }
+            if d.transitions.len() > MAX_DFA_TRANSITIONS {
+                return Err(cx.err(
+                    &span,
+                    "spec.dfa.transitions",
+                    format!(
+                        "{} transitions; a hand-written DFA has at most {MAX_DFA_TRANSITIONS}",
+                        d.transitions.len()
+                    ),
+                ));
+            }
+            let total: usize = d.transitions.iter().map(|t| t.get_ref().when.len()).sum();
+            if total > MAX_GUARD_BYTES_TOTAL {
+                return Err(cx.err(
+                    &span,
+                    "spec.dfa.transitions",
+                    format!("{total} bytes of guards in all; at most {MAX_GUARD_BYTES_TOTAL}"),
+                ));
+            }
             let mut transitions = Vec::new();
             for (i, t) in d.transitions.iter().enumerate() {
                 let f = format!("spec.dfa.transitions[{i}]");
                 let tt = t.get_ref();
+                if tt.when.len() > MAX_GUARD_BYTES {
+                    return Err(cx.err(
+                        &t.span(),
+                        format!("{f}.when"),
+                        format!("{} bytes; a guard has at most {MAX_GUARD_BYTES}", tt.when.len()),
+                    ));
+                }
                 let from = state(tt.from, &t.span(), &format!("{f}.from"))?;
                 let to = state(tt.to, &t.span(), &format!("{f}.to"))?;
                 if let Some(bad) = identifiers(&tt.when).into_iter().find(|id| !known(id)) {
@@ -684,6 +830,14 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                     format!("expected {n} entries"),
                 ));
             }
+            cx.finite_within(&s.span(), "abstraction.quirk_grid_std_devs", s.get_ref(), f64::MAX)?;
+            cx.positive_within(
+                &s.span(),
+                "abstraction.quirk_grid_std_devs",
+                s.get_ref(),
+                STD_DEV_RANGE,
+                "noise",
+            )?;
             Covariance::from_std_devs(s.get_ref())
                 .map_err(|e| cx.err(&s.span(), "abstraction.quirk_grid_std_devs", e.to_string()))?;
             Some(s.get_ref().clone())
@@ -781,6 +935,12 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
     put("relation.epsilon", rel.epsilon.span());
     put("relation.delta", rel.delta.span());
     put("initial_states", raw.initial_states.span());
+    if let Some(v) = &raw.simulation.runs {
+        put("simulation.runs", v.span());
+    }
+    if let Some(v) = &raw.simulation.horizon {
+        put("simulation.horizon", v.span());
+    }
 
     Ok(ModelFile {
         origin: origin.to_string(),
@@ -843,6 +1003,13 @@ pub(super) fn relation_section(
             format!("must be finite and ≥ 0, got {epsilon}"),
         ));
     }
+    if epsilon > MAX_MAGNITUDE {
+        return Err(cx.err(
+            &rel.epsilon.span(),
+            "relation.epsilon",
+            format!("{epsilon:e} is beyond {MAX_MAGNITUDE:e}"),
+        ));
+    }
     let delta = match rel.delta.get_ref() {
         toml::Value::String(s) if s == "computed" => DeltaSource::Computed,
         toml::Value::String(s) if s == "none" => DeltaSource::None,
@@ -864,8 +1031,19 @@ pub(super) fn synthesis_section(
     cx: &Ctx<'_>,
     sy: &RawSynthesis,
 ) -> Result<SynthesisSpec, ModelFileError> {
+    let cap = |v: &Spanned<i64>, field: &str| -> Result<usize, ModelFileError> {
+        let n = cx.positive_int(v, field)?;
+        if n > crate::cli::common::MAX_SWEEPS {
+            return Err(cx.err(
+                &v.span(),
+                field,
+                format!("{n} sweeps exceed the cap of {}", crate::cli::common::MAX_SWEEPS),
+            ));
+        }
+        Ok(n)
+    };
     let max_sweeps = match &sy.max_sweeps {
-        Some(v) => cx.positive_int(v, "synthesis.max_sweeps")?,
+        Some(v) => cap(v, "synthesis.max_sweeps")?,
         None => 10_000,
     };
     let threshold = match &sy.threshold {
@@ -883,7 +1061,7 @@ pub(super) fn synthesis_section(
         None => 1e-6,
     };
     let fixed_sweeps = match &sy.fixed_sweeps {
-        Some(v) => Some(cx.positive_int(v, "synthesis.fixed_sweeps")?),
+        Some(v) => Some(cap(v, "synthesis.fixed_sweeps")?),
         None => None,
     };
     let initial_cell = match sy.initial_cell.as_ref().map(|s| (s.get_ref().as_str(), s.span())) {
@@ -910,7 +1088,17 @@ pub(super) fn simulation_section(
         None => 1000,
     };
     let horizon = match &si.horizon {
-        Some(v) => cx.positive_int(v, "simulation.horizon")?,
+        Some(v) => {
+            let h = cx.positive_int(v, "simulation.horizon")?;
+            if h > crate::cli::common::MAX_HORIZON {
+                return Err(cx.err(
+                    &v.span(),
+                    "simulation.horizon",
+                    format!("{h} steps exceed the cap of {}", crate::cli::common::MAX_HORIZON),
+                ));
+            }
+            h
+        }
         None => 200,
     };
     let seed = match &si.seed {

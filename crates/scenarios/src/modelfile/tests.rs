@@ -38,7 +38,7 @@ fn bad(original: &str, replacement: &str) -> ModelFileError {
 fn bad_inputs_name_the_field_and_line() {
     let cases: &[(&str, &str, &str, &str)] = &[
         ("std_devs = [1.0, 1.0]", "std_devs = [1.0, -1.0]", "model.noise.std_devs", "> 0"),
-        ("std_devs = [1.0, 1.0]", "std_devs = [1.0, nan]", "model.noise.std_devs", "finite"),
+        ("std_devs = [1.0, 1.0]", "std_devs = [1.0, nan]", "model.noise.std_devs[1]", "finite"),
         ("std_devs = [1.0, 1.0]", "std_devs = [1.0]", "model.noise.std_devs", "expected 2"),
         (
             "std_devs = [1.0, 1.0]",

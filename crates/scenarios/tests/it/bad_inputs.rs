@@ -1,12 +1,20 @@
-//! Issue 8: every invalid input gives a one-line message naming the file, the field (and the
-//! line where the format has one) and what is wrong, with exit code 2 and no panic, through
-//! the built binary.
+//! Issues 8 and 14: every invalid input gives a one-line message naming the file, the field
+//! (and the line where the format has one) and what is wrong, with exit code 2 and no panic,
+//! through the built binary: model files, flags, saved controller folders (damaged, edited,
+//! mixed or crafted with consistent checksums) and checkpoints.
+
+use std::path::{Path, PathBuf};
+
+use scenarios::folder::reseal;
+use scenarios::modelfile::checkpoint::{decode, encode, state_path};
+use synth::{Checkpoint, SynthState};
 
 use crate::support::{TempDir, run, s};
 
 const CARPARK2D: &str = include_str!("../../data/carpark2d.toml");
 const DELIVERY: &str = include_str!("../../data/package-delivery.toml");
 const INTERSECTION: &str = include_str!("../../data/intersection-model.toml");
+const MY_ROBOT: &str = include_str!("../../data/my-robot.toml");
 
 /// How a case builds its input.
 enum Input {
@@ -24,6 +32,29 @@ enum Input {
     },
     /// A file with the given bytes.
     Bytes { bytes: &'static [u8], args: &'static [&'static str] },
+    /// A file of `len` spaces (over the size cap) at `{FILE}`.
+    Large { len: usize, args: &'static [&'static str] },
+    /// A FIFO at `{FILE}` (nothing ever writes to it: reading it would block forever).
+    Fifo { args: &'static [&'static str] },
+    /// A regular file at `{FILE}`, used where a folder's parent is expected.
+    PlainFileParent { args: &'static [&'static str] },
+    /// A folder at `{FILE}` (where a file is expected).
+    Folder { args: &'static [&'static str] },
+    /// A copy of a saved controller (`{DIR}`) changed by `tamper`; the message must name the
+    /// folder.
+    Saved { source: Fixture, tamper: fn(&Path), args: &'static [&'static str] },
+    /// A copy of the fixture's checkpoint folder (`{DIR}`) whose state is changed by
+    /// `tamper` and written back with a valid checksum; the message must name `state.bin`.
+    Checkpoint { tamper: fn(&mut SynthState), args: &'static [&'static str] },
+}
+
+/// The saved controllers the folder cases start from.
+#[derive(Clone, Copy)]
+enum Fixture {
+    /// `data/my-robot.toml` on 12 × 30 cells (`{MODEL}`).
+    Robot,
+    /// The intersection on 4 × 6 × 4 × 6 cells.
+    Intersection,
 }
 
 struct Case {
@@ -39,7 +70,7 @@ const CHECK: &[&str] = &["check", "--model", "{FILE}"];
 fn cases() -> Vec<Case> {
     use Input::*;
     let edit = |from, to, args, line| Edit { base: CARPARK2D, from, to, args, line };
-    vec![
+    let mut cases = vec![
         Case {
             what: "non-positive-definite covariance",
             input: edit("std_devs = [1.0, 1.0]", "cov = [[1.0, 2.0], [2.0, 1.0]]", CHECK, true),
@@ -450,7 +481,937 @@ fn cases() -> Vec<Case> {
             input: Args(&["synth", "--scenario", "carpark2d", "--colour", "red"]),
             expect: &["--colour"],
         },
+    ];
+    cases.extend(issue14_cases());
+    cases
+}
+
+const SIM_DIR: &[&str] = &["simulate", "--controller", "policy:{DIR}", "--runs", "5"];
+const SIM_INTERSECTION_DIR: &[&str] =
+    &["simulate", "--scenario", "intersection", "--controller", "policy:{DIR}", "--runs", "2"];
+const RESUME: &[&str] = &[
+    "synth",
+    "--model",
+    "{MODEL}",
+    "--cells",
+    "12,30",
+    "--delta",
+    "none",
+    "--sweeps",
+    "6",
+    "--checkpoint",
+    "{DIR}",
+    "--resume",
+];
+
+fn robot_edit(from: &'static str, to: &'static str, args: &'static [&'static str]) -> Input {
+    Input::Edit { base: MY_ROBOT, from, to, args, line: true }
+}
+
+fn intersection_edit(from: &'static str, to: &'static str) -> Input {
+    Input::Edit { base: INTERSECTION, from, to, args: CHECK, line: true }
+}
+
+fn words_of(path: &Path) -> Vec<u64> {
+    std::fs::read(path)
+        .unwrap()
+        .chunks_exact(8)
+        .map(|w| u64::from_le_bytes(w.try_into().unwrap()))
+        .collect()
+}
+
+fn write_words(path: &Path, words: &[u64]) {
+    std::fs::write(path, words.iter().flat_map(|w| w.to_le_bytes()).collect::<Vec<u8>>()).unwrap();
+}
+
+fn set_value(dir: &Path, cell: usize, v: f64) {
+    let p = dir.join("value_q0.f64");
+    let mut w = words_of(&p);
+    w[cell] = v.to_bits();
+    write_words(&p, &w);
+}
+
+fn edit_header(dir: &Path, from: &str, to: &str) {
+    let p = dir.join("header.json");
+    let text = std::fs::read_to_string(&p).unwrap();
+    assert!(text.contains(from), "test setup: '{from}' not in the header");
+    std::fs::write(&p, text.replacen(from, to, 1)).unwrap();
+}
+
+/// The cases of issue 14.
+fn issue14_cases() -> Vec<Case> {
+    use Input::*;
+    let edit = |from, to, args, line| Edit { base: CARPARK2D, from, to, args, line };
+    let robot_sim = &["simulate", "--model", "{FILE}", "--controller", "const:0"];
+    vec![
+        // 1. --cells of simulate is a list (it panicked in clap's downcast).
+        Case {
+            what: "simulate: malformed cell list",
+            input: Args(&["simulate", "--scenario", "carpark2d", "--cells", "120,x"]),
+            expect: &["--cells", "'x'"],
+        },
+        Case {
+            what: "simulate: cell list of the wrong length",
+            input: Args(&["simulate", "--scenario", "carpark2d", "--cells", "120"]),
+            expect: &["--cells", "2 state axes"],
+        },
+        Case {
+            what: "simulate: negative cell count",
+            input: Args(&["simulate", "--scenario", "carpark2d", "--cells", "-3,4"]),
+            expect: &["--cells", "'-3'"],
+        },
+        Case {
+            what: "cell count beyond a grid's address space",
+            input: Args(&["synth", "--scenario", "carpark2d", "--cells", "5000000000,2"]),
+            expect: &["--cells", "exceeds 4294967295"],
+        },
+        // 4. numbers: magnitudes that make the model meaningless, refused with field and value.
+        Case {
+            what: "tiny standard deviation (σ² underflows)",
+            input: edit("std_devs = [1.0, 1.0]", "std_devs = [1.0, 1e-300]", CHECK, true),
+            expect: &["model.noise.std_devs[1]", "1e-300"],
+        },
+        Case {
+            what: "huge standard deviation (σ² overflows)",
+            input: edit("std_devs = [1.0, 1.0]", "std_devs = [1e200, 1.0]", CHECK, true),
+            expect: &["model.noise.std_devs[0]", "1e200"],
+        },
+        Case {
+            what: "tiny variance",
+            input: edit("std_devs = [1.0, 1.0]", "variances = [1.0, 1e-300]", CHECK, true),
+            expect: &["model.noise.variances[1]", "1e-300"],
+        },
+        Case {
+            what: "huge covariance entry",
+            input: edit("std_devs = [1.0, 1.0]", "cov = [[1e200, 0.0], [0.0, 1.0]]", CHECK, true),
+            expect: &["model.noise.cov[0]", "1e200"],
+        },
+        Case {
+            what: "huge A entry (nalgebra's SVD panicked in the relation)",
+            input: robot_edit(
+                "A = [[0.5, 0.0], [1.0, 1.0]]",
+                "A = [[1e308, 0.0], [1.0, 1.0]]",
+                CHECK,
+            ),
+            expect: &["model.A[0][0]", "1e308", "beyond"],
+        },
+        Case {
+            what: "huge A entry (synth)",
+            input: robot_edit(
+                "A = [[0.5, 0.0], [1.0, 1.0]]",
+                "A = [[1e308, 0.0], [1.0, 1.0]]",
+                &["synth", "--model", "{FILE}", "--sweeps", "2"],
+            ),
+            expect: &["model.A[0][0]", "1e308"],
+        },
+        Case {
+            what: "huge state-space bound",
+            input: edit(
+                "state_space = [[-10.0, 10.0], [-10.0, 10.0]]",
+                "state_space = [[-1e300, 10.0], [-10.0, 10.0]]",
+                CHECK,
+                true,
+            ),
+            expect: &["model.state_space[0]", "1e300"],
+        },
+        Case {
+            what: "huge region bound",
+            input: edit(
+                "p1 = [[4.0, 10.0], [-4.0, 0.0]]",
+                "p1 = [[4.0, 1e30], [-4.0, 0.0]]",
+                CHECK,
+                true,
+            ),
+            expect: &["regions.p1[0]", "1e30"],
+        },
+        Case {
+            what: "huge ε",
+            input: edit("epsilon = 1.005", "epsilon = 1e300", CHECK, true),
+            expect: &["relation.epsilon", "1e300"],
+        },
+        Case {
+            what: "intersection template: wheelbase overflowing the environment's constants",
+            input: intersection_edit("wheelbase = 2.579", "wheelbase = 1e308"),
+            expect: &["model.environment.wheelbase", "1e308"],
+        },
+        Case {
+            what: "intersection template: yaw inertia so small the constants overflow",
+            input: intersection_edit("yaw_inertia = 1792.0", "yaw_inertia = 1e-300"),
+            expect: &["model.environment.yaw_inertia", "1e-300"],
+        },
+        Case {
+            what: "intersection template: tiny noise",
+            input: intersection_edit("noise_c = [1e-3, 0.2, 0.1]", "noise_c = [1e-3, 1e-300, 0.1]"),
+            expect: &["model.agent.noise_c[1]", "1e-300"],
+        },
+        Case {
+            what: "intersection template: nominal θ outside Θ (the field's line, not [model]'s)",
+            input: intersection_edit("theta_nominal = 0.8", "theta_nominal = 0.9"),
+            expect: &["model.agent.theta_nominal", "outside"],
+        },
+        Case {
+            what: "intersection template: inverted state-space interval",
+            input: intersection_edit("input_space = [-5.0, 5.0]", "input_space = [5.0, -5.0]"),
+            expect: &["model.agent.input_space", "inverted"],
+        },
+        // 9. messages.
+        Case {
+            what: "region named U",
+            input: edit(
+                "p1 = [[4.0, 10.0], [-4.0, 0.0]]",
+                "U = [[4.0, 10.0], [-4.0, 0.0]]",
+                CHECK,
+                true,
+            ),
+            expect: &["regions.U", "keyword"],
+        },
+        Case {
+            what: "region named true",
+            input: edit(
+                "p1 = [[4.0, 10.0], [-4.0, 0.0]]",
+                "true = [[4.0, 10.0], [-4.0, 0.0]]",
+                CHECK,
+                true,
+            ),
+            expect: &["regions.true", "keyword"],
+        },
+        Case {
+            what: "region named X",
+            input: edit(
+                "p1 = [[4.0, 10.0], [-4.0, 0.0]]",
+                "X = [[4.0, 10.0], [-4.0, 0.0]]",
+                CHECK,
+                true,
+            ),
+            expect: &["regions.X", "keyword"],
+        },
+        Case {
+            what: "region name starting with a digit",
+            input: edit(
+                "p1 = [[4.0, 10.0], [-4.0, 0.0]]",
+                "1p = [[4.0, 10.0], [-4.0, 0.0]]",
+                CHECK,
+                true,
+            ),
+            expect: &["regions.1p", "digit"],
+        },
+        Case {
+            what: "negative --min-entry (was 'unexpected argument')",
+            input: Args(&[
+                "export",
+                "--scenario",
+                "intersection",
+                "--format",
+                "drn",
+                "--out",
+                "/nonexistent/x.drn",
+                "--min-entry",
+                "-1",
+            ]),
+            expect: &["--min-entry", "'-1'", "[0, 1]"],
+        },
+        Case {
+            what: "negative --memory-limit-gib",
+            input: Args(&["check", "--scenario", "carpark2d", "--memory-limit-gib", "-2"]),
+            expect: &["--memory-limit-gib", "'-2'"],
+        },
+        Case {
+            what: "NaN --memory-limit-gib",
+            input: Args(&["synth", "--scenario", "carpark2d", "--memory-limit-gib", "nan"]),
+            expect: &["--memory-limit-gib", "'nan'"],
+        },
+        Case {
+            what: "negative --seed",
+            input: Args(&["simulate", "--scenario", "carpark2d", "--seed", "-1"]),
+            expect: &["--seed", "'-1'"],
+        },
+        // 3. bounded parsing and automata.
+        Case {
+            what: "formula nesting beyond the depth limit",
+            input: Edit {
+                base: CARPARK2D,
+                from: "formula = \"!p2 U p1\"",
+                to: leak(format!("formula = \"{}p1{}\"", "(".repeat(600), ")".repeat(600))),
+                args: CHECK,
+                line: true,
+            },
+            expect: &["spec.formula", "at most 256"],
+        },
+        Case {
+            what: "model file is /dev/null (a device)",
+            input: Args(&["check", "--model", "/dev/null"]),
+            expect: &["/dev/null", "not a regular file"],
+        },
+        Case {
+            what: "formula automaton over the state cap (F (p1 & X^20 p2))",
+            input: edit(
+                "formula = \"!p2 U p1\"",
+                "formula = \"F (p1 & X X X X X X X X X X X X X X X X X X X X p2)\"",
+                CHECK,
+                true,
+            ),
+            expect: &["spec.formula", "4096 states", "24 operators", "2 propositions"],
+        },
+        Case {
+            what: "formula automaton over the state cap (synth refuses before building)",
+            input: edit(
+                "formula = \"!p2 U p1\"",
+                "formula = \"F (p1 & X X X X X X X X X X X X X X X X X X X X p2)\"",
+                SYNTH,
+                false,
+            ),
+            expect: &["spec.formula", "4096 states"],
+        },
+        Case {
+            what: "a 1000-term U chain (beyond the depth limit)",
+            input: Edit {
+                base: CARPARK2D,
+                from: "formula = \"!p2 U p1\"",
+                to: u_chain(),
+                args: CHECK,
+                line: true,
+            },
+            expect: &["spec.formula", "at most 256"],
+        },
+        Case {
+            what: "hand DFA guard beyond the depth limit",
+            input: Edit {
+                base: DELIVERY,
+                from: "{ from = 1, to = 2, when = \"p3\" }",
+                to: leak(format!("{{ from = 1, to = 2, when = \"{}p3\" }}", "X ".repeat(300))),
+                args: CHECK,
+                line: true,
+            },
+            expect: &["spec.dfa.transitions[2].when", "at most 256"],
+        },
+        Case {
+            what: "hand DFA guard over the length cap",
+            input: Edit {
+                base: DELIVERY,
+                from: "{ from = 1, to = 2, when = \"p3\" }",
+                to: leak(format!("{{ from = 1, to = 2, when = \"{}p3\" }}", "p3 | ".repeat(1000))),
+                args: CHECK,
+                line: true,
+            },
+            expect: &["spec.dfa.transitions[2].when", "at most 4096"],
+        },
+        // 5. inputs: regular files under a size cap; counts against estimates.
+        Case {
+            what: "model file is /dev/zero",
+            input: Args(&["check", "--model", "/dev/zero"]),
+            expect: &["/dev/zero", "not a regular file"],
+        },
+        Case {
+            what: "model file is a FIFO",
+            input: Fifo { args: CHECK },
+            expect: &["not a regular file"],
+        },
+        Case {
+            what: "model file is a folder",
+            input: Folder { args: SYNTH_FILE_GRID },
+            expect: &["a folder", "not a regular file"],
+        },
+        Case {
+            what: "model file over the size cap",
+            input: Large { len: (16 << 20) + 1, args: CHECK },
+            expect: &["16777217 bytes", "at most 16777216 bytes"],
+        },
+        Case {
+            what: "--runs 10^12 (24 TB of outcomes)",
+            input: Args(&["simulate", "--scenario", "carpark2d", "--runs", "1000000000000"]),
+            expect: &["--runs 1000000000000", "bytes", "refused before allocating"],
+        },
+        Case {
+            what: "runs × horizon over the step cap",
+            input: Args(&[
+                "simulate",
+                "--scenario",
+                "carpark2d",
+                "--controller",
+                "const:0,0",
+                "--runs",
+                "100000000",
+                "--horizon",
+                "1000",
+            ]),
+            expect: &["--horizon 1000", "simulated steps", "cap"],
+        },
+        Case {
+            what: "simulation.runs of the file over the memory estimate",
+            input: robot_edit("runs = 1000", "runs = 1000000000000", robot_sim),
+            expect: &["simulation.runs", "refused before allocating"],
+        },
+        Case {
+            what: "intersection --runs 10^12",
+            input: Args(&["simulate", "--scenario", "intersection", "--runs", "1000000000000"]),
+            expect: &["--runs 1000000000000", "refused before allocating"],
+        },
+        Case {
+            what: "reproduce --runs 10^12",
+            input: Args(&["reproduce", "--runs", "1000000000000", "--results", "/nonexistent"]),
+            expect: &["--runs 1000000000000", "refused before allocating"],
+        },
+        Case {
+            what: "--threads beyond the cap",
+            input: Args(&["--threads", "100000", "check", "--scenario", "carpark2d"]),
+            expect: &["--threads", "1024"],
+        },
+        Case {
+            what: "--threads 0",
+            input: Args(&["--threads", "0", "check", "--scenario", "carpark2d"]),
+            expect: &["--threads", "at least 1"],
+        },
+        Case {
+            what: "--sweeps beyond the cap",
+            input: Args(&["synth", "--scenario", "carpark2d", "--sweeps", "1000000000000"]),
+            expect: &["--sweeps", "cap of 100000000"],
+        },
+        Case {
+            what: "--max-sweeps beyond the cap",
+            input: Args(&["synth", "--scenario", "carpark2d", "--max-sweeps", "1000000000"]),
+            expect: &["--max-sweeps", "cap"],
+        },
+        Case {
+            what: "--checkpoint-every 0",
+            input: Args(&[
+                "synth",
+                "--scenario",
+                "carpark2d",
+                "--checkpoint",
+                "/nonexistent/ck",
+                "--checkpoint-every",
+                "0",
+            ]),
+            expect: &["--checkpoint-every", "at least 1"],
+        },
+        Case {
+            what: "--horizon beyond the cap",
+            input: Args(&["simulate", "--scenario", "carpark2d", "--horizon", "10000000000"]),
+            expect: &["--horizon", "cap"],
+        },
+        Case {
+            what: "deltas --grid beyond the cap",
+            input: Args(&[
+                "deltas",
+                "--scenario",
+                "intersection",
+                "--reading",
+                "variance",
+                "--grid",
+                "1000000",
+            ]),
+            expect: &["--grid", "cap of 4096"],
+        },
+        Case {
+            what: "synthesis.fixed_sweeps beyond the cap",
+            input: robot_edit(
+                "threshold = 1e-6",
+                "threshold = 1e-6\nfixed_sweeps = 1000000000",
+                CHECK,
+            ),
+            expect: &["synthesis.fixed_sweeps", "cap"],
+        },
+        Case {
+            what: "simulation.horizon beyond the cap",
+            input: robot_edit("horizon = 100", "horizon = 10000000000", CHECK),
+            expect: &["simulation.horizon", "cap"],
+        },
+        Case {
+            what: "too many inputs",
+            input: edit("inputs_per_axis = [3, 3]", "inputs_per_axis = [1000, 1000]", CHECK, true),
+            expect: &["abstraction.inputs_per_axis", "65536"],
+        },
+        // 6. destinations checked writable before the synthesis.
+        Case {
+            what: "--save under a file (not writable), before the synthesis",
+            input: PlainFileParent {
+                args: &["synth", "--scenario", "carpark2d", "--save", "{FILE}/controller"],
+            },
+            expect: &["--save", "controller", "not writable"],
+        },
+        Case {
+            what: "--checkpoint under a file (not writable), before the synthesis",
+            input: PlainFileParent {
+                args: &["synth", "--scenario", "carpark2d", "--checkpoint", "{FILE}/ck"],
+            },
+            expect: &["--checkpoint", "not writable"],
+        },
+        Case {
+            what: "--save --force over a folder with other files",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| std::fs::write(d.join("notes.txt"), b"mine").unwrap(),
+                args: &[
+                    "synth", "--model", "{MODEL}", "--cells", "12,30", "--sweeps", "2", "--delta",
+                    "none", "--save", "{DIR}", "--force",
+                ],
+            },
+            expect: &["--save", "'notes.txt'", "not part of a saved controller"],
+        },
+        // 2. saved controllers: every file checked against the manifest, the content checked.
+        Case {
+            what: "saved folder: header.json missing",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| std::fs::remove_file(d.join("header.json")).unwrap(),
+                args: SIM_DIR,
+            },
+            expect: &["header.json", "missing"],
+        },
+        Case {
+            what: "saved folder: header.json truncated",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("header.json");
+                    let t = std::fs::read(&p).unwrap();
+                    std::fs::write(&p, &t[..t.len() / 2]).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["header.json", "bytes, but manifest.json says"],
+        },
+        Case {
+            what: "saved folder: header.json truncated, manifest resealed",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("header.json");
+                    let t = std::fs::read(&p).unwrap();
+                    std::fs::write(&p, &t[..t.len() / 2]).unwrap();
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["header.json", "not valid JSON"],
+        },
+        Case {
+            what: "saved folder: manifest missing (incomplete or old folder)",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| std::fs::remove_file(d.join("manifest.json")).unwrap(),
+                args: SIM_DIR,
+            },
+            expect: &["manifest.json", "missing"],
+        },
+        Case {
+            what: "saved folder: manifest edited",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("manifest.json");
+                    let t = std::fs::read_to_string(&p).unwrap();
+                    std::fs::write(&p, t.replacen("\"n_cells\": 360", "\"n_cells\": 361", 1))
+                        .unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["manifest.json", "self_checksum"],
+        },
+        Case {
+            what: "saved folder: manifest is not JSON",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| std::fs::write(d.join("manifest.json"), b"{\"format\": ").unwrap(),
+                args: SIM_DIR,
+            },
+            expect: &["manifest.json", "not valid JSON"],
+        },
+        Case {
+            what: "saved folder: header edited after saving",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| edit_header(d, "\"sweeps\": 3", "\"sweeps\": 4"),
+                args: SIM_DIR,
+            },
+            expect: &["header.json", "checksum", "differs"],
+        },
+        Case {
+            what: "saved folder: header edited and resealed (n_cells)",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    edit_header(d, "\"n_cells\": 360", "\"n_cells\": 361");
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["header.json", "n_cells = 361"],
+        },
+        Case {
+            what: "saved folder: header's grid edited and resealed",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    edit_header(d, "\"counts\": [\n      12,", "\"counts\": [\n      13,");
+                    edit_header(d, "\"n_cells\": 360", "\"n_cells\": 390");
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["manifest.json", "grid.counts"],
+        },
+        Case {
+            what: "saved folder: model.toml edited",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("model.toml");
+                    let t = std::fs::read_to_string(&p).unwrap();
+                    std::fs::write(&p, t.replace("runs = 1000", "runs = 1001")).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["model.toml", "checksum"],
+        },
+        Case {
+            what: "saved folder: value array swapped from another model",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let other = d.parent().unwrap().join("fixture-robot-other/value_q0.f64");
+                    std::fs::copy(other, d.join("value_q0.f64")).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["value_q0.f64", "checksum", "another run"],
+        },
+        Case {
+            what: "saved folder: every array and the manifest from another model",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let other = d.parent().unwrap().join("fixture-robot-other");
+                    for f in ["manifest.json", "header.json", "value_q0.f64", "policy_q0.u64"] {
+                        std::fs::copy(other.join(f), d.join(f)).unwrap();
+                    }
+                },
+                args: SIM_DIR,
+            },
+            expect: &["model.toml", "checksum"],
+        },
+        Case {
+            what: "saved folder: value array truncated",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("value_q0.f64");
+                    let t = std::fs::read(&p).unwrap();
+                    std::fs::write(&p, &t[..t.len() - 8]).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["value_q0.f64", "bytes, but manifest.json says"],
+        },
+        Case {
+            what: "saved folder: crafted short value array (consistent manifest) exits 2",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("value_q0.f64");
+                    let t = std::fs::read(&p).unwrap();
+                    std::fs::write(&p, &t[..t.len() - 8]).unwrap();
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["value_q0.f64", "expected 2880"],
+        },
+        Case {
+            what: "saved folder: crafted short policy array (consistent manifest)",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("policy_q0.u64");
+                    let t = std::fs::read(&p).unwrap();
+                    std::fs::write(&p, &t[..t.len() - 8]).unwrap();
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["policy_q0.u64", "expected"],
+        },
+        Case {
+            what: "saved folder: value 7.5 (consistent manifest)",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    set_value(d, 5, 7.5);
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["value_q0.f64", "cell 5 holds 7.5", "[0, 1]"],
+        },
+        Case {
+            what: "saved folder: NaN value (consistent manifest)",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    set_value(d, 0, f64::NAN);
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["value_q0.f64", "cell 0 holds NaN"],
+        },
+        Case {
+            what: "saved folder: negative value (consistent manifest)",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    set_value(d, 17, -0.25);
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["value_q0.f64", "cell 17 holds -0.25"],
+        },
+        Case {
+            what: "saved folder: policy words 0xFF (panicked in refine.rs in every worker)",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("policy_q0.u64");
+                    let n = std::fs::read(&p).unwrap().len();
+                    std::fs::write(&p, vec![0xFFu8; n]).unwrap();
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["policy_q0.u64", "holds input 7", "5 inputs"],
+        },
+        Case {
+            what: "saved folder: a file replaced by a FIFO",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("report.md");
+                    std::fs::remove_file(&p).unwrap();
+                    mkfifo(&p);
+                },
+                args: SIM_DIR,
+            },
+            expect: &["report.md", "not a regular file"],
+        },
+        Case {
+            what: "saved folder: a listed file missing",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| std::fs::remove_file(d.join("p_initial.f64")).unwrap(),
+                args: SIM_DIR,
+            },
+            expect: &["p_initial.f64", "missing"],
+        },
+        Case {
+            what: "saved folder: a manifest entry with a path",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    // The file exists beside the folder, so the manifest can be resealed.
+                    std::fs::copy(d.join("report.md"), d.parent().unwrap().join("report.md"))
+                        .unwrap();
+                    let p = d.join("manifest.json");
+                    let t = std::fs::read_to_string(&p).unwrap();
+                    std::fs::write(&p, t.replacen("\"report.md\"", "\"../report.md\"", 1)).unwrap();
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["manifest.json", "not a plain file name"],
+        },
+        Case {
+            what: "saved folder: an intersection folder without --scenario",
+            input: Saved { source: Fixture::Intersection, tamper: |_| {}, args: SIM_DIR },
+            expect: &["intersection controller", "--scenario intersection"],
+        },
+        Case {
+            what: "saved intersection folder: value 7.5 (consistent manifest)",
+            input: Saved {
+                source: Fixture::Intersection,
+                tamper: |d| {
+                    set_value(d, 3, 7.5);
+                    reseal(d).unwrap();
+                },
+                args: SIM_INTERSECTION_DIR,
+            },
+            expect: &["value_q0.f64", "cell 3 holds 7.5"],
+        },
+        Case {
+            what: "saved intersection folder: policy words 0xFF (consistent manifest)",
+            input: Saved {
+                source: Fixture::Intersection,
+                tamper: |d| {
+                    let p = d.join("policy_q0.u64");
+                    let n = std::fs::read(&p).unwrap().len();
+                    std::fs::write(&p, vec![0xFFu8; n]).unwrap();
+                    reseal(d).unwrap();
+                },
+                args: SIM_INTERSECTION_DIR,
+            },
+            expect: &["policy_q0.u64", "holds input 7"],
+        },
+        Case {
+            what: "saved intersection folder: header edited",
+            input: Saved {
+                source: Fixture::Intersection,
+                tamper: |d| edit_header(d, "\"sweeps\": 2", "\"sweeps\": 3"),
+                args: SIM_INTERSECTION_DIR,
+            },
+            expect: &["header.json", "checksum"],
+        },
+        Case {
+            what: "saved intersection folder: used with other parameters",
+            input: Saved {
+                source: Fixture::Intersection,
+                tamper: |_| {},
+                args: &[
+                    "simulate",
+                    "--model",
+                    "{MODEL_INTERSECTION_TAU}",
+                    "--controller",
+                    "policy:{DIR}",
+                    "--runs",
+                    "2",
+                ],
+            },
+            expect: &["manifest.json", "other intersection parameters"],
+        },
+        // Checkpoints: content checked before resuming (checksums recomputed).
+        Case {
+            what: "checkpoint: value 7.5",
+            input: Checkpoint { tamper: |st| st.values[0][4] = 7.5, args: RESUME },
+            expect: &["--resume", "state.bin", "cell 4: 7.5", "[0, 1]"],
+        },
+        Case {
+            what: "checkpoint: NaN value",
+            input: Checkpoint { tamper: |st| st.values[0][0] = f64::NAN, args: RESUME },
+            expect: &["--resume", "state.bin", "NaN"],
+        },
+        Case {
+            what: "checkpoint: implausible sweep count",
+            input: Checkpoint { tamper: |st| st.sweep = 1_000_000_000, args: RESUME },
+            expect: &["--resume", "state.bin", "1000000000 sweeps", "cap of 6"],
+        },
+        Case {
+            what: "checkpoint: crafted short value array (was exit code 1)",
+            input: Checkpoint { tamper: |st| st.values[0].truncate(10), args: RESUME },
+            expect: &["--resume", "state.bin", "cannot resume", "10 cells"],
+        },
+        Case {
+            what: "checkpoint: policy words 0xFF",
+            input: Checkpoint {
+                tamper: |st| {
+                    let p = &st.policy;
+                    let table = p.table(gmdp_core::DfaStateId::new(0)).unwrap();
+                    let words = vec![u64::MAX; table.words().len()];
+                    let t = synth::PackedInputs::from_words(p.n_cells(), p.n_inputs(), words);
+                    st.policy = synth::Policy::from_tables(
+                        p.n_cells(),
+                        p.n_inputs(),
+                        vec![Some(t), None, None],
+                    );
+                },
+                args: RESUME,
+            },
+            expect: &["--resume", "state.bin", "holds input 7"],
+        },
+        Case {
+            what: "checkpoint: state.bin is a FIFO",
+            input: Checkpoint { tamper: |_| {}, args: RESUME },
+            expect: &["--resume", "state.bin", "not a regular file"],
+        },
     ]
+}
+
+/// A `'static` text built at run time (the table holds `&'static str`).
+fn leak(text: String) -> &'static str {
+    Box::leak(text.into_boxed_str())
+}
+
+/// `formula = "p1 U p2 U …"` with 1000 terms.
+fn u_chain() -> &'static str {
+    let terms: Vec<&str> = (0..1000).map(|i| if i % 2 == 0 { "p1" } else { "p2" }).collect();
+    leak(format!("formula = \"{}\"", terms.join(" U ")))
+}
+
+fn mkfifo(p: &Path) {
+    let ok = std::process::Command::new("mkfifo").arg(p).status().unwrap().success();
+    assert!(ok, "mkfifo {}", p.display());
+}
+
+/// Copies a folder (flat).
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}
+
+/// The saved controllers and the checkpoint the folder cases start from (made once).
+struct Fixtures {
+    robot_model: PathBuf,
+    robot: PathBuf,
+    intersection: PathBuf,
+    intersection_tau: PathBuf,
+    checkpoint: PathBuf,
+}
+
+fn ok(args: &[&str]) {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "fixture {args:?}: exit {:?}: {}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn fixtures(dir: &TempDir) -> Fixtures {
+    let robot_model = dir.join("my-robot.toml");
+    std::fs::write(&robot_model, MY_ROBOT).unwrap();
+    let other_model = dir.join("my-robot-other.toml");
+    std::fs::write(&other_model, MY_ROBOT.replace("[7.0, 9.0]", "[6.0, 9.5]")).unwrap();
+    let robot = dir.join("fixture-robot");
+    let other = dir.join("fixture-robot-other");
+    let small = ["--cells", "12,30", "--delta", "none", "--sweeps", "3"];
+    ok(&[&["synth", "--model", s(&robot_model), "--save", s(&robot)][..], &small[..]].concat());
+    ok(&[&["synth", "--model", s(&other_model), "--save", s(&other)][..], &small[..]].concat());
+    let intersection = dir.join("fixture-intersection");
+    ok(&[
+        "synth",
+        "--scenario",
+        "intersection",
+        "--cells",
+        "4,6,4,6",
+        "--delta",
+        "none",
+        "--sweeps",
+        "2",
+        "--save",
+        s(&intersection),
+    ]);
+    let intersection_tau = dir.join("intersection-tau.toml");
+    std::fs::write(&intersection_tau, INTERSECTION.replacen("tau = 0.5", "tau = 0.25", 1)).unwrap();
+    let checkpoint = dir.join("fixture-checkpoint");
+    ok(&[
+        "synth",
+        "--model",
+        s(&robot_model),
+        "--cells",
+        "12,30",
+        "--delta",
+        "none",
+        "--sweeps",
+        "6",
+        "--checkpoint",
+        s(&checkpoint),
+        "--checkpoint-every",
+        "2",
+    ]);
+    assert!(state_path(&checkpoint).is_file(), "the fixture run left no checkpoint");
+    Fixtures { robot_model, robot, intersection, intersection_tau, checkpoint }
 }
 
 const SYNTH_FILE_GRID: &[&str] = &["synth", "--model", "{FILE}"];
@@ -462,11 +1423,23 @@ fn line_of(text: &str, needle: &str) -> usize {
 #[test]
 fn every_bad_input_is_a_one_line_error_with_exit_code_2() {
     let dir = TempDir::new("bad-inputs");
+    let fx = fixtures(&dir);
     let cases = cases();
-    assert!(cases.len() >= 30, "{} cases", cases.len());
+    assert!(cases.len() >= 120, "{} cases", cases.len());
     let mut failures = Vec::new();
     for (k, case) in cases.iter().enumerate() {
         let path = dir.join(&format!("case{k}.toml"));
+        let folder = dir.join(&format!("case{k}.d"));
+        let fill = |args: &[&str], file: &Path| -> Vec<String> {
+            args.iter()
+                .map(|x| {
+                    x.replace("{FILE}", s(file))
+                        .replace("{DIR}", s(&folder))
+                        .replace("{MODEL_INTERSECTION_TAU}", s(&fx.intersection_tau))
+                        .replace("{MODEL}", s(&fx.robot_model))
+                })
+                .collect()
+        };
         let (args, file_line): (Vec<String>, Option<String>) = match &case.input {
             Input::Args(a) => (a.iter().map(|x| x.to_string()).collect(), None),
             Input::Edit { base, from, to, args, line } => {
@@ -476,21 +1449,55 @@ fn every_bad_input_is_a_one_line_error_with_exit_code_2() {
                 // The line of the replacement's last line.
                 let last = to.trim_end().lines().last().unwrap_or(to);
                 let expected = line.then(|| format!("{}:{}:", s(&path), line_of(&text, last)));
-                (
-                    args.iter().map(|x| x.replace("{FILE}", s(&path))).collect(),
-                    expected.or_else(|| Some(s(&path).to_string())),
-                )
+                (fill(args, &path), expected.or_else(|| Some(s(&path).to_string())))
             }
             Input::Bytes { bytes, args } => {
                 std::fs::write(&path, bytes).unwrap();
-                (
-                    args.iter().map(|x| x.replace("{FILE}", s(&path))).collect(),
-                    Some(s(&path).to_string()),
-                )
+                (fill(args, &path), Some(s(&path).to_string()))
+            }
+            Input::Large { len, args } => {
+                std::fs::write(&path, vec![b' '; *len]).unwrap();
+                (fill(args, &path), Some(s(&path).to_string()))
+            }
+            Input::Fifo { args } => {
+                mkfifo(&path);
+                (fill(args, &path), Some(s(&path).to_string()))
+            }
+            Input::Folder { args } => {
+                std::fs::create_dir_all(&path).unwrap();
+                (fill(args, &path), Some(s(&path).to_string()))
+            }
+            Input::PlainFileParent { args } => {
+                std::fs::write(&path, b"a file, not a folder").unwrap();
+                (fill(args, &path), Some(s(&path).to_string()))
+            }
+            Input::Saved { source, tamper, args } => {
+                let from = match source {
+                    Fixture::Robot => &fx.robot,
+                    Fixture::Intersection => &fx.intersection,
+                };
+                copy_dir(from, &folder);
+                tamper(&folder);
+                (fill(args, &path), Some(s(&folder).to_string()))
+            }
+            Input::Checkpoint { tamper, args } => {
+                copy_dir(&fx.checkpoint, &folder);
+                let state = state_path(&folder);
+                if case.what.contains("FIFO") {
+                    std::fs::remove_file(&state).unwrap();
+                    mkfifo(&state);
+                } else {
+                    let (mut st, fp) = decode(&std::fs::read(&state).unwrap()).unwrap();
+                    tamper(&mut st);
+                    std::fs::write(&state, encode(&borrow(&st), &fp)).unwrap();
+                }
+                (fill(args, &path), Some(s(&state).to_string()))
             }
         };
         let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        let start = std::time::Instant::now();
         let out = run(&refs);
+        let elapsed = start.elapsed();
         let stderr = String::from_utf8_lossy(&out.stderr).to_string();
         let mut problems = Vec::new();
         if out.status.code() != Some(2) {
@@ -512,6 +1519,11 @@ fn every_bad_input_is_a_one_line_error_with_exit_code_2() {
                 problems.push(format!("lacks '{w}'"));
             }
         }
+        // Refusals come before the work: none of these may take long (the full car-park
+        // synthesis behind the unwritable-destination cases takes far longer).
+        if elapsed > std::time::Duration::from_secs(20) {
+            problems.push(format!("took {elapsed:?}"));
+        }
         if !problems.is_empty() {
             failures.push(format!("{}: {} — stderr: {stderr}", case.what, problems.join(", ")));
         }
@@ -523,4 +1535,54 @@ fn every_bad_input_is_a_one_line_error_with_exit_code_2() {
         cases.len(),
         failures.join("\n")
     );
+}
+
+/// A state as the borrowed checkpoint the encoder takes.
+fn borrow(st: &SynthState) -> Checkpoint<'_> {
+    Checkpoint {
+        bound: st.bound,
+        slots: &st.slots,
+        scc: st.scc,
+        sweep: st.sweep,
+        values: &st.values,
+        reports: &st.reports,
+        policy: &st.policy,
+        lower: st.lower.as_ref().map(|(v, r)| (v.as_slice(), r.as_slice())),
+    }
+}
+
+/// A saved folder whose header carries a key this version does not know (a later version's
+/// field, e.g. the refinement's relation matrices) still loads: the format is extensible.
+#[test]
+fn unknown_header_keys_do_not_break_loading() {
+    let dir = TempDir::new("extensible");
+    let fx = fixtures_robot_only(&dir);
+    let p = fx.join("header.json");
+    let mut header: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    header["a_later_field"] = serde_json::json!({ "matrix": [[1.0, 0.0], [0.0, 1.0]] });
+    std::fs::write(&p, serde_json::to_string_pretty(&header).unwrap()).unwrap();
+    reseal(&fx).unwrap();
+    let out = run(&["simulate", "--controller", &format!("policy:{}", s(&fx)), "--runs", "5"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn fixtures_robot_only(dir: &TempDir) -> PathBuf {
+    let model = dir.join("my-robot.toml");
+    std::fs::write(&model, MY_ROBOT).unwrap();
+    let folder = dir.join("robot");
+    ok(&[
+        "synth",
+        "--model",
+        s(&model),
+        "--cells",
+        "12,30",
+        "--delta",
+        "none",
+        "--sweeps",
+        "3",
+        "--save",
+        s(&folder),
+    ]);
+    folder
 }

@@ -2,5 +2,7 @@
 
 mod bad_inputs;
 mod checkpoint;
+mod internal_error;
+mod save_unit;
 mod support;
 mod walkthrough;
