@@ -341,6 +341,20 @@ pub fn load(dir: &Path) -> anyhow::Result<SavedController> {
             );
         }
     }
+    // Every active state reachable from the initial one has its arrays (the saver writes
+    // them all): the grid's size is then vouched for by files of that size, and nothing
+    // is allocated for cells that no file backs.
+    for scc in dfa.sweep_order() {
+        for q in scc.states {
+            if arrays[q.index()].is_none() || tables[q.index()].is_none() {
+                bail!(
+                    "{}: DFA state {} is active but has no value or policy file",
+                    header_path.display(),
+                    q.index()
+                );
+            }
+        }
+    }
     folder.finish()?;
     let values = ValueField::from_arrays(n, kinds, arrays, 0.0);
     let policy = Policy::try_from_tables(n, inputs.len(), tables)

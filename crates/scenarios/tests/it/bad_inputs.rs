@@ -1132,6 +1132,23 @@ fn issue14_cases() -> Vec<Case> {
             expect: &["policy_q0.u64", "expected"],
         },
         Case {
+            what: "saved folder: header lists no arrays (a crafted grid backed by no file)",
+            input: Saved {
+                source: Fixture::Robot,
+                tamper: |d| {
+                    let p = d.join("header.json");
+                    let mut h: serde_json::Value =
+                        serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+                    h["files"]["values"] = serde_json::json!({});
+                    h["files"]["policy"] = serde_json::json!({});
+                    std::fs::write(&p, serde_json::to_string_pretty(&h).unwrap()).unwrap();
+                    reseal(d).unwrap();
+                },
+                args: SIM_DIR,
+            },
+            expect: &["header.json", "DFA state 0 is active but has no value or policy file"],
+        },
+        Case {
             what: "saved folder: value 7.5 (consistent manifest)",
             input: Saved {
                 source: Fixture::Robot,
