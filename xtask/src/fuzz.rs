@@ -3,13 +3,21 @@
 //! Installs cargo-fuzz when it is missing. The stable toolchain is used with
 //! `RUSTC_BOOTSTRAP=1` (cargo-fuzz passes `-Z` flags) and no sanitizer, so the targets find
 //! panics and aborts, not memory errors (the project has no unsafe code in the fuzzed paths).
-//! Each run's statistics (executions per second, corpus size) are printed at the end.
+//! Every run is bounded the way the tool must be on bad input: an input that runs longer than
+//! 10 s (`-timeout=10`) or makes the process's memory exceed 2 GiB (`-rss_limit_mb=2048`) is
+//! a failure like a crash. Each run's statistics (executions per
+//! second, peak memory, corpus size) are printed at the end.
+//!
+//! Targets: `scltl` (formula parser and DFA construction), `modelfile` (the model-file
+//! loader), `saved` (the saved-controller loaders, from an archive of the folder's files),
+//! `checkpoint` (the checkpoint decoder and its content check) and `cli` (the command line's
+//! argument parser and the checks before any work).
 
 use std::process::Command;
 
 use crate::{Result, XtaskError, root, run_step};
 
-const TARGETS: [&str; 2] = ["scltl", "modelfile"];
+const TARGETS: [&str; 5] = ["scltl", "modelfile", "saved", "checkpoint", "cli"];
 
 /// Runs each target for the given number of seconds.
 pub(crate) fn run(args: &[String]) -> Result {
@@ -62,7 +70,13 @@ pub(crate) fn run(args: &[String]) -> Result {
         if seeds.is_dir() {
             cmd.arg(&seeds);
         }
-        cmd.args(["--", &format!("-max_total_time={seconds}"), "-print_final_stats=1"]);
+        cmd.args([
+            "--",
+            &format!("-max_total_time={seconds}"),
+            "-timeout=10",
+            "-rss_limit_mb=2048",
+            "-print_final_stats=1",
+        ]);
         run_step(&format!("fuzz {t} for {seconds} s"), &mut cmd)?;
         let n = std::fs::read_dir(&corpus).map(|d| d.count()).unwrap_or(0);
         eprintln!("xtask: fuzz {t}: corpus now {n} inputs");

@@ -26,7 +26,8 @@ commands:
   bench [--vs-storm] [--full] [--no-criterion] [--storm-only] [--scaling-max N] [--out DIR]
                           criterion suites and large runs into bench/results.{json,md}
   fuzz [--seconds N] [TARGET...]
-                          run the cargo-fuzz targets (scltl, modelfile) for N seconds each
+                          run the cargo-fuzz targets (scltl, modelfile, saved, checkpoint,
+                          cli) for N seconds each (10 s and 2 GiB per input at most)
   help                    this text
 ";
 
