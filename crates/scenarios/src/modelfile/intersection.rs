@@ -181,6 +181,11 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
             ),
         ));
     }
+    // The automaton too (bounded: a formula whose automaton exceeds the caps is refused here,
+    // not when a synthesis starts).
+    if let Err(e) = synth::Dfa::from_formula_text(&spec.formula, &known) {
+        return Err(err(spec_span.clone(), "spec.formula", format!("'{}': {e}", spec.formula)));
+    }
     let mut initial_states = Vec::new();
     for (i, s) in raw.initial_states.get_ref().iter().enumerate() {
         let st = &s.get_ref().state;

@@ -763,6 +763,14 @@ fn issue14_cases() -> Vec<Case> {
             expect: &["spec.formula", "4096 states"],
         },
         Case {
+            what: "intersection template: formula automaton over the state cap",
+            input: intersection_edit(
+                "formula = \"(safe & !collision) U target\"",
+                "formula = \"F (safe & X X X X X X X X X X X X X X X X X X X X target)\"",
+            ),
+            expect: &["spec.formula", "4096 states"],
+        },
+        Case {
             what: "a 1000-term U chain (beyond the depth limit)",
             input: Edit {
                 base: CARPARK2D,

@@ -118,3 +118,25 @@ fn an_unwritable_save_fails_before_the_synthesis() {
         full.elapsed()
     );
 }
+
+/// `simulate --cells a,b` takes a list like `synth` does (it panicked in clap's downcast).
+#[test]
+fn simulate_takes_a_cell_list() {
+    let tmp = TempDir::new("simulate-cells");
+    let model = tmp.join("my-robot.toml");
+    std::fs::write(&model, MY_ROBOT).unwrap();
+    let v = json(&run(&[
+        "simulate",
+        "--model",
+        s(&model),
+        "--cells",
+        "120,300",
+        "--sweeps",
+        "3",
+        "--runs",
+        "20",
+        "--json",
+    ]));
+    assert_eq!(v["runs"], serde_json::json!(20));
+    assert!(v["p_robust"].is_number(), "{v}");
+}
