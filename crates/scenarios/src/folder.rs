@@ -395,7 +395,7 @@ pub fn read_regular(path: &Path, cap: u64) -> anyhow::Result<Vec<u8>> {
     }
     let mut bytes = Vec::with_capacity(meta.len() as usize);
     File::open(path)
-        .and_then(|f| f.take(cap + 1).read_to_end(&mut bytes))
+        .and_then(|f| f.take(cap.saturating_add(1)).read_to_end(&mut bytes))
         .with_context(|| format!("{}: cannot read", path.display()))?;
     if bytes.len() as u64 > cap {
         bail!("{}: more than the limit of {cap} bytes", path.display());
@@ -639,10 +639,16 @@ pub fn reseal(dir: &Path) -> anyhow::Result<()> {
     let mut manifest: Value = serde_json::from_slice(&read_regular(&path, MAX_TEXT_BYTES)?)?;
     let obj = manifest.as_object_mut().context("manifest is not an object")?;
     obj.remove("self_checksum");
-    let names: Vec<String> = obj["files"].as_object().context("files")?.keys().cloned().collect();
+    let names: Vec<String> = obj
+        .get("files")
+        .and_then(Value::as_object)
+        .context("manifest.json: files is not an object")?
+        .keys()
+        .cloned()
+        .collect();
     let mut files = serde_json::Map::new();
     for n in names {
-        let bytes = std::fs::read(dir.join(&n))?;
+        let bytes = read_regular(&dir.join(&n), 1 << 40)?;
         files.insert(n, json!({ "bytes": bytes.len(), "checksum": hex(checksum64(&bytes)) }));
     }
     obj.insert("files".into(), Value::Object(files));
