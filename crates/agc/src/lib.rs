@@ -414,9 +414,12 @@ mod tests {
             raw in proptest::collection::vec((0.0f64..1.0, 0.0f64..1.0), 1..6),
         ) {
             let total: f64 = raw.iter().map(|r| r.0).sum();
+            // Normalised with a margin for rounding: the quotients w / total can sum to
+            // 1 + 2⁻⁵², which the constructor rightly refuses.
+            let scale = total.max(1.0) * (1.0 + 1e-12);
             let situations: Vec<Situation> = raw
                 .iter()
-                .map(|(w, p)| Situation { probability: w / total.max(1.0), p_robust: *p })
+                .map(|(w, p)| Situation { probability: w / scale, p_robust: *p })
                 .collect();
             let p = situational_awareness(&situations).unwrap();
             let exact: f64 = situations.iter().map(|s| s.probability * s.p_robust).sum();

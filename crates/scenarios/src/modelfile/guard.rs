@@ -11,11 +11,17 @@ use super::HandDfa;
 /// Parses a guard; the error says why it is not propositional.
 pub fn parse_guard(text: &str) -> Result<Formula, String> {
     let formula = Formula::parse(text).map_err(|e| {
-        format!("'{text}' is not a propositional guard: {} at column {}", e.message(), e.column())
+        format!(
+            "'{}' is not a propositional guard: {} at column {}",
+            super::schema::abbreviate(text),
+            e.message(),
+            e.column()
+        )
     })?;
     if has_temporal(&formula) {
         return Err(format!(
-            "'{text}' is not a propositional guard: U, X and F have no meaning on one letter"
+            "'{}' is not a propositional guard: U, X and F have no meaning on one letter",
+            super::schema::abbreviate(text)
         ));
     }
     Ok(formula)

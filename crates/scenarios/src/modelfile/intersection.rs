@@ -175,7 +175,7 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
             "spec.formula",
             format!(
                 "'{}' is not an scLTL formula: {} at column {}",
-                spec.formula,
+                super::schema::abbreviate(&spec.formula),
                 e.message(),
                 e.column()
             ),
@@ -184,7 +184,8 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
     // The automaton too (bounded: a formula whose automaton exceeds the caps is refused here,
     // not when a synthesis starts).
     if let Err(e) = synth::Dfa::from_formula_text(&spec.formula, &known) {
-        return Err(err(spec_span.clone(), "spec.formula", format!("'{}': {e}", spec.formula)));
+        let shown = super::schema::abbreviate(&spec.formula);
+        return Err(err(spec_span.clone(), "spec.formula", format!("'{shown}': {e}")));
     }
     let mut initial_states = Vec::new();
     for (i, s) in raw.initial_states.get_ref().iter().enumerate() {

@@ -371,6 +371,16 @@ pub(crate) fn line_of_path(text: &str, path: &[&str]) -> Option<usize> {
     line
 }
 
+/// A text for a message: itself, or its first 60 characters and the length when longer (a
+/// formula of the depth limit's size would fill the line).
+pub(crate) fn abbreviate(text: &str) -> String {
+    if text.chars().count() <= 80 {
+        return text.to_string();
+    }
+    let head: String = text.chars().take(60).collect();
+    format!("{head}… ({} characters)", text.chars().count())
+}
+
 /// The most transitions a hand-written DFA may list.
 pub(crate) const MAX_DFA_TRANSITIONS: usize = 4096;
 
@@ -646,7 +656,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                     "spec.formula",
                     format!(
                         "'{}' is not an scLTL formula: {} at column {}",
-                        f.get_ref(),
+                        abbreviate(f.get_ref()),
                         e.message(),
                         e.column()
                     ),
