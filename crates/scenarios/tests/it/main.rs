@@ -2,6 +2,8 @@
 
 mod bad_inputs;
 mod checkpoint;
+mod internal_error;
+mod save_unit;
 mod soundness;
 mod support;
 mod walkthrough;
