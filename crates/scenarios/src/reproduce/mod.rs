@@ -304,18 +304,33 @@ fn run_convention(
     };
     // The nominal (δ = 0) policy, kept only as the controller's fallback where the robust bound
     // is 0 (`Policy::with_fallback`: no guarantee is claimed there, none is weakened elsewhere).
-    let nominal_policy =
-        clock.time(&format!("{tag}: nominal synthesis (fallback policy)"), || {
-            synthesize(
-                abs.operator.as_ref(),
-                labels,
-                dfa,
-                &gmdp_core::ConstCellDelta(0.0),
-                &config,
-                &mut synth::NoObserver,
-            )
-            .map(|r| r.policy)
-        })?;
+    let nominal = clock.time(&format!("{tag}: nominal synthesis (fallback policy)"), || {
+        synthesize(
+            abs.operator.as_ref(),
+            labels,
+            dfa,
+            &gmdp_core::ConstCellDelta(0.0),
+            &config,
+            &mut synth::NoObserver,
+        )
+    })?;
+    let nominal_policy = nominal.policy;
+    // The same at δ = 0 on the same labels (no guarantee: what δ costs, for the report).
+    let p_nominal: [Option<f64>; 2] = std::array::from_fn(|k| {
+        initial_value(
+            dfa,
+            &nominal.lower,
+            &nominal_policy,
+            &abs.grid,
+            sh.ball,
+            CellChoice::BestInEps,
+            &sh.x0s[k],
+            glue::output_letter(case, &sh.x0s[k], dfa.propositions()),
+        )
+        .map(|v| v.value)
+    });
+    drop(nominal.lower);
+
     let bar = sh.progress.bar(100, &format!("{tag}: synthesis"));
     let result = clock.time(&format!("{tag}: synthesis"), || {
         synthesize(abs.operator.as_ref(), labels, dfa, sh.lifted, &config, &mut SweepBar(&bar))
@@ -465,6 +480,7 @@ fn run_convention(
             p_robust: p_best,
             p_robust_containing: p_cont,
             p_robust_best_in_eps: p_best,
+            p_nominal,
             first_input,
             p_empirical: [mc[0].p_empirical, mc[1].p_empirical],
             p_bounded: [mc[0].p_bounded, mc[1].p_bounded],

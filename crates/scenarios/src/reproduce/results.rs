@@ -87,6 +87,10 @@ pub struct ConventionRun {
     pub p_robust_containing: [Option<f64>; 2],
     /// The same at the best cell within ε.
     pub p_robust_best_in_eps: [Option<f64>; 2],
+    /// The value of the δ = 0 synthesis on the same labels at the best cell within ε (NOT a
+    /// bound of anything concrete: it shows what δ costs).
+    #[serde(default)]
+    pub p_nominal: [Option<f64>; 2],
     /// The controller's first input at the two initial states.
     pub first_input: [Option<f64>; 2],
     /// Empirical satisfaction probability (non-discarded runs; the paper's statistic).
@@ -375,6 +379,33 @@ impl Results {
                 opt_pct(ss.p_robust_containing[k]),
             ));
         }
+        for (reading, r) in [("variance", v), ("std-dev", s)] {
+            for k in 0..2 {
+                if r.sound.p_robust[k].is_some_and(|p| p > 0.0) {
+                    continue;
+                }
+                say(format!(
+                    "Why the sound bound at x₀{} is 0 ({reading} reading): the same labels with δ = 0 give {} \
+                     (the nominal synthesis, no guarantee), so the labels alone leave room; the δ subtracted \
+                     in every step lies in [{}, {}] (δ₁ up to {}, δ₂ lifted up to {}, δ₃ = {}), and the \
+                     manoeuvre from x₀{} takes several steps before E leaves the domain (s_E ≤ 5.5, robustly \
+                     5.5 − {:.3}) or slows below v_E = 0.75 (robustly 0.75 + {:.3}), each step paying δ: \
+                     no positive lower bound survives. The paper-like conventions give {} (NOT a guarantee); \
+                     docs/reproduction.md lists the sound remedies (a finer grid, a smaller ε).",
+                    ["¹", "²"][k],
+                    opt_pct(r.sound.p_nominal[k]),
+                    pct(r.delta_min),
+                    pct(r.delta_max),
+                    pct(r.delta1_max),
+                    pct(r.delta2_max_lifted),
+                    pct(r.delta3),
+                    ["¹", "²"][k],
+                    r.sound.label_reach.get(3).copied().unwrap_or(f64::NAN),
+                    r.sound.label_reach.get(2).copied().unwrap_or(f64::NAN),
+                    opt_pct(r.paper_like.p_robust[k]),
+                ));
+            }
+        }
         for k in 0..2 {
             let name = format!("x₀{}", ["¹", "²"][k]);
             let (mv, ms) = (&vs.monte_carlo[k], &ss.monte_carlo[k]);
@@ -456,6 +487,7 @@ mod tests {
             p_robust: [Some(0.5), Some(0.1)],
             p_robust_containing: [Some(0.4), Some(0.05)],
             p_robust_best_in_eps: [Some(0.5), Some(0.1)],
+            p_nominal: [Some(0.9), Some(0.4)],
             first_input: [Some(-2.5), Some(2.5)],
             p_empirical: [Some(0.7), Some(0.4)],
             p_bounded: [0.71, 0.44],
