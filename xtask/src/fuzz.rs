@@ -17,7 +17,7 @@ use std::process::Command;
 
 use crate::{Result, XtaskError, root, run_step};
 
-const TARGETS: [&str; 5] = ["scltl", "modelfile", "saved", "checkpoint", "cli"];
+const TARGETS: [&str; 6] = ["scltl", "modelfile", "saved", "checkpoint", "cli", "expr"];
 
 /// Runs each target for the given number of seconds.
 pub(crate) fn run(args: &[String]) -> Result {

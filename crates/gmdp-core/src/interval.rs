@@ -9,7 +9,9 @@
 //! # Assumptions and soundness
 //! - `+`, `−`, `×`, `÷` and `√` are correctly rounded (IEEE 754), so one ulp suffices.
 //! - `cos` and `sin` come from `libm` (musl's implementations, error below one ulp); their
-//!   bounds are widened by two ulps and clamped to `[−1, 1]`.
+//!   bounds are widened by two ulps and clamped to `[−1, 1]`. `exp`, `ln`, `tanh` and `tan`
+//!   (monotone on their domains or branches) come from the standard library (libm, error
+//!   below one ulp); their bounds are widened by four ulps (clamped to their ranges).
 //! - Extrema of `cos` and `sin` inside an interval are found by testing every multiple of
 //!   `π/2` near it with a tolerance that covers the rounding of `k·π/2`; a doubtful
 //!   extremum is included, which only widens the enclosure.
@@ -231,6 +233,106 @@ impl Interval {
     }
 }
 
+/// `v` moved `n` ulps down / up (infinities stay).
+fn down_n(mut v: f64, n: usize) -> f64 {
+    for _ in 0..n {
+        v = down(v);
+    }
+    v
+}
+
+fn up_n(mut v: f64, n: usize) -> f64 {
+    for _ in 0..n {
+        v = up(v);
+    }
+    v
+}
+
+impl Interval {
+    /// `eˣ`.
+    pub fn exp(self) -> Interval {
+        Interval {
+            lo: if self.lo == f64::NEG_INFINITY { 0.0 } else { down_n(self.lo.exp(), 4).max(0.0) },
+            hi: up_n(self.hi.exp(), 4),
+        }
+    }
+
+    /// `ln x`; `None` unless `x ⊆ (0, ∞)`.
+    pub fn ln(self) -> Option<Interval> {
+        if !(self.lo > 0.0) {
+            return None;
+        }
+        Some(Interval { lo: down_n(self.lo.ln(), 4), hi: up_n(self.hi.ln(), 4) })
+    }
+
+    /// `tanh x`.
+    pub fn tanh(self) -> Interval {
+        Interval { lo: down_n(self.lo.tanh(), 4).max(-1.0), hi: up_n(self.hi.tanh(), 4).min(1.0) }
+    }
+
+    /// `tan x`; `None` when the interval may contain a pole `π/2 + kπ` (tested with a
+    /// tolerance that covers the rounding of `k·π`) or is unbounded.
+    pub fn tan(self) -> Option<Interval> {
+        if !self.lo.is_finite() || !self.hi.is_finite() {
+            return None;
+        }
+        let pi = std::f64::consts::PI;
+        let half = std::f64::consts::FRAC_PI_2;
+        let k_lo = ((self.lo - half) / pi).floor() as i64 - 1;
+        let k_hi = ((self.hi - half) / pi).ceil() as i64 + 1;
+        for k in k_lo..=k_hi {
+            let t = half + k as f64 * pi;
+            let tol = 4e-16 * t.abs() + 1e-300;
+            if self.lo - tol <= t && t <= self.hi + tol {
+                return None;
+            }
+        }
+        Some(Interval { lo: down_n(self.lo.tan(), 4), hi: up_n(self.hi.tan(), 4) })
+    }
+
+    /// `|x|` (exact).
+    pub fn abs(self) -> Interval {
+        if self.lo >= 0.0 {
+            self
+        } else if self.hi <= 0.0 {
+            Interval { lo: -self.hi, hi: -self.lo }
+        } else {
+            Interval { lo: 0.0, hi: self.hi.max(-self.lo) }
+        }
+    }
+
+    /// `min(x, y)` (exact).
+    pub fn min(self, other: Interval) -> Interval {
+        Interval { lo: self.lo.min(other.lo), hi: self.hi.min(other.hi) }
+    }
+
+    /// `max(x, y)` (exact).
+    pub fn max(self, other: Interval) -> Interval {
+        Interval { lo: self.lo.max(other.lo), hi: self.hi.max(other.hi) }
+    }
+
+    /// `xʸ`: for a point exponent that is an integer `n` (|n| ≤ 64), `xⁿ` (`1/x^|n|` for
+    /// `n < 0`, `None` when `0 ∈ x`); otherwise `exp(y · ln x)`, defined for `x ⊆ (0, ∞)`
+    /// (and `[0, ∞)` with `y ⊆ (0, ∞)`, where `0ʸ = 0`).
+    pub fn pow(self, y: Interval) -> Option<Interval> {
+        if y.lo == y.hi && y.lo.fract() == 0.0 && y.lo.abs() <= 64.0 {
+            let n = y.lo as i64;
+            let p = self.powi(n.unsigned_abs() as u32);
+            return if n >= 0 { Some(p) } else { p.recip() };
+        }
+        if self.lo > 0.0 {
+            return Some((y * self.ln()?).exp());
+        }
+        if self.lo == 0.0 && y.lo > 0.0 {
+            // x^y is increasing in x ≥ 0 for y > 0; at the top, the general enclosure.
+            let top =
+                if self.hi > 0.0 { (y * Interval::point(self.hi).ln()?).exp().hi } else { 0.0 };
+            return Some(Interval { lo: 0.0, hi: top.max(0.0) });
+        }
+        None
+    }
+}
+
 /// The enclosure of `cos` or `sin` over `x`: endpoint values widened, plus every extremum
 /// `±1` at a multiple `k·π/2` that may lie inside (`extremum(k)` says which, if any).
 fn trig_enclosure(x: Interval, f: fn(f64) -> f64, extremum: fn(i64) -> Option<f64>) -> Interval {
@@ -386,5 +488,40 @@ mod tests {
                 prop_assert!(r.contains(px.abs()));
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod function_tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Every new function's enclosure contains the function at sampled points.
+        #[test]
+        fn enclosures_contain_the_sampled_values(a in -3.0f64..3.0, w in 0.0f64..2.0, t in 0.0f64..1.0, b in -2.0f64..2.0) {
+            let x = Interval::new(a, a + w);
+            let p = a + t * w;
+            prop_assert!(x.exp().contains(p.exp()));
+            prop_assert!(x.tanh().contains(p.tanh()));
+            prop_assert!(x.abs().contains(p.abs()));
+            let y = Interval::new(b, b + 0.5);
+            prop_assert!(x.min(y).contains(p.min(b + 0.25)));
+            prop_assert!(x.max(y).contains(p.max(b + 0.25)));
+            if let Some(l) = x.ln() { prop_assert!(l.contains(p.ln())); }
+            if let Some(tn) = x.tan() { prop_assert!(tn.contains(p.tan())); }
+            if let Some(pw) = x.pow(Interval::point(3.0)) { prop_assert!(pw.contains(p.powi(3))); }
+            if let Some(pw) = x.pow(Interval::new(0.5, 1.5)) { prop_assert!(pw.contains(p.powf(1.0))); }
+        }
+    }
+
+    #[test]
+    fn undefined_ranges_are_refused() {
+        assert!(Interval::new(-1.0, 1.0).ln().is_none());
+        assert!(Interval::new(1.0, 2.0).tan().is_none(), "π/2 lies in [1, 2]");
+        assert!(Interval::new(-1.0, 1.0).tan().is_some());
+        assert!(Interval::new(-1.0, 1.0).pow(Interval::point(-2.0)).is_none());
+        assert!(Interval::new(-1.0, 1.0).pow(Interval::point(0.5)).is_none());
+        assert_eq!(Interval::new(0.0, 4.0).pow(Interval::point(0.5)).unwrap().lo(), 0.0);
     }
 }

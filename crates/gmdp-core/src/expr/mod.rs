@@ -19,9 +19,11 @@
 //! `(&beta + &psi).cos()`. Constants are `f64` values, and the mathematics of an expression
 //! is the real-number function of those exact binary constants.
 
+mod parse;
 mod poly;
 mod program;
 
+pub use parse::{ExprParseError, FUNCTIONS, MAX_EXPR_TEXT, MAX_PARSE_DEPTH, Resolver};
 pub use poly::{Atom, Canonical, Monomial, Poly};
 pub use program::{ExprAdversaryFamily, ExprDynamics, Program, SlotArgs};
 
@@ -109,6 +111,102 @@ impl fmt::Display for DomainError {
 
 impl std::error::Error for DomainError {}
 
+/// A function of one argument (besides `cos`, `sin` and `1/x`, which the normaliser knows).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Fun {
+    /// `tan x`.
+    Tan,
+    /// `eˣ`.
+    Exp,
+    /// `ln x` (written `log` in the expression language).
+    Ln,
+    /// `√x`.
+    Sqrt,
+    /// `tanh x`.
+    Tanh,
+    /// `|x|`.
+    Abs,
+}
+
+impl Fun {
+    /// The name in the expression language.
+    pub fn name(self) -> &'static str {
+        match self {
+            Fun::Tan => "tan",
+            Fun::Exp => "exp",
+            Fun::Ln => "log",
+            Fun::Sqrt => "sqrt",
+            Fun::Tanh => "tanh",
+            Fun::Abs => "abs",
+        }
+    }
+
+    /// The value at `x` (rounded to nearest).
+    pub fn eval(self, x: f64) -> f64 {
+        match self {
+            Fun::Tan => x.tan(),
+            Fun::Exp => x.exp(),
+            Fun::Ln => x.ln(),
+            Fun::Sqrt => x.sqrt(),
+            Fun::Tanh => x.tanh(),
+            Fun::Abs => x.abs(),
+        }
+    }
+
+    /// A sound enclosure over `x`; `None` where the function is undefined on part of it.
+    pub fn eval_interval(self, x: Interval) -> Option<Interval> {
+        match self {
+            Fun::Tan => x.tan(),
+            Fun::Exp => Some(x.exp()),
+            Fun::Ln => x.ln(),
+            Fun::Sqrt => x.sqrt(),
+            Fun::Tanh => Some(x.tanh()),
+            Fun::Abs => Some(x.abs()),
+        }
+    }
+}
+
+/// A function of two arguments.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Fun2 {
+    /// `min(x, y)`.
+    Min,
+    /// `max(x, y)`.
+    Max,
+    /// `xʸ` (written `x ^ y`).
+    Pow,
+}
+
+impl Fun2 {
+    /// The name in the expression language.
+    pub fn name(self) -> &'static str {
+        match self {
+            Fun2::Min => "min",
+            Fun2::Max => "max",
+            Fun2::Pow => "pow",
+        }
+    }
+
+    /// The value at `(x, y)` (rounded to nearest; `xʸ` with an integer `y` by `powi`).
+    pub fn eval(self, x: f64, y: f64) -> f64 {
+        match self {
+            Fun2::Min => x.min(y),
+            Fun2::Max => x.max(y),
+            Fun2::Pow if y.fract() == 0.0 && y.abs() <= 64.0 => x.powi(y as i32),
+            Fun2::Pow => x.powf(y),
+        }
+    }
+
+    /// A sound enclosure over `(x, y)`; `None` where the function is undefined on part of it.
+    pub fn eval_interval(self, x: Interval, y: Interval) -> Option<Interval> {
+        match self {
+            Fun2::Min => Some(x.min(y)),
+            Fun2::Max => Some(x.max(y)),
+            Fun2::Pow => x.pow(y),
+        }
+    }
+}
+
 #[derive(Debug)]
 enum Node {
     Const(f64),
@@ -120,6 +218,8 @@ enum Node {
     Recip(Expr),
     Cos(Expr),
     Sin(Expr),
+    Fun(Fun, Expr),
+    Fun2(Fun2, Expr, Expr),
 }
 
 /// An expression tree (cheap to clone: nodes are shared), with its depth.
@@ -136,8 +236,12 @@ impl Expr {
         let child = |e: &Expr| e.1;
         let depth = match &n {
             Node::Const(_) | Node::Var(_) => 0,
-            Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) => child(a).max(child(b)),
-            Node::Neg(a) | Node::Recip(a) | Node::Cos(a) | Node::Sin(a) => child(a),
+            Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) | Node::Fun2(_, a, b) => {
+                child(a).max(child(b))
+            }
+            Node::Neg(a) | Node::Recip(a) | Node::Cos(a) | Node::Sin(a) | Node::Fun(_, a) => {
+                child(a)
+            }
         };
         Expr(Arc::new(n), depth.saturating_add(1))
     }
@@ -227,6 +331,21 @@ impl Expr {
         Self::node(Node::Sin(self.clone()))
     }
 
+    /// `f(self)`.
+    pub fn apply(&self, f: Fun) -> Expr {
+        Self::node(Node::Fun(f, self.clone()))
+    }
+
+    /// `f(self, other)`.
+    pub fn apply2(&self, f: Fun2, other: &Expr) -> Expr {
+        Self::node(Node::Fun2(f, self.clone(), other.clone()))
+    }
+
+    /// `self ^ exponent`.
+    pub fn pow(&self, exponent: &Expr) -> Expr {
+        self.apply2(Fun2::Pow, exponent)
+    }
+
     /// `Σ terms` (0 for none).
     pub fn sum(terms: impl IntoIterator<Item = Expr>) -> Expr {
         terms.into_iter().fold(Expr::constant(0.0), |acc, t| acc + t)
@@ -244,6 +363,8 @@ impl Expr {
             Node::Recip(a) => 1.0 / a.eval(value),
             Node::Cos(a) => a.eval(value).cos(),
             Node::Sin(a) => a.eval(value).sin(),
+            Node::Fun(f, a) => f.eval(a.eval(value)),
+            Node::Fun2(f, a, b) => f.eval(a.eval(value), b.eval(value)),
         }
     }
 
@@ -276,6 +397,16 @@ impl Expr {
             }
             Node::Cos(a) => a.eval_interval(value)?.cos(),
             Node::Sin(a) => a.eval_interval(value)?.sin(),
+            Node::Fun(f, a) => {
+                let arg = a.eval_interval(value)?;
+                f.eval_interval(arg)
+                    .ok_or_else(|| DomainError { expression: self.to_string(), argument: arg })?
+            }
+            Node::Fun2(f, a, b) => {
+                let (x, y) = (a.eval_interval(value)?, b.eval_interval(value)?);
+                f.eval_interval(x, y)
+                    .ok_or_else(|| DomainError { expression: self.to_string(), argument: x })?
+            }
         })
     }
 
@@ -291,6 +422,8 @@ impl Expr {
             Node::Recip(a) => a.substitute(map).recip(),
             Node::Cos(a) => a.substitute(map).cos(),
             Node::Sin(a) => a.substitute(map).sin(),
+            Node::Fun(f, a) => a.substitute(map).apply(*f),
+            Node::Fun2(f, a, b) => a.substitute(map).apply2(*f, &b.substitute(map)),
         }
     }
 
@@ -307,11 +440,13 @@ impl Expr {
             Node::Var(v) => {
                 out.insert(*v);
             }
-            Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) => {
+            Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) | Node::Fun2(_, a, b) => {
                 a.collect_vars(out);
                 b.collect_vars(out);
             }
-            Node::Neg(a) | Node::Recip(a) | Node::Cos(a) | Node::Sin(a) => a.collect_vars(out),
+            Node::Neg(a) | Node::Recip(a) | Node::Cos(a) | Node::Sin(a) | Node::Fun(_, a) => {
+                a.collect_vars(out)
+            }
         }
     }
 
@@ -394,6 +529,31 @@ impl Expr {
                 a.render_into(names, out, 0);
                 out.push(')');
             }
+            Node::Fun(f, a) => {
+                out.push_str(f.name());
+                out.push('(');
+                a.render_into(names, out, 0);
+                out.push(')');
+            }
+            Node::Fun2(Fun2::Pow, a, b) => {
+                if parent > 1 {
+                    out.push('(');
+                }
+                a.render_into(names, out, 2);
+                out.push('^');
+                b.render_into(names, out, 2);
+                if parent > 1 {
+                    out.push(')');
+                }
+            }
+            Node::Fun2(f, a, b) => {
+                out.push_str(f.name());
+                out.push('(');
+                a.render_into(names, out, 0);
+                out.push_str(", ");
+                b.render_into(names, out, 0);
+                out.push(')');
+            }
         }
     }
 
@@ -432,6 +592,15 @@ impl Expr {
                 a.visit_postfix(f);
                 f(&ExprView::Sin);
             }
+            Node::Fun(g, a) => {
+                a.visit_postfix(f);
+                f(&ExprView::Fun(*g));
+            }
+            Node::Fun2(g, a, b) => {
+                a.visit_postfix(f);
+                b.visit_postfix(f);
+                f(&ExprView::Fun2(*g));
+            }
         }
     }
 
@@ -446,6 +615,8 @@ impl Expr {
             Node::Recip(a) => NodeView::Recip(a),
             Node::Cos(a) => NodeView::Cos(a),
             Node::Sin(a) => NodeView::Sin(a),
+            Node::Fun(f, a) => NodeView::Fun(*f, a),
+            Node::Fun2(f, a, b) => NodeView::Fun2(*f, a, b),
         }
     }
 }
@@ -461,6 +632,8 @@ pub(crate) enum ExprView {
     Recip,
     Cos,
     Sin,
+    Fun(Fun),
+    Fun2(Fun2),
 }
 
 /// A node with borrowed children (for the normaliser).
@@ -474,6 +647,8 @@ pub(crate) enum NodeView<'a> {
     Recip(&'a Expr),
     Cos(&'a Expr),
     Sin(&'a Expr),
+    Fun(Fun, &'a Expr),
+    Fun2(Fun2, &'a Expr, &'a Expr),
 }
 
 impl fmt::Display for Expr {

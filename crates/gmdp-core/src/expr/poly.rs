@@ -23,7 +23,7 @@ use std::cmp::Ordering;
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 
-use super::{DomainError, Expr, NodeView, Var};
+use super::{DomainError, Expr, Fun, Fun2, NodeView, Var};
 use crate::interval::{Interval, product_is_exact, sum_is_exact};
 
 /// A coefficient with a total order (no NaN, no −0).
@@ -58,6 +58,11 @@ pub enum Atom {
     Cos(Box<Poly>),
     /// `sin(p)`.
     Sin(Box<Poly>),
+    /// `f(p)` for the other functions of one argument (an opaque indeterminate).
+    Fun(Fun, Box<Poly>),
+    /// `f(p, q)` (an opaque indeterminate; `p^n` for a constant integer `0 ≤ n ≤ 16` is
+    /// expanded instead).
+    Fun2(Fun2, Box<Poly>, Box<Poly>),
 }
 
 /// A product of atoms with positive exponents, sorted by atom.
@@ -182,6 +187,23 @@ impl Poly {
                     Poly::atom(Atom::Sin(Box::new(p)))
                 }
             }
+            NodeView::Fun(f, a) => Poly::atom(Atom::Fun(f, Box::new(Self::normalise(a, exact)))),
+            NodeView::Fun2(f, a, b) => {
+                let p = Self::normalise(a, exact);
+                let q = Self::normalise(b, exact);
+                if f == Fun2::Pow
+                    && let Some(n) = q.as_constant()
+                    && n.fract() == 0.0
+                    && (0.0..=16.0).contains(&n)
+                {
+                    let mut out = Poly::constant(1.0);
+                    for _ in 0..n as u32 {
+                        out = out.times(&p, exact);
+                    }
+                    return out;
+                }
+                Poly::atom(Atom::Fun2(f, Box::new(p), Box::new(q)))
+            }
         }
     }
 
@@ -283,7 +305,13 @@ impl Poly {
                     Atom::Var(v) => {
                         out.insert(*v);
                     }
-                    Atom::Recip(p) | Atom::Cos(p) | Atom::Sin(p) => out.extend(p.vars()),
+                    Atom::Recip(p) | Atom::Cos(p) | Atom::Sin(p) | Atom::Fun(_, p) => {
+                        out.extend(p.vars())
+                    }
+                    Atom::Fun2(_, p, q) => {
+                        out.extend(p.vars());
+                        out.extend(q.vars());
+                    }
                 }
             }
         }
@@ -301,6 +329,8 @@ impl Poly {
                     Atom::Recip(p) => 1.0 / p.eval(value),
                     Atom::Cos(p) => p.eval(value).cos(),
                     Atom::Sin(p) => p.eval(value).sin(),
+                    Atom::Fun(f, p) => f.eval(p.eval(value)),
+                    Atom::Fun2(f, p, q) => f.eval(p.eval(value), q.eval(value)),
                 };
                 t *= x.powi(*e as i32);
             }
@@ -375,6 +405,8 @@ impl Atom {
             Atom::Recip(p) => p.to_expr().recip(),
             Atom::Cos(p) => p.to_expr().cos(),
             Atom::Sin(p) => p.to_expr().sin(),
+            Atom::Fun(f, p) => p.to_expr().apply(*f),
+            Atom::Fun2(f, p, q) => p.to_expr().apply2(*f, &q.to_expr()),
         }
     }
 
@@ -384,6 +416,10 @@ impl Atom {
             Atom::Recip(p) => format!("1/({})", p.render(names)),
             Atom::Cos(p) => format!("cos({})", p.render(names)),
             Atom::Sin(p) => format!("sin({})", p.render(names)),
+            Atom::Fun(f, p) => format!("{}({})", f.name(), p.render(names)),
+            Atom::Fun2(f, p, q) => {
+                format!("{}({}, {})", f.name(), p.render(names), q.render(names))
+            }
         }
     }
 
@@ -401,6 +437,20 @@ impl Atom {
             }
             Atom::Cos(p) => p.eval_interval(value, order)?.cos(),
             Atom::Sin(p) => p.eval_interval(value, order)?.sin(),
+            Atom::Fun(f, p) => {
+                let arg = p.eval_interval(value, order)?;
+                f.eval_interval(arg).ok_or_else(|| DomainError {
+                    expression: format!("{}({p})", f.name()),
+                    argument: arg,
+                })?
+            }
+            Atom::Fun2(f, p, q) => {
+                let (x, y) = (p.eval_interval(value, order)?, q.eval_interval(value, order)?);
+                f.eval_interval(x, y).ok_or_else(|| DomainError {
+                    expression: format!("{}({p}, {q})", f.name()),
+                    argument: x,
+                })?
+            }
         })
     }
 }

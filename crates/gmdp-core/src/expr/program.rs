@@ -8,7 +8,7 @@
 
 use std::fmt;
 
-use super::{Expr, ExprView, Slot};
+use super::{Expr, ExprView, Fun, Fun2, Slot};
 use crate::adversary::AdversaryFamily;
 use crate::dynamics::{Dims, Dynamics, LinearDynamics};
 use crate::error::{CoreError, Result};
@@ -24,6 +24,8 @@ enum Op {
     Recip,
     Cos,
     Sin,
+    Fun(Fun),
+    Fun2(Fun2),
 }
 
 /// The compiled (postfix) form of an expression.
@@ -52,10 +54,12 @@ impl Program {
                 ExprView::Recip => Op::Recip,
                 ExprView::Cos => Op::Cos,
                 ExprView::Sin => Op::Sin,
+                ExprView::Fun(g) => Op::Fun(*g),
+                ExprView::Fun2(g) => Op::Fun2(*g),
             };
             match op {
                 Op::Const(_) | Op::Load(..) => depth += 1,
-                Op::Add | Op::Mul | Op::Div => depth -= 1,
+                Op::Add | Op::Mul | Op::Div | Op::Fun2(_) => depth -= 1,
                 _ => {}
             }
             max_depth = max_depth.max(depth);
@@ -104,6 +108,11 @@ impl Program {
                 Op::Recip => stack[top - 1] = 1.0 / stack[top - 1],
                 Op::Cos => stack[top - 1] = stack[top - 1].cos(),
                 Op::Sin => stack[top - 1] = stack[top - 1].sin(),
+                Op::Fun(g) => stack[top - 1] = g.eval(stack[top - 1]),
+                Op::Fun2(g) => {
+                    top -= 1;
+                    stack[top - 1] = g.eval(stack[top - 1], stack[top]);
+                }
             }
         }
         debug_assert_eq!(top, 1);
