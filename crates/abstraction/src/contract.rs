@@ -24,6 +24,8 @@ use faer::{Accum, MatMut, MatRef};
 use gmdp_core::Par;
 use rayon::prelude::*;
 
+use crate::shared::SharedPtr;
+
 /// Column chunk of the long-inner case.
 pub(crate) const COL_CHUNK: usize = 512;
 /// Row chunk of the short-inner case.
@@ -118,20 +120,6 @@ impl AxisKernel {
     }
 }
 
-#[derive(Clone, Copy)]
-struct SharedPtr(*mut f64);
-// SAFETY: the pointer is only dereferenced inside tasks that touch pairwise disjoint sets of
-// elements of one live, exclusively borrowed buffer (see `contract_axis`).
-unsafe impl Send for SharedPtr {}
-unsafe impl Sync for SharedPtr {}
-
-impl SharedPtr {
-    #[inline]
-    fn get(self) -> *mut f64 {
-        self.0
-    }
-}
-
 /// Contracts `data` (shape `shape`, row-major) along `axis` with `kernel`, in place.
 ///
 /// # Panics
@@ -158,7 +146,7 @@ pub(crate) fn contract_axis(
     if data.is_empty() {
         return;
     }
-    let ptr = SharedPtr(data.as_mut_ptr());
+    let ptr = SharedPtr::new(data);
     if inner >= MIN_INNER {
         let between: usize = parent.map_or(1, |p| shape[p + 1..axis].iter().product());
         let n_chunks = inner.div_ceil(COL_CHUNK);

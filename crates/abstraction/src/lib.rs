@@ -82,6 +82,7 @@ pub mod model;
 pub mod relation;
 #[cfg(feature = "sdp")]
 pub(crate) mod sdp;
+mod shared;
 pub mod sparse;
 pub mod tensor;
 

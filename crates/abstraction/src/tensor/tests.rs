@@ -1,0 +1,378 @@
+//! Tests of the tensor operators against the explicit (sparse) abstraction, and of their
+//! in-place, sequential and parallel forms against each other.
+
+use gmdp_core::{BellmanOperator, CellDelta, InputId, Par, StateId};
+
+use super::{CompatibleOperator, ExactOperator, OperatorConfig};
+use crate::error::AbstractionError;
+use crate::grid::{Grid, InputGrid};
+use crate::kernel::GriddingMode;
+use crate::memory::MemoryLimit;
+use crate::model::AxisDynamics;
+use crate::model::FactoredModel;
+use crate::sparse::build_sparse;
+use gmdp_core::{AxisBox, FiniteMdp, TableCellDelta};
+use proptest::prelude::*;
+
+/// A random factored model whose input-dependent group is a prefix `0..g`.
+pub(crate) fn arb_model() -> impl Strategy<Value = FactoredModel> {
+    (2usize..=3, 0usize..=3, 1usize..=3)
+        .prop_flat_map(|(d, g, n_u)| {
+            let g = g.min(d);
+            (
+                proptest::collection::vec(2usize..=6, d),
+                proptest::collection::vec((-1.0f64..1.0, 0.5f64..3.0), d),
+                proptest::collection::vec(
+                    (
+                        -1.2f64..1.2,
+                        0.0f64..1.0,
+                        -1.0f64..1.0,
+                        -0.5f64..0.5,
+                        0.03f64..0.6,
+                        -1.0f64..1.0,
+                    ),
+                    d,
+                ),
+                proptest::collection::vec(-1.0f64..1.0, n_u),
+                Just(g),
+            )
+        })
+        .prop_map(|(counts, boxes, axes, inputs, g)| {
+            let d = counts.len();
+            let lower: Vec<f64> = boxes.iter().map(|b| b.0).collect();
+            let upper: Vec<f64> = boxes.iter().map(|b| b.0 + b.1).collect();
+            let grid = Grid::new(AxisBox::new(lower, upper).unwrap(), counts).unwrap();
+            let inputs =
+                InputGrid::from_points(1, inputs.into_iter().map(|u| vec![u]).collect()).unwrap();
+            let axes = (0..d)
+                .map(|i| {
+                    let (a, pick, ap, c, sd_frac, b) = axes[i];
+                    // Parents stay within the group of the axis.
+                    let group: Vec<usize> = (0..i).filter(|&p| (p < g) == (i < g)).collect();
+                    let parent = if group.is_empty() || pick < 0.3 {
+                        None
+                    } else {
+                        Some((group[(pick * group.len() as f64) as usize % group.len()], ap))
+                    };
+                    AxisDynamics {
+                        self_coeff: a,
+                        parent,
+                        input_coeffs: vec![if i < g { b } else { 0.0 }],
+                        offset: c,
+                        std_dev: sd_frac * grid.domain().width(i),
+                    }
+                })
+                .collect();
+            FactoredModel::new(grid, inputs, axes).unwrap()
+        })
+}
+
+fn pseudo(i: usize, salt: u64) -> f64 {
+    let mut x = (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt;
+    x ^= x >> 31;
+    x = x.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x ^= x >> 29;
+    (x % 10_000) as f64 / 10_000.0
+}
+
+fn compare(op: &dyn BellmanOperator, oracle: &FiniteMdp, salt: u64) {
+    let n = op.n_states();
+    // A constant δ takes the operators' constant-δ paths.
+    let w: Vec<f64> = (0..n).map(|i| pseudo(i, salt ^ 11)).collect();
+    let c = gmdp_core::ConstCellDelta(0.03);
+    for w_out in [0.0, 1.0] {
+        let (mut v1, mut v2, mut v3) = (vec![0.0; n], vec![0.0; n], w.clone());
+        let (mut a2, mut a3) = (vec![0u16; n], vec![0u16; n]);
+        oracle.backup(&mut w.clone(), w_out, &c, Par::Seq, &mut v1, None);
+        op.backup(&mut w.clone(), w_out, &c, Par::Seq, &mut v2, Some(&mut a2));
+        op.backup_in_place(&mut v3, w_out, &c, Par::Rayon, Some(&mut a3));
+        assert_eq!(v2, v3, "in place (parallel) equals backup bitwise");
+        assert_eq!(a2, a3);
+        for s in 0..n {
+            assert!((v1[s] - v2[s]).abs() <= 1e-12, "const δ, cell {s}: {} vs {}", v1[s], v2[s]);
+        }
+    }
+    let w: Vec<f64> = (0..n).map(|i| pseudo(i, salt)).collect();
+    let per_state: Vec<f64> = (0..n).map(|i| 0.05 * pseudo(i, salt ^ 7)).collect();
+    let per_input: Vec<f64> = (0..op.n_inputs()).map(|u| 0.02 * u as f64).collect();
+    let delta = TableCellDelta::new(per_state, per_input).unwrap();
+    for w_out in [0.0, 1.0] {
+        let (mut v1, mut v2, mut v3) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let (mut a1, mut a2) = (vec![0u16; n], vec![0u16; n]);
+        oracle.backup(&mut w.clone(), w_out, &delta, Par::Seq, &mut v1, None);
+        op.backup(&mut w.clone(), w_out, &delta, Par::Seq, &mut v2, Some(&mut a1));
+        op.backup(&mut w.clone(), w_out, &delta, Par::Rayon, &mut v3, Some(&mut a2));
+        assert_eq!(v2, v3, "sequential equals parallel bitwise");
+        assert_eq!(a1, a2);
+        for s in 0..n {
+            assert!(
+                (v1[s] - v2[s]).abs() <= 1e-12,
+                "cell {s}: oracle {} operator {}",
+                v1[s],
+                v2[s]
+            );
+            // The operator's argmax attains the maximum (ties may pick either index).
+            let e = oracle.expectation(&w, w_out, StateId::new(s), InputId::new(a1[s] as usize))
+                - delta.delta(StateId::new(s), InputId::new(a1[s] as usize));
+            assert!((e - v1[s]).abs() <= 1e-12);
+            let e2 = op.expectation(&w, w_out, StateId::new(s), InputId::new(a1[s] as usize))
+                - delta.delta(StateId::new(s), InputId::new(a1[s] as usize));
+            assert!((e2 - v1[s]).abs() <= 1e-12);
+        }
+    }
+}
+
+/// The in-place backup equals the two-buffer one bitwise (values and argmax), for
+/// [`Par::Seq`] and [`Par::Rayon`].
+fn compare_in_place(op: &dyn BellmanOperator, salt: u64) {
+    let n = op.n_states();
+    let w: Vec<f64> = (0..n).map(|i| pseudo(i, salt)).collect();
+    let per_state: Vec<f64> = (0..n).map(|i| 0.05 * pseudo(i, salt ^ 3)).collect();
+    let per_input: Vec<f64> = (0..op.n_inputs()).map(|u| 0.01 * u as f64).collect();
+    let delta = TableCellDelta::new(per_state, per_input).unwrap();
+    for w_out in [0.0, 1.0] {
+        let mut v = vec![0.0; n];
+        let mut a = vec![0u16; n];
+        op.backup(&mut w.clone(), w_out, &delta, Par::Seq, &mut v, Some(&mut a));
+        for par in [Par::Seq, Par::Rayon] {
+            let mut wi = w.clone();
+            let mut ai = vec![0u16; n];
+            op.backup_in_place(&mut wi, w_out, &delta, par, Some(&mut ai));
+            assert_eq!(wi, v, "in place equals backup bitwise ({par:?})");
+            assert_eq!(ai, a);
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+    /// In-place backups (which save the synthesis one value array) equal the two-buffer
+    /// backups bitwise, and the tensor operators do them without a state-sized buffer.
+    #[test]
+    fn in_place_equals_backup(model in arb_model(), salt in 0u64..1000) {
+        let cfg = OperatorConfig { memory_limit: MemoryLimit::UNLIMITED, block_width: 1 + (salt as usize % 5) };
+        let compat = CompatibleOperator::new(model.clone(), 1e-6, &cfg).unwrap();
+        prop_assert!(compat.in_place_is_free());
+        compare_in_place(&compat, salt);
+        let exact = ExactOperator::new(model, &cfg).unwrap();
+        prop_assert!(exact.in_place_is_free());
+        compare_in_place(&exact, salt);
+    }
+
+    /// The exact operator equals the explicit CSR abstraction (max abs difference ≤ 1e-12).
+    #[test]
+    fn exact_equals_sparse(model in arb_model(), salt in 0u64..1000) {
+        let oracle = build_sparse(&model, GriddingMode::Exact, 0.0, MemoryLimit::UNLIMITED).unwrap();
+        let cfg = OperatorConfig { memory_limit: MemoryLimit::UNLIMITED, block_width: 1 + (salt as usize % 5) };
+        let op = ExactOperator::new(model, &cfg).unwrap();
+        compare(&op, &oracle, salt);
+    }
+
+    /// The compatible operator equals the explicit CSR abstraction of the same semantics.
+    #[test]
+    fn compatible_equals_sparse(model in arb_model(), salt in 0u64..1000, tol in prop_oneof![Just(0.0), Just(1e-6), Just(1e-2)]) {
+        let mode = GriddingMode::Compatible { tolerance: tol };
+        let oracle = build_sparse(&model, mode, 0.0, MemoryLimit::UNLIMITED).unwrap();
+        let op = CompatibleOperator::new(model, tol, &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)).unwrap();
+        compare(&op, &oracle, salt);
+    }
+
+    /// Rows are sub-probabilities whose sum is one minus the mass leaving the grid.
+    #[test]
+    fn exact_row_sums_equal_one_minus_lost_mass(model in arb_model()) {
+        let oracle = build_sparse(&model, GriddingMode::Exact, 0.0, MemoryLimit::UNLIMITED).unwrap();
+        let grid = model.grid().clone();
+        let mut multi = vec![0; grid.dim()];
+        let mut mean = vec![0.0; grid.dim()];
+        for s in 0..grid.n_cells() {
+            grid.multi_index(StateId::new(s), &mut multi);
+            for u in 0..model.n_inputs() {
+                model.mean(&multi, u, &mut mean);
+                let inside: f64 = (0..grid.dim())
+                    .map(|a| {
+                        let (lo, hi) = grid.domain().interval(a);
+                        gmdp_core::normal::normal_interval(mean[a], model.axes()[a].std_dev, lo, hi)
+                    })
+                    .product();
+                let sum = oracle.row_sum(StateId::new(s), InputId::new(u));
+                prop_assert!(sum <= 1.0);
+                // Relative rounding slack, plus the smallest normal number: below it (masses of
+                // 1e-323 far from the grid) f64 has no relative precision left.
+                prop_assert!(
+                    sum <= inside * (1.0 + 1e-13) + f64::MIN_POSITIVE,
+                    "row sum {:e} > inside {:e}", sum, inside
+                );
+                prop_assert!((sum - inside).abs() <= 1e-11, "row sum {} vs 1 − lost {}", sum, inside);
+            }
+        }
+        // The matrix-free backup of W ≡ 1 with w_outside = 0 is the largest row sum.
+        let op = ExactOperator::new(model, &OperatorConfig::with_limit(MemoryLimit::UNLIMITED)).unwrap();
+        let n = grid.n_cells();
+        let mut v = vec![0.0; n];
+        op.backup(&mut vec![1.0; n], 0.0, &gmdp_core::ConstCellDelta(0.0), Par::Seq, &mut v, None);
+        for s in 0..n {
+            let best = (0..op.n_inputs()).map(|u| oracle.row_sum(StateId::new(s), InputId::new(u))).fold(0.0, f64::max);
+            prop_assert!((v[s] - best).abs() <= 1e-12);
+        }
+    }
+}
+
+/// Cell masses of the exact kernel agree with a seeded Monte Carlo of `x⁺ = f(x̂, û) + w`.
+#[test]
+fn exact_masses_agree_with_monte_carlo() {
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    let grid =
+        Grid::new(AxisBox::new(vec![0.0, 0.0], vec![3.0, 3.5]).unwrap(), vec![6, 7]).unwrap();
+    let inputs = InputGrid::from_points(1, vec![vec![-1.0], vec![2.0]]).unwrap();
+    let axes = vec![
+        AxisDynamics {
+            self_coeff: 0.8,
+            parent: None,
+            input_coeffs: vec![0.5],
+            offset: 0.0,
+            std_dev: 0.45,
+        },
+        AxisDynamics {
+            self_coeff: 1.0,
+            parent: Some((0, 0.5)),
+            input_coeffs: vec![0.0],
+            offset: 0.0,
+            std_dev: 0.3,
+        },
+    ];
+    let model = FactoredModel::new(grid.clone(), inputs, axes).unwrap();
+    let oracle = build_sparse(&model, GriddingMode::Exact, 0.0, MemoryLimit::UNLIMITED).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(2024);
+    let samples = 200_000;
+    for (cell, u) in [(0usize, 1usize), (17, 0), (41, 1)] {
+        let mut multi = [0; 2];
+        grid.multi_index(StateId::new(cell), &mut multi);
+        let mut mean = [0.0; 2];
+        model.mean(&multi, u, &mut mean);
+        let mut counts = vec![0u64; grid.n_cells()];
+        for _ in 0..samples {
+            let x = [
+                mean[0] + 0.45 * gmdp_core::normal::sample_std_normal(&mut rng),
+                mean[1] + 0.3 * gmdp_core::normal::sample_std_normal(&mut rng),
+            ];
+            if let Some(s) = gmdp_core::CellLocator::containing_cell(&grid, &x) {
+                counts[s.index()] += 1;
+            }
+        }
+        let (cols, probs) = oracle.row(StateId::new(cell), InputId::new(u));
+        let mut p_of = vec![0.0; grid.n_cells()];
+        for (c, p) in cols.iter().zip(probs) {
+            p_of[*c as usize] = *p;
+        }
+        for s in 0..grid.n_cells() {
+            let freq = counts[s] as f64 / samples as f64;
+            let p = p_of[s];
+            let se = (p * (1.0 - p) / samples as f64).sqrt();
+            assert!((freq - p).abs() <= 5.0 * se + 1e-4, "cell {cell} → {s}: MC {freq} vs {p}");
+        }
+    }
+}
+
+#[test]
+fn memory_limit_refuses_before_allocating() {
+    // 2^31 cells would need far more than 1 MiB of scratch; the check happens first.
+    let grid = Grid::new(AxisBox::new(vec![0.0; 3], vec![1.0; 3]).unwrap(), vec![1024, 1024, 2048])
+        .unwrap();
+    let inputs = InputGrid::from_points(1, vec![vec![0.0], vec![1.0]]).unwrap();
+    let axes = (0..3)
+        .map(|i| AxisDynamics {
+            self_coeff: 1.0,
+            parent: None,
+            input_coeffs: vec![if i == 0 { 0.1 } else { 0.0 }],
+            offset: 0.0,
+            std_dev: 0.1,
+        })
+        .collect();
+    let model = FactoredModel::new(grid, inputs, axes).unwrap();
+    let cfg = OperatorConfig::with_limit(MemoryLimit { bytes: 1 << 20 });
+    let e = ExactOperator::new(model.clone(), &cfg).err().unwrap();
+    assert!(matches!(e, AbstractionError::MemoryLimit { limit_bytes: 1048576, .. }), "{e}");
+    assert!(CompatibleOperator::new(model, 1e-6, &cfg).is_err());
+}
+
+#[test]
+fn structure_errors_name_the_axes() {
+    // Axis 1 depends on the input but axis 0 does not: the group {1} is not a prefix.
+    let grid = Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![3, 3]).unwrap();
+    let inputs = InputGrid::from_points(1, vec![vec![0.0], vec![1.0]]).unwrap();
+    let axes = vec![
+        AxisDynamics {
+            self_coeff: 1.0,
+            parent: None,
+            input_coeffs: vec![0.0],
+            offset: 0.0,
+            std_dev: 0.1,
+        },
+        AxisDynamics {
+            self_coeff: 1.0,
+            parent: None,
+            input_coeffs: vec![0.3],
+            offset: 0.0,
+            std_dev: 0.1,
+        },
+    ];
+    let model = FactoredModel::new(grid, inputs, axes).unwrap();
+    let e = ExactOperator::new(model.clone(), &OperatorConfig::with_limit(MemoryLimit::UNLIMITED))
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("[1]"), "{e}");
+    // The compatible operator needs no grouping: without it, it gathers cell by cell,
+    // still equal to the explicit abstraction, and its in-place form copies.
+    let op = CompatibleOperator::new(
+        model.clone(),
+        1e-6,
+        &OperatorConfig::with_limit(MemoryLimit::UNLIMITED),
+    )
+    .unwrap();
+    assert!(!op.in_place_is_free());
+    let oracle =
+        build_sparse(&model, GriddingMode::COMPATIBLE_DEFAULT, 0.0, MemoryLimit::UNLIMITED)
+            .unwrap();
+    compare(&op, &oracle, 5);
+    compare_in_place(&op, 5);
+}
+
+/// A column count one above a multiple of the gather's block width leaves a last column
+/// block of one column beside others: its gather must write its own cells only (the
+/// one-column shortcut is for a single block covering the tensor), with a constant δ
+/// (the shortcut's case) and a per-cell δ.
+#[test]
+fn a_last_block_of_one_column_gathers_its_own_cells() {
+    for cols in [17usize, 33] {
+        let grid =
+            Grid::new(AxisBox::new(vec![0.0; 2], vec![1.0; 2]).unwrap(), vec![3, cols]).unwrap();
+        let inputs = InputGrid::from_points(1, vec![vec![-1.0], vec![1.0]]).unwrap();
+        let axes = vec![
+            AxisDynamics {
+                self_coeff: 0.9,
+                parent: None,
+                input_coeffs: vec![0.2],
+                offset: 0.05,
+                std_dev: 0.2,
+            },
+            AxisDynamics {
+                self_coeff: 0.8,
+                parent: None,
+                input_coeffs: vec![0.0],
+                offset: 0.1,
+                std_dev: 0.15,
+            },
+        ];
+        let model = FactoredModel::new(grid, inputs, axes).unwrap();
+        let cfg = OperatorConfig::with_limit(MemoryLimit::UNLIMITED);
+        let op = CompatibleOperator::new(model.clone(), 1e-6, &cfg).unwrap();
+        assert!(op.in_place_is_free(), "the separable gather runs");
+        let oracle =
+            build_sparse(&model, GriddingMode::COMPATIBLE_DEFAULT, 0.0, MemoryLimit::UNLIMITED)
+                .unwrap();
+        compare(&op, &oracle, cols as u64);
+        compare_in_place(&op, cols as u64);
+    }
+}
