@@ -213,7 +213,7 @@ fn backup(args: &[String]) -> anyhow::Result<Value> {
         "gbs": gbs,
         "in_place": op.in_place_is_free(),
         "operator_estimate_bytes": estimate,
-        "synthesis_estimate_bytes": synth::memory_estimate_with(n, op.n_inputs(), 1, false, op.in_place_is_free()) + op.scratch_bytes(),
+        "synthesis_estimate_bytes": synth::memory_estimate_with(n, op.n_inputs(), 1, false, op.in_place_is_free()) + op.scratch_bytes() + op.held_bytes(),
         // The high-water mark includes the roofline's STREAM arrays (3 × 512 MiB) when
         // `--roofline` is given; the resident set after the backups is the backup's own
         // (W, its refill copy, the argmax, the operator).

@@ -2,7 +2,9 @@
 //!
 //! Every operator of this crate has a `memory_estimate` that can be computed from the grid
 //! sizes alone; its constructor compares the estimate with a [`MemoryLimit`] (a setting) and
-//! refuses with [`AbstractionError::MemoryLimit`] *before* it allocates.
+//! refuses with [`AbstractionError::MemoryLimit`] *before* it allocates. The synthesis'
+//! own arrays (values, W, argmax, policy) are estimated by `synth::memory_estimate_with`;
+//! callers add the two.
 
 use crate::error::{AbstractionError, Result};
 
@@ -75,29 +77,6 @@ pub(crate) fn bytes_of(count: u128, bytes_each: u128) -> u64 {
     u64::try_from(count.saturating_mul(bytes_each)).unwrap_or(u64::MAX)
 }
 
-/// The memory of a value-iteration synthesis on an operator with `n_cells` cells.
-///
-/// Counts `n_value_arrays` f64 value arrays (one per active DFA state), one W scratch array
-/// and one output array (f64 each), `n_value_arrays` u16 argmax arrays when a policy is kept,
-/// plus the operator's own estimate.
-pub fn synthesis_memory_estimate(
-    n_cells: usize,
-    n_value_arrays: usize,
-    keep_policy: bool,
-    operator: &MemoryEstimate,
-) -> MemoryEstimate {
-    let n = n_cells as u128;
-    let mut e = MemoryEstimate::new();
-    e.add("value arrays (f64 per active DFA state)", bytes_of(n * n_value_arrays as u128, 8));
-    e.add("W scratch (f64)", bytes_of(n, 8));
-    e.add("backup output (f64)", bytes_of(n, 8));
-    if keep_policy {
-        e.add("policy (u16 per active DFA state)", bytes_of(n * n_value_arrays as u128, 2));
-    }
-    e.extend_from("operator: ", operator);
-    e
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -113,7 +92,9 @@ mod tests {
         assert!(text.contains("4294967296"), "{text}");
         assert!(text.contains("2147483648"), "{text}");
         assert!(e.check("x", MemoryLimit::gib(4.0)).is_ok());
-        let s = synthesis_memory_estimate(1000, 2, true, &e);
-        assert_eq!(s.total(), 2 * 8000 + 8000 + 8000 + 2 * 2000 + (4 << 30));
+        let mut s = MemoryEstimate::new();
+        s.add("c", 5).extend_from("op: ", &e);
+        assert_eq!(s.total(), 5 + (4 << 30));
+        assert_eq!(s.parts[1].0, "op: a");
     }
 }

@@ -71,6 +71,12 @@ pub trait BellmanOperator: Sync {
     /// Bytes the backup allocates beyond the caller's buffers (for memory estimates).
     fn scratch_bytes(&self) -> u64;
 
+    /// Bytes the operator itself holds (kernels, tables, explicit rows), beyond
+    /// [`BellmanOperator::scratch_bytes`] (for memory estimates; 0 unless overridden).
+    fn held_bytes(&self) -> u64 {
+        0
+    }
+
     /// [`BellmanOperator::backup`] whose result `max_u (E[W] − δ)` replaces `w` itself.
     ///
     /// Same arguments and results as `backup` with `value = w` (the input W is read before

@@ -235,6 +235,10 @@ impl BellmanOperator for FiniteMdp {
     fn scratch_bytes(&self) -> u64 {
         0
     }
+
+    fn held_bytes(&self) -> u64 {
+        (self.row_ptr.len() * 8 + self.col.len() * 4 + self.prob.len() * 8) as u64
+    }
 }
 
 #[cfg(test)]

@@ -31,6 +31,8 @@ pub struct CompatibleOperator {
     /// column group (see [`GatherPlan`]).
     plan: Option<GatherPlan>,
     scratch: u64,
+    /// Bytes of the Toeplitz matrices and snap tables (the estimate's other parts).
+    held: u64,
 }
 
 const GATHER_CHUNK: usize = 4096;
@@ -116,7 +118,8 @@ impl CompatibleOperator {
         if !(tolerance >= 0.0) || !tolerance.is_finite() {
             return Err(crate::error::invalid("tolerance", format!("{tolerance} is not ≥ 0")));
         }
-        Self::memory_estimate(&model).check("compatible operator", config.memory_limit)?;
+        let estimate = Self::memory_estimate(&model);
+        estimate.check("compatible operator", config.memory_limit)?;
         let grid = model.grid();
         let d = grid.dim();
         let mut toeplitz = Vec::with_capacity(d);
@@ -149,9 +152,18 @@ impl CompatibleOperator {
             snap_by_input.push(by_input);
         }
         let scratch = Self::scratch_estimate(&model);
-        let mut op = Self { model, tolerance, toeplitz, snap, snap_by_input, plan: None, scratch };
+        let held = estimate.total().saturating_sub(scratch);
+        let mut op =
+            Self { model, tolerance, toeplitz, snap, snap_by_input, plan: None, scratch, held };
         op.plan = op.gather_plan();
         Ok(op)
+    }
+
+    /// Whether the operator of `model` backs up in place without a state-sized buffer
+    /// ([`BellmanOperator::in_place_is_free`]), from the sizes alone (for memory estimates
+    /// before it is built).
+    pub fn in_place_for(model: &FactoredModel) -> bool {
+        Self::plan_sizes(model).is_some()
     }
 
     /// `(rows, columns)` of the separable gather, when the axes split (and the column
@@ -659,6 +671,10 @@ impl BellmanOperator for CompatibleOperator {
 
     fn scratch_bytes(&self) -> u64 {
         self.scratch
+    }
+
+    fn held_bytes(&self) -> u64 {
+        self.held
     }
 }
 

@@ -67,6 +67,8 @@ pub struct ExactOperator {
     stacked_packed: Vec<f64>,
     block_width: usize,
     scratch: u64,
+    /// Bytes of the kernels (the estimate's other part).
+    held: u64,
 }
 
 impl ExactOperator {
@@ -120,7 +122,8 @@ impl ExactOperator {
         if config.block_width == 0 {
             return Err(crate::error::invalid("block_width", "must be at least 1"));
         }
-        Self::memory_estimate(&model, config)?.check("exact operator", config.memory_limit)?;
+        let estimate = Self::memory_estimate(&model, config)?;
+        estimate.check("exact operator", config.memory_limit)?;
         let g = input_group(&model)?;
         let d = model.grid().dim();
         let fixed: Vec<AxisKernel> = (g..d).map(|a| exact_kernel(&model, a, 0)).collect();
@@ -166,6 +169,7 @@ impl ExactOperator {
             stacked_packed,
             block_width: config.block_width,
             scratch,
+            held: estimate.total().saturating_sub(scratch),
         })
     }
 
@@ -553,5 +557,9 @@ impl BellmanOperator for ExactOperator {
 
     fn scratch_bytes(&self) -> u64 {
         self.scratch
+    }
+
+    fn held_bytes(&self) -> u64 {
+        self.held
     }
 }

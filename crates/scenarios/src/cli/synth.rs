@@ -822,9 +822,16 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     });
     let build_s = start.elapsed().as_secs_f64();
     let n_active = dfa.sweep_order().iter().map(|s| s.states.len()).sum();
-    let memory_bytes =
-        synth::memory_estimate(abs.grid.n_cells(), abs.inputs.len(), n_active, args.upper_bound)
-            + abs.operator.scratch_bytes();
+    // The synthesis' arrays (no output array when the backup runs in place) and what the
+    // operator holds and allocates.
+    let memory_bytes = synth::memory_estimate_with(
+        abs.grid.n_cells(),
+        abs.inputs.len(),
+        n_active,
+        args.upper_bound,
+        abs.operator.in_place_is_free(),
+    ) + abs.operator.scratch_bytes()
+        + abs.operator.held_bytes();
     let limit_bytes = (args.memory_limit_gib * (1u64 << 30) as f64) as u64;
     if memory_bytes > limit_bytes {
         return Err(bad_input(format!(

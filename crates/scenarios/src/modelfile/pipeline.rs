@@ -46,7 +46,7 @@ use std::time::Instant;
 use abstraction::grid::{Grid, InputGrid};
 use abstraction::kernel::GriddingMode as Kernel;
 use abstraction::labels::{EpsLabelling, LabelFaces as AbsFaces, LabelNorm as AbsNorm, LabelSpec};
-use abstraction::memory::{MemoryEstimate, MemoryLimit, synthesis_memory_estimate};
+use abstraction::memory::{MemoryEstimate, MemoryLimit};
 use abstraction::model::FactoredModel;
 use abstraction::relation::{GriddingProblem, GriddingRelation, LmiSettings, gridding_relation};
 use abstraction::sparse::{build_sparse_from_fn, sparse_memory_estimate};
@@ -479,13 +479,26 @@ pub fn build_abstraction(
     };
     let operator_estimate =
         operator_estimate.map_err(|e| file_error(file, "model", e.to_string()))?;
-    let mut memory = synthesis_memory_estimate(grid.n_cells(), n_active, true, &operator_estimate);
-    if settings.upper_bound {
-        memory.add(
-            "upper-bound value arrays (f64 per active DFA state)",
-            (grid.n_cells() as u64).saturating_mul(8 * n_active as u64),
-        );
-    }
+    // In place (no output array) on the exact operator always, on the compatible one with
+    // the separable gather; the sparse operator backs up into a second array.
+    let in_place = match (&route, kernel) {
+        (Route::Tensor(_), Kernel::Exact) => true,
+        (Route::Tensor(m), Kernel::Compatible { .. }) => CompatibleOperator::in_place_for(m),
+        (Route::Sparse, _) => false,
+    };
+    let mut memory = MemoryEstimate::new();
+    memory.add(
+        "synthesis: value arrays (twice with the upper bound), W, the output array unless in \
+         place, argmax, policy, letter cache",
+        synth::memory_estimate_with(
+            grid.n_cells(),
+            inputs.len(),
+            n_active,
+            settings.upper_bound,
+            in_place,
+        ),
+    );
+    memory.extend_from("operator: ", &operator_estimate);
     memory
         .check(&format!("the synthesis of '{}'", file.name), limit)
         .map_err(|e| memory_error(file, settings, e, limit))?;
