@@ -259,7 +259,21 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             )));
         }
     }
-    let reading = args.reading.or(file.map(|f| f.reading)).unwrap_or(NoiseReading::Variance);
+    let policy_dir = args
+        .controller
+        .as_deref()
+        .and_then(|c| c.strip_prefix("policy:"))
+        .map(std::path::PathBuf::from);
+    // A saved controller brings its reading: without --reading (or a template file's reading)
+    // the concrete runs use the noise the bound was computed for; a different one is refused
+    // when the controller is loaded.
+    let saved_reading =
+        policy_dir.as_deref().and_then(crate::intersection::synthesis::saved_reading);
+    let reading = args
+        .reading
+        .or(file.map(|f| f.reading))
+        .or(saved_reading)
+        .unwrap_or(NoiseReading::Variance);
     let case = match file {
         Some(f) => Intersection::new(f.params.clone(), reading),
         None => Intersection::builtin(reading),
@@ -270,7 +284,6 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let seed = args.seed.or(file.map(|f| f.seed)).unwrap_or(0);
     let horizon = args.horizon.or(file.map(|f| f.horizon)).unwrap_or(200);
     let x0 = parse_x0(&case, args.x0.as_deref().unwrap_or("1"))?;
-    let policy_dir = controller_text.strip_prefix("policy:").map(std::path::PathBuf::from);
     let refinement =
         args.refinement.as_deref().map(crate::soundness::parse_refinement).transpose()?;
     let refined = match &policy_dir {

@@ -19,6 +19,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use crate::conventions::NoiseReading;
 use abstraction::delta::GridCellDelta;
 use abstraction::grid::Grid;
 use anyhow::{Context, bail};
@@ -696,6 +697,18 @@ pub fn refined_controller(
         );
     }
     let settings = &saved.header["settings"];
+    // The bound holds for the noise it was computed with: a controller of the std-dev reading
+    // says nothing about runs under the variance reading (the fingerprint covers the
+    // parameters, not the reading).
+    if let Some(saved_reading) = settings["reading"].as_str() {
+        if saved_reading != case.reading().as_str() {
+            bail!(
+                "{}: the controller was synthesised under the {saved_reading} reading, not {} (give --reading {saved_reading}, or leave --reading out)",
+                dir.join("header.json").display(),
+                case.reading().as_str()
+            );
+        }
+    }
     let eps = settings["eps"].as_f64().context("header settings.eps")?;
     let choice = match settings["initial"].as_str() {
         Some("containing") => synth::CellChoice::Containing,
@@ -737,6 +750,15 @@ pub fn refined_controller(
         saved.inputs,
         coupling,
     )
+}
+
+/// The noise reading a saved intersection controller was synthesised under
+/// (`settings.reading` of its `header.json`), read without loading the arrays; `None` when
+/// the folder has no readable header (the full load then reports what is wrong).
+pub fn saved_reading(dir: &Path) -> Option<NoiseReading> {
+    let text = std::fs::read_to_string(dir.join("header.json")).ok()?;
+    let header: serde_json::Value = serde_json::from_str(&text).ok()?;
+    header["settings"]["reading"].as_str()?.parse().ok()
 }
 
 /// The relation's `D` recorded in a saved header (`settings.relation_d`, rows), when δ was

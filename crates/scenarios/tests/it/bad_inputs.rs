@@ -1302,6 +1302,29 @@ fn issue14_cases() -> Vec<Case> {
             },
             expect: &["manifest.json", "other intersection parameters"],
         },
+        Case {
+            what: "saved intersection folder: simulated under another noise reading",
+            input: Saved {
+                source: Fixture::Intersection,
+                tamper: |_| {},
+                args: &[
+                    "simulate",
+                    "--scenario",
+                    "intersection",
+                    "--reading",
+                    "std-dev",
+                    "--controller",
+                    "policy:{DIR}",
+                    "--runs",
+                    "2",
+                ],
+            },
+            expect: &[
+                "header.json",
+                "under the variance reading, not std-dev",
+                "--reading variance",
+            ],
+        },
         // Checkpoints: content checked before resuming (checksums recomputed).
         Case {
             what: "checkpoint: value 7.5",

@@ -140,3 +140,43 @@ fn simulate_takes_a_cell_list() {
     assert_eq!(v["runs"], serde_json::json!(20));
     assert!(v["p_robust"].is_number(), "{v}");
 }
+
+/// A saved intersection controller brings its noise reading: `simulate` without `--reading`
+/// runs the concrete system under the reading the bound was computed for (it ran the
+/// variance reading whatever the controller said), and `--reading` keeps overriding it.
+#[test]
+fn an_intersection_controller_simulates_under_its_own_reading() {
+    let tmp = TempDir::new("simulate-reading");
+    let dir = tmp.join("std-dev");
+    let synth = run(&[
+        "synth",
+        "--scenario",
+        "intersection",
+        "--cells",
+        "4,6,4,6",
+        "--reading",
+        "std-dev",
+        "--delta",
+        "none",
+        "--sweeps",
+        "2",
+        "--save",
+        s(&dir),
+    ]);
+    assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
+    let controller = format!("policy:{}", s(&dir));
+    let sim = |extra: &[&str]| {
+        let mut args = vec!["simulate", "--scenario", "intersection", "--controller", &controller];
+        args.extend_from_slice(&["--runs", "3", "--json"]);
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let v = json(&sim(&[]));
+    assert_eq!(v["reading"], serde_json::json!("std-dev"), "{v}");
+    let v = json(&sim(&["--reading", "std-dev"]));
+    assert_eq!(v["reading"], serde_json::json!("std-dev"), "{v}");
+    let out = sim(&["--reading", "variance"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("under the std-dev reading, not variance"), "{err}");
+}
