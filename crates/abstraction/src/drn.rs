@@ -74,7 +74,7 @@ fn check_label(name: &str) -> Result<()> {
 }
 
 fn io(e: std::io::Error) -> AbstractionError {
-    AbstractionError::Io(e.to_string())
+    AbstractionError::Io(e.into())
 }
 
 /// Writes `mdp` as a DRN MDP with an explicit `outside` sink.

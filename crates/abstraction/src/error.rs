@@ -7,6 +7,7 @@ const GIB: f64 = 1024.0 * 1024.0 * 1024.0;
 
 /// What went wrong while building a grid, an operator, a labelling, a relation or an export.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum AbstractionError {
     /// A parameter is invalid (a parameter error: the caller can fix it).
     #[error("{field}: {reason}")]
@@ -63,9 +64,51 @@ pub enum AbstractionError {
         /// What is wrong.
         reason: String,
     },
-    /// Writing an export failed.
+    /// Writing an export failed; the I/O error is kept as the source.
     #[error("writing the export failed: {0}")]
-    Io(String),
+    Io(#[source] IoSource),
+}
+
+/// The I/O error behind [`AbstractionError::Io`]: shared, so that the error stays `Clone`, and
+/// compared by kind and message.
+#[derive(Clone, Debug)]
+pub struct IoSource(std::sync::Arc<std::io::Error>);
+
+impl IoSource {
+    /// The I/O error.
+    pub fn get(&self) -> &std::io::Error {
+        &self.0
+    }
+}
+
+impl From<std::io::Error> for IoSource {
+    fn from(e: std::io::Error) -> Self {
+        Self(std::sync::Arc::new(e))
+    }
+}
+
+impl PartialEq for IoSource {
+    fn eq(&self, other: &Self) -> bool {
+        self.0.kind() == other.0.kind() && self.0.to_string() == other.0.to_string()
+    }
+}
+
+impl std::fmt::Display for IoSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+impl std::error::Error for IoSource {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.0.source()
+    }
+}
+
+impl From<std::io::Error> for AbstractionError {
+    fn from(e: std::io::Error) -> Self {
+        AbstractionError::Io(e.into())
+    }
 }
 
 /// Result alias of this crate.

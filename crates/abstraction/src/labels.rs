@@ -108,6 +108,29 @@ pub struct RegionStatus {
     pub never_excluded: bool,
 }
 
+impl RegionStatus {
+    /// A sentence for a result when the region vanishes (no cell is surely inside it, so a
+    /// specification that needs to reach it has value 0 everywhere) or covers everything (no
+    /// cell is surely outside it); `None` when neither holds.
+    pub fn note(&self) -> Option<String> {
+        match (self.never_certain, self.never_excluded) {
+            (false, false) => None,
+            (true, false) => Some(format!(
+                "region '{}' vanishes under the labels' reach: no cell is surely inside it (values that need it to hold are 0; a finer grid or a smaller ε may help)",
+                self.name
+            )),
+            (false, true) => Some(format!(
+                "region '{}' covers everything under the labels' reach: no cell is surely outside it",
+                self.name
+            )),
+            (true, true) => Some(format!(
+                "region '{}' is undecided at every cell under the labels' reach: no cell is surely inside or surely outside it",
+                self.name
+            )),
+        }
+    }
+}
+
 /// The ε-labelling of a grid (see the module docs).
 #[derive(Clone, Debug)]
 pub struct EpsLabelling {
@@ -339,6 +362,12 @@ impl EpsLabelling {
                     .all(|(k, &a)| self.dist[p][k].iter().all(|&d| d <= self.reach[a])),
             })
             .collect()
+    }
+
+    /// The notes of [`RegionStatus::note`] for every region that vanishes or covers everything
+    /// (empty when none does).
+    pub fn region_notes(&self) -> Vec<String> {
+        self.region_status().iter().filter_map(RegionStatus::note).collect()
     }
 
     /// Whether proposition `p` may hold / may fail at the cell with multi-index `multi`.

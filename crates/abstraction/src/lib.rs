@@ -85,4 +85,16 @@ pub(crate) mod sdp;
 pub mod sparse;
 pub mod tensor;
 
-pub use error::{AbstractionError, Result};
+pub use delta::GridCellDelta;
+pub use drn::{DrnModel, read_drn, write_drn};
+pub use error::{AbstractionError, IoSource, Result};
+pub use grid::{Grid, GridSpec, InputGrid};
+pub use kernel::GriddingMode;
+pub use labels::{EpsLabelling, LabelFaces, LabelNorm, LabelSpec, RegionStatus};
+pub use memory::{MemoryEstimate, MemoryLimit};
+pub use model::FactoredModel;
+pub use relation::{
+    GriddingProblem, GriddingRelation, LmiSettings, Route, gridding_relation, relation_ball,
+};
+pub use sparse::{build_sparse, build_sparse_from_fn};
+pub use tensor::{CompatibleOperator, ExactOperator, OperatorConfig};

@@ -28,9 +28,12 @@
 //! (`D = L Lᵀ`). δ is computed from the verified `r` and rounded up.
 
 use gmdp_core::normal::{NORMAL_MASS_REL_ERR, tv_shifted_unit_gaussians};
+use gmdp_core::{EpsBall, Gmdp, Noise};
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
-use crate::error::{AbstractionError, Result};
+use crate::error::{AbstractionError, Result, invalid};
+use crate::grid::Grid;
+use crate::kernel::GriddingMode;
 
 /// An optional feedback term of the interface, `u = û + K (x − x̂)`.
 #[derive(Clone, Debug, PartialEq)]
@@ -141,6 +144,13 @@ pub struct GriddingRelation {
 }
 
 impl GriddingRelation {
+    /// The relation's ball `{z : zᵀ D z ≤ ε²}` around a concrete point: the cells it relates
+    /// to the point (what the best-in-ε initial cell and the refined controller look at), with
+    /// its bounding box `ε √((D⁻¹)_ii)` ([`relation_ball`]).
+    pub fn ball(&self) -> EpsBall {
+        relation_ball(self.d.nrows(), self.epsilon, Some(&self.d))
+    }
+
     /// The reach of the relation's ellipsoid `‖x − x̂‖_D ≤ ε` along every state axis:
     /// `ε √((D⁻¹)_ii)`, the half-width of its projection (what the ε-labels shrink and grow
     /// regions by; [`crate::labels::LabelSpec::with_reach`]). Rounded up by one part in 10¹²
@@ -156,6 +166,14 @@ impl GriddingRelation {
     }
 }
 
+/// The ε-ball of a relation in `dim` state dimensions: the ellipsoid `zᵀ D z ≤ ε²` of a
+/// computed relation's `D` ([`EpsBall::ellipsoid`]), or the Euclidean ball of radius ε when
+/// there is no `D` (or it is not invertible).
+pub fn relation_ball(dim: usize, epsilon: f64, d: Option<&DMatrix<f64>>) -> EpsBall {
+    d.and_then(|d| EpsBall::ellipsoid(d, epsilon))
+        .unwrap_or_else(|| EpsBall::euclidean(dim, epsilon))
+}
+
 /// δ of a shift bound r, rounded up: `min(1, (1 − 2Φ(−r/2)) (1 + 1e-12))`.
 pub fn delta_of_r(r: f64) -> f64 {
     (tv_shifted_unit_gaussians(r.max(0.0)) * (1.0 + NORMAL_MASS_REL_ERR)).min(1.0)
@@ -168,6 +186,95 @@ pub fn isotropic_closed_form_r(a: f64, b: f64, beta_vertex_norm: f64, epsilon: f
 }
 
 impl GriddingProblem {
+    /// The problem of `x⁺ = A x + B u + B_w w`, `w ~ N(0, I)`, `y = C x` on `grid`: the
+    /// gridding error box of `mode` (`±h/2` exact, `±h` compatible), no feedback.
+    pub fn new(
+        a: DMatrix<f64>,
+        b_w: DMatrix<f64>,
+        c: DMatrix<f64>,
+        grid: &Grid,
+        mode: GriddingMode,
+        epsilon: f64,
+    ) -> Self {
+        Self { a, b_w, c, error_half_widths: mode.error_half_widths(grid), epsilon, feedback: None }
+    }
+
+    /// The problem of a gMDP with linear dynamics, Gaussian noise and a linear output at the
+    /// parameters `theta` (`A(θ)`; empty for a model without parameters) on `grid`:
+    /// `B_w` is the Cholesky factor of the noise covariance, `C` the output matrix.
+    ///
+    /// # Errors
+    /// When the dynamics are not linear, the noise is truncated, the grid's dimension differs
+    /// from the state's, or `theta` has the wrong length.
+    ///
+    /// ```
+    /// use std::sync::Arc;
+    /// use abstraction::{GriddingMode, GriddingProblem, Grid, LmiSettings, gridding_relation};
+    /// use gmdp_core::{AxisBox, Covariance, Gmdp, LinearDynamics, Noise};
+    /// use nalgebra::DMatrix;
+    ///
+    /// let dynamics = LinearDynamics::new(DMatrix::from_element(1, 1, 0.9))?;
+    /// let noise = Noise::Gaussian(Covariance::from_std_devs(&[0.5])?);
+    /// let model = Gmdp::builder("m", Arc::new(dynamics), noise)
+    ///     .state_space(AxisBox::new(vec![-1.0], vec![1.0])?)
+    ///     .build()?;
+    /// let grid = Grid::new(model.state_space().clone(), vec![100])?;
+    /// let problem = GriddingProblem::for_model(&model, &[], &grid, GriddingMode::Exact, 0.05)?;
+    /// let relation = gridding_relation(&problem, &LmiSettings::DEFAULT)?;
+    /// assert!(relation.verification.verified && relation.delta < 0.05);
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn for_model(
+        model: &Gmdp,
+        theta: &[f64],
+        grid: &Grid,
+        mode: GriddingMode,
+        epsilon: f64,
+    ) -> Result<Self> {
+        let linear = model.dynamics().as_linear().ok_or_else(|| {
+            invalid(
+                "model",
+                format!("{}: the gridding relation needs linear dynamics", model.name()),
+            )
+        })?;
+        if theta.len() != linear.param_terms().len() {
+            return Err(invalid(
+                "theta",
+                format!(
+                    "{} values for {} parameter terms",
+                    theta.len(),
+                    linear.param_terms().len()
+                ),
+            ));
+        }
+        let b_w = match model.noise() {
+            Noise::Gaussian(cov) => cov.cholesky_lower().clone(),
+            _ => {
+                return Err(invalid(
+                    "model.noise",
+                    format!(
+                        "{}: the gridding relation needs untruncated Gaussian noise",
+                        model.name()
+                    ),
+                ));
+            }
+        };
+        if grid.dim() != model.state_dim() {
+            return Err(invalid(
+                "grid",
+                format!("{} axes for a {}-dimensional state", grid.dim(), model.state_dim()),
+            ));
+        }
+        Ok(Self::new(
+            linear.state_matrix(theta),
+            b_w,
+            model.output().matrix().clone(),
+            grid,
+            mode,
+            epsilon,
+        ))
+    }
+
     /// Checks sizes and values.
     pub fn check(&self) -> Result<()> {
         let n = self.a.nrows();

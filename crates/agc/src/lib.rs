@@ -101,6 +101,7 @@ use thiserror::Error;
 
 /// A contract or a combination of guarantees could not be formed.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum AgcError {
     /// A relation operation failed.
     #[error(transparent)]

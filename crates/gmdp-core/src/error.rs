@@ -7,6 +7,7 @@ use thiserror::Error;
 /// The variants locate the failure (which field, which index, which value) so that a
 /// caller can turn them into a one-line message without extra context.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum CoreError {
     /// A number was NaN or infinite.
     #[error("{field}[{index}] is not finite: {value}")]

@@ -15,6 +15,21 @@ use crate::ids::{InputId, StateId};
 /// Row sums may exceed 1 by this much (rounding of independently computed masses).
 pub const ROW_SUM_TOLERANCE: f64 = 1e-12;
 
+/// A matrix in compressed sparse row form ([`FiniteMdp::to_csr`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Csr {
+    /// Number of rows (`n_states · n_inputs`).
+    pub n_rows: usize,
+    /// Number of columns (`n_states`).
+    pub n_cols: usize,
+    /// Row pointers: row `r` holds entries `indptr[r]..indptr[r + 1]`.
+    pub indptr: Vec<usize>,
+    /// Column index of each entry.
+    pub indices: Vec<usize>,
+    /// Value of each entry.
+    pub data: Vec<f64>,
+}
+
 /// An explicit finite MDP with sub-probability rows.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FiniteMdp {
@@ -105,6 +120,71 @@ impl FiniteMdp {
             }
         }
         Ok(Self { n_states, n_inputs, row_ptr, col, prob })
+    }
+
+    /// The matrix in compressed sparse row form, as sparse-matrix crates take it: a
+    /// `(n_states · n_inputs) × n_states` matrix with row `s · n_inputs + u`, row pointers
+    /// (`n_rows + 1` of them), column indices sorted within each row, and the probabilities.
+    /// `sprs::CsMat::new((rows, cols), indptr, indices, data)` or
+    /// `nalgebra_sparse::CsrMatrix::try_from_csr_data` accept the parts as they are, so this
+    /// crate does not depend on either.
+    ///
+    /// ```
+    /// use gmdp_core::{FiniteMdp, StateId};
+    /// let mdp = FiniteMdp::from_rows(2, 1, |s, _| vec![(StateId::new(1 - s.index()), 0.9)])?;
+    /// let csr = mdp.to_csr();
+    /// assert_eq!((csr.n_rows, csr.n_cols), (2, 2));
+    /// assert_eq!((csr.indptr.as_slice(), csr.indices.as_slice()), (&[0, 1, 2][..], &[1, 0][..]));
+    /// assert_eq!(FiniteMdp::from_csr(2, 1, csr)?, mdp);
+    /// # Ok::<(), gmdp_core::CoreError>(())
+    /// ```
+    pub fn to_csr(&self) -> Csr {
+        Csr {
+            n_rows: self.n_states * self.n_inputs,
+            n_cols: self.n_states,
+            indptr: self.row_ptr.iter().map(|&p| p as usize).collect(),
+            indices: self.col.iter().map(|&c| c as usize).collect(),
+            data: self.prob.clone(),
+        }
+    }
+
+    /// The MDP of a CSR matrix with row `s · n_inputs + u` ([`FiniteMdp::to_csr`]), checked
+    /// like [`FiniteMdp::from_rows`] (the shape, every index and probability, the row sums).
+    ///
+    /// # Errors
+    /// When the shape does not fit `n_states` and `n_inputs`, a row pointer or column index is
+    /// out of range, or a row is not a sub-probability distribution.
+    pub fn from_csr(n_states: usize, n_inputs: usize, csr: Csr) -> Result<Self> {
+        let n_rows = n_states.saturating_mul(n_inputs);
+        if csr.n_rows != n_rows || csr.n_cols != n_states {
+            return Err(CoreError::DimensionMismatch {
+                field: "CSR matrix rows",
+                expected: n_rows,
+                got: csr.n_rows,
+            });
+        }
+        if csr.indptr.len() != n_rows + 1
+            || csr.indptr.windows(2).any(|w| w[0] > w[1])
+            || csr.indptr.last().copied() != Some(csr.indices.len())
+            || csr.indices.len() != csr.data.len()
+        {
+            return Err(CoreError::InvalidProbabilities {
+                field: "CSR matrix",
+                reason: format!(
+                    "{} row pointers (expected {}), {} column indices and {} values do not form a CSR matrix",
+                    csr.indptr.len(),
+                    n_rows + 1,
+                    csr.indices.len(),
+                    csr.data.len()
+                ),
+            });
+        }
+        Self::from_rows(n_states, n_inputs, |s, u| {
+            let r = s.index() * n_inputs + u.index();
+            (csr.indptr[r]..csr.indptr[r + 1])
+                .map(|k| (StateId::new(csr.indices[k].min(u32::MAX as usize)), csr.data[k]))
+                .collect()
+        })
     }
 
     /// The successors and probabilities of `(state, input)`.

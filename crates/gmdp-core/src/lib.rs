@@ -71,6 +71,7 @@
 #![warn(missing_docs)]
 
 pub mod adversary;
+pub mod ball;
 pub mod bellman;
 pub mod discrete;
 pub mod dynamics;
@@ -89,13 +90,14 @@ pub mod rng;
 pub mod sim;
 
 pub use adversary::{Adversary, AdversaryFamily, AmbiguitySet, FnAdversaryFamily};
+pub use ball::EpsBall;
 pub use bellman::{ArgmaxIndex, BellmanOperator, Par};
 pub use discrete::{CellLocator, LabelTable, Labelling, Letter, LetterSetId};
 pub use dynamics::{Dims, Dynamics, FnDynamics, LinearDynamics};
 pub use epsdelta::{CellDelta, ConstCellDelta, Delta, DeltaField, EpsDelta, TableCellDelta};
 pub use error::{CoreError, Result};
 pub use expr::{Expr, ExprAdversaryFamily, ExprDynamics, Slot, Var};
-pub use finite::FiniteMdp;
+pub use finite::{Csr, FiniteMdp};
 pub use gmdp::{Gmdp, GmdpBuilder, OutputMap};
 pub use ids::{DfaStateId, InputId, ProductState, StateId};
 pub use interconnect::{EnvDisturbance, Interconnection, interconnect};

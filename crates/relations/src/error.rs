@@ -9,6 +9,7 @@ use thiserror::Error;
 
 /// A relation problem could not be checked as posed.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum RelationError {
     /// A vocabulary constructor rejected a value.
     #[error(transparent)]

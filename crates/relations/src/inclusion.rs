@@ -544,19 +544,25 @@ fn exact_refutation(statement: impl Into<String>) -> Option<Refutation> {
     Some(Refutation { statement: statement.into(), boxes: 0 })
 }
 
-/// Checks `S(N) ⊒ E` (see the module docs). Errors mean the problem is malformed; a
-/// relation that does not hold is a verdict.
-pub fn check_inclusion(
-    problem: &InclusionProblem<'_>,
-    config: &InclusionConfig,
-) -> Result<Inclusion> {
+/// The symbolic maps of a well-formed problem (read off the models once).
+struct Symbolic {
+    /// `f^E`.
+    fe: Vec<Expr>,
+    /// `f^S`.
+    fs: Vec<Expr>,
+    /// The adversary family's disturbance `n_η`.
+    family: Vec<Expr>,
+}
+
+/// Checks that the problem is well formed (autonomous models, matching dimensions, symbolic
+/// maps, witness variables of E) and returns its symbolic maps.
+fn well_formed(problem: &InclusionProblem<'_>) -> Result<Symbolic> {
     let e = problem.concrete;
     let s = problem.simulator;
     let (p, f) = (problem.state_map, problem.observation_map);
     let de = e.dynamics().dims();
     let ds = s.dynamics().dims();
     let family = problem.ambiguity.family();
-    let hidden = problem.ambiguity.hidden();
     if de.input != 0 || de.disturbance != 0 {
         return Err(RelationError::Unsupported {
             model: e.name().to_string(),
@@ -619,69 +625,70 @@ pub fn check_inclusion(
             }
         }
     }
+    Ok(Symbolic { fe, fs, family: fam })
+}
 
-    let mut proved: Vec<String> = Vec::new();
-
-    // (a) initial sets.
+/// Definition 3(a): `P(X₀^E) = X₀^S`, by exact box comparison.
+fn initial_sets(
+    problem: &InclusionProblem<'_>,
+    proved: &mut Vec<String>,
+) -> Option<Counterexample> {
+    let (e, s, p) = (problem.concrete, problem.simulator, problem.state_map);
     let px0 = p.apply_box(e.initial_set());
     if let Some((k, value)) = first_excess(&px0, s.initial_set()) {
         let mut x0 = e.initial_set().centre();
         x0[p.axes()[k]] = value;
-        return fails(
-            Counterexample {
-                condition: Condition::InitialSet,
-                state: Some(x0),
-                observation: None,
-                theta: None,
-                detail: format!(
-                    "P(x₀) has component {k} = {value}, outside X̂₀ = {}",
-                    s.initial_set()
-                ),
-                refutation: exact_refutation("exact box comparison: P(x₀) ∉ X̂₀"),
-            },
-            proved,
-        );
+        return Some(Counterexample {
+            condition: Condition::InitialSet,
+            state: Some(x0),
+            observation: None,
+            theta: None,
+            detail: format!("P(x₀) has component {k} = {value}, outside X̂₀ = {}", s.initial_set()),
+            refutation: exact_refutation("exact box comparison: P(x₀) ∉ X̂₀"),
+        });
     }
     if let Some((k, value)) = first_excess(s.initial_set(), &px0) {
-        return fails(
-            Counterexample {
-                condition: Condition::InitialSet,
-                state: None,
-                observation: None,
-                theta: None,
-                detail: format!(
-                    "X̂₀ contains states with component {k} = {value}, which P(X₀) = {px0} does not"
-                ),
-                refutation: exact_refutation("exact box comparison: X̂₀ ⊄ P(X₀)"),
-            },
-            proved,
-        );
+        return Some(Counterexample {
+            condition: Condition::InitialSet,
+            state: None,
+            observation: None,
+            theta: None,
+            detail: format!(
+                "X̂₀ contains states with component {k} = {value}, which P(X₀) = {px0} does not"
+            ),
+            refutation: exact_refutation("exact box comparison: X̂₀ ⊄ P(X₀)"),
+        });
     }
     proved.push(format!("(a) P(X₀^E) = X₀^S = {px0}"));
+    None
+}
 
-    // The relation lies in X̂ × X.
+/// The relation lies in `X̂ × X`: `P(X^E) ⊆ X^S`, by exact box comparison.
+fn state_spaces(
+    problem: &InclusionProblem<'_>,
+    proved: &mut Vec<String>,
+) -> Option<Counterexample> {
+    let (e, s, p) = (problem.concrete, problem.simulator, problem.state_map);
     let px = p.apply_box(e.state_space());
     if let Some((k, value)) = first_excess(&px, s.state_space()) {
         let mut x = e.state_space().centre();
         x[p.axes()[k]] = value;
-        return fails(
-            Counterexample {
-                condition: Condition::StateSpace,
-                state: Some(x),
-                observation: None,
-                theta: None,
-                detail: format!(
-                    "P(x) has component {k} = {value}, outside X̂ = {}",
-                    s.state_space()
-                ),
-                refutation: exact_refutation("exact box comparison: P(x) ∉ X̂"),
-            },
-            proved,
-        );
+        return Some(Counterexample {
+            condition: Condition::StateSpace,
+            state: Some(x),
+            observation: None,
+            theta: None,
+            detail: format!("P(x) has component {k} = {value}, outside X̂ = {}", s.state_space()),
+            refutation: exact_refutation("exact box comparison: P(x) ∉ X̂"),
+        });
     }
     proved.push(format!("P(X^E) = {px} ⊆ X^S"));
+    None
+}
 
-    // (c) outputs.
+/// Definition 3(c): `h^E = h^S ∘ P`, by exact matrix comparison.
+fn outputs(problem: &InclusionProblem<'_>, proved: &mut Vec<String>) -> Option<Counterexample> {
+    let (e, s, p) = (problem.concrete, problem.simulator, problem.state_map);
     let ce = e.output().matrix();
     let cs_p = s.output().matrix() * p.matrix();
     if ce.shape() != cs_p.shape() || ce != &cs_p {
@@ -693,25 +700,29 @@ pub fn check_inclusion(
                     a != b
                 })
         });
-        return fails(
-            Counterexample {
-                condition: Condition::Output,
-                state: corner.clone(),
-                observation: None,
-                theta: None,
-                detail: "the output matrix of E differs from the simulator's composed with P"
-                    .into(),
-                refutation: corner.map(|_| Refutation {
-                    statement: "h^E(x) ≠ h^S(P x) at this state (exact matrix comparison)".into(),
-                    boxes: 0,
-                }),
-            },
-            proved,
-        );
+        return Some(Counterexample {
+            condition: Condition::Output,
+            state: corner.clone(),
+            observation: None,
+            theta: None,
+            detail: "the output matrix of E differs from the simulator's composed with P".into(),
+            refutation: corner.map(|_| Refutation {
+                statement: "h^E(x) ≠ h^S(P x) at this state (exact matrix comparison)".into(),
+                boxes: 0,
+            }),
+        });
     }
     proved.push("(c) h^E = h^S ∘ P (exact matrix identity)".into());
+    None
+}
 
-    // (b) noise part.
+/// Definition 3(b), noise part: `law(P w^E) = law(w^S)` (covariance and support compared
+/// exactly). An error when the marginal law cannot be expressed.
+fn noise_laws(
+    problem: &InclusionProblem<'_>,
+    proved: &mut Vec<String>,
+) -> Result<Option<Counterexample>> {
+    let (e, s, p) = (problem.concrete, problem.simulator, problem.state_map);
     let marginal = e.noise().marginal(p.axes()).ok_or_else(|| RelationError::Unsupported {
         model: e.name().to_string(),
         what: "this noise law's marginal",
@@ -719,44 +730,52 @@ pub fn check_inclusion(
     })?;
     let (sig_e, sig_s) = (signature(&marginal), signature(s.noise()));
     if sig_e != sig_s {
-        return fails(
-            Counterexample {
-                condition: Condition::NoiseLaw,
-                state: None,
-                observation: None,
-                theta: None,
-                detail: format!(
-                    "law(P w^E) = {} differs from law(w^S) = {}",
-                    describe_noise(&marginal),
-                    describe_noise(s.noise())
-                ),
-                refutation: exact_refutation(
-                    "both laws are centred Gaussians truncated to boxes, which are determined by \
-                     covariance and support and are translates of one another only if equal: no \
-                     mean (no adversary) makes the kernels agree",
-                ),
-            },
-            proved,
-        );
+        return Ok(Some(Counterexample {
+            condition: Condition::NoiseLaw,
+            state: None,
+            observation: None,
+            theta: None,
+            detail: format!(
+                "law(P w^E) = {} differs from law(w^S) = {}",
+                describe_noise(&marginal),
+                describe_noise(s.noise())
+            ),
+            refutation: exact_refutation(
+                "both laws are centred Gaussians truncated to boxes, which are determined by \
+                 covariance and support and are translates of one another only if equal: no \
+                 mean (no adversary) makes the kernels agree",
+            ),
+        }));
     }
     proved.push(format!(
         "(b) law(P w^E) = law(w^S) = {} (covariance and support compared exactly)",
         describe_noise(&marginal)
     ));
+    Ok(None)
+}
 
-    // Parameters: S(θ^E, N) must be a member of the simulator family.
-    let theta_box = match (e.params(), s.params()) {
-        (None, None) => None,
-        (Some(te), Some(ts)) => Some((te.clone(), ts.clone())),
-        _ => {
-            return Err(RelationError::Mismatch {
-                what: "the parameters of E and S",
-                reason: "both or neither must be uncertain".into(),
-            });
-        }
-    };
+/// The parameter boxes `(Θ^E, Θ^S)`: both or neither model must be uncertain.
+fn parameter_boxes(problem: &InclusionProblem<'_>) -> Result<Option<(AxisBox, AxisBox)>> {
+    match (problem.concrete.params(), problem.simulator.params()) {
+        (None, None) => Ok(None),
+        (Some(te), Some(ts)) => Ok(Some((te.clone(), ts.clone()))),
+        _ => Err(RelationError::Mismatch {
+            what: "the parameters of E and S",
+            reason: "both or neither must be uncertain".into(),
+        }),
+    }
+}
 
-    // The domain X × O × Θ^E.
+/// The domain `X × O × Θ^E` of the proof and the residuals of the mean part of (b).
+fn prepare<'a>(
+    problem: &'a InclusionProblem<'a>,
+    config: &'a InclusionConfig,
+    sym: &Symbolic,
+    theta_box: Option<&(AxisBox, AxisBox)>,
+) -> Prepared<'a> {
+    let e = problem.concrete;
+    let (p, f) = (problem.state_map, problem.observation_map);
+    let de = e.dynamics().dims();
     let mut vars = Vec::new();
     let mut ivs = Vec::new();
     for k in 0..de.state {
@@ -771,7 +790,7 @@ pub fn check_inclusion(
             ivs.push(Interval::new(lo, hi));
         }
     }
-    if let Some((te, _)) = &theta_box {
+    if let Some((te, _)) = theta_box {
         for k in 0..te.dim() {
             vars.push(Var::new(Slot::Param, k));
             let (lo, hi) = te.interval(k);
@@ -780,9 +799,8 @@ pub fn check_inclusion(
     }
     let domain = VarBox { vars, ivs };
 
-    // Residuals.
-    let projected: Vec<Expr> = p.axes().iter().map(|&a| fe[a].clone()).collect();
-    let h = family.hidden_dim();
+    let projected: Vec<Expr> = p.axes().iter().map(|&a| sym.fe[a].clone()).collect();
+    let h = problem.ambiguity.family().hidden_dim();
     let build = |eta: &dyn Fn(usize) -> Expr, theta_s: &dyn Fn(usize) -> Expr| -> Vec<Expr> {
         let to_env = |v: Var| match v.slot {
             Slot::State => Some(Expr::state(p.axes()[v.idx()])),
@@ -790,8 +808,9 @@ pub fn check_inclusion(
             Slot::Hidden => Some(eta(v.idx())),
             _ => None,
         };
-        let disturbance: Vec<Expr> = fam.iter().map(|d| d.substitute(&to_env)).collect();
-        fs.iter()
+        let disturbance: Vec<Expr> = sym.family.iter().map(|d| d.substitute(&to_env)).collect();
+        sym.fs
+            .iter()
             .zip(&projected)
             .map(|(fsk, pe)| {
                 let sim = fsk.substitute(&|v: Var| match v.slot {
@@ -809,7 +828,7 @@ pub fn check_inclusion(
     let residual_free_eta = build(&|l| Expr::var(Var::new(Slot::Aux, l)), &Expr::param);
     let residual_free_all =
         build(&|l| Expr::var(Var::new(Slot::Aux, l)), &|i| Expr::var(Var::new(Slot::Aux, h + i)));
-    let prep = Prepared {
+    Prepared {
         problem,
         config,
         domain,
@@ -817,87 +836,95 @@ pub fn check_inclusion(
         residual_witness,
         residual_free_eta,
         residual_free_all,
-    };
-
-    if let Some((te, ts)) = &theta_box {
-        if let Some((k, value)) = first_excess(te, ts) {
-            let mut theta = te.centre();
-            theta[k] = value;
-            let mut choices = prep.hidden_choices();
-            choices
-                .extend((0..ts.dim()).map(|i| Interval::new(ts.interval(i).0, ts.interval(i).1)));
-            // Pin θ^E and look for a state where every simulator member fails.
-            let n_theta = te.dim();
-            let first_param = prep.domain.vars.len() - n_theta;
-            let mut best: Option<(Vec<f64>, Option<Refutation>)> = None;
-            for mut pt in prep.candidates(&[]).into_iter().take(64) {
-                pt[first_param..].copy_from_slice(&theta);
-                let r = prep.refute(
-                    &prep.residual_free_all,
-                    &pt,
-                    choices.clone(),
-                    "θ^S ∈ Θ^S and η ∈ H",
-                );
-                let done = r.is_some();
-                if best.is_none() || done {
-                    best = Some((pt, r));
-                }
-                if done {
-                    break;
-                }
-            }
-            let (pt, refutation) = best.expect("at least one candidate");
-            let (state, observation, _) = prep.split_point(&pt);
-            return fails(
-                Counterexample {
-                    condition: Condition::Parameters,
-                    state,
-                    observation,
-                    theta: Some(theta),
-                    detail: format!(
-                        "θ^E_{k} = {value} lies outside the simulator's Θ^S = {ts}: S(θ^E, N) is not \
-                         a member of the simulator family"
-                    ),
-                    refutation,
-                },
-                proved,
-            );
-        }
-        proved.push(format!("(b) Θ^E = {te} ⊆ Θ^S = {ts}"));
     }
+}
 
-    // E is defined on the domain (e.g. no division by a velocity that may vanish).
+/// Definition 3(b), parameters: `Θ^E ⊆ Θ^S` (the simulator `S(θ^E, N)` must be a member of
+/// the simulator family); on failure a state where every member fails is sought.
+fn parameters(
+    prep: &Prepared<'_>,
+    (te, ts): &(AxisBox, AxisBox),
+    proved: &mut Vec<String>,
+) -> Option<Counterexample> {
+    let Some((k, value)) = first_excess(te, ts) else {
+        proved.push(format!("(b) Θ^E = {te} ⊆ Θ^S = {ts}"));
+        return None;
+    };
+    let mut theta = te.centre();
+    theta[k] = value;
+    let mut choices = prep.hidden_choices();
+    choices.extend((0..ts.dim()).map(|i| Interval::new(ts.interval(i).0, ts.interval(i).1)));
+    // Pin θ^E and look for a state where every simulator member fails.
+    let n_theta = te.dim();
+    let first_param = prep.domain.vars.len() - n_theta;
+    let mut best: Option<(Vec<f64>, Option<Refutation>)> = None;
+    for mut pt in prep.candidates(&[]).into_iter().take(64) {
+        pt[first_param..].copy_from_slice(&theta);
+        let r = prep.refute(&prep.residual_free_all, &pt, choices.clone(), "θ^S ∈ Θ^S and η ∈ H");
+        let done = r.is_some();
+        if best.is_none() || done {
+            best = Some((pt, r));
+        }
+        if done {
+            break;
+        }
+    }
+    let (pt, refutation) = best.expect("at least one candidate");
+    let (state, observation, _) = prep.split_point(&pt);
+    Some(Counterexample {
+        condition: Condition::Parameters,
+        state,
+        observation,
+        theta: Some(theta),
+        detail: format!(
+            "θ^E_{k} = {value} lies outside the simulator's Θ^S = {ts}: S(θ^E, N) is not \
+             a member of the simulator family"
+        ),
+        refutation,
+    })
+}
+
+/// E and the residual with the witness are defined on the domain (e.g. no division by a
+/// velocity that may vanish), by interval evaluation; the reason when not.
+fn well_defined(prep: &Prepared<'_>, fe: &[Expr], proved: &mut Vec<String>) -> Option<String> {
     let env = |v: Var| prep.domain.get(v);
     for (k, c) in fe.iter().enumerate() {
         if let Err(err) = c.eval_interval(&env) {
-            return Ok(Inclusion::Unproved {
-                condition: Condition::WellDefined,
-                reason: format!("component {k} of f^E: {err}"),
-                candidate: None,
-                proved,
-            });
+            return Some(format!("component {k} of f^E: {err}"));
         }
     }
     for (k, r) in prep.residual_witness.iter().enumerate() {
         if let Err(err) = r.eval_interval(&env) {
-            return Ok(Inclusion::Unproved {
-                condition: Condition::WellDefined,
-                reason: format!("component {k} of f^S(P x, F o, n_η*(P x, F o)): {err}"),
-                candidate: None,
-                proved,
-            });
+            return Some(format!("component {k} of f^S(P x, F o, n_η*(P x, F o)): {err}"));
         }
     }
     proved
         .push("f^E and f^S(P x, F o, n_η*) are defined on X × O × Θ (interval evaluation)".into());
+    None
+}
 
-    // Witness range by bisection.
+/// The outcome of the witness-range proof.
+struct WitnessRange {
+    /// `η*(X × O × Θ) ⊆ H` was proved.
+    ok: bool,
+    /// Boxes visited.
+    boxes: usize,
+    /// Centres of boxes where the witness leaves (or may leave) `H`.
+    outside_points: Vec<Vec<f64>>,
+    /// The hull of the witness over the boxes proved inside, per hidden parameter.
+    enclosure: Vec<Option<Interval>>,
+}
+
+/// Definition 3(b), witness: `η*(X × O × Θ) ⊆ H` by interval arithmetic with bisection.
+fn witness_range(prep: &Prepared<'_>) -> WitnessRange {
+    let (problem, config) = (prep.problem, prep.config);
+    let hidden = problem.ambiguity.hidden();
     let witness_vars: BTreeSet<Var> = problem.witness.iter().flat_map(|w| w.vars()).collect();
     let mut stack = vec![prep.domain.clone()];
     let mut boxes = 0usize;
     let mut range_ok = true;
     let mut outside_points: Vec<Vec<f64>> = Vec::new();
-    let mut enclosure: Vec<Option<Interval>> = vec![None; h];
+    let mut enclosure: Vec<Option<Interval>> = vec![None; problem.ambiguity.family().hidden_dim()];
     while let Some(b) = stack.pop() {
         boxes += 1;
         if boxes > config.max_boxes {
@@ -940,45 +967,62 @@ pub fn check_inclusion(
             _ => outside_points.push(b.centre()),
         }
     }
-    let canonical: Vec<_> = prep.residual_witness.iter().map(Expr::canonical).collect();
-    let identity = canonical.iter().all(|c| c.is_proved_zero());
+    WitnessRange { ok: range_ok, boxes, outside_points, enclosure }
+}
 
-    if range_ok && identity {
-        proved.push(format!(
-            "(b) η*(X × O × Θ) ⊆ H = {hidden} by interval arithmetic ({boxes} boxes), enclosure {}",
-            enclosure
-                .iter()
-                .map(|i| i.map_or("∅".into(), |i| i.to_string()))
-                .collect::<Vec<_>>()
-                .join(" × ")
-        ));
-        proved.push(
-            "(b) P f^E(x, o; θ) − f^S(P x, F o, n_η*(P x, F o); θ) normalises to the zero polynomial \
-             with exact coefficient arithmetic: an identity"
-                .into(),
-        );
-        return Ok(Inclusion::Holds(InclusionCertificate {
-            concrete: e.name().to_string(),
-            simulator: s.name().to_string(),
-            simulator_state_dim: ds.state,
-            state_map: p.clone(),
-            observation_map: f.clone(),
-            hidden: hidden.clone(),
-            family: family_fingerprint(&**family),
-            params: e.params().cloned(),
-            witness: problem.witness.to_vec(),
-            witness_enclosure: enclosure
-                .into_iter()
-                .map(|i| i.expect("non-empty domain"))
-                .collect(),
-            witness_boxes: boxes,
-            proved,
-        }));
+/// The certificate of a check whose every condition was proved.
+fn certificate(
+    problem: &InclusionProblem<'_>,
+    range: WitnessRange,
+    mut proved: Vec<String>,
+) -> InclusionCertificate {
+    let (e, s) = (problem.concrete, problem.simulator);
+    let hidden = problem.ambiguity.hidden();
+    proved.push(format!(
+        "(b) η*(X × O × Θ) ⊆ H = {hidden} by interval arithmetic ({} boxes), enclosure {}",
+        range.boxes,
+        range
+            .enclosure
+            .iter()
+            .map(|i| i.map_or("∅".into(), |i| i.to_string()))
+            .collect::<Vec<_>>()
+            .join(" × ")
+    ));
+    proved.push(
+        "(b) P f^E(x, o; θ) − f^S(P x, F o, n_η*(P x, F o); θ) normalises to the zero polynomial \
+         with exact coefficient arithmetic: an identity"
+            .into(),
+    );
+    InclusionCertificate {
+        concrete: e.name().to_string(),
+        simulator: s.name().to_string(),
+        simulator_state_dim: s.dynamics().dims().state,
+        state_map: problem.state_map.clone(),
+        observation_map: problem.observation_map.clone(),
+        hidden: hidden.clone(),
+        family: family_fingerprint(&**problem.ambiguity.family()),
+        params: e.params().cloned(),
+        witness: problem.witness.to_vec(),
+        witness_enclosure: range
+            .enclosure
+            .into_iter()
+            .map(|i| i.expect("non-empty domain"))
+            .collect(),
+        witness_boxes: range.boxes,
+        proved,
     }
+}
 
-    // Search for a counterexample and try to refute there.
+/// When the proof did not go through: a counterexample (refuted over `H` where possible), or
+/// the verdict that the check could neither prove nor refute.
+fn search_counterexample(
+    prep: &Prepared<'_>,
+    range: &WitnessRange,
+    canonical: &[gmdp_core::expr::Canonical],
+    proved: Vec<String>,
+) -> Inclusion {
     let mut scored: Vec<(f64, Condition, String, Vec<f64>)> = prep
-        .candidates(&outside_points)
+        .candidates(&range.outside_points)
         .into_iter()
         .filter_map(|pt| prep.violation(&pt).map(|(c, score, d)| (score, c, d, pt)))
         .collect();
@@ -988,8 +1032,8 @@ pub fn check_inclusion(
             prep.refute(&prep.residual_free_eta, pt, prep.hidden_choices(), "η ∈ H")
         {
             let (state, observation, theta) = prep.split_point(pt);
-            return fails(
-                Counterexample {
+            return Inclusion::Fails {
+                counterexample: Counterexample {
                     condition: *condition,
                     state,
                     observation,
@@ -998,13 +1042,13 @@ pub fn check_inclusion(
                     refutation: Some(refutation),
                 },
                 proved,
-            );
+            };
         }
     }
     if let Some((_, condition, detail, pt)) = scored.first() {
         let (state, observation, theta) = prep.split_point(pt);
-        return fails(
-            Counterexample {
+        return Inclusion::Fails {
+            counterexample: Counterexample {
                 condition: *condition,
                 state,
                 observation,
@@ -1015,12 +1059,12 @@ pub fn check_inclusion(
                 refutation: None,
             },
             proved,
-        );
+        };
     }
-    let (condition, reason) = if !range_ok {
+    let (condition, reason) = if !range.ok {
         (
             Condition::WitnessRange,
-            format!("η*(X × O × Θ) ⊆ H was not proved within {} boxes", config.max_boxes),
+            format!("η*(X × O × Θ) ⊆ H was not proved within {} boxes", prep.config.max_boxes),
         )
     } else {
         let forms: Vec<String> = canonical.iter().map(|c| c.poly.to_string()).collect();
@@ -1034,7 +1078,54 @@ pub fn check_inclusion(
             ),
         )
     };
-    Ok(Inclusion::Unproved { condition, reason, candidate: None, proved })
+    Inclusion::Unproved { condition, reason, candidate: None, proved }
+}
+
+/// Checks `S(N) ⊒ E` (see the module docs). Errors mean the problem is malformed; a
+/// relation that does not hold is a verdict.
+///
+/// The conditions are checked in order, each by its own function: (a) the initial sets, the
+/// state spaces, (c) the outputs, (b) the noise laws, the parameters, the maps being
+/// defined on the domain, the witness range and the residual identity; the first that fails
+/// gives the verdict.
+pub fn check_inclusion(
+    problem: &InclusionProblem<'_>,
+    config: &InclusionConfig,
+) -> Result<Inclusion> {
+    let sym = well_formed(problem)?;
+    let mut proved: Vec<String> = Vec::new();
+    let exact_checks: [fn(&InclusionProblem<'_>, &mut Vec<String>) -> Option<Counterexample>; 3] =
+        [initial_sets, state_spaces, outputs];
+    for check in exact_checks {
+        if let Some(counterexample) = check(problem, &mut proved) {
+            return fails(counterexample, proved);
+        }
+    }
+    if let Some(counterexample) = noise_laws(problem, &mut proved)? {
+        return fails(counterexample, proved);
+    }
+    let theta_box = parameter_boxes(problem)?;
+    let prep = prepare(problem, config, &sym, theta_box.as_ref());
+    if let Some(boxes) = &theta_box
+        && let Some(counterexample) = parameters(&prep, boxes, &mut proved)
+    {
+        return fails(counterexample, proved);
+    }
+    if let Some(reason) = well_defined(&prep, &sym.fe, &mut proved) {
+        return Ok(Inclusion::Unproved {
+            condition: Condition::WellDefined,
+            reason,
+            candidate: None,
+            proved,
+        });
+    }
+    let range = witness_range(&prep);
+    let canonical: Vec<_> = prep.residual_witness.iter().map(Expr::canonical).collect();
+    let identity = canonical.iter().all(|c| c.is_proved_zero());
+    if range.ok && identity {
+        return Ok(Inclusion::Holds(certificate(problem, range, proved)));
+    }
+    Ok(search_counterexample(&prep, &range, &canonical, proved))
 }
 
 #[cfg(test)]

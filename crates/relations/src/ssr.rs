@@ -481,7 +481,29 @@ impl DeltaField for ProductDelta {
 
 /// Transitivity: `upper: M₁ ⪯ M₂` and `lower: M₂ ⪯ M₃` give `M₁ ⪯ M₃` with `ε₁ + ε₂` and
 /// `δ₁ + δ₂` over `R₁ ∘ R₂` (see the module docs for the state at which each δ is read).
+///
+/// # Errors
+/// [`RelationError::Mismatch`] when the chain does not meet in one middle model: the upper
+/// relation's concrete model and the lower relation's abstract model must be the same model
+/// (by name, so that `M₁ ⪯ M₂` and `M₂′ ⪯ M₃` are not composed by mistake or in the wrong
+/// order), and their state dimensions must agree.
 pub fn compose_transitive(upper: &Ssr, lower: &Ssr) -> Result<Ssr> {
+    if upper.concrete_model != lower.abstract_model {
+        return Err(RelationError::Mismatch {
+            what: "the two links of a chain",
+            reason: format!(
+                "the upper relation {} ⪯ {} ends in '{}' but the lower relation {} ⪯ {} starts \
+                 from '{}': transitivity needs one middle model (are the links in the order \
+                 upper, lower?)",
+                upper.abstract_model,
+                upper.concrete_model,
+                upper.concrete_model,
+                lower.abstract_model,
+                lower.concrete_model,
+                lower.abstract_model
+            ),
+        });
+    }
     if upper.relation.concrete_dim() != lower.relation.abstract_dim() {
         return Err(RelationError::Mismatch {
             what: "the two links of a chain",
@@ -563,10 +585,14 @@ mod tests {
     use proptest::prelude::*;
 
     fn ssr(eps: f64, delta: f64, n: usize) -> Ssr {
+        ssr_between("a", "b", eps, delta, n)
+    }
+
+    fn ssr_between(upper: &str, lower: &str, eps: f64, delta: f64, n: usize) -> Ssr {
         let domain = AxisBox::new(vec![-1.0; n], vec![1.0; n]).unwrap();
         Ssr::new(
-            "a",
-            "b",
+            upper,
+            lower,
             domain,
             1,
             Relation::ball(DMatrix::identity(n, n), DMatrix::identity(n, n), eps).unwrap(),
@@ -597,7 +623,7 @@ mod tests {
         #[test]
         fn composition_matches_formulas(e1 in 0.0f64..2.0, e2 in 0.0f64..2.0, d1 in 0.0f64..0.45, d2 in 0.0f64..0.45) {
             let a = ssr(e1, d1, 2);
-            let b = ssr(e2, d2, 2);
+            let b = ssr_between("b", "c", e2, d2, 2);
             let chain = compose_transitive(&a, &b).unwrap();
             prop_assert!(chain.epsilon() >= e1 + e2 && chain.epsilon() <= (e1 + e2) * (1.0 + 1e-15) + 1e-300);
             prop_assert!(chain.delta().sup() >= d1 + d2 && chain.delta().sup() - (d1 + d2) < 1e-15);
@@ -807,6 +833,9 @@ mod tests {
         )
         .unwrap();
         let chain = compose_transitive(&upper, &lower).unwrap();
+        // The links in the wrong order (m2 ⪯ m3 above m1 ⪯ m2) are refused: no middle model.
+        let e = compose_transitive(&lower, &upper).unwrap_err();
+        assert!(e.to_string().contains("one middle model"), "{e}");
         // ‖x₂ − x₁‖ with weight 4 ≤ 0.5 ⇒ |x₂ − x₁| ≤ 0.25: at x₁ = 0.5 the middle state can be
         // 0.75, where δ_lower = 0.075.
         let d = chain.delta().at(&[0.5], &[0.0]);

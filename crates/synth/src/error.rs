@@ -7,6 +7,7 @@ use crate::scltl::ParseError;
 
 /// What can go wrong when building an automaton or running a synthesis.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum SynthError {
     /// The formula did not parse (or lies outside scLTL).
     #[error(transparent)]

@@ -36,6 +36,7 @@
 
 use std::sync::Arc;
 
+pub use gmdp_core::EpsBall;
 use gmdp_core::{
     CellLocator, Controller, DfaStateId, InputId, Labelling, Letter, Monitor, StateId, Verdict,
 };
@@ -60,93 +61,6 @@ impl CellChoice {
             CellChoice::Containing => "containing",
             CellChoice::BestInEps => "best-in-eps",
         }
-    }
-}
-
-/// The ε-ball of the relation in the abstract space: `{z : ‖z‖ ≤ ε}` for the Euclidean norm,
-/// or `{z : zᵀ D z ≤ ε²}` for a weight matrix `D`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct EpsBall {
-    epsilon: f64,
-    weight: Option<Vec<f64>>,
-    half_widths: Vec<f64>,
-}
-
-impl EpsBall {
-    /// The Euclidean ball of radius `epsilon` in `dim` dimensions.
-    ///
-    /// # Panics
-    /// If `epsilon` is negative or not finite (caller bug: validated at the input).
-    pub fn euclidean(dim: usize, epsilon: f64) -> Self {
-        assert!(epsilon >= 0.0 && epsilon.is_finite(), "ε must be finite and ≥ 0");
-        Self { epsilon, weight: None, half_widths: vec![epsilon; dim] }
-    }
-
-    /// The ellipsoid `zᵀ D z ≤ ε²` with `D` row-major `dim × dim` (positive definite) and the
-    /// half widths of its bounding box, `ε √((D⁻¹)_ii)` (the caller computes them).
-    ///
-    /// # Panics
-    /// If the sizes disagree or ε is negative.
-    pub fn weighted(weight: Vec<f64>, half_widths: Vec<f64>, epsilon: f64) -> Self {
-        let dim = half_widths.len();
-        assert_eq!(weight.len(), dim * dim, "D must be dim × dim");
-        assert!(epsilon >= 0.0 && epsilon.is_finite(), "ε must be finite and ≥ 0");
-        Self { epsilon, weight: Some(weight), half_widths }
-    }
-
-    /// ε.
-    pub fn epsilon(&self) -> f64 {
-        self.epsilon
-    }
-
-    /// Half widths of the bounding box.
-    pub fn half_widths(&self) -> &[f64] {
-        &self.half_widths
-    }
-
-    /// `D` row-major (`None` for the Euclidean ball).
-    pub fn weight(&self) -> Option<&[f64]> {
-        self.weight.as_deref()
-    }
-
-    /// Whether `z` (a difference of points) lies in the ball, with a relative slack of
-    /// 10⁻⁹ on `ε²` (for checks of points that are related in exact arithmetic).
-    pub fn contains_with_slack(&self, z: &[f64]) -> bool {
-        self.quadratic(z) <= self.epsilon * self.epsilon * (1.0 + 1e-9)
-    }
-
-    fn quadratic(&self, z: &[f64]) -> f64 {
-        match &self.weight {
-            None => z.iter().map(|v| v * v).sum::<f64>(),
-            Some(d) => {
-                let n = z.len();
-                let mut s = 0.0;
-                for i in 0..n {
-                    for j in 0..n {
-                        s += z[i] * d[i * n + j] * z[j];
-                    }
-                }
-                s
-            }
-        }
-    }
-
-    /// Whether `z` (a difference of points) lies in the ball (boundary included).
-    pub fn contains(&self, z: &[f64]) -> bool {
-        let q = match &self.weight {
-            None => z.iter().map(|v| v * v).sum::<f64>(),
-            Some(d) => {
-                let n = z.len();
-                let mut s = 0.0;
-                for i in 0..n {
-                    for j in 0..n {
-                        s += z[i] * d[i * n + j] * z[j];
-                    }
-                }
-                s
-            }
-        };
-        q <= self.epsilon * self.epsilon
     }
 }
 
