@@ -141,6 +141,8 @@ pub struct EpsLabelling {
     /// Per proposition, whether the Euclidean condition applies (regions over the output).
     euclidean_applies: Vec<bool>,
     propositions: Vec<String>,
+    /// Whether the last proposition is the domain's.
+    has_domain: bool,
     epsilon: f64,
     reach: Vec<f64>,
     reach_from_relation: bool,
@@ -187,7 +189,8 @@ impl EpsLabelling {
         if !(epsilon >= 0.0) || !epsilon.is_finite() {
             return Err(invalid("epsilon", format!("{epsilon} is not a finite number ≥ 0")));
         }
-        let n_props = regions.len() + usize::from(domain.is_some());
+        let has_domain = domain.is_some();
+        let n_props = regions.len() + usize::from(has_domain);
         if n_props > 10 {
             return Err(invalid("regions", format!("{n_props} propositions; at most 10")));
         }
@@ -305,6 +308,7 @@ impl EpsLabelling {
             prop_axes,
             euclidean_applies,
             propositions,
+            has_domain,
             epsilon,
             reach,
             reach_from_relation,
@@ -366,8 +370,21 @@ impl EpsLabelling {
 
     /// The notes of [`RegionStatus::note`] for every region that vanishes or covers everything
     /// (empty when none does).
+    ///
+    /// The domain proposition ([`LabelSpec::with_domain`]), when there is one, is the grid's
+    /// own box: every cell lies within reach of it, so it is noted only when it vanishes.
     pub fn region_notes(&self) -> Vec<String> {
-        self.region_status().iter().filter_map(RegionStatus::note).collect()
+        let n_regions = self.propositions.len() - usize::from(self.has_domain);
+        self.region_status()
+            .into_iter()
+            .enumerate()
+            .filter_map(|(p, mut status)| {
+                if p >= n_regions {
+                    status.never_excluded = false;
+                }
+                status.note()
+            })
+            .collect()
     }
 
     /// Whether proposition `p` may hold / may fail at the cell with multi-index `multi`.

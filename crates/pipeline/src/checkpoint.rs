@@ -19,18 +19,27 @@
 //! run's sweep cap; a state that fails is refused with the file and the first offending
 //! entry. `state.bin` must be a regular file.
 
-use std::io::Write;
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
 use gmdp_core::DfaStateId;
 use synth::{
     Bound, Checkpoint, Observer, PackedInputs, Policy, SccReport, StopReason, SweepEvent,
     SynthState,
 };
 
-use crate::cli::bad_input;
-use crate::intersection::synthesis::write_atomic;
+use crate::error::{PipelineError, Result};
+
+/// Returns a decoding or validation failure (a one-line message).
+macro_rules! fail {
+    ($($fmt:tt)+) => {
+        return Err(format!($($fmt)+))
+    };
+}
+
+/// What [`decode`] and [`validate`] return: the message says what is wrong with the file.
+pub type CheckResult<T> = std::result::Result<T, String>;
 
 const MAGIC: &[u8] = b"SURROGATE-CHECKPOINT-1\n";
 
@@ -99,46 +108,46 @@ struct Dec<'a> {
 }
 
 impl Dec<'_> {
-    fn take(&mut self, n: usize) -> anyhow::Result<&[u8]> {
+    fn take(&mut self, n: usize) -> CheckResult<&[u8]> {
         if self.bytes.len() - self.at < n {
-            bail!("truncated at byte {}", self.at);
+            fail!("truncated at byte {}", self.at);
         }
         let s = &self.bytes[self.at..self.at + n];
         self.at += n;
         Ok(s)
     }
-    fn u64(&mut self) -> anyhow::Result<u64> {
+    fn u64(&mut self) -> CheckResult<u64> {
         Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
     }
-    fn len(&mut self, max: usize) -> anyhow::Result<usize> {
+    fn len(&mut self, max: usize) -> CheckResult<usize> {
         let v = self.u64()?;
         if v > max as u64 {
-            bail!("length {v} at byte {} exceeds {max}", self.at - 8);
+            fail!("length {v} at byte {} exceeds {max}", self.at - 8);
         }
         Ok(v as usize)
     }
-    fn f64(&mut self) -> anyhow::Result<f64> {
+    fn f64(&mut self) -> CheckResult<f64> {
         Ok(f64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
     }
-    fn u8(&mut self) -> anyhow::Result<u8> {
+    fn u8(&mut self) -> CheckResult<u8> {
         Ok(self.take(1)?[0])
     }
-    fn f64s(&mut self) -> anyhow::Result<Vec<f64>> {
+    fn f64s(&mut self) -> CheckResult<Vec<f64>> {
         let n = self.len((self.bytes.len() - self.at) / 8)?;
         (0..n).map(|_| self.f64()).collect()
     }
-    fn arrays(&mut self) -> anyhow::Result<Vec<Vec<f64>>> {
+    fn arrays(&mut self) -> CheckResult<Vec<Vec<f64>>> {
         let n = self.len(1 << 20)?;
         (0..n).map(|_| self.f64s()).collect()
     }
-    fn reports(&mut self) -> anyhow::Result<Vec<SccReport>> {
+    fn reports(&mut self) -> CheckResult<Vec<SccReport>> {
         let n = self.len(1 << 20)?;
         (0..n)
             .map(|_| {
                 let k = self.len(1 << 20)?;
                 let states = (0..k)
                     .map(|_| self.len(u32::MAX as usize).map(DfaStateId::new))
-                    .collect::<anyhow::Result<Vec<_>>>()?;
+                    .collect::<CheckResult<Vec<_>>>()?;
                 let cyclic = self.u8()? != 0;
                 let sweeps = self.u64()? as usize;
                 let kind = self.u8()?;
@@ -147,7 +156,7 @@ impl Dec<'_> {
                     0 => StopReason::Converged { residual },
                     1 => StopReason::IterationCap { residual },
                     2 => StopReason::SweepCount { residual },
-                    other => bail!("unknown stop kind {other}"),
+                    other => fail!("unknown stop kind {other}"),
                 };
                 Ok(SccReport { states, cyclic, sweeps, stop })
             })
@@ -203,26 +212,27 @@ pub fn encode(state: &Checkpoint<'_>, fingerprint: &str) -> Vec<u8> {
 }
 
 /// Reads a state back; returns it with its fingerprint.
-pub fn decode(bytes: &[u8]) -> anyhow::Result<(SynthState, String)> {
+pub fn decode(bytes: &[u8]) -> CheckResult<(SynthState, String)> {
     if bytes.len() < MAGIC.len() + 16 || &bytes[..MAGIC.len()] != MAGIC {
-        bail!("not a checkpoint file (bad magic)");
+        fail!("not a checkpoint file (bad magic)");
     }
     let (body, tail) = bytes.split_at(bytes.len() - 8);
     if checksum(body) != u64::from_le_bytes(tail.try_into().expect("8 bytes")) {
-        bail!("checksum mismatch (damaged or truncated file)");
+        fail!("checksum mismatch (damaged or truncated file)");
     }
     let mut d = Dec { bytes: body, at: MAGIC.len() };
     let flen = d.len(1 << 20)?;
-    let fingerprint = String::from_utf8(d.take(flen)?.to_vec()).context("fingerprint")?;
+    let fingerprint = String::from_utf8(d.take(flen)?.to_vec())
+        .map_err(|_| "the fingerprint is not UTF-8 text".to_string())?;
     let bound = match d.u8()? {
         0 => Bound::Lower,
         1 => Bound::Upper,
-        other => bail!("unknown bound {other}"),
+        other => fail!("unknown bound {other}"),
     };
     let n_slots = d.len(1 << 20)?;
     let slots = (0..n_slots)
         .map(|_| d.len(u32::MAX as usize).map(DfaStateId::new))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .collect::<CheckResult<Vec<_>>>()?;
     let scc = d.len(1 << 20)?;
     let sweep = d.u64()? as usize;
     let values = d.arrays()?;
@@ -230,7 +240,7 @@ pub fn decode(bytes: &[u8]) -> anyhow::Result<(SynthState, String)> {
     let n_cells = d.len(u32::MAX as usize)?;
     let n_inputs = d.len(1 << 16)?;
     if n_inputs == 0 {
-        bail!("a policy with no inputs");
+        fail!("a policy with no inputs");
     }
     let n_dfa = d.len(1 << 20)?;
     let bits = synth::bits_per_input(n_inputs) as u64;
@@ -242,9 +252,9 @@ pub fn decode(bytes: &[u8]) -> anyhow::Result<(SynthState, String)> {
             _ => {
                 let n = d.len(expect_words)?;
                 if n != expect_words {
-                    bail!("a policy table has {n} words, expected {expect_words}");
+                    fail!("a policy table has {n} words, expected {expect_words}");
                 }
-                let words = (0..n).map(|_| d.u64()).collect::<anyhow::Result<Vec<_>>>()?;
+                let words = (0..n).map(|_| d.u64()).collect::<CheckResult<Vec<_>>>()?;
                 Some(PackedInputs::from_words(n_cells, n_inputs, words))
             }
         });
@@ -255,7 +265,7 @@ pub fn decode(bytes: &[u8]) -> anyhow::Result<(SynthState, String)> {
         _ => Some((d.arrays()?, d.reports()?)),
     };
     if d.at != body.len() {
-        bail!("{} trailing bytes", body.len() - d.at);
+        fail!("{} trailing bytes", body.len() - d.at);
     }
     Ok((SynthState { bound, slots, scc, sweep, values, reports, policy, lower }, fingerprint))
 }
@@ -272,61 +282,70 @@ pub fn prepare(
     force: bool,
     fingerprint: &str,
     sweep_cap: usize,
-) -> anyhow::Result<Option<SynthState>> {
+) -> Result<Option<SynthState>> {
     let path = state_path(dir);
     if resume {
         match std::fs::metadata(&path) {
             Ok(m) if !m.is_file() => {
-                return Err(bad_input(format!("--resume: {}: not a regular file", path.display())));
+                return Err(PipelineError::setting(
+                    "--resume",
+                    format!("{}: not a regular file", path.display()),
+                ));
             }
             _ => {}
         }
         let bytes = std::fs::read(&path).map_err(|e| {
-            bad_input(format!("--resume: no checkpoint to resume in {} ({e})", dir.display()))
+            PipelineError::setting(
+                "--resume",
+                format!("no checkpoint to resume in {} ({e})", dir.display()),
+            )
         })?;
         let (state, found) = decode(&bytes)
-            .map_err(|e| bad_input(format!("--resume: {}: {e:#}", path.display())))?;
+            .map_err(|e| PipelineError::setting("--resume", format!("{}: {e}", path.display())))?;
         validate(&state, sweep_cap)
-            .map_err(|e| bad_input(format!("--resume: {}: {e:#}", path.display())))?;
+            .map_err(|e| PipelineError::setting("--resume", format!("{}: {e}", path.display())))?;
         if found != fingerprint {
-            return Err(bad_input(format!(
-                "--resume: the checkpoint in {} was written for other inputs (fingerprint {}, this run {}); \
+            return Err(PipelineError::setting(
+                "--resume",
+                format!(
+                    "the checkpoint in {} was written for other inputs (fingerprint {}, this run {}); \
                  resume with the same model and flags, or start over with --force",
-                dir.display(),
-                found,
-                fingerprint
-            )));
+                    dir.display(),
+                    found,
+                    fingerprint
+                ),
+            ));
         }
         return Ok(Some(state));
     }
     if !force {
-        crate::modelfile::saved::check_output_dir(dir, "--checkpoint", false)?;
+        check_output_dir(dir, "--checkpoint")?;
     }
     Ok(None)
 }
 
 /// Checks a decoded state's content (module docs): values in [0, 1], policy entries below
 /// the number of inputs, residuals not NaN and ≥ 0, sweep counts within `sweep_cap`.
-pub fn validate(state: &SynthState, sweep_cap: usize) -> anyhow::Result<()> {
-    let arrays = |what: &str, arrays: &[Vec<f64>]| -> anyhow::Result<()> {
+pub fn validate(state: &SynthState, sweep_cap: usize) -> CheckResult<()> {
+    let arrays = |what: &str, arrays: &[Vec<f64>]| -> CheckResult<()> {
         for (k, a) in arrays.iter().enumerate() {
             if let Some((cell, v)) = a.iter().enumerate().find(|(_, v)| !(0.0..=1.0).contains(*v)) {
-                bail!("{what} array {k}, cell {cell}: {v} is not a probability in [0, 1]");
+                fail!("{what} array {k}, cell {cell}: {v} is not a probability in [0, 1]");
             }
         }
         Ok(())
     };
-    let reports = |what: &str, reports: &[SccReport]| -> anyhow::Result<()> {
+    let reports = |what: &str, reports: &[SccReport]| -> CheckResult<()> {
         for (k, r) in reports.iter().enumerate() {
             if r.sweeps > sweep_cap {
-                bail!(
+                fail!(
                     "{what} SCC report {k}: {} sweeps, more than the run's cap of {sweep_cap}",
                     r.sweeps
                 );
             }
             let res = r.stop.residual();
             if !(res >= 0.0) {
-                bail!("{what} SCC report {k}: residual {res} is not a number ≥ 0");
+                fail!("{what} SCC report {k}: residual {res} is not a number ≥ 0");
             }
         }
         Ok(())
@@ -334,7 +353,7 @@ pub fn validate(state: &SynthState, sweep_cap: usize) -> anyhow::Result<()> {
     arrays("value", &state.values)?;
     reports("finished", &state.reports)?;
     if state.sweep > sweep_cap {
-        bail!("{} sweeps in the current SCC, more than the run's cap of {sweep_cap}", state.sweep);
+        fail!("{} sweeps in the current SCC, more than the run's cap of {sweep_cap}", state.sweep);
     }
     if let Some((lower, lower_reports)) = &state.lower {
         arrays("lower-bound value", lower)?;
@@ -343,17 +362,66 @@ pub fn validate(state: &SynthState, sweep_cap: usize) -> anyhow::Result<()> {
     let p = &state.policy;
     for q in 0..p.n_dfa_states() {
         if let Some(t) = p.table(DfaStateId::new(q)) {
-            PackedInputs::try_from_words(p.n_cells(), p.n_inputs(), t.words().to_vec(), q)?;
+            PackedInputs::try_from_words(p.n_cells(), p.n_inputs(), t.words().to_vec(), q)
+                .map_err(|e| e.to_string())?;
         }
     }
     Ok(())
 }
 
+/// Refuses to write checkpoints into an existing, non-empty folder (the `--force` rule; the
+/// caller checks `force`).
+pub fn check_output_dir(dir: &Path, flag: &str) -> Result<()> {
+    match std::fs::read_dir(dir) {
+        Ok(mut entries) => {
+            if entries.next().is_some() {
+                return Err(PipelineError::setting(
+                    format!("{flag} {}", dir.display()),
+                    "the folder exists and is not empty; pass --force to overwrite it",
+                ));
+            }
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => Err(PipelineError::setting(
+            format!("{flag} {}", dir.display()),
+            "exists and is not a folder",
+        )),
+        Err(e) => Err(PipelineError::io(format!("{flag} {}", dir.display()), dir, e)),
+    }
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    path.with_file_name(format!(".{name}.tmp"))
+}
+
+/// Writes a file atomically: into a temporary sibling, flushed and synced, then renamed.
+pub fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<()> {
+    let tmp = tmp_path(path);
+    let io = |what: &str, e| PipelineError::io(format!("{what} {}", tmp.display()), &tmp, e);
+    let file = File::create(&tmp).map_err(|e| io("creating", e))?;
+    let mut w = BufWriter::with_capacity(1 << 20, file);
+    write(&mut w).map_err(|e| io("writing", e))?;
+    let file = w.into_inner().map_err(|e| io("flushing", e.into_error()))?;
+    file.sync_all().map_err(|e| io("syncing", e))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        PipelineError::io(format!("renaming {} to {}", tmp.display(), path.display()), &tmp, e)
+    })?;
+    Ok(())
+}
+
 /// Checks that checkpoints can be written into `dir` (created when missing) before the run
 /// starts: a probe file is written and removed.
-pub fn probe_writable(dir: &Path) -> anyhow::Result<()> {
+pub fn probe_writable(dir: &Path) -> Result<()> {
     let fail = |e: std::io::Error| {
-        bad_input(format!("--checkpoint {}: not writable ({e})", dir.display()))
+        PipelineError::setting(
+            format!("--checkpoint {}", dir.display()),
+            format!("not writable ({e})"),
+        )
     };
     std::fs::create_dir_all(dir).map_err(fail)?;
     let probe = dir.join(format!(".probe-{}.tmp", std::process::id()));
@@ -373,8 +441,9 @@ pub struct CheckpointWriter {
 
 impl CheckpointWriter {
     /// A writer into `dir` (created when missing).
-    pub fn new(dir: &Path, every: usize, fingerprint: String) -> anyhow::Result<Self> {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    pub fn new(dir: &Path, every: usize, fingerprint: String) -> Result<Self> {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| PipelineError::io(format!("creating {}", dir.display()), dir, e))?;
         Ok(Self { dir: dir.to_path_buf(), every, fingerprint, written: 0 })
     }
 }
@@ -388,8 +457,13 @@ impl Observer for CheckpointWriter {
 
     fn on_checkpoint(&mut self, checkpoint: &Checkpoint<'_>) -> Result<(), String> {
         let bytes = encode(checkpoint, &self.fingerprint);
-        write_atomic(&state_path(&self.dir), |w| w.write_all(&bytes))
-            .map_err(|e| format!("{e:#}"))?;
+        write_atomic(&state_path(&self.dir), |w| w.write_all(&bytes)).map_err(|e| {
+            use std::error::Error;
+            match e.source() {
+                Some(source) => format!("{e}: {source}"),
+                None => e.to_string(),
+            }
+        })?;
         self.written += 1;
         Ok(())
     }

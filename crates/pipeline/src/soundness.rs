@@ -25,7 +25,7 @@
 use abstraction::labels::LabelFaces;
 use serde_json::{Value, json};
 
-use crate::cli::bad_input;
+use crate::error::InputError;
 
 /// Where the per-axis reach of the ε-labels comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -96,46 +96,50 @@ pub fn faces_name(faces: LabelFaces) -> &'static str {
 }
 
 /// Parses `--labels`.
-pub fn parse_faces(text: &str) -> anyhow::Result<LabelFaces> {
+pub fn parse_faces(text: &str) -> Result<LabelFaces, InputError> {
     match text {
         "all-faces" => Ok(LabelFaces::All),
         "interior" => Ok(LabelFaces::Interior),
-        other => Err(bad_input(format!(
-            "--labels: unknown faces '{other}' (expected all-faces or interior)"
-        ))),
+        other => Err(InputError::setting(
+            "--labels",
+            format!("unknown faces '{other}' (expected all-faces or interior)"),
+        )),
     }
 }
 
 /// Parses `--refinement`.
-pub fn parse_refinement(text: &str) -> anyhow::Result<RefinementKind> {
+pub fn parse_refinement(text: &str) -> Result<RefinementKind, InputError> {
     match text {
         "coupled" => Ok(RefinementKind::Coupled),
         "per-step" | "best-per-step" => Ok(RefinementKind::PerStep),
-        other => Err(bad_input(format!(
-            "--refinement: unknown rule '{other}' (expected coupled or per-step)"
-        ))),
+        other => Err(InputError::setting(
+            "--refinement",
+            format!("unknown rule '{other}' (expected coupled or per-step)"),
+        )),
     }
 }
 
 /// Parses `--label-reach`.
-pub fn parse_reach(text: &str) -> anyhow::Result<ReachSource> {
+pub fn parse_reach(text: &str) -> Result<ReachSource, InputError> {
     match text {
         "relation" => Ok(ReachSource::Relation),
         "epsilon" => Ok(ReachSource::Epsilon),
-        other => Err(bad_input(format!(
-            "--label-reach: unknown source '{other}' (expected relation or epsilon)"
-        ))),
+        other => Err(InputError::setting(
+            "--label-reach",
+            format!("unknown source '{other}' (expected relation or epsilon)"),
+        )),
     }
 }
 
 /// Parses `--first-letter`.
-pub fn parse_first_letter(text: &str) -> anyhow::Result<FirstLetter> {
+pub fn parse_first_letter(text: &str) -> Result<FirstLetter, InputError> {
     match text {
         "concrete" => Ok(FirstLetter::Concrete),
         "worst" => Ok(FirstLetter::WorstOverEps),
-        other => Err(bad_input(format!(
-            "--first-letter: unknown reading '{other}' (expected concrete or worst)"
-        ))),
+        other => Err(InputError::setting(
+            "--first-letter",
+            format!("unknown reading '{other}' (expected concrete or worst)"),
+        )),
     }
 }
 

@@ -62,11 +62,11 @@ pub fn holds(guard: &Formula, letter: Letter, propositions: &[String]) -> bool {
 ///
 /// # Errors
 /// When a guard does not parse (the loader rejects that already) or the automaton is
-/// malformed.
-pub fn hand_dfa(d: &HandDfa, propositions: &[String]) -> anyhow::Result<Dfa> {
+/// malformed; the message says which.
+pub fn hand_dfa(d: &HandDfa, propositions: &[String]) -> Result<Dfa, String> {
     let mut guards: Vec<Vec<(Formula, usize)>> = vec![Vec::new(); d.n_states];
     for (from, text, to) in &d.transitions {
-        let g = parse_guard(text).map_err(anyhow::Error::msg)?;
+        let g = parse_guard(text)?;
         guards[*from].push((g, *to));
     }
     let accepting: Vec<DfaStateId> = d.accepting.iter().map(|&q| DfaStateId::new(q)).collect();
@@ -81,7 +81,8 @@ pub fn hand_dfa(d: &HandDfa, propositions: &[String]) -> anyhow::Result<Dfa> {
                 .find(|(g, _)| holds(g, a, propositions))
                 .map_or(q, |(_, to)| DfaStateId::new(*to))
         },
-    )?;
+    )
+    .map_err(|e| e.to_string())?;
     Ok(dfa)
 }
 

@@ -9,7 +9,7 @@
 //!    toolbox's recorded-run quirk `abstraction.quirk_grid_std_devs` applies in the
 //!    compatible mode only, and every time it applies the settings say so
 //!    ([`Settings::notes`], [`Settings::guarantee`]).
-//! 2. [`build_abstraction`]: the grid, the gridded inputs, the Bellman operator (the
+//! 2. [`build_abstraction`] ([`crate::chain::build_abstraction`] on [`system`]): the grid, the gridded inputs, the Bellman operator (the
 //!    matrix-free tensor operators of `abstraction` when `A` has their per-axis structure —
 //!    exact cell integrals, or the compatible snapped-mean kernels truncated at
 //!    `abstraction.truncation` —, else the explicit sparse abstraction with entries below
@@ -21,10 +21,10 @@
 //!    ([`DOMAIN_PROPOSITION`], [`synth::Dfa::with_invariant`]): leaving the state space is a
 //!    violation, as the Monte Carlo counts it.
 //! 4. [`delta`]: δ of the gridding relation `R = {‖x − x̂‖_D ≤ ε}` between the nominal
-//!    model and its grid abstraction (docs/toolbox-semantics.md; an `(ε, δ)`-sub-simulation
+//!    model and its grid abstraction (docs/syscore-semantics.md; an `(ε, δ)`-sub-simulation
 //!    relation, Definition 5 of the paper), from the coupling-compensator LMI and
 //!    re-verified; or none, or a constant. Its ellipsoid gives the labels' reach per axis.
-//! 5. [`synthesize_run`]: robust value iteration on the DFA product (converged or a fixed
+//! 5. [`synthesize_run`] ([`crate::chain::synthesize`]): robust value iteration on the DFA product (converged or a fixed
 //!    sweep count), optionally continued from a checkpoint.
 //! 6. [`initial_values`]: the lower bound at each initial state under the containing-cell
 //!    and the best-cell-within-ε conventions (the relation's ellipsoid when δ was computed),
@@ -39,34 +39,36 @@
 //! the gridding relation only. The bound is reported as a guarantee (`guarantee: true`) only
 //! with a computed δ, no quirk, no uncertain parameters and the sound conventions
 //! ([`crate::soundness::Conventions`]); every other run says NOT A GUARANTEE and why.
+//!
+//! Errors are [`PipelineError`]s: a field of the file ([`crate::ModelFileError`], with its line), a
+//! setting of the [`Overrides`] (named by its command-line flag, e.g. `--cells`), or a run
+//! failure of a step.
+
+pub mod saved;
 
 use std::sync::Arc;
 use std::time::Instant;
 
-use abstraction::grid::{Grid, InputGrid};
-use abstraction::kernel::GriddingMode as Kernel;
-use abstraction::labels::{EpsLabelling, LabelFaces as AbsFaces, LabelNorm as AbsNorm, LabelSpec};
-use abstraction::memory::{MemoryEstimate, MemoryLimit, synthesis_memory_estimate};
-use abstraction::model::FactoredModel;
-use abstraction::relation::{GriddingProblem, GriddingRelation, LmiSettings, gridding_relation};
-use abstraction::sparse::{build_sparse_from_fn, sparse_memory_estimate};
-use abstraction::tensor::{CompatibleOperator, ExactOperator, OperatorConfig};
-use abstraction::{AbstractionError, error::Result as AbsResult};
-use anyhow::Context;
+use abstraction::{
+    EpsLabelling, Grid, GriddingMode, GriddingRelation, InputGrid, LabelFaces, LabelNorm,
+    LmiSettings, MemoryLimit,
+};
 use gmdp_core::{
-    AxisBox, BellmanOperator, CellDelta, ConstCellDelta, ExitAction, Gmdp, InputId, Letter,
-    McConfig, McSummary, Noise, OutputMap, Par, ParamChoice, ValidityAxis, ValidityRegion,
-    run_monte_carlo,
+    AxisBox, ConstCellDelta, EpsBall, ExitAction, Gmdp, Letter, McConfig, McSummary, Noise,
+    OutputMap, Par, ParamChoice, ValidityAxis, ValidityRegion,
 };
 use nalgebra::DMatrix;
 use synth::{
-    CellChoice, Dfa, DfaMonitor, EpsBall, InitialValue, Observer, OutputLabelling, Policy,
-    RefinedController, Stopping, SynthConfig, SynthState, Synthesis, ValueField, initial_value,
-    synthesize_from,
+    CellChoice, CouplingRule, Dfa, InitialValue, Observer, OutputLabelling, Policy,
+    RefinedController, Stopping, SynthConfig, SynthState, Synthesis, ValueField,
 };
 
-use super::{DeltaSource, GriddingMode, InitialCell, LabelFaces, LabelNorm, ModelFile, SpecSource};
-use crate::cli::bad_input;
+use crate::chain::{
+    self, Abstraction, AbstractionConfig, BuildError, ControllerParts, LabelConfig, LinearSystem,
+    ValueLookup,
+};
+use crate::error::{PipelineError, Result};
+use crate::modelfile::{DeltaSource, Gridding, ModelFile, SpecSource};
 use crate::soundness::{Conventions, FirstLetter, ReachSource, RefinementKind};
 
 /// The name of the domain proposition of model files: "the state lies in the state space"
@@ -79,7 +81,7 @@ pub struct Overrides {
     /// `--cells`.
     pub cells: Option<Vec<usize>>,
     /// `--gridding`.
-    pub gridding: Option<GriddingMode>,
+    pub gridding: Option<Gridding>,
     /// `--eps`.
     pub epsilon: Option<f64>,
     /// `--delta`.
@@ -91,7 +93,7 @@ pub struct Overrides {
     /// `--max-sweeps`.
     pub max_sweeps: Option<usize>,
     /// `--initial`.
-    pub initial_cell: Option<InitialCell>,
+    pub initial_cell: Option<CellChoice>,
     /// `--ignore-quirks`: drop `abstraction.quirk_grid_std_devs`.
     pub ignore_quirks: bool,
     /// `--upper-bound`.
@@ -110,7 +112,7 @@ pub struct Settings {
     /// Cells per state axis.
     pub cells: Vec<usize>,
     /// Gridding mode.
-    pub gridding: GriddingMode,
+    pub gridding: Gridding,
     /// Kernel truncation (compatible kernels; sparse rows).
     pub truncation: f64,
     /// Label faces.
@@ -124,7 +126,7 @@ pub struct Settings {
     /// The stopping rule of the value iteration.
     pub stopping: Stopping,
     /// Which initial-cell convention `p_robust` follows.
-    pub initial_cell: InitialCell,
+    pub initial_cell: CellChoice,
     /// Also compute an upper bound.
     pub upper_bound: bool,
     /// The grid standard deviations of the quirk, when it applies.
@@ -139,16 +141,19 @@ pub struct Settings {
 
 impl Settings {
     /// The file's settings with `overrides` applied; the errors name the flag.
-    pub fn resolve(file: &ModelFile, overrides: &Overrides) -> anyhow::Result<Settings> {
+    pub fn resolve(file: &ModelFile, overrides: &Overrides) -> Result<Settings> {
         let n = file.model.a.nrows();
         let cells = match &overrides.cells {
             Some(c) if c.len() != n => {
-                return Err(bad_input(format!(
-                    "--cells: {} has {} count(s), the model '{}' has {n} state axes",
-                    c.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(","),
-                    c.len(),
-                    file.name
-                )));
+                return Err(PipelineError::setting(
+                    "--cells",
+                    format!(
+                        "{} has {} count(s), the model '{}' has {n} state axes",
+                        c.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(","),
+                        c.len(),
+                        file.name
+                    ),
+                ));
             }
             Some(c) => c.clone(),
             None => file.abstraction.cells.clone(),
@@ -177,13 +182,13 @@ impl Settings {
                 ));
                 None
             }
-            (Some(q), GriddingMode::Exact) => {
+            (Some(q), Gridding::Exact) => {
                 notes.push(format!(
                     "abstraction.quirk_grid_std_devs = {q:?} ignored: the quirk exists in the compatible mode only"
                 ));
                 None
             }
-            (Some(q), GriddingMode::Compatible) => {
+            (Some(q), Gridding::Compatible) => {
                 notes.push(format!(
                     "QUIRK: the grid is spread with standard deviations {q:?} (abstraction.quirk_grid_std_devs), \
                      not with the model's noise: the reference toolbox's recorded run; the bound is NOT a guarantee \
@@ -200,10 +205,7 @@ impl Settings {
             );
         }
         let conventions = Conventions {
-            faces: match file.abstraction.labels {
-                LabelFaces::AllFaces => AbsFaces::All,
-                LabelFaces::Interior => AbsFaces::Interior,
-            },
+            faces: file.abstraction.labels,
             reach: overrides.label_reach.unwrap_or(ReachSource::Relation),
             first_letter: overrides.first_letter.unwrap_or(FirstLetter::Concrete),
             refinement: overrides.refinement.unwrap_or(RefinementKind::Coupled),
@@ -227,11 +229,8 @@ impl Settings {
     }
 
     /// The kernel of the abstraction crate.
-    pub fn kernel(&self) -> Kernel {
-        match self.gridding {
-            GriddingMode::Exact => Kernel::Exact,
-            GriddingMode::Compatible => Kernel::Compatible { tolerance: self.truncation },
-        }
+    pub fn kernel(&self) -> GriddingMode {
+        self.gridding.kernel(self.truncation)
     }
 
     /// Whether the computed value transfers to the model: a computed δ, no quirk, no
@@ -246,7 +245,7 @@ impl Settings {
         if self.delta != DeltaSource::Computed {
             v.push(format!(
                 "δ = {}: not the gridding relation's δ, nothing transfers to the model",
-                delta_source_name(self.delta)
+                self.delta.name()
             ));
         }
         if let Some(q) = &self.quirk_grid_std_devs {
@@ -269,12 +268,18 @@ impl Settings {
     /// A stable text of everything that influences the value iteration (for checkpoints).
     pub fn fingerprint(&self) -> String {
         format!(
-            "cells={:?};gridding={:?};truncation={:e};labels={:?};label_norm={:?};reach={:?};eps={:e};delta={:?};stopping={:?};upper={};quirk={:?}",
+            "cells={:?};gridding={:?};truncation={:e};labels={};label_norm={};reach={:?};eps={:e};delta={:?};stopping={:?};upper={};quirk={:?}",
             self.cells,
             self.gridding,
             self.truncation,
-            self.labels,
-            self.label_norm,
+            match self.labels {
+                LabelFaces::All => "AllFaces",
+                LabelFaces::Interior => "Interior",
+            },
+            match self.label_norm {
+                LabelNorm::Inf => "Inf",
+                LabelNorm::Euclidean => "Two",
+            },
             self.conventions.reach,
             self.epsilon,
             self.delta,
@@ -286,62 +291,14 @@ impl Settings {
 }
 
 /// Name of a gridding mode (`exact`, `compatible`).
-pub fn gridding_name(mode: GriddingMode) -> &'static str {
-    match mode {
-        GriddingMode::Exact => "exact",
-        GriddingMode::Compatible => "compatible",
-    }
-}
 
-/// Parses a gridding mode name.
-pub fn parse_gridding(text: &str) -> Result<GriddingMode, String> {
-    match text {
-        "exact" => Ok(GriddingMode::Exact),
-        "compatible" => Ok(GriddingMode::Compatible),
-        other => Err(format!("unknown gridding '{other}' (expected exact or compatible)")),
-    }
-}
-
-/// Name of an initial-cell rule.
-pub fn initial_cell_name(rule: InitialCell) -> &'static str {
-    match rule {
-        InitialCell::Containing => "containing",
-        InitialCell::BestInEps => "best-in-eps",
-    }
-}
-
-/// The refinement's cell choice of an initial-cell rule.
-pub fn cell_choice(rule: InitialCell) -> CellChoice {
-    match rule {
-        InitialCell::Containing => CellChoice::Containing,
-        InitialCell::BestInEps => CellChoice::BestInEps,
-    }
-}
-
-/// The initial-cell rule of a refinement cell choice.
-pub fn initial_cell_of(choice: CellChoice) -> InitialCell {
-    match choice {
-        CellChoice::Containing => InitialCell::Containing,
-        CellChoice::BestInEps => InitialCell::BestInEps,
-    }
-}
-
-/// Text of a δ source (`computed`, `none`, `const:X`).
-pub fn delta_source_name(d: DeltaSource) -> String {
-    match d {
-        DeltaSource::Computed => "computed".into(),
-        DeltaSource::None => "none".into(),
-        DeltaSource::Const(x) => format!("const:{x}"),
-    }
-}
-
-fn file_error(file: &ModelFile, field: &str, message: impl Into<String>) -> anyhow::Error {
-    bad_input(file.error(field, message).to_string())
+fn file_error(file: &ModelFile, field: &str, message: impl Into<String>) -> PipelineError {
+    file.error(field, message).into()
 }
 
 /// The state axes that form the output: `C` must select axes (one 1 per row, distinct
 /// columns), since the ε-labels are computed per output axis.
-pub fn output_axes(file: &ModelFile) -> anyhow::Result<Vec<usize>> {
+pub fn output_axes(file: &ModelFile) -> Result<Vec<usize>> {
     let c = &file.model.c;
     let mut axes = Vec::with_capacity(c.nrows());
     for i in 0..c.nrows() {
@@ -364,7 +321,7 @@ pub fn output_axes(file: &ModelFile) -> anyhow::Result<Vec<usize>> {
 
 /// The standard deviations the grid kernels spread with: the quirk's, or the model's
 /// (the noise must be untruncated and diagonal for the gridded kernels).
-pub fn grid_std_devs(file: &ModelFile, settings: &Settings) -> anyhow::Result<Vec<f64>> {
+pub fn grid_std_devs(file: &ModelFile, settings: &Settings) -> Result<Vec<f64>> {
     if let Some(q) = &settings.quirk_grid_std_devs {
         return Ok(q.clone());
     }
@@ -387,46 +344,46 @@ pub fn grid_std_devs(file: &ModelFile, settings: &Settings) -> anyhow::Result<Ve
     }
 }
 
-/// The grid over the state space and the gridded inputs.
-pub fn grid_and_inputs(file: &ModelFile, settings: &Settings) -> anyhow::Result<(Grid, InputGrid)> {
-    let grid = Grid::new(file.model.state_space.clone(), settings.cells.clone())
-        .map_err(|e| file_error(file, "abstraction.cells", e.to_string()))?;
-    let inputs = InputGrid::from_points(file.model.b.ncols(), file.input_points())
-        .map_err(|e| file_error(file, "abstraction.inputs_per_axis", e.to_string()))?;
-    Ok((grid, inputs))
+/// The grid over the state space with the settings' cells.
+pub fn grid(file: &ModelFile, settings: &Settings) -> Result<Grid> {
+    Grid::new(file.model.state_space.clone(), settings.cells.clone())
+        .map_err(|e| file_error(file, "abstraction.cells", e.to_string()))
 }
 
-/// The finite abstraction of the nominal model.
-pub struct Abstraction {
-    /// The grid over the state space.
-    pub grid: Grid,
-    /// The gridded inputs.
-    pub inputs: InputGrid,
-    /// The Bellman operator.
-    pub operator: Box<dyn BellmanOperator>,
-    /// `tensor` (matrix-free, per-axis structure) or `sparse` (explicit rows).
-    pub route: &'static str,
-    /// The ε-labels of the regions.
-    pub labels: EpsLabelling,
-    /// The standard deviations the kernels spread with.
-    pub grid_std_devs: Vec<f64>,
-    /// The memory estimate that was checked (operator and synthesis).
-    pub memory: MemoryEstimate,
+/// The gridded inputs of the file.
+pub fn inputs(file: &ModelFile) -> Result<InputGrid> {
+    InputGrid::from_points(file.model.b.ncols(), file.input_points())
+        .map_err(|e| file_error(file, "abstraction.inputs_per_axis", e.to_string()))
 }
 
-enum Route {
-    Tensor(Box<FactoredModel>),
-    Sparse,
+/// The nominal model of the file as the chain's [`LinearSystem`]: `A(θ̂)`, `B`, the offset,
+/// `B_w = L` with `Σ = L Lᵀ` the model's noise covariance (not the quirk's), `C` and its
+/// output axes, the kernels' standard deviations ([`grid_std_devs`]), the gridded inputs, the
+/// regions and the domain proposition [`DOMAIN_PROPOSITION`].
+pub fn system(file: &ModelFile, settings: &Settings) -> Result<LinearSystem> {
+    Ok(LinearSystem {
+        name: file.name.clone(),
+        a: file.model.nominal_a(),
+        b: file.model.b.clone(),
+        offset: file.model.offset.clone(),
+        noise_factor: file.model.noise_cov.cholesky_lower().clone(),
+        grid_std_devs: grid_std_devs(file, settings)?,
+        output: file.model.c.clone(),
+        output_axes: output_axes(file)?,
+        inputs: inputs(file)?,
+        regions: file.regions.clone(),
+        domain: Some(DOMAIN_PROPOSITION.to_string()),
+    })
 }
 
-fn memory_error(
+fn build_error(
     file: &ModelFile,
     settings: &Settings,
-    e: AbstractionError,
+    e: BuildError,
     limit: MemoryLimit,
-) -> anyhow::Error {
+) -> PipelineError {
     match e {
-        AbstractionError::MemoryLimit { .. } => {
+        BuildError::Memory(e) => {
             let what = format!(
                 "{e} (refused before allocating; use fewer cells or raise --memory-limit-gib, now {:.4} GiB)",
                 limit.bytes as f64 / (1u64 << 30) as f64
@@ -435,10 +392,12 @@ fn memory_error(
                 file_error(file, "abstraction.cells", format!("{:?}: {what}", settings.cells))
             } else {
                 let cells: Vec<String> = settings.cells.iter().map(|c| c.to_string()).collect();
-                bad_input(format!("--cells {}: {what}", cells.join(",")))
+                PipelineError::setting(format!("--cells {}", cells.join(",")), what)
             }
         }
-        other => file_error(file, "abstraction", other.to_string()),
+        BuildError::Model(e) => file_error(file, "model", e.to_string()),
+        BuildError::Operator(e) => file_error(file, "abstraction", e.to_string()),
+        BuildError::Labels(e) => file_error(file, "regions", e.to_string()),
     }
 }
 
@@ -451,157 +410,59 @@ pub fn build_abstraction(
     n_active: usize,
     limit: MemoryLimit,
     reach: Option<Vec<f64>>,
-) -> anyhow::Result<Abstraction> {
-    let axes = output_axes(file)?;
-    let std_devs = grid_std_devs(file, settings)?;
-    let (grid, inputs) = grid_and_inputs(file, settings)?;
-    let kernel = settings.kernel();
-    let a = file.model.nominal_a();
-    let config = OperatorConfig::with_limit(limit);
-    let route = match FactoredModel::from_linear(
-        grid.clone(),
-        inputs.clone(),
-        &a,
-        &file.model.b,
-        Some(&file.model.offset),
-        &std_devs,
-    ) {
-        Ok(model) => Route::Tensor(Box::new(model)),
-        Err(AbstractionError::Structure { .. }) => Route::Sparse,
-        Err(e) => return Err(file_error(file, "model", e.to_string())),
+) -> Result<Abstraction> {
+    let system = system(file, settings)?;
+    let grid = grid(file, settings)?;
+    let config = AbstractionConfig {
+        kernel: settings.kernel(),
+        truncation: settings.truncation,
+        labels: label_config(settings, reach),
+        limit,
+        synthesis: Some((n_active, settings.upper_bound)),
     };
-    let operator_estimate: AbsResult<MemoryEstimate> = match (&route, kernel) {
-        (Route::Tensor(m), Kernel::Exact) => ExactOperator::memory_estimate(m, &config),
-        (Route::Tensor(m), Kernel::Compatible { .. }) => Ok(CompatibleOperator::memory_estimate(m)),
-        (Route::Sparse, k) => {
-            Ok(sparse_memory_estimate(&grid, inputs.len(), &std_devs, k, settings.truncation))
-        }
-    };
-    let operator_estimate =
-        operator_estimate.map_err(|e| file_error(file, "model", e.to_string()))?;
-    let mut memory = synthesis_memory_estimate(grid.n_cells(), n_active, true, &operator_estimate);
-    if settings.upper_bound {
-        memory.add(
-            "upper-bound value arrays (f64 per active DFA state)",
-            (grid.n_cells() as u64).saturating_mul(8 * n_active as u64),
-        );
+    chain::build_abstraction(&system, grid, &config)
+        .map_err(|e| build_error(file, settings, e, limit))
+}
+
+fn label_config(settings: &Settings, reach: Option<Vec<f64>>) -> LabelConfig {
+    LabelConfig {
+        epsilon: settings.epsilon,
+        norm: settings.label_norm,
+        faces: settings.conventions.faces,
+        reach,
     }
-    memory
-        .check(&format!("the synthesis of '{}'", file.name), limit)
-        .map_err(|e| memory_error(file, settings, e, limit))?;
-    let (operator, route_name): (Box<dyn BellmanOperator>, &'static str) = match route {
-        Route::Tensor(model) => match kernel {
-            Kernel::Exact => (
-                Box::new(
-                    ExactOperator::new(*model, &config)
-                        .map_err(|e| memory_error(file, settings, e, limit))?,
-                ),
-                "tensor",
-            ),
-            Kernel::Compatible { tolerance } => (
-                Box::new(
-                    CompatibleOperator::new(*model, tolerance, &config)
-                        .map_err(|e| memory_error(file, settings, e, limit))?,
-                ),
-                "tensor",
-            ),
-        },
-        Route::Sparse => {
-            let b = file.model.b.clone();
-            let offset = file.model.offset.clone();
-            let points = inputs.points().to_vec();
-            let n = grid.dim();
-            let grid_ref = &grid;
-            let mdp = build_sparse_from_fn(
-                &grid,
-                inputs.len(),
-                &std_devs,
-                kernel,
-                settings.truncation,
-                limit,
-                |multi, input, out| {
-                    // A stack buffer for the centre (the closure is `Fn`).
-                    let centre: Vec<f64> =
-                        (0..n).map(|axis| grid_ref.axis_centre(axis, multi[axis])).collect();
-                    let u = &points[input];
-                    for i in 0..n {
-                        let mut v = offset[i];
-                        for j in 0..n {
-                            v += a[(i, j)] * centre[j];
-                        }
-                        for (k, uk) in u.iter().enumerate() {
-                            v += b[(i, k)] * uk;
-                        }
-                        out[i] = v;
-                    }
-                },
-            )
-            .map_err(|e| memory_error(file, settings, e, limit))?;
-            (Box::new(mdp), "sparse")
-        }
-    };
-    let labels = labelling(file, settings, &grid, &axes, reach)?;
-    Ok(Abstraction {
-        grid,
-        inputs,
-        operator,
-        route: route_name,
-        labels,
-        grid_std_devs: std_devs,
-        memory,
-    })
 }
 
 /// The ε-labels of the regions and of the domain ([`DOMAIN_PROPOSITION`], appended last) on
-/// `grid` (output axes `axes`), grown and shrunk by `reach` per axis (`None`: ε).
+/// `grid`, grown and shrunk by `reach` per axis (`None`: ε).
 pub fn labelling(
     file: &ModelFile,
     settings: &Settings,
     grid: &Grid,
-    axes: &[usize],
     reach: Option<Vec<f64>>,
-) -> anyhow::Result<EpsLabelling> {
-    let norm = match settings.label_norm {
-        LabelNorm::Inf => AbsNorm::Inf,
-        LabelNorm::Two => AbsNorm::Euclidean,
-    };
-    let mut spec = LabelSpec::new(
-        axes.to_vec(),
-        file.regions.clone(),
-        settings.epsilon,
-        norm,
-        settings.conventions.faces,
-    )
-    .with_domain(DOMAIN_PROPOSITION);
-    spec.reach = reach;
-    EpsLabelling::from_spec(grid, spec).map_err(|e| file_error(file, "regions", e.to_string()))
+) -> Result<EpsLabelling> {
+    let system = system(file, settings)?;
+    chain::labelling(&system, grid, &label_config(settings, reach))
+        .map_err(|e| file_error(file, "regions", e.to_string()))
 }
 
 /// The labels' reach per state axis: the relation's `ε √((D⁻¹)_ii)` when δ was computed
 /// and the settings ask for it, else `None` (ε on every axis).
 pub fn label_reach(settings: &Settings, delta: &DeltaOutcome) -> Option<Vec<f64>> {
-    match (settings.conventions.reach, &delta.relation) {
-        (ReachSource::Relation, Some(rel)) => rel.reach(),
-        _ => None,
-    }
+    chain::label_reach(settings.conventions.reach, delta.relation.as_ref())
 }
 
 /// The specification automaton over the regions (in their bit order), in product with the
 /// invariant [`DOMAIN_PROPOSITION`] (its bit follows the regions').
-pub fn automaton(file: &ModelFile) -> anyhow::Result<Dfa> {
+pub fn automaton(file: &ModelFile) -> Result<Dfa> {
     let props = file.proposition_names();
     let spec = match &file.spec {
         SpecSource::Formula(text) => Dfa::from_formula_text(text, &props)
             .map_err(|e| file_error(file, "spec.formula", format!("{e}")))?,
-        SpecSource::Dfa(d) => super::guard::hand_dfa(d, &props)
-            .map_err(|e| file_error(file, "spec.dfa", format!("{e:#}")))?,
+        SpecSource::Dfa(d) => crate::modelfile::guard::hand_dfa(d, &props)
+            .map_err(|e| file_error(file, "spec.dfa", e))?,
     };
     spec.with_invariant(DOMAIN_PROPOSITION).map_err(|e| file_error(file, "spec", format!("{e}")))
-}
-
-/// Number of active DFA states (value arrays of a synthesis).
-pub fn n_active(dfa: &Dfa) -> usize {
-    dfa.sweep_order().iter().map(|s| s.states.len()).sum()
 }
 
 /// δ and, when computed, the gridding relation it comes from.
@@ -613,28 +474,17 @@ pub struct DeltaOutcome {
     pub relation: Option<GriddingRelation>,
 }
 
-/// The gridding-relation problem of the nominal model on `grid`: `B_w = L` with
-/// `Σ = L Lᵀ` the model's noise covariance (not the quirk's), output `C`, error box `±h/2`
-/// (exact) or `±h` (compatible).
-pub fn gridding_problem(file: &ModelFile, settings: &Settings, grid: &Grid) -> GriddingProblem {
-    GriddingProblem {
-        a: file.model.nominal_a(),
-        b_w: file.model.noise_cov.cholesky_lower().clone(),
-        c: file.model.c.clone(),
-        error_half_widths: settings.kernel().error_half_widths(grid),
-        epsilon: settings.epsilon,
-        feedback: None,
-    }
-}
-
 /// The gridding relation on `grid` at the settings' ε (verified, or an error naming ε).
-pub fn relation(
-    file: &ModelFile,
-    settings: &Settings,
-    grid: &Grid,
-) -> anyhow::Result<GriddingRelation> {
-    let problem = gridding_problem(file, settings, grid);
-    let rel = gridding_relation(&problem, &LmiSettings::DEFAULT).map_err(|e| {
+pub fn relation(file: &ModelFile, settings: &Settings, grid: &Grid) -> Result<GriddingRelation> {
+    let system = system(file, settings)?;
+    let rel = chain::gridding_relation(
+        &system,
+        grid,
+        settings.kernel(),
+        settings.epsilon,
+        &LmiSettings::DEFAULT,
+    )
+    .map_err(|e| {
         file_error(
             file,
             "relation.epsilon",
@@ -642,7 +492,7 @@ pub fn relation(
                 "no gridding relation at ε = {} on cells {:?} ({} mode): {e}",
                 settings.epsilon,
                 settings.cells,
-                gridding_name(settings.gridding)
+                settings.gridding.name()
             ),
         )
     })?;
@@ -660,7 +510,7 @@ pub fn relation(
 }
 
 /// δ from the settings' source.
-pub fn delta(file: &ModelFile, settings: &Settings, grid: &Grid) -> anyhow::Result<DeltaOutcome> {
+pub fn delta(file: &ModelFile, settings: &Settings, grid: &Grid) -> Result<DeltaOutcome> {
     Ok(match settings.delta {
         DeltaSource::None => DeltaOutcome { delta: 0.0, relation: None },
         DeltaSource::Const(d) => DeltaOutcome { delta: d, relation: None },
@@ -671,21 +521,11 @@ pub fn delta(file: &ModelFile, settings: &Settings, grid: &Grid) -> anyhow::Resu
     })
 }
 
-/// The ε-ball of the relation in the state space: the ellipsoid `zᵀ D z ≤ ε²` of the
-/// computed relation's `D`, else the Euclidean ball.
-pub fn relation_ball(grid: &Grid, epsilon: f64, d: Option<&DMatrix<f64>>) -> EpsBall {
-    match d.and_then(|d| d.clone().try_inverse().map(|inv| (d, inv))) {
-        Some((d, d_inv)) => {
-            let n = d.nrows();
-            let half: Vec<f64> = (0..n).map(|i| epsilon * d_inv[(i, i)].max(0.0).sqrt()).collect();
-            let weight: Vec<f64> = (0..n).flat_map(|i| (0..n).map(move |j| d[(i, j)])).collect();
-            EpsBall::weighted(weight, half, epsilon)
-        }
-        None => EpsBall::euclidean(grid.dim(), epsilon),
-    }
-}
-
 /// Robust synthesis on the abstraction (continued from `resume` when given).
+///
+/// # Errors
+/// [`PipelineError::Synth`]; a resume state that does not fit is
+/// [`synth::SynthError::BadResume`] behind it.
 pub fn synthesize_run(
     abs: &Abstraction,
     dfa: &Dfa,
@@ -693,18 +533,17 @@ pub fn synthesize_run(
     delta: f64,
     observer: &mut dyn Observer,
     resume: Option<SynthState>,
-) -> anyhow::Result<Synthesis> {
-    let field: Box<dyn CellDelta> = Box::new(ConstCellDelta(delta));
-    let r = synthesize_from(
+) -> Result<Synthesis> {
+    chain::synthesize(
         abs.operator.as_ref(),
         &abs.labels,
         dfa,
-        field.as_ref(),
+        &ConstCellDelta(delta),
         &settings.synth_config(),
         observer,
         resume,
-    )?;
-    Ok(r)
+    )
+    .map_err(|e| PipelineError::synth("synthesis", e))
 }
 
 /// The values at one initial state.
@@ -724,10 +563,10 @@ pub struct InitialResult {
 
 impl InitialResult {
     /// The value under `rule`.
-    pub fn under(&self, rule: InitialCell) -> Option<InitialValue> {
+    pub fn under(&self, rule: CellChoice) -> Option<InitialValue> {
         match rule {
-            InitialCell::Containing => self.containing,
-            InitialCell::BestInEps => self.best_in_eps,
+            CellChoice::Containing => self.containing,
+            CellChoice::BestInEps => self.best_in_eps,
         }
     }
 }
@@ -772,7 +611,7 @@ pub fn initial_values(
     file.initial_states
         .iter()
         .map(|(name, x0)| {
-            let at = |values: &ValueField, rule: InitialCell| {
+            let at = |values: &ValueField, rule: CellChoice| {
                 initial_value_at(
                     file,
                     settings,
@@ -789,8 +628,8 @@ pub fn initial_values(
             InitialResult {
                 name: name.clone(),
                 x0: x0.clone(),
-                containing: at(&result.lower, InitialCell::Containing),
-                best_in_eps: at(&result.lower, InitialCell::BestInEps),
+                containing: at(&result.lower, CellChoice::Containing),
+                best_in_eps: at(&result.lower, CellChoice::BestInEps),
                 upper: result
                     .upper
                     .as_ref()
@@ -802,8 +641,7 @@ pub fn initial_values(
 }
 
 /// The value at one concrete initial state `x0` under `rule` and the settings' first-letter
-/// convention.
-#[allow(clippy::too_many_arguments)]
+/// convention ([`chain::initial_value_at`]).
 pub fn initial_value_at(
     file: &ModelFile,
     settings: &Settings,
@@ -813,31 +651,19 @@ pub fn initial_value_at(
     values: &ValueField,
     policy: &Policy,
     ball: &EpsBall,
-    rule: InitialCell,
+    rule: CellChoice,
     x0: &[f64],
 ) -> Option<InitialValue> {
-    match settings.conventions.first_letter {
-        FirstLetter::Concrete => initial_value(
-            dfa,
-            values,
-            policy,
-            grid,
-            ball,
-            cell_choice(rule),
-            x0,
-            state_letter(file, x0),
-        ),
-        FirstLetter::WorstOverEps => synth::initial_value_unknown_letter(
-            dfa,
-            labels,
-            values,
-            policy,
-            grid,
-            ball,
-            cell_choice(rule),
-            x0,
-        ),
-    }
+    let lookup = ValueLookup {
+        dfa,
+        labels,
+        values,
+        policy,
+        grid,
+        ball,
+        first_letter: settings.conventions.first_letter,
+    };
+    chain::initial_value_at(&lookup, rule, x0, state_letter(file, x0))
 }
 
 /// The letter of a concrete output `y` for the controller and the monitor: its regions
@@ -858,17 +684,6 @@ pub fn output_labelling(file: &ModelFile) -> Arc<OutputLabelling> {
     })
 }
 
-/// The input applied when the controller has no decision: the gridded input closest to
-/// the centre of U (first on ties).
-pub fn fallback_input(file: &ModelFile, inputs: &[Vec<f64>]) -> InputId {
-    let centre = file.model.input_space.centre();
-    let dist = |u: &[f64]| u.iter().zip(&centre).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
-    let best = (0..inputs.len())
-        .min_by(|&i, &j| dist(&inputs[i]).total_cmp(&dist(&inputs[j])).then(i.cmp(&j)))
-        .unwrap_or(0);
-    InputId::new(best)
-}
-
 /// The coupling rule of the gridding relation on `grid` (docs/soundness.md): `Ā = A + B_w G`
 /// of the verified relation, the nominal mean `A(θ̂) x̂ + B û + c` and, for the compatible
 /// kernels, the snap of the mean to the grid's lattice.
@@ -877,68 +692,15 @@ pub fn coupling_rule(
     settings: &Settings,
     grid: &Grid,
     relation: &GriddingRelation,
-) -> synth::CouplingRule {
-    let problem = gridding_problem(file, settings, grid);
-    let a_bar = problem.closed_loop(&relation.g, relation.k.as_ref());
-    coupling_rule_from(file, settings.gridding, grid, &a_bar)
-}
-
-/// [`coupling_rule`] from a recorded `Ā`.
-pub fn coupling_rule_from(
-    file: &ModelFile,
-    gridding: GriddingMode,
-    grid: &Grid,
-    a_bar: &DMatrix<f64>,
-) -> synth::CouplingRule {
-    let c = DMatrix::from_column_slice(file.model.offset.len(), 1, file.model.offset.as_slice());
-    linear_coupling_rule(
-        &file.model.nominal_a(),
-        &file.model.b,
-        &c,
-        a_bar,
-        gridding == GriddingMode::Compatible,
-        grid,
-    )
-}
-
-/// The coupling rule of a linear abstraction with mean `A x̂ + B û + c` (`c` a column) and
-/// closed-loop error matrix `a_bar`; `snapped`: the kernel spreads around the lattice cell
-/// centre of the mean (compatible kernels).
-pub fn linear_coupling_rule(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    c: &DMatrix<f64>,
-    a_bar: &DMatrix<f64>,
-    snapped: bool,
-    grid: &Grid,
-) -> synth::CouplingRule {
-    let n = grid.dim();
-    let (a, b, c) = (a.clone(), b.clone(), c.clone());
-    let mean: Arc<synth::MeanMap> = Arc::new(move |x: &[f64], u: &[f64], out: &mut [f64]| {
-        for i in 0..n {
-            let mut v = c[(i, 0)];
-            for j in 0..n {
-                v += a[(i, j)] * x[j];
-            }
-            for (k, uk) in u.iter().enumerate() {
-                v += b[(i, k)] * uk;
-            }
-            out[i] = v;
-        }
-    });
-    let rows: Vec<f64> = (0..n).flat_map(|i| (0..n).map(move |j| a_bar[(i, j)])).collect();
-    let rule = synth::CouplingRule::new(n, rows, mean);
-    if snapped {
-        rule.with_snapped_mean(grid.domain().lower().to_vec(), grid.widths().to_vec())
-    } else {
-        rule
-    }
+) -> Result<CouplingRule> {
+    let system = system(file, settings)?;
+    let a_bar = chain::closed_loop(&system, grid, settings.kernel(), relation);
+    Ok(chain::coupling_rule(&system, &a_bar, settings.gridding == Gridding::Compatible, grid))
 }
 
 /// The refined controller: the concrete state is its own abstract point, the first cell is
 /// chosen under `choice` in the ε-ball, later cells follow `coupling` (the proved rule) or,
 /// without it, are chosen again at every step; the DFA follows the concrete outputs.
-#[allow(clippy::too_many_arguments)]
 pub fn refined_controller(
     file: &ModelFile,
     grid: Arc<Grid>,
@@ -948,12 +710,12 @@ pub fn refined_controller(
     inputs: Vec<Vec<f64>>,
     ball: EpsBall,
     choice: CellChoice,
-    coupling: Option<synth::CouplingRule>,
+    coupling: Option<CouplingRule>,
 ) -> RefinedController {
-    let fallback = fallback_input(file, &inputs);
+    let fallback = chain::fallback_input(&inputs, &file.model.input_space.centre());
     let map: Arc<synth::AbstractMap> =
         Arc::new(|x: &[f64], out: &mut [f64]| out.copy_from_slice(x));
-    let controller = RefinedController::new(
+    let parts = ControllerParts {
         dfa,
         policy,
         values,
@@ -961,27 +723,25 @@ pub fn refined_controller(
         ball,
         choice,
         map,
-        output_labelling(file),
+        labelling: output_labelling(file),
         inputs,
         fallback,
-    );
-    match coupling {
-        Some(rule) => controller.with_refinement(synth::Refinement::Coupled(rule)),
-        None => controller,
-    }
+    };
+    chain::refined_controller(parts, coupling)
 }
 
 /// The continuous model `x⁺ = A(θ) x + B u + c + w`, `y = C x` with the file's noise.
-pub fn concrete_system(file: &ModelFile) -> anyhow::Result<Gmdp> {
+pub fn concrete_system(file: &ModelFile) -> Result<Gmdp> {
     let m = &file.model;
+    let output = OutputMap::linear(m.c.clone()).map_err(|e| PipelineError::core("model.C", e))?;
     let mut b = Gmdp::builder(file.name.clone(), Arc::new(m.dynamics()), m.noise.clone())
         .state_space(m.state_space.clone())
         .input_space(m.input_space.clone())
-        .output(OutputMap::linear(m.c.clone()).context("model.C")?);
+        .output(output);
     if let Some(p) = &m.params {
         b = b.params(p.clone());
     }
-    b.build().with_context(|| format!("{}: building the model", file.origin))
+    b.build().map_err(|e| PipelineError::core(format!("{}: building the model", file.origin), e))
 }
 
 /// The region of validity: leaving the state space counts as a failure (the abstraction
@@ -1010,17 +770,26 @@ pub fn params_choice(file: &ModelFile, uniform: bool) -> ParamChoice {
     }
 }
 
-/// Closed-loop runs of the continuous model from `x0`, monitored by `dfa` on the outputs.
+/// Closed-loop runs of the continuous model from `x0`, monitored by `dfa` on the outputs
+/// ([`chain::monte_carlo`]).
 pub fn monte_carlo<C: gmdp_core::Controller>(
     file: &ModelFile,
     controller: &C,
     dfa: Arc<Dfa>,
     x0: &[f64],
     config: &McConfig,
-) -> anyhow::Result<McSummary> {
+) -> Result<McSummary> {
     let system = concrete_system(file)?;
-    let monitor = DfaMonitor::new(dfa, output_labelling(file));
-    Ok(run_monte_carlo(&system, x0, controller, &monitor, Some(&validity(file)), config)?)
+    chain::monte_carlo(
+        &system,
+        x0,
+        controller,
+        dfa,
+        output_labelling(file),
+        Some(&validity(file)),
+        config,
+    )
+    .map_err(|e| PipelineError::core("Monte Carlo", e))
 }
 
 /// Wall-clock times of a run's stages, in seconds.
@@ -1050,8 +819,29 @@ pub struct Run {
     pub ball: EpsBall,
     /// Values at the initial states.
     pub initial: Vec<InitialResult>,
+    /// Notes on the labels: regions that vanish or cover everything under the labels' reach
+    /// (values that need such a region are 0, or it decides nothing).
+    pub region_notes: Vec<String>,
     /// Stage times.
     pub timings: Timings,
+}
+
+impl Run {
+    /// `Ā` of the coupling when δ was computed (recorded in saved folders).
+    pub fn coupling_a_bar(&self, file: &ModelFile) -> Result<Option<DMatrix<f64>>> {
+        match &self.delta.relation {
+            None => Ok(None),
+            Some(rel) => {
+                let system = system(file, &self.settings)?;
+                Ok(Some(chain::closed_loop(
+                    &system,
+                    &self.abstraction.grid,
+                    self.settings.kernel(),
+                    rel,
+                )))
+            }
+        }
+    }
 }
 
 /// Resolves, builds, computes δ, synthesises and evaluates the initial states.
@@ -1061,25 +851,28 @@ pub fn run(
     limit: MemoryLimit,
     observer: &mut dyn Observer,
     resume: Option<SynthState>,
-) -> anyhow::Result<Run> {
+) -> Result<Run> {
     let t = Instant::now();
     let dfa = automaton(file)?;
     // What the abstraction needs of the model, checked before the relation is sought.
-    output_axes(file)?;
-    grid_std_devs(file, &settings)?;
-    let (grid, _) = grid_and_inputs(file, &settings)?;
+    let _ = system(file, &settings)?;
+    let grid = grid(file, &settings)?;
     let delta = delta(file, &settings, &grid)?;
     let relation_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let reach = label_reach(&settings, &delta);
-    let abstraction = build_abstraction(file, &settings, n_active(&dfa), limit, reach)?;
+    let abstraction = build_abstraction(file, &settings, chain::n_active(&dfa), limit, reach)?;
     let build_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let synthesis = synthesize_run(&abstraction, &dfa, &settings, delta.delta, observer, resume)?;
     let synth_s = t.elapsed().as_secs_f64();
-    let ball =
-        relation_ball(&abstraction.grid, settings.epsilon, delta.relation.as_ref().map(|r| &r.d));
+    let ball = chain::relation_ball(
+        &abstraction.grid,
+        settings.epsilon,
+        delta.relation.as_ref().map(|r| &r.d),
+    );
     let initial = initial_values(file, &settings, &abstraction, &dfa, &synthesis, &ball);
+    let region_notes = abstraction.labels.region_notes();
     Ok(Run {
         settings,
         abstraction,
@@ -1088,11 +881,12 @@ pub fn run(
         synthesis,
         ball,
         initial,
+        region_notes,
         timings: Timings { build_s, relation_s, synth_s },
     })
 }
 
-/// The relation's `D` as rows (for reports).
+/// A matrix as rows (for reports and saved headers).
 pub fn matrix_rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
     (0..m.nrows()).map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect()).collect()
 }

@@ -9,24 +9,25 @@
 //!
 //! Validation happens once, here: every error names the file, the line and the field.
 
-pub mod checkpoint;
 pub mod guard;
-pub mod intersection;
-pub mod pipeline;
-pub mod saved;
-mod schema;
+pub mod schema;
 
 use std::collections::BTreeMap;
 use std::fmt;
 use std::path::Path;
 
+use abstraction::{LabelFaces, LabelNorm};
 use gmdp_core::{AxisBox, Covariance, LinearDynamics, Noise, TruncatedGaussian};
 use nalgebra::{DMatrix, DVector};
+use synth::CellChoice;
 
 pub use schema::RawModelFile;
 
+pub use crate::words::{DeltaSource, Gridding};
+
 /// An error in a model file: file, line (when known), field and what is wrong.
 #[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct ModelFileError {
     /// The file (as given).
     pub file: String,
@@ -49,51 +50,16 @@ impl fmt::Display for ModelFileError {
 
 impl std::error::Error for ModelFileError {}
 
-/// How the transition probabilities of the abstraction are computed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum GriddingMode {
-    /// Gaussian cell integrals around the exact mean (grid error ±h/2).
-    Exact,
-    /// The reference toolbox's snapped-mean tensor gridding (grid error ±h).
-    Compatible,
-}
-
-/// Which region faces move when labels are computed under ε.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum LabelFaces {
-    /// Every face moves by ε.
-    AllFaces,
-    /// Faces on the domain boundary stay.
-    Interior,
-}
-
-/// The ball by which regions are grown and shrunk for labels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum LabelNorm {
-    /// The ∞-norm box `[−ε, ε]ⁿ` (the reference toolbox).
-    Inf,
-    /// The Euclidean ball.
-    Two,
-}
-
-/// Where the gridding relation's δ comes from.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum DeltaSource {
-    /// From the coupling-compensator LMI at the file's ε.
-    Computed,
-    /// δ = 0 (plain reachability; no guarantee transfer to the continuous model).
-    None,
-    /// A given constant.
-    Const(f64),
-}
-
-/// Which abstract cell stands for a concrete initial state.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum InitialCell {
-    /// The cell containing the point.
-    Containing,
-    /// The value-maximising cell whose centre lies in the ε-relation of the point.
-    BestInEps,
+impl ModelFileError {
+    /// An error about `field` of `file` at `line`.
+    pub fn new(
+        file: impl Into<String>,
+        line: Option<usize>,
+        field: impl Into<String>,
+        message: impl Into<String>,
+    ) -> Self {
+        Self { file: file.into(), line, field: field.into(), message: message.into() }
+    }
 }
 
 /// A hand-written DFA: states `0..n_states`, transitions guarded by propositional formulas
@@ -173,7 +139,7 @@ pub struct AbstractionSpec {
     /// Gridded points per input axis (endpoints included).
     pub inputs_per_axis: Vec<usize>,
     /// Gridding mode.
-    pub gridding: GriddingMode,
+    pub gridding: Gridding,
     /// Kernel truncation tolerance (entries below it are dropped: lost mass).
     pub truncation: f64,
     /// Label faces.
@@ -204,7 +170,7 @@ pub struct SynthesisSpec {
     /// A fixed number of sweeps (the reference tutorials), overriding convergence.
     pub fixed_sweeps: Option<usize>,
     /// Initial-cell convention.
-    pub initial_cell: InitialCell,
+    pub initial_cell: CellChoice,
 }
 
 /// Monte-Carlo settings.
@@ -365,42 +331,13 @@ impl ModelFile {
     }
 }
 
-/// A model file of any template: linear (`kind = "linear"`) or the intersection case study
-/// (`kind = "intersection"`).
-#[derive(Clone, Debug)]
-pub enum AnyModelFile {
-    /// A linear-Gaussian system.
-    Linear(Box<ModelFile>),
-    /// The intersection template.
-    Intersection(Box<intersection::IntersectionFile>),
-}
-
-impl AnyModelFile {
-    /// Reads ([`read_model_text`]) and validates a file of any template.
-    pub fn load(path: &Path) -> Result<(Self, String), ModelFileError> {
-        let text = read_model_text(path)?;
-        Ok((Self::parse(&text, &path.display().to_string())?, text))
-    }
-
-    /// Parses text of any template; `model.kind` decides.
-    pub fn parse(text: &str, origin: &str) -> Result<Self, ModelFileError> {
-        if schema::kind_of(text).as_deref() == Some("intersection") {
-            Ok(Self::Intersection(Box::new(intersection::parse(text, origin)?)))
-        } else {
-            Ok(Self::Linear(Box::new(ModelFile::parse(text, origin)?)))
-        }
-    }
-}
-
 /// Builds a noise law from its named parts (shared by the schema and tests).
-pub(crate) fn build_noise(cov: Covariance, support: Option<AxisBox>) -> Result<Noise, String> {
+pub fn build_noise(cov: Covariance, support: Option<AxisBox>) -> Result<Noise, String> {
     match support {
         None => Ok(Noise::Gaussian(cov)),
         Some(s) => TruncatedGaussian::new(cov, s).map(Noise::Truncated).map_err(|e| e.to_string()),
     }
 }
 
-#[cfg(test)]
-mod scenario_tests;
 #[cfg(test)]
 mod tests;

@@ -1,21 +1,31 @@
-//! The raw TOML schema of model files and its validation into [`ModelFile`].
+//! The raw TOML schema of model files and its validation into [`ModelFile`], one function per
+//! section (`[model]`, `[model.noise]`, `[regions]`, `[spec]`, `[abstraction]`, `[relation]`,
+//! `[synthesis]`, `[[initial_states]]`, `[simulation]`).
+//!
+//! The section validators and the [`Ctx`] helpers are public: other templates of the format
+//! (the intersection case study's, in `scenarios`) reuse them, so every template names its
+//! errors the same way.
 
 use std::collections::BTreeMap;
 use std::ops::Range;
 
-use gmdp_core::{AxisBox, Covariance};
+use abstraction::{LabelFaces, LabelNorm};
+use gmdp_core::{AxisBox, Covariance, Noise};
 use nalgebra::{DMatrix, DVector};
 use serde::Deserialize;
+use synth::CellChoice;
 use toml::Spanned;
 
 use super::{
-    AbstractionSpec, DeltaSource, GriddingMode, HandDfa, InitialCell, LabelFaces, LabelNorm,
-    LinearModel, MAX_MAGNITUDE, ModelFile, ModelFileError, RelationSpec, STD_DEV_RANGE,
-    SimulationSpec, SpecSource, SynthesisSpec, build_noise,
+    AbstractionSpec, DeltaSource, Gridding, HandDfa, LinearModel, MAX_MAGNITUDE, ModelFile,
+    ModelFileError, RelationSpec, STD_DEV_RANGE, SimulationSpec, SpecSource, SynthesisSpec,
+    build_noise,
 };
+use crate::limits::{MAX_HORIZON, MAX_SWEEPS};
+use crate::words::parse_label_norm;
 
 /// The supported format version.
-pub(crate) const FORMAT: i64 = 1;
+pub const FORMAT: i64 = 1;
 
 /// The file as written (before validation).
 #[derive(Debug, Deserialize)]
@@ -110,47 +120,67 @@ struct RawAbstraction {
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub(super) struct RawRelation {
-    pub(super) epsilon: Spanned<f64>,
-    pub(super) delta: Spanned<toml::Value>,
+/// `[relation]` as written.
+pub struct RawRelation {
+    /// `epsilon`.
+    pub epsilon: Spanned<f64>,
+    /// `delta`: `"computed"`, `"none"` or a number.
+    pub delta: Spanned<toml::Value>,
 }
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub(super) struct RawSynthesis {
-    pub(super) max_sweeps: Option<Spanned<i64>>,
-    pub(super) threshold: Option<Spanned<f64>>,
-    pub(super) fixed_sweeps: Option<Spanned<i64>>,
-    pub(super) initial_cell: Option<Spanned<String>>,
+/// `[synthesis]` as written.
+pub struct RawSynthesis {
+    /// `max_sweeps`.
+    pub max_sweeps: Option<Spanned<i64>>,
+    /// `threshold`.
+    pub threshold: Option<Spanned<f64>>,
+    /// `fixed_sweeps`.
+    pub fixed_sweeps: Option<Spanned<i64>>,
+    /// `initial_cell`.
+    pub initial_cell: Option<Spanned<String>>,
 }
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub(super) struct RawInitial {
-    pub(super) name: String,
-    pub(super) state: Spanned<Vec<f64>>,
+/// One `[[initial_states]]` entry as written.
+pub struct RawInitial {
+    /// `name`.
+    pub name: String,
+    /// `state`.
+    pub state: Spanned<Vec<f64>>,
 }
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub(super) struct RawSimulation {
-    pub(super) runs: Option<Spanned<i64>>,
-    pub(super) horizon: Option<Spanned<i64>>,
-    pub(super) seed: Option<Spanned<i64>>,
+/// `[simulation]` as written.
+pub struct RawSimulation {
+    /// `runs`.
+    pub runs: Option<Spanned<i64>>,
+    /// `horizon`.
+    pub horizon: Option<Spanned<i64>>,
+    /// `seed`.
+    pub seed: Option<Spanned<i64>>,
 }
 
-pub(super) struct Ctx<'a> {
-    pub(super) text: &'a str,
-    pub(super) origin: &'a str,
+/// The text being validated and its origin: errors name the file, the line and the field.
+pub struct Ctx<'a> {
+    /// The file's text.
+    pub text: &'a str,
+    /// Where it came from (for messages).
+    pub origin: &'a str,
 }
 
 impl Ctx<'_> {
-    pub(super) fn line(&self, span: &Range<usize>) -> usize {
+    /// The 1-based line of a span.
+    pub fn line(&self, span: &Range<usize>) -> usize {
         let end = span.start.min(self.text.len());
         self.text[..end].bytes().filter(|b| *b == b'\n').count() + 1
     }
 
-    pub(super) fn err(
+    /// An error about `field` at `span`.
+    pub fn err(
         &self,
         span: &Range<usize>,
         field: impl Into<String>,
@@ -319,11 +349,8 @@ impl Ctx<'_> {
         AxisBox::from_intervals("box", &pairs).map_err(|e| self.err(&span, field, e.to_string()))
     }
 
-    pub(super) fn positive_int(
-        &self,
-        v: &Spanned<i64>,
-        field: &str,
-    ) -> Result<usize, ModelFileError> {
+    /// An integer ≥ 1.
+    pub fn positive_int(&self, v: &Spanned<i64>, field: &str) -> Result<usize, ModelFileError> {
         let x = *v.get_ref();
         if x < 1 {
             return Err(self.err(&v.span(), field, format!("must be ≥ 1, got {x}")));
@@ -333,7 +360,7 @@ impl Ctx<'_> {
 }
 
 /// Identifiers of a propositional or scLTL text (letters, digits, `_`), without keywords.
-pub(crate) fn identifiers(text: &str) -> Vec<String> {
+pub fn identifiers(text: &str) -> Vec<String> {
     let mut out = Vec::new();
     let mut cur = String::new();
     for ch in text.chars().chain(std::iter::once(' ')) {
@@ -354,7 +381,7 @@ pub(crate) fn identifiers(text: &str) -> Vec<String> {
 /// The 1-based line of the value at a dotted `path` of a TOML text (e.g.
 /// `["model", "environment", "wheelbase"]`), or of its deepest parent that exists; `None`
 /// when the text does not parse or not even the first key exists.
-pub(crate) fn line_of_path(text: &str, path: &[&str]) -> Option<usize> {
+pub fn line_of_path(text: &str, path: &[&str]) -> Option<usize> {
     use toml::de::{DeTable, DeValue};
     let doc = DeTable::parse(text).ok()?;
     let mut table = doc.get_ref();
@@ -373,7 +400,7 @@ pub(crate) fn line_of_path(text: &str, path: &[&str]) -> Option<usize> {
 
 /// A text for a message: itself, or its first 60 characters and the length when longer (a
 /// formula of the depth limit's size would fill the line).
-pub(crate) fn abbreviate(text: &str) -> String {
+pub fn abbreviate(text: &str) -> String {
     if text.chars().count() <= 80 {
         return text.to_string();
     }
@@ -382,21 +409,21 @@ pub(crate) fn abbreviate(text: &str) -> String {
 }
 
 /// The most transitions a hand-written DFA may list.
-pub(crate) const MAX_DFA_TRANSITIONS: usize = 4096;
+pub const MAX_DFA_TRANSITIONS: usize = 4096;
 
 /// The longest guard of a hand-written DFA transition (bytes).
-pub(crate) const MAX_GUARD_BYTES: usize = 4096;
+pub const MAX_GUARD_BYTES: usize = 4096;
 
 /// The most guard text of a hand-written DFA in all (bytes): every guard is evaluated on
 /// every letter, so this bounds the construction.
-pub(crate) const MAX_GUARD_BYTES_TOTAL: usize = 64 * 1024;
+pub const MAX_GUARD_BYTES_TOTAL: usize = 64 * 1024;
 
 /// The words of the formula syntax that cannot name a region.
-pub(crate) const KEYWORDS: [&str; 9] = ["true", "false", "U", "X", "F", "G", "R", "W", "M"];
+pub const KEYWORDS: [&str; 9] = ["true", "false", "U", "X", "F", "G", "R", "W", "M"];
 
 /// Checks a region name: an identifier of the formula syntax (ASCII letters, digits and
 /// `_`, not starting with a digit) that is not one of its keywords.
-pub(crate) fn region_name(name: &str) -> Result<(), String> {
+pub fn region_name(name: &str) -> Result<(), String> {
     if KEYWORDS.contains(&name) {
         return Err(format!(
             "'{name}' is a keyword of the formula syntax ({}) and cannot name a region",
@@ -413,12 +440,13 @@ pub(crate) fn region_name(name: &str) -> Result<(), String> {
 }
 
 /// `model.kind` of a text, when it is TOML with such a string.
-pub(crate) fn kind_of(text: &str) -> Option<String> {
+pub fn kind_of(text: &str) -> Option<String> {
     let v: toml::Table = toml::from_str(text).ok()?;
     v.get("model")?.get("kind")?.as_str().map(str::to_string)
 }
 
-pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileError> {
+/// Parses and validates a linear model file (`model.kind = "linear"`).
+pub fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileError> {
     let raw: RawModelFile = toml::from_str(text).map_err(|e| {
         let line = e
             .span()
@@ -445,8 +473,67 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         return Err(cx.err(&raw.name.span(), "name", "must not be empty"));
     }
 
-    // The model.
-    let m = raw.model.get_ref();
+    let parts = model_section(&cx, &raw.model)?;
+    let n = parts.a.nrows();
+    let n_in = parts.b.ncols();
+    let (noise, noise_cov) = noise_section(&cx, &raw.model.get_ref().noise, n)?;
+    let model = LinearModel {
+        a: parts.a,
+        b: parts.b,
+        c: parts.c,
+        offset: parts.offset,
+        param_terms: parts.param_terms,
+        params: parts.params,
+        param_nominal: parts.param_nominal,
+        state_space: parts.state_space,
+        input_space: parts.input_space,
+        noise,
+        noise_cov,
+    };
+    let regions = regions_section(&cx, &raw.regions, model.c.nrows())?;
+    let spec = spec_section(&cx, &raw.spec, &regions)?;
+    let abstraction = abstraction_section(&cx, &raw.abstraction, n, n_in)?;
+    let relation = relation_section(&cx, raw.relation.get_ref())?;
+    let synthesis = synthesis_section(&cx, &raw.synthesis)?;
+    let initial_states = initial_states_section(&cx, &raw.initial_states, &model.state_space)?;
+    let simulation = simulation_section(&cx, &raw.simulation)?;
+    let field_lines = field_lines(&cx, &raw);
+    Ok(ModelFile {
+        origin: origin.to_string(),
+        field_lines,
+        name: raw.name.get_ref().clone(),
+        description: raw.description,
+        model,
+        regions,
+        spec,
+        abstraction,
+        relation,
+        synthesis,
+        initial_states,
+        simulation,
+    })
+}
+
+/// The parts of `[model]` that [`model_section`] validates.
+struct ModelParts {
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    c: DMatrix<f64>,
+    offset: DVector<f64>,
+    state_space: AxisBox,
+    input_space: AxisBox,
+    param_terms: Vec<DMatrix<f64>>,
+    params: Option<AxisBox>,
+    param_nominal: Vec<f64>,
+}
+
+/// `[model]` without its noise: the kind, `A`, `B`, `C`, the offset, the spaces and the
+/// parameters. Returns the matrices and boxes with the noise table for [`noise_section`].
+fn model_section(
+    cx: &Ctx<'_>,
+    raw_model: &Spanned<RawModel>,
+) -> Result<ModelParts, ModelFileError> {
+    let m = raw_model.get_ref();
     if m.kind.get_ref() != "linear" {
         return Err(cx.err(
             &m.kind.span(),
@@ -530,9 +617,18 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         }
     };
 
-    // Noise: exactly one named form.
-    let noise_raw = raw.model.get_ref().noise.get_ref();
-    let nspan = raw.model.get_ref().noise.span();
+    Ok(ModelParts { a, b, c, offset, state_space, input_space, param_terms, params, param_nominal })
+}
+
+/// `[model.noise]`: exactly one named form (`variances`, `std_devs` or `cov`) and an optional
+/// truncation `support`.
+fn noise_section(
+    cx: &Ctx<'_>,
+    raw_noise: &Spanned<RawNoise>,
+    n: usize,
+) -> Result<(Noise, Covariance), ModelFileError> {
+    let noise_raw = raw_noise.get_ref();
+    let nspan = raw_noise.span();
     let given =
         [noise_raw.variances.is_some(), noise_raw.std_devs.is_some(), noise_raw.cov.is_some()];
     if given.iter().filter(|g| **g).count() != 1 {
@@ -594,31 +690,24 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
     };
     let noise =
         build_noise(cov.clone(), support).map_err(|e| cx.err(&nspan, "model.noise.support", e))?;
-    let model = LinearModel {
-        a,
-        b,
-        c,
-        offset,
-        param_terms,
-        params,
-        param_nominal,
-        state_space,
-        input_space,
-        noise,
-        noise_cov: cov,
-    };
-    let ny = model.c.nrows();
+    Ok((noise, cov))
+}
 
-    // Regions (alphabetical: the bit order of letters).
-    if raw.regions.get_ref().is_empty() {
+/// `[regions]`: boxes over the output `y`, in alphabetical order (the bit order of letters).
+fn regions_section(
+    cx: &Ctx<'_>,
+    raw_regions: &Spanned<BTreeMap<String, Spanned<Vec<Vec<f64>>>>>,
+    ny: usize,
+) -> Result<Vec<(String, AxisBox)>, ModelFileError> {
+    if raw_regions.get_ref().is_empty() {
         return Err(cx.err(
-            &raw.regions.span(),
+            &raw_regions.span(),
             "regions",
             "no regions: the specification needs propositions",
         ));
     }
     let mut regions = Vec::new();
-    for (name, b) in raw.regions.get_ref() {
+    for (name, b) in raw_regions.get_ref() {
         if let Err(why) = region_name(name) {
             return Err(cx.err(&b.span(), format!("regions.{name}"), why));
         }
@@ -626,7 +715,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
     }
     if regions.len() > 10 {
         return Err(cx.err(
-            &raw.regions.span(),
+            &raw_regions.span(),
             "regions",
             format!(
                 "{} regions; at most 10 (the ε-labels encode a cell's letters per proposition)",
@@ -634,11 +723,18 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
             ),
         ));
     }
-    let known = |id: &str| regions.iter().any(|(n, _)| n == id);
+    Ok(regions)
+}
 
-    // Specification.
-    let spec = raw.spec.get_ref();
-    let spec = match (&spec.formula, &spec.dfa) {
+/// `[spec]`: exactly one of an scLTL `formula` over the regions or a hand-written `dfa`.
+fn spec_section(
+    cx: &Ctx<'_>,
+    raw_spec: &Spanned<RawSpec>,
+    regions: &[(String, AxisBox)],
+) -> Result<SpecSource, ModelFileError> {
+    let known = |id: &str| regions.iter().any(|(n, _)| n == id);
+    let spec = raw_spec.get_ref();
+    Ok(match (&spec.formula, &spec.dfa) {
         (Some(f), None) => {
             if f.get_ref().trim().is_empty() {
                 return Err(cx.err(&f.span(), "spec.formula", "is empty"));
@@ -647,7 +743,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                 return Err(cx.err(
                     &f.span(),
                     "spec.formula",
-                    format!("unknown proposition '{bad}' (regions: {})", names(&regions)),
+                    format!("unknown proposition '{bad}' (regions: {})", names(regions)),
                 ));
             }
             if let Err(e) = synth::Formula::parse(f.get_ref()) {
@@ -730,7 +826,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
                     return Err(cx.err(
                         &t.span(),
                         format!("{f}.when"),
-                        format!("unknown proposition '{bad}' (regions: {})", names(&regions)),
+                        format!("unknown proposition '{bad}' (regions: {})", names(regions)),
                     ));
                 }
                 if let Err(why) = super::guard::parse_guard(&tt.when) {
@@ -741,12 +837,20 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
             SpecSource::Dfa(HandDfa { n_states, initial, accepting, transitions })
         }
         _ => {
-            return Err(cx.err(&raw.spec.span(), "spec", "give exactly one of formula or dfa"));
+            return Err(cx.err(&raw_spec.span(), "spec", "give exactly one of formula or dfa"));
         }
-    };
+    })
+}
 
-    // Abstraction.
-    let ab = raw.abstraction.get_ref();
+/// `[abstraction]`: cells, inputs per axis, gridding, truncation, label rules and the
+/// reproduction quirk.
+fn abstraction_section(
+    cx: &Ctx<'_>,
+    raw_abstraction: &Spanned<RawAbstraction>,
+    n: usize,
+    n_in: usize,
+) -> Result<AbstractionSpec, ModelFileError> {
+    let ab = raw_abstraction.get_ref();
     if ab.cells.get_ref().len() != n {
         return Err(cx.err(
             &ab.cells.span(),
@@ -819,16 +923,10 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         }
     };
     let labels = label_faces_word(&cx, ab.labels.as_ref())?;
-    let label_norm = match ab.label_norm.as_ref().map(|s| s.get_ref().as_str()) {
-        None | Some("inf") => LabelNorm::Inf,
-        Some("two") => LabelNorm::Two,
-        Some(other) => {
-            return Err(cx.err(
-                &ab.label_norm.as_ref().expect("some").span(),
-                "abstraction.label_norm",
-                format!("unknown norm '{other}' (inf or two)"),
-            ));
-        }
+    let label_norm = match &ab.label_norm {
+        None => LabelNorm::Inf,
+        Some(w) => parse_label_norm(w.get_ref())
+            .map_err(|why| cx.err(&w.span(), "abstraction.label_norm", why))?,
     };
     let quirk_grid_std_devs = match &ab.quirk_grid_std_devs {
         None => None,
@@ -853,7 +951,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
             Some(s.get_ref().clone())
         }
     };
-    let abstraction = AbstractionSpec {
+    Ok(AbstractionSpec {
         cells,
         inputs_per_axis,
         gridding,
@@ -861,21 +959,21 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         labels,
         label_norm,
         quirk_grid_std_devs,
-    };
+    })
+}
 
-    // Relation.
-    let rel = raw.relation.get_ref();
-    let relation = relation_section(&cx, rel)?;
-
-    // Synthesis.
-    let synthesis = synthesis_section(&cx, &raw.synthesis)?;
-
-    // Initial states.
-    if raw.initial_states.get_ref().is_empty() {
-        return Err(cx.err(&raw.initial_states.span(), "initial_states", "no initial state"));
+/// `[[initial_states]]`: named points of the state space.
+fn initial_states_section(
+    cx: &Ctx<'_>,
+    raw_initial: &Spanned<Vec<Spanned<RawInitial>>>,
+    state_space: &AxisBox,
+) -> Result<Vec<(String, Vec<f64>)>, ModelFileError> {
+    let n = state_space.dim();
+    if raw_initial.get_ref().is_empty() {
+        return Err(cx.err(&raw_initial.span(), "initial_states", "no initial state"));
     }
     let mut initial_states = Vec::new();
-    for (i, s) in raw.initial_states.get_ref().iter().enumerate() {
+    for (i, s) in raw_initial.get_ref().iter().enumerate() {
         let st = &s.get_ref().state;
         let f = format!("initial_states[{i}].state");
         if st.get_ref().len() != n {
@@ -886,7 +984,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
             ));
         }
         cx.finite(&st.span(), &f, st.get_ref())?;
-        if let Some(axis) = model.state_space.first_violation(st.get_ref()) {
+        if let Some(axis) = state_space.first_violation(st.get_ref()) {
             return Err(cx.err(
                 &st.span(),
                 f,
@@ -899,9 +997,15 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         initial_states.push((s.get_ref().name.clone(), st.get_ref().clone()));
     }
 
-    // Simulation.
-    let simulation = simulation_section(&cx, &raw.simulation)?;
+    Ok(initial_states)
+}
 
+/// The line of each main field (for checks after validation, which still name the line).
+fn field_lines(cx: &Ctx<'_>, raw: &RawModelFile) -> BTreeMap<String, usize> {
+    let m = raw.model.get_ref();
+    let noise_raw = m.noise.get_ref();
+    let ab = raw.abstraction.get_ref();
+    let rel = raw.relation.get_ref();
     let mut field_lines = BTreeMap::new();
     let mut put = |field: &str, span: Range<usize>| {
         field_lines.insert(field.to_string(), cx.line(&span));
@@ -914,7 +1018,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
     }
     put("model.state_space", m.state_space.span());
     put("model.input_space", m.input_space.span());
-    put("model.noise", nspan.clone());
+    put("model.noise", m.noise.span());
     if let Some(v) = &noise_raw.cov {
         put("model.noise.cov", v.span());
     }
@@ -952,45 +1056,28 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ModelFile, ModelFileErro
         put("simulation.horizon", v.span());
     }
 
-    Ok(ModelFile {
-        origin: origin.to_string(),
-        field_lines,
-        name: raw.name.get_ref().clone(),
-        description: raw.description,
-        model,
-        regions,
-        spec,
-        abstraction,
-        relation,
-        synthesis,
-        initial_states,
-        simulation,
-    })
+    field_lines
 }
 
 /// `abstraction.gridding`: `exact` (default) or `compatible`.
-pub(super) fn gridding_word(
+pub fn gridding_word(
     cx: &Ctx<'_>,
     word: Option<&Spanned<String>>,
-) -> Result<GriddingMode, ModelFileError> {
-    match word.map(|s| (s.get_ref().as_str(), s.span())) {
-        None | Some(("exact", _)) => Ok(GriddingMode::Exact),
-        Some(("compatible", _)) => Ok(GriddingMode::Compatible),
-        Some((other, span)) => Err(cx.err(
-            &span,
-            "abstraction.gridding",
-            format!("unknown gridding '{other}' (exact or compatible)"),
-        )),
+) -> Result<Gridding, ModelFileError> {
+    match word {
+        None => Ok(Gridding::Exact),
+        Some(w) => Gridding::parse(w.get_ref())
+            .map_err(|why| cx.err(&w.span(), "abstraction.gridding", why)),
     }
 }
 
 /// `abstraction.labels`: `all-faces` (default) or `interior`.
-pub(super) fn label_faces_word(
+pub fn label_faces_word(
     cx: &Ctx<'_>,
     word: Option<&Spanned<String>>,
 ) -> Result<LabelFaces, ModelFileError> {
     match word.map(|s| (s.get_ref().as_str(), s.span())) {
-        None | Some(("all-faces", _)) => Ok(LabelFaces::AllFaces),
+        None | Some(("all-faces", _)) => Ok(LabelFaces::All),
         Some(("interior", _)) => Ok(LabelFaces::Interior),
         Some((other, span)) => Err(cx.err(
             &span,
@@ -1001,10 +1088,7 @@ pub(super) fn label_faces_word(
 }
 
 /// `[relation]`: ε ≥ 0 and the δ source.
-pub(super) fn relation_section(
-    cx: &Ctx<'_>,
-    rel: &RawRelation,
-) -> Result<RelationSpec, ModelFileError> {
+pub fn relation_section(cx: &Ctx<'_>, rel: &RawRelation) -> Result<RelationSpec, ModelFileError> {
     let epsilon = *rel.epsilon.get_ref();
     if !(epsilon >= 0.0) || !epsilon.is_finite() {
         return Err(cx.err(
@@ -1037,17 +1121,14 @@ pub(super) fn relation_section(
 }
 
 /// `[synthesis]`: sweep cap, threshold, fixed sweeps, initial-cell rule.
-pub(super) fn synthesis_section(
-    cx: &Ctx<'_>,
-    sy: &RawSynthesis,
-) -> Result<SynthesisSpec, ModelFileError> {
+pub fn synthesis_section(cx: &Ctx<'_>, sy: &RawSynthesis) -> Result<SynthesisSpec, ModelFileError> {
     let cap = |v: &Spanned<i64>, field: &str| -> Result<usize, ModelFileError> {
         let n = cx.positive_int(v, field)?;
-        if n > crate::cli::common::MAX_SWEEPS {
+        if n > MAX_SWEEPS {
             return Err(cx.err(
                 &v.span(),
                 field,
-                format!("{n} sweeps exceed the cap of {}", crate::cli::common::MAX_SWEEPS),
+                format!("{n} sweeps exceed the cap of {}", MAX_SWEEPS),
             ));
         }
         Ok(n)
@@ -1075,8 +1156,8 @@ pub(super) fn synthesis_section(
         None => None,
     };
     let initial_cell = match sy.initial_cell.as_ref().map(|s| (s.get_ref().as_str(), s.span())) {
-        None | Some(("best-in-eps", _)) => InitialCell::BestInEps,
-        Some(("containing", _)) => InitialCell::Containing,
+        None | Some(("best-in-eps", _)) => CellChoice::BestInEps,
+        Some(("containing", _)) => CellChoice::Containing,
         Some((other, span)) => {
             return Err(cx.err(
                 &span,
@@ -1089,7 +1170,7 @@ pub(super) fn synthesis_section(
 }
 
 /// `[simulation]`: runs, horizon, seed.
-pub(super) fn simulation_section(
+pub fn simulation_section(
     cx: &Ctx<'_>,
     si: &RawSimulation,
 ) -> Result<SimulationSpec, ModelFileError> {
@@ -1100,11 +1181,11 @@ pub(super) fn simulation_section(
     let horizon = match &si.horizon {
         Some(v) => {
             let h = cx.positive_int(v, "simulation.horizon")?;
-            if h > crate::cli::common::MAX_HORIZON {
+            if h > MAX_HORIZON {
                 return Err(cx.err(
                     &v.span(),
                     "simulation.horizon",
-                    format!("{h} steps exceed the cap of {}", crate::cli::common::MAX_HORIZON),
+                    format!("{h} steps exceed the cap of {}", MAX_HORIZON),
                 ));
             }
             h

@@ -31,10 +31,18 @@ use std::fs::File;
 use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
 use serde_json::{Value, json};
 
-use crate::cli::bad_input;
+use crate::error::{PipelineError, Result};
+
+/// Returns a folder refusal ([`crate::InputError::Folder`]) about `$path`.
+macro_rules! refuse {
+    ($path:expr, $($fmt:tt)+) => {{
+        let message = format!($($fmt)+);
+        return Err(PipelineError::folder(&$path, message));
+    }};
+}
+pub(crate) use refuse;
 
 /// The manifest's file name.
 pub const MANIFEST: &str = "manifest.json";
@@ -125,11 +133,11 @@ fn is_controller_file(name: &str) -> bool {
         || (name.starts_with('.') && name.ends_with(".tmp"))
 }
 
-fn sibling(dir: &Path, tag: &str) -> anyhow::Result<PathBuf> {
+fn sibling(dir: &Path, tag: &str) -> Result<PathBuf> {
     let name = dir
         .file_name()
         .and_then(|n| n.to_str())
-        .with_context(|| format!("{} has no folder name", dir.display()))?;
+        .ok_or_else(|| PipelineError::setting(dir.display().to_string(), "has no folder name"))?;
     Ok(dir.with_file_name(format!(".{name}.{tag}")))
 }
 
@@ -170,68 +178,81 @@ pub struct Staging {
 impl Staging {
     /// Checks that `dir` may be replaced and creates the temporary sibling; `flag` names the
     /// option in messages. Errors are bad input (exit code 2).
-    pub fn prepare(dir: &Path, flag: &str, force: bool) -> anyhow::Result<Staging> {
+    pub fn prepare(dir: &Path, flag: &str, force: bool) -> Result<Staging> {
         match std::fs::symlink_metadata(dir) {
             // A folder, or a symbolic link to one.
             Ok(_) if !dir.is_dir() => {
-                return Err(bad_input(format!(
-                    "{flag} {}: exists and is not a folder",
-                    dir.display()
-                )));
+                return Err(PipelineError::setting(
+                    format!("{flag} {}", dir.display()),
+                    format!("exists and is not a folder"),
+                ));
             }
             Ok(_) => {
                 let entries = std::fs::read_dir(dir).map_err(|e| {
-                    bad_input(format!("{flag} {}: cannot read the folder ({e})", dir.display()))
+                    PipelineError::setting(
+                        format!("{flag} {}", dir.display()),
+                        format!("cannot read the folder ({e})"),
+                    )
                 })?;
                 let names: Vec<String> = entries
                     .flatten()
                     .map(|e| e.file_name().to_string_lossy().to_string())
                     .collect();
                 if !names.is_empty() && !force {
-                    return Err(bad_input(format!(
-                        "{flag} {}: the folder exists and is not empty; pass --force to overwrite it",
-                        dir.display()
-                    )));
+                    return Err(PipelineError::setting(
+                        format!("{flag} {}", dir.display()),
+                        format!("the folder exists and is not empty; pass --force to overwrite it"),
+                    ));
                 }
                 if let Some(other) = names.iter().find(|n| !is_controller_file(n)) {
-                    return Err(bad_input(format!(
-                        "{flag} {}: the folder holds '{other}', which is not part of a saved controller; refusing to replace it (choose another folder)",
-                        dir.display()
-                    )));
+                    return Err(PipelineError::setting(
+                        format!("{flag} {}", dir.display()),
+                        format!(
+                            "the folder holds '{other}', which is not part of a saved controller; refusing to replace it (choose another folder)"
+                        ),
+                    ));
                 }
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
             Err(e) => {
-                return Err(bad_input(format!("{flag} {}: not writable ({e})", dir.display())));
+                return Err(PipelineError::setting(
+                    format!("{flag} {}", dir.display()),
+                    format!("not writable ({e})"),
+                ));
             }
         }
         if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent).map_err(|e| {
-                bad_input(format!(
-                    "{flag} {}: not writable: cannot create the parent folder {} ({e})",
-                    dir.display(),
-                    parent.display()
-                ))
+                PipelineError::setting(
+                    format!("{flag} {}", dir.display()),
+                    format!(
+                        "not writable: cannot create the parent folder {} ({e})",
+                        parent.display()
+                    ),
+                )
             })?;
         }
         for stale in stale_siblings(dir) {
             let _ = std::fs::remove_dir_all(&stale);
         }
-        let tmp = sibling(dir, &format!("saving-{}", std::process::id()))
-            .map_err(|e| bad_input(format!("{flag} {}: {e}", dir.display())))?;
+        let tmp = sibling(dir, &format!("saving-{}", std::process::id())).map_err(|e| {
+            PipelineError::setting(format!("{flag} {}", dir.display()), e.to_string())
+        })?;
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir(&tmp).map_err(|e| {
-            bad_input(format!(
-                "{flag} {}: not writable: cannot create {} ({e})",
-                dir.display(),
-                tmp.display()
-            ))
+            PipelineError::setting(
+                format!("{flag} {}", dir.display()),
+                format!("not writable: cannot create {} ({e})", tmp.display()),
+            )
         })?;
         // Prove that files can be written there, too.
         let probe = tmp.join(".probe.tmp");
         std::fs::write(&probe, b"probe").map_err(|e| {
             let _ = std::fs::remove_dir_all(&tmp);
-            bad_input(format!("{flag} {}: not writable ({e})", dir.display()))
+            PipelineError::setting(
+                format!("{flag} {}", dir.display()),
+                format!("not writable ({e})"),
+            )
         })?;
         let _ = std::fs::remove_file(&probe);
         Ok(Staging { dir: dir.to_path_buf(), tmp, files: BTreeMap::new(), committed: false })
@@ -253,7 +274,7 @@ impl Staging {
         &mut self,
         name: &str,
         write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
-    ) -> anyhow::Result<()> {
+    ) -> Result<()> {
         struct Hashing<'a> {
             inner: BufWriter<File>,
             sum: &'a mut Checksum,
@@ -269,16 +290,19 @@ impl Staging {
             }
         }
         let path = self.tmp.join(name);
-        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let file = File::create(&path)
+            .map_err(|e| PipelineError::io(format!("creating {}", path.display()), &path, e))?;
         let mut sum = Checksum::default();
         let mut w = Hashing { inner: BufWriter::with_capacity(1 << 20, file), sum: &mut sum };
-        write(&mut w).with_context(|| format!("writing {}", path.display()))?;
+        write(&mut w)
+            .map_err(|e| PipelineError::io(format!("writing {}", path.display()), &path, e))?;
         let file = w
             .inner
             .into_inner()
             .map_err(|e| e.into_error())
-            .with_context(|| format!("flushing {}", path.display()))?;
-        file.sync_all().with_context(|| format!("syncing {}", path.display()))?;
+            .map_err(|e| PipelineError::io(format!("flushing {}", path.display()), &path, e))?;
+        file.sync_all()
+            .map_err(|e| PipelineError::io(format!("syncing {}", path.display()), &path, e))?;
         self.files.insert(name.to_string(), (sum.len, sum.finish()));
         Ok(())
     }
@@ -290,7 +314,7 @@ impl Staging {
         model_fingerprint: &str,
         grid: Value,
         n_cells: usize,
-    ) -> anyhow::Result<()> {
+    ) -> Result<()> {
         let files: serde_json::Map<String, Value> = self
             .files
             .iter()
@@ -310,11 +334,12 @@ impl Staging {
         let text = serde_json::to_string_pretty(&manifest)?;
         let path = self.tmp.join(MANIFEST);
         {
-            let mut f =
-                File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-            f.write_all(text.as_bytes())?;
-            f.write_all(b"\n")?;
-            f.sync_all()?;
+            let mut f = File::create(&path)
+                .map_err(|e| PipelineError::io(format!("creating {}", path.display()), &path, e))?;
+            f.write_all(text.as_bytes())
+                .and_then(|()| f.write_all(b"\n"))
+                .and_then(|()| f.sync_all())
+                .map_err(|e| PipelineError::io(format!("writing {}", path.display()), &path, e))?;
         }
         File::open(&self.tmp).and_then(|d| d.sync_all()).ok();
         swap_into_place(&self.tmp, &self.dir)?;
@@ -363,10 +388,11 @@ fn exchange(_a: &Path, _b: &Path) -> std::io::Result<()> {
 }
 
 /// Puts the complete folder `tmp` at `dir`, replacing what is there (module docs).
-fn swap_into_place(tmp: &Path, dir: &Path) -> anyhow::Result<()> {
+fn swap_into_place(tmp: &Path, dir: &Path) -> Result<()> {
     if std::fs::symlink_metadata(dir).is_err() {
-        return std::fs::rename(tmp, dir)
-            .with_context(|| format!("renaming {} to {}", tmp.display(), dir.display()));
+        return std::fs::rename(tmp, dir).map_err(|e| {
+            PipelineError::io(format!("renaming {} to {}", tmp.display(), dir.display()), tmp, e)
+        });
     }
     if exchange(tmp, dir).is_ok() {
         // `tmp` now holds the old controller.
@@ -375,30 +401,42 @@ fn swap_into_place(tmp: &Path, dir: &Path) -> anyhow::Result<()> {
     }
     let old = sibling(dir, &format!("old-{}", std::process::id()))?;
     let _ = std::fs::remove_dir_all(&old);
-    std::fs::rename(dir, &old)
-        .with_context(|| format!("moving the old {} aside to {}", dir.display(), old.display()))?;
-    std::fs::rename(tmp, dir)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), dir.display()))?;
+    std::fs::rename(dir, &old).map_err(|e| {
+        PipelineError::io(
+            format!("moving the old {} aside to {}", dir.display(), old.display()),
+            dir,
+            e,
+        )
+    })?;
+    std::fs::rename(tmp, dir).map_err(|e| {
+        PipelineError::io(format!("renaming {} to {}", tmp.display(), dir.display()), tmp, e)
+    })?;
     let _ = std::fs::remove_dir_all(&old);
     Ok(())
 }
 
 /// Reads a whole regular file of at most `cap` bytes (refusing devices, FIFOs and folders
 /// before opening them, so nothing blocks or reads forever).
-pub fn read_regular(path: &Path, cap: u64) -> anyhow::Result<Vec<u8>> {
-    let meta = std::fs::metadata(path).with_context(|| format!("{}: missing", path.display()))?;
+pub fn read_regular(path: &Path, cap: u64) -> Result<Vec<u8>> {
+    let meta = std::fs::metadata(path)
+        .map_err(|e| PipelineError::io(format!("{}: missing", path.display()), &path, e))?;
     if !meta.is_file() {
-        bail!("{}: not a regular file", path.display());
+        refuse!(path, "{}: not a regular file", path.display());
     }
     if meta.len() > cap {
-        bail!("{}: {} bytes, more than the limit of {cap} bytes", path.display(), meta.len());
+        refuse!(
+            path,
+            "{}: {} bytes, more than the limit of {cap} bytes",
+            path.display(),
+            meta.len()
+        );
     }
     let mut bytes = Vec::with_capacity(meta.len() as usize);
     File::open(path)
         .and_then(|f| f.take(cap.saturating_add(1)).read_to_end(&mut bytes))
-        .with_context(|| format!("{}: cannot read", path.display()))?;
+        .map_err(|e| PipelineError::io(format!("{}: cannot read", path.display()), &path, e))?;
     if bytes.len() as u64 > cap {
-        bail!("{}: more than the limit of {cap} bytes", path.display());
+        refuse!(path, "{}: more than the limit of {cap} bytes", path.display());
     }
     Ok(bytes)
 }
@@ -431,53 +469,58 @@ fn missing_folder_message(dir: &Path) -> String {
 
 impl Verified {
     /// Reads `dir/manifest.json` and checks its format and self-checksum.
-    pub fn open(dir: &Path) -> anyhow::Result<Verified> {
+    pub fn open(dir: &Path) -> Result<Verified> {
         match std::fs::metadata(dir) {
             Ok(m) if m.is_dir() => {}
-            Ok(_) => bail!("{}: not a folder", dir.display()),
-            Err(_) => bail!("{}", missing_folder_message(dir)),
+            Ok(_) => refuse!(dir, "{}: not a folder", dir.display()),
+            Err(_) => refuse!(dir, "{}", missing_folder_message(dir)),
         }
         let path = dir.join(MANIFEST);
         if !path.exists() {
-            bail!(
+            refuse!(
+                path,
                 "{}: missing (the folder is incomplete, or was saved before manifests existed: save it again)",
                 path.display()
             );
         }
         let bytes = read_regular(&path, MAX_TEXT_BYTES)?;
-        let text = std::str::from_utf8(&bytes)
-            .map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))?;
-        let mut manifest: Value = serde_json::from_str(text)
-            .map_err(|e| anyhow::anyhow!("{}: not valid JSON ({e})", path.display()))?;
+        let text = std::str::from_utf8(&bytes).map_err(|_| {
+            PipelineError::folder(&path, format!("{}: not UTF-8 text", path.display()))
+        })?;
+        let mut manifest: Value = serde_json::from_str(text).map_err(|e| {
+            PipelineError::folder(&path, format!("{}: not valid JSON ({e})", path.display()))
+        })?;
         if manifest["format"].as_str() != Some(MANIFEST_FORMAT) {
-            bail!(
+            refuse!(
+                path,
                 "{}: format {}, expected \"{MANIFEST_FORMAT}\"",
                 path.display(),
                 manifest["format"]
             );
         }
         let Some(own) = manifest.as_object_mut().and_then(|o| o.remove("self_checksum")) else {
-            bail!("{}: lacks self_checksum", path.display());
+            refuse!(path, "{}: lacks self_checksum", path.display());
         };
         let expect = hex(checksum64(serde_json::to_string(&manifest)?.as_bytes()));
         if own.as_str() != Some(expect.as_str()) {
-            bail!(
+            refuse!(
+                path,
                 "{}: self_checksum {own} does not match its content ({expect}): the manifest was edited or damaged",
                 path.display()
             );
         }
         let mut files = BTreeMap::new();
         let Some(listed) = manifest["files"].as_object() else {
-            bail!("{}: files is not an object", path.display());
+            refuse!(path, "{}: files is not an object", path.display());
         };
         for (name, entry) in listed {
             if name.is_empty() || name.contains(['/', '\\']) || name == "." || name == ".." {
-                bail!("{}: file name {name:?} is not a plain file name", path.display());
+                refuse!(path, "{}: file name {name:?} is not a plain file name", path.display());
             }
             let bytes = entry["bytes"].as_u64();
             let sum = entry["checksum"].as_str().and_then(|s| u64::from_str_radix(s, 16).ok());
             let (Some(bytes), Some(sum)) = (bytes, sum) else {
-                bail!("{}: files.{name} lacks bytes or checksum", path.display());
+                refuse!(path, "{}: files.{name} lacks bytes or checksum", path.display());
             };
             files.insert(name.clone(), (bytes, sum));
         }
@@ -504,18 +547,23 @@ impl Verified {
         self.files.contains_key(name)
     }
 
-    fn entry(&self, name: &str) -> anyhow::Result<(PathBuf, u64, u64)> {
+    fn entry(&self, name: &str) -> Result<(PathBuf, u64, u64)> {
         let path = self.dir.join(name);
         let Some(&(bytes, sum)) = self.files.get(name) else {
-            bail!("{}: not listed in {MANIFEST}", path.display());
+            refuse!(path, "{}: not listed in {MANIFEST}", path.display());
         };
-        let meta = std::fs::metadata(&path)
-            .map_err(|_| anyhow::anyhow!("{}: missing (listed in {MANIFEST})", path.display()))?;
+        let meta = std::fs::metadata(&path).map_err(|_| {
+            PipelineError::folder(
+                &path,
+                format!("{}: missing (listed in {MANIFEST})", path.display()),
+            )
+        })?;
         if !meta.is_file() {
-            bail!("{}: not a regular file", path.display());
+            refuse!(path, "{}: not a regular file", path.display());
         }
         if meta.len() != bytes {
-            bail!(
+            refuse!(
+                path,
                 "{}: {} bytes, but {MANIFEST} says {bytes} (the file was replaced, truncated or damaged)",
                 path.display(),
                 meta.len()
@@ -524,9 +572,10 @@ impl Verified {
         Ok((path, bytes, sum))
     }
 
-    fn compare(path: &Path, got: u64, want: u64) -> anyhow::Result<()> {
+    fn compare(path: &Path, got: u64, want: u64) -> Result<()> {
         if got != want {
-            bail!(
+            refuse!(
+                path,
                 "{}: checksum {} differs from {MANIFEST}'s {} (the file was edited, replaced by another run's, or damaged)",
                 path.display(),
                 hex(got),
@@ -538,17 +587,20 @@ impl Verified {
 
     /// Reads a listed file whole, after checking its type and size, and compares its
     /// checksum.
-    pub fn read(&mut self, name: &str) -> anyhow::Result<Vec<u8>> {
+    pub fn read(&mut self, name: &str) -> Result<Vec<u8>> {
         let (path, bytes, sum) = self.entry(name)?;
         let mut out = Vec::new();
         out.try_reserve_exact(bytes as usize).map_err(|_| {
-            anyhow::anyhow!("{}: {bytes} bytes do not fit in memory", path.display())
+            PipelineError::folder(
+                &path,
+                format!("{}: {bytes} bytes do not fit in memory", path.display()),
+            )
         })?;
         File::open(&path)
             .and_then(|f| f.take(bytes).read_to_end(&mut out))
-            .with_context(|| format!("{}: cannot read", path.display()))?;
+            .map_err(|e| PipelineError::io(format!("{}: cannot read", path.display()), &path, e))?;
         if out.len() as u64 != bytes {
-            bail!("{}: shorter than {bytes} bytes while reading", path.display());
+            refuse!(path, "{}: shorter than {bytes} bytes while reading", path.display());
         }
         Self::compare(&path, checksum64(&out), sum)?;
         self.read.insert(name.to_string());
@@ -556,27 +608,34 @@ impl Verified {
     }
 
     /// Reads a listed UTF-8 text file (at most [`MAX_TEXT_BYTES`]).
-    pub fn read_text(&mut self, name: &str) -> anyhow::Result<String> {
+    pub fn read_text(&mut self, name: &str) -> Result<String> {
         let (path, bytes, _) = self.entry(name)?;
         if bytes > MAX_TEXT_BYTES {
-            bail!("{}: {bytes} bytes, more than the limit of {MAX_TEXT_BYTES}", path.display());
+            refuse!(
+                path,
+                "{}: {bytes} bytes, more than the limit of {MAX_TEXT_BYTES}",
+                path.display()
+            );
         }
-        String::from_utf8(self.read(name)?)
-            .map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))
+        String::from_utf8(self.read(name)?).map_err(|_| {
+            PipelineError::folder(&path, format!("{}: not UTF-8 text", path.display()))
+        })
     }
 
     /// Checks the listed files that were not read (streaming their checksums).
-    pub fn finish(&self) -> anyhow::Result<()> {
+    pub fn finish(&self) -> Result<()> {
         for name in self.files.keys().filter(|n| !self.read.contains(*n)) {
             let (path, bytes, sum) = self.entry(name)?;
-            let mut f =
-                File::open(&path).with_context(|| format!("{}: cannot read", path.display()))?;
+            let mut f = File::open(&path).map_err(|e| {
+                PipelineError::io(format!("{}: cannot read", path.display()), &path, e)
+            })?;
             let mut c = Checksum::default();
             let mut buf = vec![0u8; 1 << 20];
             let mut total = 0u64;
             loop {
-                let k =
-                    f.read(&mut buf).with_context(|| format!("{}: cannot read", path.display()))?;
+                let k = f.read(&mut buf).map_err(|e| {
+                    PipelineError::io(format!("{}: cannot read", path.display()), &path, e)
+                })?;
                 if k == 0 {
                     break;
                 }
@@ -584,7 +643,11 @@ impl Verified {
                 c.update(&buf[..k]);
             }
             if total != bytes {
-                bail!("{}: {total} bytes read, but {MANIFEST} says {bytes}", path.display());
+                refuse!(
+                    path,
+                    "{}: {total} bytes read, but {MANIFEST} says {bytes}",
+                    path.display()
+                );
             }
             Self::compare(&path, c.finish(), sum)?;
         }
@@ -598,11 +661,12 @@ impl Verified {
         header_grid: &Value,
         n_cells: usize,
         model: Option<(&str, &str)>,
-    ) -> anyhow::Result<()> {
+    ) -> Result<()> {
         let path = self.dir.join(MANIFEST);
         for key in ["lower", "upper", "counts"] {
             if self.manifest["grid"][key] != header_grid[key] {
-                bail!(
+                refuse!(
+                    path,
                     "{}: grid.{key} {} differs from header.json's {}",
                     path.display(),
                     self.manifest["grid"][key],
@@ -611,7 +675,8 @@ impl Verified {
             }
         }
         if self.manifest["n_cells"].as_u64() != Some(n_cells as u64) {
-            bail!(
+            refuse!(
+                path,
                 "{}: n_cells {} differs from the grid's {n_cells}",
                 path.display(),
                 self.manifest["n_cells"]
@@ -620,7 +685,8 @@ impl Verified {
         if let Some((model_fingerprint, model_what)) = model
             && self.manifest["model_fingerprint"].as_str() != Some(model_fingerprint)
         {
-            bail!(
+            refuse!(
+                path,
                 "{}: model fingerprint {} differs from {model_what}'s {model_fingerprint} (arrays of another model?)",
                 path.display(),
                 self.manifest["model_fingerprint"]
@@ -634,18 +700,17 @@ impl Verified {
 /// current sizes and checksums). For tools and tests that change a folder on purpose (the
 /// bad-input tests craft folders whose checksums agree but whose content is wrong); the
 /// loader's content checks still apply.
-pub fn reseal(dir: &Path) -> anyhow::Result<()> {
+pub fn reseal(dir: &Path) -> Result<()> {
     let path = dir.join(MANIFEST);
     let mut manifest: Value = serde_json::from_slice(&read_regular(&path, MAX_TEXT_BYTES)?)?;
-    let obj = manifest.as_object_mut().context("manifest is not an object")?;
+    let Some(obj) = manifest.as_object_mut() else {
+        refuse!(dir, "{}: the manifest is not an object", dir.display());
+    };
     obj.remove("self_checksum");
-    let names: Vec<String> = obj
-        .get("files")
-        .and_then(Value::as_object)
-        .context("manifest.json: files is not an object")?
-        .keys()
-        .cloned()
-        .collect();
+    let Some(listed) = obj.get("files").and_then(Value::as_object) else {
+        refuse!(dir, "{}: files is not an object", path.display());
+    };
+    let names: Vec<String> = listed.keys().cloned().collect();
     let mut files = serde_json::Map::new();
     for n in names {
         let bytes = read_regular(&dir.join(&n), 1 << 40)?;
@@ -654,14 +719,16 @@ pub fn reseal(dir: &Path) -> anyhow::Result<()> {
     obj.insert("files".into(), Value::Object(files));
     let own = checksum64(serde_json::to_string(&manifest)?.as_bytes());
     manifest["self_checksum"] = json!(hex(own));
-    std::fs::write(&path, serde_json::to_string_pretty(&manifest)?)?;
+    std::fs::write(&path, serde_json::to_string_pretty(&manifest)?)
+        .map_err(|e| PipelineError::io(format!("writing {}", path.display()), &path, e))?;
     Ok(())
 }
 
 /// Values read from a value array, checked: finite and in `[0, 1]`.
-pub fn f64_array(path: &Path, bytes: &[u8], expected: usize) -> anyhow::Result<Vec<f64>> {
+pub fn f64_array(path: &Path, bytes: &[u8], expected: usize) -> Result<Vec<f64>> {
     if bytes.len() as u64 != expected as u64 * 8 {
-        bail!(
+        refuse!(
+            path,
             "{}: {} bytes, expected {} ({expected} values of 8 bytes)",
             path.display(),
             bytes.len(),
@@ -672,7 +739,7 @@ pub fn f64_array(path: &Path, bytes: &[u8], expected: usize) -> anyhow::Result<V
     for (cell, w) in bytes.chunks_exact(8).enumerate() {
         let v = f64::from_le_bytes(w.try_into().expect("8 bytes"));
         if !(0.0..=1.0).contains(&v) {
-            bail!("{}: cell {cell} holds {v}, not a probability in [0, 1]", path.display());
+            refuse!(path, "{}: cell {cell} holds {v}, not a probability in [0, 1]", path.display());
         }
         out.push(v);
     }
@@ -680,9 +747,10 @@ pub fn f64_array(path: &Path, bytes: &[u8], expected: usize) -> anyhow::Result<V
 }
 
 /// Words read from a policy array (length checked).
-pub fn u64_array(path: &Path, bytes: &[u8], expected: usize) -> anyhow::Result<Vec<u64>> {
+pub fn u64_array(path: &Path, bytes: &[u8], expected: usize) -> Result<Vec<u64>> {
     if bytes.len() as u64 != expected as u64 * 8 {
-        bail!(
+        refuse!(
+            path,
             "{}: {} bytes, expected {} ({expected} words of 8 bytes)",
             path.display(),
             bytes.len(),

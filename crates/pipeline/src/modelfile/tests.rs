@@ -2,15 +2,15 @@
 
 use super::*;
 
-const CARPARK2D: &str = include_str!("../../data/carpark2d.toml");
+const CARPARK2D: &str = include_str!("../../../scenarios/data/carpark2d.toml");
 
 #[test]
 fn shipped_model_files_load() {
     for (name, text) in [
-        ("carpark1d", include_str!("../../data/carpark1d.toml")),
+        ("carpark1d", include_str!("../../../scenarios/data/carpark1d.toml")),
         ("carpark2d", CARPARK2D),
-        ("carpark2d-36", include_str!("../../data/carpark2d-36.toml")),
-        ("package-delivery", include_str!("../../data/package-delivery.toml")),
+        ("carpark2d-36", include_str!("../../../scenarios/data/carpark2d-36.toml")),
+        ("package-delivery", include_str!("../../../scenarios/data/package-delivery.toml")),
     ] {
         let m = ModelFile::parse(text, name).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(m.name, name);
@@ -174,7 +174,7 @@ fn missing_file_is_reported() {
 
 #[test]
 fn hand_dfa_validates_states_and_guards() {
-    let text = include_str!("../../data/package-delivery.toml");
+    let text = include_str!("../../../scenarios/data/package-delivery.toml");
     let m = ModelFile::parse(text, "pd").unwrap();
     match &m.spec {
         SpecSource::Dfa(d) => {
