@@ -250,7 +250,7 @@ fn backup(args: &[String]) -> anyhow::Result<Value> {
 }
 
 fn synth(args: &[String]) -> anyhow::Result<Value> {
-    let mut a = scenarios::cli::synth::Args::for_source(Some("intersection"), None);
+    let mut a = surrogate::synth::Args::for_source(Some("intersection"), None);
     let counts = cells(args)?;
     a.cells = Some(counts.clone());
     a.reading = Some(reading(args)?);
@@ -261,7 +261,7 @@ fn synth(args: &[String]) -> anyhow::Result<Value> {
     a.json = true;
     let t = Instant::now();
     // Prints the synthesis' own JSON line first.
-    scenarios::cli::synth::run(a)?;
+    surrogate::synth::run(a)?;
     Ok(json!({
         "bench": "synth",
         "cells": counts,
@@ -278,7 +278,7 @@ fn mc(args: &[String]) -> anyhow::Result<Value> {
     let runs: u64 = opt(args, "--runs").unwrap_or("1000").parse().context("--runs")?;
     let case = Intersection::builtin(reading(args)?);
     let t_load = Instant::now();
-    let controller = scenarios::intersection::synthesis::refined_controller(&case, &dir, None)?;
+    let controller = scenarios::intersection::chain::refined_controller(&case, &dir, None)?;
     let load_s = t_load.elapsed().as_secs_f64();
     let system = case.closed_loop()?;
     let validity = case.validity_region(DiscardRule::AllExits);

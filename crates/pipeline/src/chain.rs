@@ -176,6 +176,8 @@ pub struct Abstraction {
     pub route: &'static str,
     /// The ε-labels.
     pub labels: EpsLabelling,
+    /// The standard deviations the kernels spread with.
+    pub grid_std_devs: Vec<f64>,
     /// The memory estimate that was checked.
     pub memory: MemoryEstimate,
 }
@@ -185,17 +187,29 @@ pub struct Abstraction {
 #[non_exhaustive]
 pub enum BuildError {
     /// The model does not fit the grid (the operator could not be set up).
-    #[error("{0}")]
-    Model(#[source] AbstractionError),
+    #[error(transparent)]
+    Model(AbstractionError),
     /// The estimate exceeds the memory limit (refused before allocating).
-    #[error("{0}")]
-    Memory(#[source] AbstractionError),
+    #[error(transparent)]
+    Memory(AbstractionError),
     /// The operator could not be built.
-    #[error("{0}")]
-    Operator(#[source] AbstractionError),
+    #[error(transparent)]
+    Operator(AbstractionError),
     /// The ε-labels could not be computed.
-    #[error("{0}")]
-    Labels(#[source] AbstractionError),
+    #[error(transparent)]
+    Labels(AbstractionError),
+}
+
+impl BuildError {
+    /// The abstraction crate's error.
+    pub fn into_inner(self) -> AbstractionError {
+        match self {
+            BuildError::Model(e)
+            | BuildError::Memory(e)
+            | BuildError::Operator(e)
+            | BuildError::Labels(e) => e,
+        }
+    }
 }
 
 enum Route {
@@ -308,7 +322,15 @@ pub fn build_abstraction(
         }
     };
     let labels = labelling(system, &grid, &config.labels).map_err(BuildError::Labels)?;
-    Ok(Abstraction { grid, inputs, operator, route: route_name, labels, memory })
+    Ok(Abstraction {
+        grid,
+        inputs,
+        operator,
+        route: route_name,
+        labels,
+        grid_std_devs: std_devs.clone(),
+        memory,
+    })
 }
 
 /// Number of active DFA states (value arrays of a synthesis).

@@ -30,6 +30,10 @@ pub enum InputError {
         /// What is wrong, with the value.
         message: String,
     },
+    /// Inputs that cannot be used together, said in one line (e.g. no gridding relation
+    /// exists for the given ε on the given grid).
+    #[error("{0}")]
+    Invalid(String),
     /// A saved controller folder, a checkpoint or another file given by path that cannot be
     /// used; `message` names the file inside it and what differs.
     #[error("{message}")]

@@ -8,9 +8,37 @@
 use std::fmt;
 use std::path::Path;
 
-use crate::cli::bad_input;
-use crate::modelfile::intersection::IntersectionFile;
-use crate::modelfile::{AnyModelFile, ModelFile};
+use pipeline::modelfile::{ModelFile, ModelFileError, read_model_text, schema};
+use pipeline::{InputError, PipelineError};
+
+use crate::intersection::file::{self as intersection_file, IntersectionFile};
+
+/// A model file of any template: linear (`kind = "linear"`) or the intersection case study
+/// (`kind = "intersection"`).
+#[derive(Clone, Debug)]
+pub enum AnyModelFile {
+    /// A linear-Gaussian system.
+    Linear(Box<ModelFile>),
+    /// The intersection template.
+    Intersection(Box<IntersectionFile>),
+}
+
+impl AnyModelFile {
+    /// Reads ([`read_model_text`]) and validates a file of any template.
+    pub fn load(path: &Path) -> Result<(Self, String), ModelFileError> {
+        let text = read_model_text(path)?;
+        Ok((Self::parse(&text, &path.display().to_string())?, text))
+    }
+
+    /// Parses text of any template; `model.kind` decides.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ModelFileError> {
+        if schema::kind_of(text).as_deref() == Some("intersection") {
+            Ok(Self::Intersection(Box::new(intersection_file::parse(text, origin)?)))
+        } else {
+            Ok(Self::Linear(Box::new(ModelFile::parse(text, origin)?)))
+        }
+    }
+}
 
 /// A named scenario.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -67,22 +95,25 @@ impl ScenarioName {
         }
     }
 
-    /// Looks a name up; the error lists the known names (exit code 2).
-    pub fn parse(name: &str) -> anyhow::Result<Self> {
+    /// Looks a name up; the error lists the known names.
+    pub fn parse(name: &str) -> Result<Self, InputError> {
         Self::ALL.iter().copied().find(|s| s.as_str() == name).ok_or_else(|| {
             let known: Vec<&str> = Self::ALL.iter().map(|s| s.as_str()).collect();
-            bad_input(format!(
-                "--scenario: unknown scenario '{name}' (known: {})",
-                known.join(", ")
-            ))
+            InputError::setting(
+                "--scenario",
+                format!("unknown scenario '{name}' (known: {})", known.join(", ")),
+            )
         })
     }
 
     /// The error of a subcommand that only knows the intersection.
-    pub fn intersection_only(self, what: &str) -> anyhow::Error {
-        bad_input(format!(
-            "--scenario {self}: {what} exists for the intersection case study only (try `surrogate check --scenario {self}`)"
-        ))
+    pub fn intersection_only(self, what: &str) -> InputError {
+        InputError::setting(
+            format!("--scenario {self}"),
+            format!(
+                "{what} exists for the intersection case study only (try `surrogate check --scenario {self}`)"
+            ),
+        )
     }
 }
 
@@ -119,25 +150,30 @@ impl Source {
 }
 
 /// Resolves exactly one of `--scenario NAME` and `--model FILE`.
-pub fn resolve(scenario: Option<&str>, model: Option<&Path>) -> anyhow::Result<Source> {
+///
+/// # Errors
+/// An input error: neither or both given, an unknown name, a model file that does not load.
+pub fn resolve(scenario: Option<&str>, model: Option<&Path>) -> Result<Source, PipelineError> {
     match (scenario, model) {
         (Some(_), Some(_)) => {
-            Err(bad_input("give either --scenario NAME or --model FILE, not both"))
+            Err(InputError::Invalid("give either --scenario NAME or --model FILE, not both".into())
+                .into())
         }
-        (None, None) => Err(bad_input("give --scenario NAME or --model FILE")),
+        (None, None) => {
+            Err(InputError::Invalid("give --scenario NAME or --model FILE".into()).into())
+        }
         (Some(name), None) => {
             let s = ScenarioName::parse(name)?;
             match s.model_file() {
                 None => Ok(Source::Intersection(None)),
                 Some((path, text)) => {
-                    let file =
-                        ModelFile::parse(text, path).map_err(|e| bad_input(e.to_string()))?;
+                    let file = ModelFile::parse(text, path)?;
                     Ok(Source::Linear { file: Box::new(file), text: text.to_string() })
                 }
             }
         }
         (None, Some(path)) => {
-            let (any, text) = AnyModelFile::load(path).map_err(|e| bad_input(e.to_string()))?;
+            let (any, text) = AnyModelFile::load(path)?;
             Ok(match any {
                 AnyModelFile::Linear(file) => Source::Linear { file, text },
                 AnyModelFile::Intersection(f) => Source::Intersection(Some(f)),

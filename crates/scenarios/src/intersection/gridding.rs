@@ -9,15 +9,20 @@
 //! Default counts (docs/gridding.md explains the choice): [`PAPER_COUNTS`] has
 //! 3.27·10⁸ cells like the paper; [`COARSE_COUNTS`] is for quick runs.
 
-use abstraction::grid::{Grid, InputGrid};
-use abstraction::kernel::GriddingMode;
-use abstraction::labels::{EpsLabelling, LabelFaces, LabelNorm, LabelSpec};
-use abstraction::model::FactoredModel;
-use abstraction::relation::{GriddingProblem, GriddingRelation, LmiSettings, gridding_relation};
+use abstraction::{
+    EpsLabelling, FactoredModel, Grid, GriddingMode, GriddingProblem, GriddingRelation, InputGrid,
+    LabelFaces, LabelNorm, LmiSettings,
+};
 use anyhow::Context;
 use nalgebra::DMatrix;
+use pipeline::chain::{self, LabelConfig, LinearSystem};
+use pipeline::{InputError, PipelineError};
 
 use super::Intersection;
+
+/// The proposition names of the case study, in the labelling's bit order: `safe` (the proxy
+/// domain, the output part of `P_S`), `collision` (`P_C`), `target` (`P_T`).
+pub const PROPOSITIONS: [&str; 3] = ["safe", "collision", "target"];
 
 /// The paper-size grid: 125 × 105 × 125 × 200 = 3.281·10⁸ cells (the paper: 327·10⁶, not
 /// given per axis).
@@ -44,13 +49,17 @@ pub fn proxy_std_devs(case: &Intersection) -> [f64; 4] {
 /// The grid over the proxy state space with `counts` cells per axis.
 pub fn proxy_grid(case: &Intersection, counts: &[usize]) -> anyhow::Result<Grid> {
     if counts.len() != 4 {
-        return Err(crate::cli::bad_input(format!(
-            "--cells: the intersection proxy has 4 axes (v_A, s_A, v_S, s_S), got {} count(s)",
-            counts.len()
-        )));
+        return Err(PipelineError::setting(
+            "--cells",
+            format!(
+                "the intersection proxy has 4 axes (v_A, s_A, v_S, s_S), got {} count(s)",
+                counts.len()
+            ),
+        )
+        .into());
     }
     Grid::new(case.proxy_state_space(), counts.to_vec())
-        .map_err(|e| crate::cli::bad_input(format!("--cells {counts:?}: {e}")))
+        .map_err(|e| PipelineError::setting(format!("--cells {counts:?}"), e.to_string()).into())
 }
 
 /// The grid over the proxy state space with `counts` cells per axis, extended by `margin`
@@ -70,8 +79,9 @@ pub fn proxy_grid_with_margin(
     let lower: Vec<f64> = (0..4).map(|a| d.lower()[a] - m * inner.widths()[a]).collect();
     let upper: Vec<f64> = (0..4).map(|a| d.upper()[a] + m * inner.widths()[a]).collect();
     let counts: Vec<usize> = counts.iter().map(|c| c + 2 * margin).collect();
-    Grid::new(gmdp_core::AxisBox::new(lower, upper)?, counts)
-        .map_err(|e| crate::cli::bad_input(format!("--grid-margin {margin}: {e}")))
+    Grid::new(gmdp_core::AxisBox::new(lower, upper)?, counts).map_err(|e| {
+        PipelineError::setting(format!("--grid-margin {margin}"), e.to_string()).into()
+    })
 }
 
 /// The inputs `{−5, −2.5, 0, 2.5, 5}` (endpoints included).
@@ -80,18 +90,38 @@ pub fn proxy_inputs(case: &Intersection) -> anyhow::Result<InputGrid> {
     Ok(InputGrid::from_points(1, points)?)
 }
 
-/// The factored model of the nominal proxy on `grid`.
-pub fn factored_model(case: &Intersection, grid: Grid) -> anyhow::Result<FactoredModel> {
+/// The nominal proxy `(A_r × S)(θ̂, n̂)` as the chain's [`LinearSystem`]: `A`, `B` and the
+/// offset of the proxy's linear dynamics, `B_w = diag(σ)` (standard deviations under the
+/// reading), `C = I` (the output is the proxy state), the inputs, and the regions `safe`
+/// (the proxy domain), `collision` (`P_C`) and `target` (`P_T`) over the output; no domain
+/// proposition (`safe` is one of the regions and the formula says what it means).
+pub fn system(case: &Intersection) -> anyhow::Result<LinearSystem> {
     let proxy = case.proxy_nominal()?;
     let linear = proxy.dynamics().as_linear().context("the nominal proxy is linear")?;
-    Ok(FactoredModel::from_linear(
-        grid,
-        proxy_inputs(case)?,
-        linear.base_state_matrix(),
-        linear.input_matrix(),
-        Some(linear.offset()),
-        &proxy_std_devs(case),
-    )?)
+    let sd = proxy_std_devs(case);
+    Ok(LinearSystem {
+        name: "intersection proxy".into(),
+        a: linear.base_state_matrix().clone(),
+        b: linear.input_matrix().clone(),
+        offset: linear.offset().clone(),
+        noise_factor: DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&sd)),
+        grid_std_devs: sd.to_vec(),
+        output: DMatrix::identity(4, 4),
+        output_axes: vec![0, 1, 2, 3],
+        inputs: proxy_inputs(case)?,
+        regions: vec![
+            (PROPOSITIONS[0].to_string(), case.proxy_state_space()),
+            (PROPOSITIONS[1].to_string(), case.collision_region()),
+            (PROPOSITIONS[2].to_string(), case.target_region()),
+        ],
+        domain: None,
+    })
+}
+
+/// The factored model of the nominal proxy on `grid`.
+pub fn factored_model(case: &Intersection, grid: Grid) -> anyhow::Result<FactoredModel> {
+    let s = system(case)?;
+    Ok(FactoredModel::from_linear(grid, s.inputs, &s.a, &s.b, Some(&s.offset), &s.grid_std_devs)?)
 }
 
 /// The ε-labels of `safe` (the domain, the output part of `P_S`), `collision` (P_C) and
@@ -107,14 +137,8 @@ pub fn labelling(
     norm: LabelNorm,
     faces: LabelFaces,
 ) -> anyhow::Result<EpsLabelling> {
-    let regions = vec![
-        ("safe".to_string(), case.proxy_state_space()),
-        ("collision".to_string(), case.collision_region()),
-        ("target".to_string(), case.target_region()),
-    ];
-    let mut spec = LabelSpec::new(vec![0, 1, 2, 3], regions, eps, norm, faces);
-    spec.reach = reach;
-    Ok(EpsLabelling::from_spec(grid, spec)?)
+    let config = LabelConfig { epsilon: eps, norm, faces, reach };
+    Ok(chain::labelling(&system(case)?, grid, &config)?)
 }
 
 /// The gridding-relation problem of the proxy on `grid`: `B_w = diag(σ)` (standard deviations
@@ -126,17 +150,7 @@ pub fn gridding_problem(
     mode: GriddingMode,
     eps: f64,
 ) -> anyhow::Result<GriddingProblem> {
-    let proxy = case.proxy_nominal()?;
-    let linear = proxy.dynamics().as_linear().context("the nominal proxy is linear")?;
-    let sd = proxy_std_devs(case);
-    Ok(GriddingProblem {
-        a: linear.base_state_matrix().clone(),
-        b_w: DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&sd)),
-        c: DMatrix::identity(4, 4),
-        error_half_widths: mode.error_half_widths(grid),
-        epsilon: eps,
-        feedback: None,
-    })
+    Ok(chain::gridding_problem(&system(case)?, grid, mode, eps))
 }
 
 /// (ε₃, δ₃) of the proxy on a grid with `counts` cells per axis (default line search).
@@ -158,8 +172,8 @@ pub fn delta3_with(
     settings: &LmiSettings,
 ) -> anyhow::Result<GriddingRelation> {
     let grid = proxy_grid(case, counts)?;
-    let problem = gridding_problem(case, &grid, mode, eps)?;
-    gridding_relation(&problem, settings).map_err(|e| crate::cli::bad_input(format!("{e}")))
+    chain::gridding_relation(&system(case)?, &grid, mode, eps, settings)
+        .map_err(|e| InputError::Invalid(e.to_string()).into())
 }
 
 #[cfg(test)]

@@ -12,10 +12,11 @@
 //! Maps: `F(x^A) = (v, s)`, `P(x^E) = (v, s_x)`. Regions `P_C`, `P_T` live over the output
 //! `(v_A, s_A, v_E, s_E)`; `P_S = X^A × X^E`.
 
+pub mod chain;
 pub mod deltas;
+pub mod file;
 pub mod gridding;
 pub mod params;
-pub mod synthesis;
 
 use std::sync::Arc;
 

@@ -307,7 +307,7 @@ impl IntersectionParams {
 }
 
 /// The largest magnitude of a parameter (as for linear model files).
-pub const MAX_MAGNITUDE: f64 = crate::modelfile::MAX_MAGNITUDE;
+pub const MAX_MAGNITUDE: f64 = pipeline::modelfile::MAX_MAGNITUDE;
 
 /// The smallest strictly positive physical quantity (τ, noise, C, g, μ, l, m, I_z).
 pub const MIN_POSITIVE: f64 = 1e-9;

@@ -1,4 +1,5 @@
-//! `surrogate reproduce`: the paper's case study end to end, for both noise readings.
+//! The reproduction's computation: the paper's case study end to end, for both noise
+//! readings (the `report` crate writes its files; `surrogate reproduce` runs both).
 //!
 //! The chain, per reading:
 //! 1. behavioural inclusion `S(N) ⊒ E` on the region of validity (a proof, with its witness);
@@ -12,42 +13,32 @@
 //! 8. the robust satisfaction probability at both initial states of §6;
 //! 9. Monte Carlo of the concrete 9-D closed loop under the refined controller with the paper's
 //!    discard rule;
-//! 10. figures and the report.
+//! 10. the figure data.
+//!
+//! Steps 5–9 are the case study's chain ([`crate::intersection::chain`]), the one
+//! `surrogate synth --scenario intersection` runs too.
 
 pub mod figures;
 pub mod results;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Instant;
 
 use anyhow::{Context, bail};
-use gmdp_core::{CellDelta, McConfig, Par, ParamChoice, run_monte_carlo, simulate_trajectory};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use gmdp_core::simulate_trajectory;
+use pipeline::{Conventions, DeltaSource, FirstLetter, Gridding, ReachSource};
 use relations::ambiguity::DeltaNorm;
-use synth::{CellChoice, Dfa, DfaMonitor, Stopping, SynthConfig, initial_value, synthesize};
+use synth::{CellChoice, Dfa, Observer, Stopping, SynthConfig};
 
-use crate::soundness::{Conventions, FirstLetter};
-
-use crate::cli::bad_input;
 use crate::conventions::{DiscardRule, NoiseReading};
-use crate::intersection::{Intersection, deltas, gridding, synthesis as glue};
-use crate::report::manifest::{
-    Manifest, StageClock, git_commit, peak_rss_bytes, utc_now_rfc3339, utc_stamp,
-};
+use crate::intersection::chain::{self as case_chain, CaseSettings, Prepared};
+use crate::intersection::{Intersection, deltas, gridding};
 use results::{ConventionRun, GridInfo, McRecord, ReadingResults, Results};
 
 /// Settings of a reproduction.
 #[derive(Clone, Debug)]
 pub struct Options {
-    /// The folder that holds one sub-folder per run (`results/`).
-    pub results_root: PathBuf,
-    /// Name of this run's folder (default: a UTC timestamp).
-    pub name: Option<String>,
-    /// Overwrite an existing folder of the same name.
-    pub force: bool,
-    /// No progress bars.
-    pub quiet: bool,
     /// Cells per proxy axis.
     pub cells: Vec<usize>,
     /// Monte-Carlo episodes per initial state.
@@ -55,11 +46,9 @@ pub struct Options {
     /// Seed of the Monte Carlo.
     pub seed: u64,
     /// Gridding mode.
-    pub gridding: abstraction::kernel::GriddingMode,
+    pub gridding: Gridding,
     /// Memory limit (GiB) of the abstraction and synthesis.
     pub memory_limit_gib: f64,
-    /// The command line, for the manifest.
-    pub command: Vec<String>,
 }
 
 /// ε of the chain: ε₁ = ε₂ = 0 and the paper's ε₃ = 0.2.
@@ -68,68 +57,92 @@ pub const EPSILON: f64 = 0.2;
 /// Trajectories drawn per figure.
 pub const TRAJECTORIES: u64 = 10;
 
-struct Progress {
-    quiet: bool,
+/// Progress of a reproduction: an observer of each synthesis (e.g. a progress bar).
+pub trait Progress {
+    /// The observer of the synthesis named `what` (e.g. `variance sound: synthesis`); it is
+    /// dropped when the synthesis ends.
+    fn synthesis(&self, what: &str) -> Box<dyn Observer + '_>;
 }
 
-impl Progress {
-    fn bar(&self, len: u64, msg: &str) -> ProgressBar {
-        let pb = ProgressBar::new(len);
-        if self.quiet || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-            pb.set_draw_target(ProgressDrawTarget::hidden());
-        }
-        pb.set_style(
-            ProgressStyle::with_template("{spinner} {msg:40} [{bar:30}] {pos}/{len} {elapsed}")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        pb.set_message(msg.to_string());
-        pb
+/// No progress reports.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Quiet;
+
+impl Progress for Quiet {
+    fn synthesis(&self, _what: &str) -> Box<dyn Observer + '_> {
+        Box::new(synth::NoObserver)
     }
 }
 
-struct SweepBar<'a>(&'a ProgressBar);
-
-impl synth::Observer for SweepBar<'_> {
-    fn on_sweep(&mut self, event: &synth::SweepEvent) {
-        self.0.set_position(event.sweep as u64);
-        self.0.set_message(format!("synthesis: residual {:.2e}", event.residual));
-    }
+/// Wall-clock times of named stages, in order.
+#[derive(Clone, Debug, Default)]
+pub struct StageClock {
+    stages: Vec<(String, f64)>,
 }
 
-/// The output folder of a run; refuses to reuse one without `force`.
-pub fn prepare_output(root: &Path, name: Option<&str>, force: bool) -> anyhow::Result<PathBuf> {
-    let name = name.map(str::to_string).unwrap_or_else(utc_stamp);
-    if name.is_empty() || name.contains('/') || name == "." || name == ".." {
-        return Err(bad_input(format!("--name: '{name}' is not a plain folder name")));
+impl StageClock {
+    /// Runs `f` as stage `name` and records its wall time.
+    pub fn time<T>(&mut self, name: &str, f: impl FnOnce() -> T) -> T {
+        let start = Instant::now();
+        let out = f();
+        self.stages.push((name.to_string(), start.elapsed().as_secs_f64()));
+        out
     }
-    let dir = root.join(&name);
-    if dir.exists() {
-        if !force {
-            return Err(bad_input(format!(
-                "{} exists: pass --force to overwrite it or choose another --name",
-                dir.display()
-            )));
-        }
-        std::fs::remove_dir_all(&dir).with_context(|| format!("removing {}", dir.display()))?;
+
+    /// The recorded stages.
+    pub fn stages(&self) -> &[(String, f64)] {
+        &self.stages
     }
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(dir)
+
+    /// Records a stage timed elsewhere.
+    pub fn record(&mut self, name: &str, seconds: f64) {
+        self.stages.push((name.to_string(), seconds));
+    }
+
+    /// Total recorded seconds.
+    pub fn total(&self) -> f64 {
+        self.stages.iter().map(|s| s.1).sum()
+    }
 }
 
 /// What one reading produced, beyond the table numbers (for figures).
-struct ReadingArtefacts {
-    results: ReadingResults,
-    figures: Vec<figures::ValueSlice>,
-    delta2: deltas::Delta2Grid,
+pub struct ReadingArtefacts {
+    /// The numbers.
+    pub results: ReadingResults,
+    /// The value slices of the sound run (one per initial state).
+    pub figures: Vec<figures::ValueSlice>,
+    /// The δ₂ field on a grid (Fig. 4).
+    pub delta2: deltas::Delta2Grid,
 }
 
-#[allow(clippy::too_many_lines)]
+/// A reproduction's results with its figure data.
+pub struct Reproduction {
+    /// The numbers (`results.json`).
+    pub results: Results,
+    /// Per reading, in report order, what the figures show.
+    pub readings: Vec<(NoiseReading, ReadingArtefacts)>,
+}
+
+/// The chain's settings of one reading under the sound conventions.
+fn case_settings(opts: &Options, relation_epsilon: f64) -> CaseSettings {
+    CaseSettings {
+        counts: opts.cells.clone(),
+        margin: 0,
+        gridding: opts.gridding,
+        epsilon: EPSILON,
+        relation_epsilon,
+        delta: DeltaSource::Computed,
+        delta2_norm: DeltaNorm::Mahalanobis,
+        conventions: Conventions::SOUND,
+        memory_limit_gib: opts.memory_limit_gib,
+    }
+}
+
 fn run_reading(
     reading: NoiseReading,
     opts: &Options,
     clock: &mut StageClock,
-    progress: &Progress,
+    progress: &dyn Progress,
 ) -> anyhow::Result<ReadingArtefacts> {
     let case = Intersection::builtin(reading);
     let tag = reading.as_str();
@@ -166,10 +179,12 @@ fn run_reading(
     let (_, delta2_argmax) = delta2_grid.argmax();
     let delta2_max = gmdp_core::DeltaField::sup(&delta2);
 
-    // 5: the grid and its relation (first: its ellipsoid gives the labels' reach).
-    let relation = clock.time(&format!("{tag}: δ₃ (gridding relation)"), || {
-        gridding::delta3(&case, &opts.cells, opts.gridding, EPSILON - eps1)
-    })?;
+    // 5–6: the grid, its relation, the abstraction and δ lifted to the cells (the chain).
+    let settings = case_settings(opts, EPSILON - eps1);
+    let prepared = case_chain::prepare(&case, &settings)?;
+    clock.record(&format!("{tag}: δ₃ (gridding relation)"), prepared.relation_s);
+    clock.record(&format!("{tag}: abstraction"), prepared.build_s);
+    let relation = prepared.relation.as_ref().expect("δ is computed");
     if !relation.verification.verified {
         bail!(
             "{tag}: the gridding relation could not be verified on {:?} at ε = {EPSILON}",
@@ -177,69 +192,32 @@ fn run_reading(
         );
     }
     let eps = eps1 + 0.0 + relation.epsilon;
-    let abs_setup = glue::AbstractionSetup {
-        counts: opts.cells.clone(),
-        mode: opts.gridding,
-        faces: abstraction::labels::LabelFaces::All,
-        eps: EPSILON,
-        reach: relation.reach(),
-        margin: 0,
-        memory_limit_gib: opts.memory_limit_gib,
-    };
-    let abs = clock
-        .time(&format!("{tag}: abstraction"), || glue::build_abstraction(&case, &abs_setup))?;
+    let abs = &prepared.abstraction;
     // The paper-like labels on the same grid: interior faces, the ε box.
     let paper_labels = gridding::labelling(
         &case,
         &abs.grid,
         EPSILON,
         None,
-        abstraction::labels::LabelNorm::Inf,
-        abstraction::labels::LabelFaces::Interior,
+        abstraction::LabelNorm::Inf,
+        abstraction::LabelFaces::Interior,
     )?;
-
-    // 6: transitivity, δ lifted to the cells.
-    let lifted = glue::lift_delta(
-        &abs.grid,
-        &relation.d,
-        relation.epsilon,
-        relation.delta,
-        &delta1_values,
-        &delta2,
-        &[0, 2],
-        &abs.inputs,
-    )?;
+    let lifted = prepared.delta.as_ref();
     let delta2_max_lifted = lifted.max() - relation.delta - delta1_max;
-    let dfa =
-        Arc::new(Dfa::from_formula_text(&case.params().spec.formula, abs.labels.propositions())?);
-    // Best-in-ε and the refined controller look only at related cells (the D-ellipsoid).
-    let ball =
-        crate::modelfile::pipeline::relation_ball(&abs.grid, relation.epsilon, Some(&relation.d));
-    let problem = gridding::gridding_problem(&case, &abs.grid, opts.gridding, relation.epsilon)?;
-    let a_bar = problem.closed_loop(&relation.g, relation.k.as_ref());
-    let coupling = glue::coupling_rule(&case, &a_bar, opts.gridding, &abs.grid)?;
+    let dfa = Arc::new(case_chain::automaton(&case)?);
     let x0s: Vec<[f64; 4]> = case.params().initial_states.iter().map(|s| s.proxy).collect();
     if x0s.len() < 2 {
         bail!("the scenario needs two initial states, it has {}", x0s.len());
     }
-    let shared = Shared {
-        case: &case,
-        tag,
-        abs: &abs,
-        lifted: &lifted,
-        dfa: &dfa,
-        ball: &ball,
-        x0s: &x0s,
-        opts,
-        progress,
-    };
+    let shared =
+        Shared { case: &case, tag, prepared: &prepared, dfa: &dfa, x0s: &x0s, opts, progress };
 
     // 7–10 under the sound conventions (with figures), then under the paper-like ones.
     let (sound, slices) = run_convention(
         &shared,
         Conventions::SOUND,
-        abs.labels.as_ref(),
-        Some(coupling),
+        &abs.labels,
+        prepared.coupling(opts.gridding),
         clock,
         true,
     )?;
@@ -274,13 +252,11 @@ fn run_reading(
 struct Shared<'a> {
     case: &'a Intersection,
     tag: &'a str,
-    abs: &'a glue::Abstraction,
-    lifted: &'a abstraction::delta::GridCellDelta,
+    prepared: &'a Prepared,
     dfa: &'a Arc<Dfa>,
-    ball: &'a synth::EpsBall,
     x0s: &'a [[f64; 4]],
     opts: &'a Options,
-    progress: &'a Progress,
+    progress: &'a dyn Progress,
 }
 
 /// Steps 7–10 of the chain under one set of conventions: the nominal synthesis (fallback
@@ -294,48 +270,60 @@ fn run_convention(
     clock: &mut StageClock,
     with_figures: bool,
 ) -> anyhow::Result<(ConventionRun, Vec<figures::ValueSlice>)> {
-    let (case, abs, dfa, opts) = (sh.case, sh.abs, sh.dfa, sh.opts);
+    let (case, prepared, dfa, opts) = (sh.case, sh.prepared, sh.dfa, sh.opts);
+    let abs = &prepared.abstraction;
     let name = if conv == Conventions::SOUND { "sound" } else { "paper-like" };
     let tag = format!("{} {name}", sh.tag);
     let config = SynthConfig {
         stopping: Stopping::Converge { threshold: 1e-6, max_sweeps: 10_000 },
         upper_bound: false,
-        par: Par::Rayon,
+        par: gmdp_core::Par::Rayon,
     };
     // The nominal (δ = 0) policy, kept only as the controller's fallback where the robust bound
     // is 0 (`Policy::with_fallback`: no guarantee is claimed there, none is weakened elsewhere).
     let nominal = clock.time(&format!("{tag}: nominal synthesis (fallback policy)"), || {
-        synthesize(
-            abs.operator.as_ref(),
+        case_chain::synthesize(
+            prepared,
             labels,
             dfa,
             &gmdp_core::ConstCellDelta(0.0),
             &config,
             &mut synth::NoObserver,
+            None,
         )
     })?;
     let nominal_policy = nominal.policy;
     // The same at δ = 0 on the same labels (no guarantee: what δ costs, for the report).
     let p_nominal: [Option<f64>; 2] = std::array::from_fn(|k| {
-        initial_value(
+        case_chain::value_at(
+            case,
+            prepared,
+            labels,
             dfa,
             &nominal.lower,
             &nominal_policy,
-            &abs.grid,
-            sh.ball,
+            FirstLetter::Concrete,
             CellChoice::BestInEps,
             &sh.x0s[k],
-            glue::output_letter(case, &sh.x0s[k], dfa.propositions()),
         )
         .map(|v| v.value)
     });
     drop(nominal.lower);
 
-    let bar = sh.progress.bar(100, &format!("{tag}: synthesis"));
-    let result = clock.time(&format!("{tag}: synthesis"), || {
-        synthesize(abs.operator.as_ref(), labels, dfa, sh.lifted, &config, &mut SweepBar(&bar))
-    })?;
-    bar.finish_and_clear();
+    let result = {
+        let mut observer = sh.progress.synthesis(&format!("{tag}: synthesis"));
+        clock.time(&format!("{tag}: synthesis"), || {
+            case_chain::synthesize(
+                prepared,
+                labels,
+                dfa,
+                prepared.delta.as_ref(),
+                &config,
+                observer.as_mut(),
+                None,
+            )
+        })?
+    };
     let (sweeps, stop) = (result.sweeps, result.stop);
     // The value field and the policy are the largest arrays of the run: share them, never copy.
     let lower = Arc::new(result.lower);
@@ -344,21 +332,18 @@ fn run_convention(
     drop(nominal_policy);
 
     // 8: values at the initial states.
-    let props = dfa.propositions().to_vec();
-    let value_at = |choice: CellChoice, x0: &[f64; 4]| match conv.first_letter {
-        FirstLetter::Concrete => initial_value(
+    let value_at = |choice: CellChoice, x0: &[f64; 4]| {
+        case_chain::value_at(
+            case,
+            prepared,
+            labels,
             dfa,
             &lower,
             &policy,
-            &abs.grid,
-            sh.ball,
+            conv.first_letter,
             choice,
             x0,
-            glue::output_letter(case, x0, &props),
-        ),
-        FirstLetter::WorstOverEps => synth::initial_value_unknown_letter(
-            dfa, labels, &lower, &policy, &abs.grid, sh.ball, choice, x0,
-        ),
+        )
     };
     let mut p_best = [None, None];
     let mut p_cont = [None, None];
@@ -367,42 +352,34 @@ fn run_convention(
         let best = value_at(CellChoice::BestInEps, &sh.x0s[k]);
         p_best[k] = best.map(|v| v.value);
         p_cont[k] = value_at(CellChoice::Containing, &sh.x0s[k]).map(|v| v.value);
-        first_input[k] = best.and_then(|v| v.input).map(|i| abs.inputs[i.index()][0]);
+        first_input[k] = best.and_then(|v| v.input).map(|i| abs.inputs.points()[i.index()][0]);
     }
 
     // 9: Monte Carlo of A × E under the refined controller.
-    let controller = glue::build_controller(
+    let controller = case_chain::controller(
         case,
         Arc::clone(dfa),
         controller_policy,
         Arc::clone(&lower),
         Arc::new(abs.grid.clone()),
-        sh.ball.clone(),
+        prepared.ball.clone(),
         CellChoice::BestInEps,
-        abs.inputs.clone(),
+        abs.inputs.points().to_vec(),
         coupling,
     )?;
-    let propositions = dfa.propositions().to_vec();
-    let case_for_labels = case.clone();
-    let label: Arc<synth::OutputLabelling> =
-        Arc::new(move |y: &[f64]| glue::output_letter(&case_for_labels, y, &propositions));
-    let monitor = DfaMonitor::new(Arc::clone(dfa), label);
-    let system = case.closed_loop()?;
-    let validity = case.validity_region(DiscardRule::AllExits);
-    let params = ParamChoice::Fixed(case.theta_nominal());
-    let mc_config = McConfig {
-        runs: opts.runs,
-        seed: opts.seed,
-        horizon: 200,
-        par: Par::Rayon,
-        params: params.clone(),
-    };
+    let mc_config = case_chain::mc_config(case, opts.runs, opts.seed, 200);
     let mut monte_carlo = Vec::new();
     let mut trajectories = Vec::new();
     for (k, x0) in sh.x0s.iter().take(2).enumerate() {
-        let x9 = case.initial_state(*x0);
         let summary = clock.time(&format!("{tag}: Monte Carlo x0_{}", k + 1), || {
-            run_monte_carlo(&system, &x9, &controller, &monitor, Some(&validity), &mc_config)
+            case_chain::monte_carlo(
+                case,
+                &controller,
+                Arc::clone(dfa),
+                *x0,
+                DiscardRule::AllExits,
+                &mc_config,
+            )
         })?;
         let class = |n: &str| summary.discarded_by_class.get(n).copied().unwrap_or(0);
         monte_carlo.push(McRecord {
@@ -421,6 +398,13 @@ fn run_convention(
             margin: Some(summary.ci95_bounded.1 - summary.p_bounded),
         });
         if with_figures {
+            let system = case.closed_loop()?;
+            let validity = case.validity_region(DiscardRule::AllExits);
+            let monitor = synth::DfaMonitor::new(
+                Arc::clone(dfa),
+                case_chain::output_labelling(case, dfa.propositions()),
+            );
+            let x9 = case.initial_state(*x0);
             let mut runs = Vec::new();
             for run in 0..TRAJECTORIES {
                 let t = simulate_trajectory(
@@ -430,7 +414,7 @@ fn run_convention(
                     &monitor,
                     Some(&validity),
                     200,
-                    &params,
+                    &mc_config.params,
                     opts.seed,
                     run,
                 )?;
@@ -466,10 +450,8 @@ fn run_convention(
     let mc: [McRecord; 2] = [monte_carlo[0].clone(), monte_carlo[1].clone()];
     let voids = conv.voids();
     let label_reach = match conv.reach {
-        crate::soundness::ReachSource::Relation => {
-            sh.abs_reach().unwrap_or_else(|| vec![EPSILON; 4])
-        }
-        crate::soundness::ReachSource::Epsilon => vec![EPSILON; 4],
+        ReachSource::Relation => prepared.reach.clone().unwrap_or_else(|| vec![EPSILON; 4]),
+        ReachSource::Epsilon => vec![EPSILON; 4],
     };
     Ok((
         ConventionRun {
@@ -495,46 +477,15 @@ fn run_convention(
     ))
 }
 
-impl Shared<'_> {
-    /// The reach of the sound labels (the relation's, as the abstraction was built with).
-    fn abs_reach(&self) -> Option<Vec<f64>> {
-        self.abs.reach.clone()
-    }
-}
-
-/// Runs the reproduction and writes every file into a new folder under `opts.results_root`;
-/// returns the folder and the results.
-pub fn run(opts: &Options) -> anyhow::Result<(PathBuf, Results)> {
-    let started = utc_now_rfc3339();
-    let dir = prepare_output(&opts.results_root, opts.name.as_deref(), opts.force)?;
-    let progress = Progress { quiet: opts.quiet };
-    let mut clock = StageClock::default();
-    let mut readings = BTreeMap::new();
-    let mut artefacts = Vec::new();
-    for reading in NoiseReading::ALL {
-        let a = run_reading(reading, opts, &mut clock, &progress)?;
-        readings.insert(reading.json_key().to_string(), a.results.clone());
-        artefacts.push((reading, a));
-    }
-    let case = Intersection::builtin(NoiseReading::Variance);
-    let cells: u64 = opts.cells.iter().map(|&c| c as u64).product();
+/// The conventions of the run, in words (`results.json`'s `conventions`).
+fn conventions_text(opts: &Options) -> BTreeMap<String, String> {
     let mut conventions = BTreeMap::new();
     conventions
         .insert("noise_reading".into(), "both: variance and std-dev, every N(·|0, c) alike".into());
     conventions.insert("state_order".into(), "(v_A, s_A, v_S, s_S)".into());
     conventions.insert("delta2_norm".into(), "mahalanobis (Σ^(-1/2)-weighted 2-norm of Δ)".into());
-    conventions.insert(
-        "gridding".into(),
-        format!(
-            "{} ({})",
-            gridding_name(opts.gridding),
-            if matches!(opts.gridding, abstraction::kernel::GriddingMode::Exact) {
-                "error ±h/2"
-            } else {
-                "error ±h"
-            }
-        ),
-    );
+    conventions
+        .insert("gridding".into(), format!("{} ({})", opts.gridding.name(), opts.gridding.error()));
     conventions.insert(
         "labels".into(),
         "sound: every face shrinks by the relation's reach ε √((D⁻¹)_ii) (the domain's too); paper-like: ∞-norm ε box, interior faces (domain faces stay; NOT a guarantee)".into(),
@@ -565,70 +516,41 @@ pub fn run(opts: &Options) -> anyhow::Result<(PathBuf, Results)> {
         "controller_fallback".into(),
         "where the robust bound is 0 the controller applies the nominal (δ = 0) policy; no guarantee is claimed there".into(),
     );
+    conventions
+}
+
+/// Runs the reproduction's computation (both readings) and returns its results with the
+/// figure data; the stages' wall times go to `clock`, the synthesis progress to `progress`.
+///
+/// # Errors
+/// When a step of the chain fails (e.g. the inclusion is not proved or the relation does not
+/// verify).
+pub fn compute(
+    opts: &Options,
+    clock: &mut StageClock,
+    progress: &dyn Progress,
+) -> anyhow::Result<Reproduction> {
+    let mut readings = BTreeMap::new();
+    let mut artefacts = Vec::new();
+    for reading in NoiseReading::ALL {
+        let a = run_reading(reading, opts, clock, progress)?;
+        readings.insert(reading.json_key().to_string(), a.results.clone());
+        artefacts.push((reading, a));
+    }
+    let case = Intersection::builtin(NoiseReading::Variance);
+    let cells: u64 = opts.cells.iter().map(|&c| c as u64).product();
     let results = Results {
         grid: GridInfo {
             cells,
             per_axis: opts.cells.clone(),
             n_inputs: case.input_points().len(),
-            gridding: gridding_name(opts.gridding).into(),
+            gridding: opts.gridding.name().into(),
             labels: "all-faces (sound) | interior (paper-like)".into(),
             initial: "best-in-eps".into(),
         },
         paper: (&case.params().paper).into(),
         readings,
-        conventions,
+        conventions: conventions_text(opts),
     };
-    clock.time("figures", || -> anyhow::Result<()> {
-        for (reading, a) in &artefacts {
-            for (k, slice) in a.figures.iter().enumerate() {
-                slice.render(
-                    &case,
-                    &dir.join(format!("fig5_{}_x0_{}", reading.json_key(), k + 1)),
-                    *reading,
-                )?;
-            }
-            figures::render_delta2(
-                &a.delta2,
-                &dir.join(format!("fig4_delta2_{}", reading.json_key())),
-                *reading,
-            )?;
-        }
-        Ok(())
-    })?;
-    let json = serde_json::to_string_pretty(&results)?;
-    std::fs::write(dir.join("results.json"), json + "\n")?;
-    std::fs::write(
-        dir.join("report.md"),
-        figures::report_markdown(&results, &artefacts_names(&artefacts)),
-    )?;
-    let manifest = Manifest {
-        commit: git_commit(),
-        rustc: crate::report::manifest::RUSTC_VERSION.into(),
-        command: opts.command.clone(),
-        seeds: [("monte_carlo".to_string(), opts.seed), ("inclusion_search".to_string(), 0)]
-            .into_iter()
-            .collect(),
-        threads: rayon::current_num_threads(),
-        wall_s: clock.stages().to_vec(),
-        wall_total_s: clock.total(),
-        peak_rss_bytes: peak_rss_bytes(),
-        started_utc: started,
-    };
-    std::fs::write(dir.join("manifest.json"), serde_json::to_string_pretty(&manifest)? + "\n")?;
-    Ok((dir, results))
+    Ok(Reproduction { results, readings: artefacts })
 }
-
-fn artefacts_names(artefacts: &[(NoiseReading, ReadingArtefacts)]) -> Vec<(NoiseReading, usize)> {
-    artefacts.iter().map(|(r, a)| (*r, a.figures.len())).collect()
-}
-
-/// The command-line name of a gridding mode.
-pub fn gridding_name(mode: abstraction::kernel::GriddingMode) -> &'static str {
-    match mode {
-        abstraction::kernel::GriddingMode::Exact => "exact",
-        abstraction::kernel::GriddingMode::Compatible { .. } => "compatible",
-    }
-}
-
-#[cfg(test)]
-mod tests;

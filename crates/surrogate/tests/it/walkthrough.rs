@@ -5,7 +5,7 @@
 use crate::support::{TempDir, json, run, s};
 
 const README: &str = include_str!("../../../../README.md");
-const MY_ROBOT: &str = include_str!("../../data/my-robot.toml");
+const MY_ROBOT: &str = include_str!("../../../scenarios/data/my-robot.toml");
 
 #[test]
 fn the_readme_model_file_is_the_shipped_one() {
@@ -128,7 +128,7 @@ fn the_intersection_template_runs_the_case_study() {
         "best-in-eps",
         "--json",
     ];
-    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/data/intersection-model.toml");
+    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/data/intersection-model.toml");
     let a = json(&run(&[&["synth", "--model", file][..], &flags].concat()));
     let b = json(&run(&[&["synth", "--scenario", "intersection"][..], &flags].concat()));
     for key in ["p_robust", "sweeps", "residual", "p_robust_by_initial", "delta_range"] {

@@ -17,16 +17,16 @@ use abstraction::sparse::build_sparse_from_fn;
 use gmdp_core::{DfaStateId, InputId, Labelling, McConfig, Par, StateId};
 use synth::{CellChoice, NoObserver, StateKind};
 
-use super::pipeline::{self, Overrides, Run, Settings};
-use super::{DeltaSource, GriddingMode, ModelFile};
+use pipeline::linear::{self, Overrides, Run, Settings};
+use pipeline::{DeltaSource, Gridding as GriddingMode, ModelFile};
 
 fn load(name: &str) -> ModelFile {
     let text = match name {
-        "carpark1d" => include_str!("../../data/carpark1d.toml"),
-        "carpark2d" => include_str!("../../data/carpark2d.toml"),
-        "carpark2d-36" => include_str!("../../data/carpark2d-36.toml"),
-        "package-delivery" => include_str!("../../data/package-delivery.toml"),
-        "my-robot" => include_str!("../../data/my-robot.toml"),
+        "carpark1d" => include_str!("../data/carpark1d.toml"),
+        "carpark2d" => include_str!("../data/carpark2d.toml"),
+        "carpark2d-36" => include_str!("../data/carpark2d-36.toml"),
+        "package-delivery" => include_str!("../data/package-delivery.toml"),
+        "my-robot" => include_str!("../data/my-robot.toml"),
         other => panic!("no scenario {other}"),
     };
     ModelFile::parse(text, name).unwrap()
@@ -50,7 +50,7 @@ fn without_delta(mut s: Settings) -> Settings {
 }
 
 fn run(file: &ModelFile, s: Settings) -> Run {
-    pipeline::run(file, s, MemoryLimit::gib(2.0), &mut NoObserver, None).unwrap()
+    linear::run(file, s, MemoryLimit::gib(2.0), &mut NoObserver, None).unwrap()
 }
 
 /// The value-consistency of the policy: where `V_q(x̂) > 0`, the policy's input `u` has
@@ -169,7 +169,7 @@ fn check_policy_on_reachable(file: &ModelFile, r: &Run) {
 
 /// A handful of closed-loop runs of the continuous model under the refined controller.
 fn check_monte_carlo(file: &ModelFile, r: &Run, runs: u64) -> gmdp_core::McSummary {
-    let controller = pipeline::refined_controller(
+    let controller = linear::refined_controller(
         file,
         Arc::new(r.abstraction.grid.clone()),
         Arc::new(r.dfa.clone()),
@@ -177,21 +177,21 @@ fn check_monte_carlo(file: &ModelFile, r: &Run, runs: u64) -> gmdp_core::McSumma
         Arc::new(r.synthesis.policy.clone()),
         r.abstraction.inputs.points().to_vec(),
         r.ball.clone(),
-        pipeline::cell_choice(r.settings.initial_cell),
+        r.settings.initial_cell,
         r.delta
             .relation
             .as_ref()
-            .map(|rel| pipeline::coupling_rule(file, &r.settings, &r.abstraction.grid, rel)),
+            .map(|rel| linear::coupling_rule(file, &r.settings, &r.abstraction.grid, rel).unwrap()),
     );
     let config = McConfig {
         runs,
         seed: 7,
         horizon: file.simulation.horizon,
         par: Par::Rayon,
-        params: pipeline::params_choice(file, false),
+        params: linear::params_choice(file, false),
     };
     let (_, x0) = &file.initial_states[0];
-    let s = pipeline::monte_carlo(file, &controller, Arc::new(r.dfa.clone()), x0, &config).unwrap();
+    let s = linear::monte_carlo(file, &controller, Arc::new(r.dfa.clone()), x0, &config).unwrap();
     assert_eq!(s.success + s.failure + s.discarded, runs);
     assert_eq!(s.discarded, 0, "leaving X is a failure, never a discard");
     assert!(s.p_empirical.is_some_and(|p| (0.0..=1.0).contains(&p)));
@@ -221,8 +221,8 @@ fn check_delta_order(file: &ModelFile, cells: &[usize]) -> (f64, f64) {
     let mut deltas = Vec::new();
     for mode in [GriddingMode::Exact, GriddingMode::Compatible] {
         let s = settings(file, mode, Some(cells.to_vec()), None);
-        let (grid, _) = pipeline::grid_and_inputs(file, &s).unwrap();
-        let rel = pipeline::relation(file, &s, &grid).unwrap();
+        let grid = linear::grid(file, &s).unwrap();
+        let rel = linear::relation(file, &s, &grid).unwrap();
         assert!(rel.verification.verified);
         deltas.push(rel.delta);
     }
@@ -354,7 +354,7 @@ fn the_readme_walk_through_model_runs() {
 fn coupled_dynamics_take_the_sparse_route_and_agree_with_the_tensor_route() {
     // carpark1d's dynamics embedded in a 2-D model whose second axis drives the first
     // (a coupling to a higher axis: no per-axis structure for the tensor operators).
-    let text = include_str!("../../data/carpark2d.toml")
+    let text = include_str!("../data/carpark2d.toml")
         .replace("A = [[0.9, 0.0], [0.0, 0.9]]", "A = [[0.9, 0.05], [0.0, 0.9]]");
     let coupled = ModelFile::parse(&text, "coupled").unwrap();
     let s = settings(&coupled, GriddingMode::Compatible, Some(vec![24, 24]), Some(20));
@@ -368,7 +368,7 @@ fn coupled_dynamics_take_the_sparse_route_and_agree_with_the_tensor_route() {
     let mut s = without_delta(settings(&plain, GriddingMode::Exact, Some(vec![16, 16]), Some(20)));
     let tensor = run(&plain, s.clone());
     assert_eq!(tensor.abstraction.route, "tensor");
-    let text = include_str!("../../data/carpark2d.toml")
+    let text = include_str!("../data/carpark2d.toml")
         .replace("A = [[0.9, 0.0], [0.0, 0.9]]", "A = [[0.9, 1e-300], [0.0, 0.9]]");
     let nearly = ModelFile::parse(&text, "nearly-plain").unwrap();
     let truncated = run(&nearly, s.clone());
@@ -390,11 +390,11 @@ fn coupled_dynamics_take_the_sparse_route_and_agree_with_the_tensor_route() {
 fn containing_and_best_in_eps_choices_follow_the_settings() {
     let file = load("carpark2d");
     let mut s = settings(&file, GriddingMode::Compatible, Some(vec![40, 40]), Some(10));
-    s.initial_cell = super::InitialCell::Containing;
-    assert_eq!(pipeline::cell_choice(s.initial_cell), CellChoice::Containing);
+    s.initial_cell = CellChoice::Containing;
+    assert_eq!(s.initial_cell, CellChoice::Containing);
     let r = run(&file, s);
     let i = &r.initial[0];
-    assert_eq!(i.under(super::InitialCell::Containing), i.containing);
+    assert_eq!(i.under(CellChoice::Containing), i.containing);
 }
 
 /// The robust domain of a linear model file: the domain proposition may fail exactly at the
@@ -406,12 +406,11 @@ fn the_domain_may_be_left_exactly_within_the_reach_of_its_faces() {
     let file = load("my-robot");
     let cells = vec![60, 150];
     let s = settings(&file, GriddingMode::Exact, Some(cells), Some(1));
-    let (grid, _) = pipeline::grid_and_inputs(&file, &s).unwrap();
-    let delta = pipeline::delta(&file, &s, &grid).unwrap();
-    let reach = pipeline::label_reach(&s, &delta).unwrap();
-    let axes = pipeline::output_axes(&file).unwrap();
-    let labels = pipeline::labelling(&file, &s, &grid, &axes, Some(reach.clone())).unwrap();
-    let dom = labels.propositions().iter().position(|p| p == pipeline::DOMAIN_PROPOSITION).unwrap();
+    let grid = linear::grid(&file, &s).unwrap();
+    let delta = linear::delta(&file, &s, &grid).unwrap();
+    let reach = linear::label_reach(&s, &delta).unwrap();
+    let labels = linear::labelling(&file, &s, &grid, Some(reach.clone())).unwrap();
+    let dom = labels.propositions().iter().position(|p| p == linear::DOMAIN_PROPOSITION).unwrap();
     let x = &file.model.state_space;
     let mut multi = [0usize; 2];
     let mut c = [0.0; 2];
@@ -429,7 +428,7 @@ fn the_domain_may_be_left_exactly_within_the_reach_of_its_faces() {
     assert!(near > 0 && far > 0);
     let mut interior = s.clone();
     interior.conventions.faces = abstraction::labels::LabelFaces::Interior;
-    let l2 = pipeline::labelling(&file, &interior, &grid, &axes, Some(reach)).unwrap();
+    let l2 = linear::labelling(&file, &interior, &grid, Some(reach)).unwrap();
     for cell in 0..grid.n_cells() {
         grid.multi_index(StateId::new(cell), &mut multi);
         assert!(!l2.status(dom, &multi).1);
@@ -449,7 +448,7 @@ fn the_coupled_cell_stays_related_along_closed_loop_runs() {
     for mode in [GriddingMode::Exact, GriddingMode::Compatible] {
         let r = run(&file, settings(&file, mode, Some(vec![80, 80]), Some(20)));
         let rel = r.delta.relation.as_ref().expect("δ computed");
-        let controller = pipeline::refined_controller(
+        let controller = linear::refined_controller(
             &file,
             Arc::new(r.abstraction.grid.clone()),
             Arc::new(r.dfa.clone()),
@@ -458,9 +457,9 @@ fn the_coupled_cell_stays_related_along_closed_loop_runs() {
             r.abstraction.inputs.points().to_vec(),
             r.ball.clone(),
             CellChoice::BestInEps,
-            Some(pipeline::coupling_rule(&file, &r.settings, &r.abstraction.grid, rel)),
+            Some(linear::coupling_rule(&file, &r.settings, &r.abstraction.grid, rel).unwrap()),
         );
-        let system = pipeline::concrete_system(&file).unwrap();
+        let system = linear::concrete_system(&file).unwrap();
         let (mut steps, mut left) = (0, 0);
         for run_id in 0..40u64 {
             let mut rng = gmdp_core::rng::seeded(1, run_id);

@@ -2,9 +2,10 @@
 
 use std::collections::BTreeMap;
 use std::process::Command;
-use std::time::Instant;
 
 use serde::Serialize;
+
+pub use scenarios::reproduce::StageClock;
 
 /// The rustc that compiled this binary (captured by the build script).
 pub const RUSTC_VERSION: &str = env!("SURROGATE_RUSTC_VERSION");
@@ -35,32 +36,6 @@ pub fn peak_rss_bytes() -> Option<u64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib * 1024)
-}
-
-/// Wall-clock times of named stages, in order.
-#[derive(Debug, Default)]
-pub struct StageClock {
-    stages: Vec<(String, f64)>,
-}
-
-impl StageClock {
-    /// Runs `f` as stage `name` and records its wall time.
-    pub fn time<T>(&mut self, name: &str, f: impl FnOnce() -> T) -> T {
-        let start = Instant::now();
-        let out = f();
-        self.stages.push((name.to_string(), start.elapsed().as_secs_f64()));
-        out
-    }
-
-    /// The recorded stages.
-    pub fn stages(&self) -> &[(String, f64)] {
-        &self.stages
-    }
-
-    /// Total recorded seconds.
-    pub fn total(&self) -> f64 {
-        self.stages.iter().map(|s| s.1).sum()
-    }
 }
 
 /// The manifest written next to every result.

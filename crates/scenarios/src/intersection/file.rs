@@ -16,17 +16,21 @@ use std::collections::BTreeMap;
 use serde::Deserialize;
 use toml::Spanned;
 
-use super::schema::{
-    Ctx, RawInitial, RawRelation, RawSimulation, RawSynthesis, gridding_word, label_faces_word,
-    relation_section, simulation_section, synthesis_section,
+use abstraction::LabelFaces;
+use pipeline::modelfile::ModelFileError;
+use pipeline::modelfile::schema::{
+    self, Ctx, RawInitial, RawRelation, RawSimulation, RawSynthesis, gridding_word,
+    label_faces_word, relation_section, simulation_section, synthesis_section,
 };
-use super::{DeltaSource, GriddingMode, InitialCell, LabelFaces, ModelFileError};
-use crate::conventions::NoiseReading;
-use crate::intersection::params::{
+use pipeline::{DeltaSource, Gridding};
+use synth::CellChoice;
+
+use super::gridding::PROPOSITIONS;
+use super::params::{
     AgentParams, EnvParams, InitialState, IntersectionParams, PaperNumbers, ProxyParams, Regions,
     SpecParams,
 };
-use crate::intersection::synthesis::PROPOSITIONS;
+use crate::conventions::NoiseReading;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -90,7 +94,7 @@ pub struct IntersectionFile {
     /// Cells per proxy axis (v_A, s_A, v_S, s_S).
     pub cells: Vec<usize>,
     /// Gridding mode.
-    pub gridding: GriddingMode,
+    pub gridding: Gridding,
     /// Label faces.
     pub labels: LabelFaces,
     /// ε.
@@ -104,7 +108,7 @@ pub struct IntersectionFile {
     /// Fixed sweep count.
     pub fixed_sweeps: Option<usize>,
     /// Initial-cell rule.
-    pub initial_cell: InitialCell,
+    pub initial_cell: CellChoice,
     /// Monte-Carlo runs.
     pub runs: u64,
     /// Horizon.
@@ -121,26 +125,25 @@ fn line_of(text: &str, at: usize) -> usize {
 
 /// Parses and validates an intersection-template file.
 pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileError> {
-    let raw: RawFile = toml::from_str(text).map_err(|e| ModelFileError {
-        file: origin.to_string(),
-        line: e.span().map(|s| line_of(text, s.start)),
-        field: "toml".into(),
-        message: e.message().trim().to_string(),
+    let raw: RawFile = toml::from_str(text).map_err(|e| {
+        ModelFileError::new(
+            origin,
+            e.span().map(|s| line_of(text, s.start)),
+            "toml",
+            e.message().trim(),
+        )
     })?;
-    let err = |span: std::ops::Range<usize>, field: &str, message: String| ModelFileError {
-        file: origin.to_string(),
-        line: Some(line_of(text, span.start)),
-        field: field.to_string(),
-        message,
+    let err = |span: std::ops::Range<usize>, field: &str, message: String| {
+        ModelFileError::new(origin, Some(line_of(text, span.start)), field, message)
     };
-    if *raw.format.get_ref() != super::schema::FORMAT {
+    if *raw.format.get_ref() != schema::FORMAT {
         return Err(err(
             raw.format.span(),
             "format",
             format!(
                 "unsupported format {} (this build reads format {})",
                 raw.format.get_ref(),
-                super::schema::FORMAT
+                schema::FORMAT
             ),
         ));
     }
@@ -157,8 +160,7 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
     let spec = SpecParams { formula: raw.spec.formula.get_ref().clone() };
     let spec_span = raw.spec.formula.span();
     let known: Vec<String> = PROPOSITIONS.iter().map(|s| s.to_string()).collect();
-    if let Some(bad) =
-        super::schema::identifiers(&spec.formula).into_iter().find(|id| !known.contains(id))
+    if let Some(bad) = schema::identifiers(&spec.formula).into_iter().find(|id| !known.contains(id))
     {
         return Err(err(
             spec_span.clone(),
@@ -175,7 +177,7 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
             "spec.formula",
             format!(
                 "'{}' is not an scLTL formula: {} at column {}",
-                super::schema::abbreviate(&spec.formula),
+                schema::abbreviate(&spec.formula),
                 e.message(),
                 e.column()
             ),
@@ -184,7 +186,7 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
     // The automaton too (bounded: a formula whose automaton exceeds the caps is refused here,
     // not when a synthesis starts).
     if let Err(e) = synth::Dfa::from_formula_text(&spec.formula, &known) {
-        let shown = super::schema::abbreviate(&spec.formula);
+        let shown = schema::abbreviate(&spec.formula);
         return Err(err(spec_span.clone(), "spec.formula", format!("'{shown}': {e}")));
     }
     let mut initial_states = Vec::new();
@@ -220,13 +222,12 @@ pub fn parse(text: &str, origin: &str) -> Result<IntersectionFile, ModelFileErro
             format!("model.{}", e.field)
         };
         let path: Vec<&str> = field.split('.').map(|k| k.split('[').next().unwrap_or(k)).collect();
-        let line = super::schema::line_of_path(text, &path)
-            .unwrap_or_else(|| line_of(text, model_span.start));
-        ModelFileError { file: origin.to_string(), line: Some(line), field, message: e.message }
+        let line =
+            schema::line_of_path(text, &path).unwrap_or_else(|| line_of(text, model_span.start));
+        ModelFileError::new(origin, Some(line), field, e.message)
     })?;
     for (i, s) in params.initial_states.iter().enumerate() {
-        let domain =
-            crate::intersection::Intersection::new(params.clone(), reading).proxy_state_space();
+        let domain = super::Intersection::new(params.clone(), reading).proxy_state_space();
         if let Some(axis) = domain.first_violation(&s.proxy) {
             return Err(err(
                 raw.initial_states.get_ref()[i].get_ref().state.span(),

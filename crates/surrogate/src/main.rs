@@ -1,5 +1,5 @@
 //! The `surrogate` command-line tool.
 
 fn main() {
-    std::process::exit(scenarios::cli::main());
+    std::process::exit(surrogate::main());
 }

@@ -37,32 +37,31 @@
 //! continues from it bit-identically. `--save DIR` and `--checkpoint DIR` refuse to write
 //! into an existing, non-empty folder without `--force` (`--resume` reuses its checkpoint
 //! folder by design), and both are checked writable before any work. `--save` writes the
-//! folder as a unit ([`crate::folder`]): a kill leaves the old or the new controller, never a
+//! folder as a unit ([`pipeline::folder`]): a kill leaves the old or the new controller, never a
 //! mix; `--force` replaces only a folder that holds nothing but a saved controller.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use abstraction::memory::MemoryLimit;
+use abstraction::{LabelFaces, MemoryLimit};
 use anyhow::Context;
-use gmdp_core::{CellDelta, ConstCellDelta, Par};
+use gmdp_core::Par;
+use pipeline::checkpoint::{self, CheckpointWriter};
+use pipeline::folder::Staging;
+use pipeline::linear::{self, Overrides, Run, Settings};
+use pipeline::modelfile::{ModelFile, SpecSource};
+use pipeline::soundness::{self, Conventions, RefinementKind};
+use pipeline::words::parse_cell_choice;
+use pipeline::{DeltaSource, Gridding, PipelineError, saved};
+use scenarios::conventions::NoiseReading;
+use scenarios::intersection::Intersection;
+use scenarios::intersection::chain::{self as case_chain, CaseSettings, SaveInfo};
+use scenarios::intersection::file::IntersectionFile;
+use scenarios::registry::{self, Source};
 use serde_json::{Value, json};
-use synth::{
-    CellChoice, Dfa, Observer, Stopping, SynthConfig, SynthState, Synthesis, initial_value,
-    synthesize_from,
-};
+use synth::{CellChoice, Observer, Stopping, SynthConfig, SynthState, Synthesis};
 
 use super::common::{self, bad_input, out};
-use crate::conventions::NoiseReading;
-use crate::folder::Staging;
-use crate::intersection::Intersection;
-use crate::intersection::synthesis::{self as glue, SaveInfo};
-use crate::modelfile::checkpoint::{self, CheckpointWriter};
-use crate::modelfile::intersection::IntersectionFile;
-use crate::modelfile::pipeline::{self, Overrides, Run, Settings};
-use crate::modelfile::{DeltaSource, InitialCell, LabelFaces, ModelFile, SpecSource, saved};
-use crate::registry::{self, Source};
-use crate::soundness::{self, Conventions, FirstLetter, ReachSource, RefinementKind};
 
 /// Per-axis cell counts (an alias so that clap parses `a,b,c,d` as one value).
 pub type Counts = Vec<usize>;
@@ -197,67 +196,12 @@ impl Args {
 
 /// Parses `--initial`.
 pub fn parse_initial(text: &str) -> anyhow::Result<CellChoice> {
-    match text {
-        "containing" => Ok(CellChoice::Containing),
-        "best-in-eps" | "best" => Ok(CellChoice::BestInEps),
-        other => Err(bad_input(format!(
-            "--initial: unknown convention '{other}' (expected containing or best-in-eps)"
-        ))),
-    }
-}
-
-/// `--delta`, parsed.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum DeltaChoice {
-    /// δ = 0.
-    None,
-    /// Computed from the scenario's relations.
-    Computed,
-    /// A constant.
-    Const(f64),
-}
-
-impl DeltaChoice {
-    /// The text form.
-    pub fn describe(&self) -> String {
-        match self {
-            DeltaChoice::None => "none".into(),
-            DeltaChoice::Computed => "computed".into(),
-            DeltaChoice::Const(x) => format!("const:{x}"),
-        }
-    }
-
-    fn source(self) -> DeltaSource {
-        match self {
-            DeltaChoice::None => DeltaSource::None,
-            DeltaChoice::Computed => DeltaSource::Computed,
-            DeltaChoice::Const(x) => DeltaSource::Const(x),
-        }
-    }
-
-    fn of_source(d: DeltaSource) -> Self {
-        match d {
-            DeltaSource::None => DeltaChoice::None,
-            DeltaSource::Computed => DeltaChoice::Computed,
-            DeltaSource::Const(x) => DeltaChoice::Const(x),
-        }
-    }
+    parse_cell_choice(text).map_err(|e| bad_input(format!("--initial: {e}")))
 }
 
 /// Parses `--delta`.
-pub fn parse_delta(text: &str) -> anyhow::Result<DeltaChoice> {
-    match text {
-        "none" => Ok(DeltaChoice::None),
-        "computed" => Ok(DeltaChoice::Computed),
-        other => match other.strip_prefix("const:") {
-            Some(v) => common::parse_probability(v)
-                .map(DeltaChoice::Const)
-                .map_err(|e| bad_input(format!("--delta: {e}"))),
-            None => Err(bad_input(format!(
-                "--delta: unknown δ '{other}' (expected none, computed or const:X with X in [0, 1])"
-            ))),
-        },
-    }
+pub fn parse_delta(text: &str) -> anyhow::Result<DeltaSource> {
+    DeltaSource::parse(text).map_err(|e| bad_input(format!("--delta: {e}")))
 }
 
 fn memory_limit(gib: f64) -> MemoryLimit {
@@ -307,12 +251,13 @@ fn prepare_outputs(args: &Args, fingerprint: &str, stopping: Stopping) -> anyhow
 
 /// A resume state that does not fit the run is the user's input (exit code 2), named with
 /// the checkpoint file.
-fn resume_error(args: &Args, e: anyhow::Error) -> anyhow::Error {
-    match (e.downcast_ref::<synth::SynthError>(), &args.checkpoint) {
-        (Some(synth::SynthError::BadResume { .. }), Some(dir)) => {
-            bad_input(format!("--resume: {}: {e}", checkpoint::state_path(dir).display()))
-        }
-        _ => e,
+fn resume_error(args: &Args, e: PipelineError) -> anyhow::Error {
+    match (&e, &args.checkpoint) {
+        (
+            PipelineError::Synth { source: source @ synth::SynthError::BadResume { .. }, .. },
+            Some(dir),
+        ) => bad_input(format!("--resume: {}: {source}", checkpoint::state_path(dir).display())),
+        _ => e.into(),
     }
 }
 
@@ -394,11 +339,7 @@ pub fn model_overrides(args: &Args, file: &ModelFile) -> anyhow::Result<Override
         return Err(bad_input("--grid-margin: applies to the intersection case study"));
     }
     let gridding = super::common::parse_gridding_arg(args.gridding.as_deref())?;
-    let initial_cell = match args.initial.as_deref().map(parse_initial).transpose()? {
-        None => None,
-        Some(CellChoice::Containing) => Some(InitialCell::Containing),
-        Some(CellChoice::BestInEps) => Some(InitialCell::BestInEps),
-    };
+    let initial_cell = args.initial.as_deref().map(parse_initial).transpose()?;
     if let Some(t) = args.threshold
         && !(t > 0.0 && t < 1.0)
     {
@@ -408,7 +349,7 @@ pub fn model_overrides(args: &Args, file: &ModelFile) -> anyhow::Result<Override
         cells: args.cells.clone(),
         gridding,
         epsilon: args.eps,
-        delta: args.delta.as_deref().map(parse_delta).transpose()?.map(DeltaChoice::source),
+        delta: args.delta.as_deref().map(parse_delta).transpose()?,
         sweeps: args.sweeps,
         threshold: args.threshold,
         max_sweeps: args.max_sweeps,
@@ -468,7 +409,7 @@ pub fn model_summary(
                 "p_containing": value_json(i.containing),
                 "p_best_in_eps": value_json(i.best_in_eps),
                 "cell": v.and_then(|v| v.cell).map(|c| c.index()),
-                "cell_centre": v.and_then(|v| v.cell).map(|c| glue::centre_of(&run.abstraction.grid, c)),
+                "cell_centre": v.and_then(|v| v.cell).map(|c| case_chain::centre_of(&run.abstraction.grid, c)),
                 "dfa_state": v.map(|v| v.dfa_state.index()),
                 "first_input": v.and_then(|v| v.input).map(|u| inputs[u.index()].clone()),
                 "p_upper": i.upper,
@@ -484,8 +425,8 @@ pub fn model_summary(
             "invariance_ratio": r.verification.invariance_ratio,
             "output_margin": r.verification.output_margin,
             "lambda": r.lambda,
-            "D": pipeline::matrix_rows(&r.d),
-            "G": pipeline::matrix_rows(&r.g),
+            "D": linear::matrix_rows(&r.d),
+            "G": linear::matrix_rows(&r.g),
         })
     });
     let sccs = sccs_json(&run.synthesis.lower_sccs);
@@ -509,7 +450,7 @@ pub fn model_summary(
         "wall_s": wall_s,
         "p_robust_by_initial": { "containing": containing, "best-in-eps": best },
         "first_input": first_input,
-        "delta_source": pipeline::delta_source_name(s.delta),
+        "delta_source": s.delta.name(),
         "relation": relation,
         "guarantee": voids.is_empty(),
         "not_a_guarantee": voids,
@@ -520,14 +461,14 @@ pub fn model_summary(
         "quirk_grid_std_devs": s.quirk_grid_std_devs,
         "scenario": file.name,
         "model_file": file.origin,
-        "gridding": pipeline::gridding_name(s.gridding),
+        "gridding": s.gridding.name(),
         "truncation": s.truncation,
         "route": run.abstraction.route,
         "cells": run.abstraction.grid.counts(),
         "n_cells": run.abstraction.grid.n_cells(),
         "n_inputs": inputs.len(),
         "eps": s.epsilon,
-        "initial": pipeline::initial_cell_name(s.initial_cell),
+        "initial": s.initial_cell.as_str(),
         "initial_ball": if run.delta.relation.is_some() { "relation ellipsoid ‖x − x̂‖_D ≤ ε" } else { "Euclidean ball ‖x − x̂‖ ≤ ε" },
         "formula": match &file.spec { SpecSource::Formula(f) => json!(f), SpecSource::Dfa(_) => Value::Null },
         "dfa_states": run.dfa.n_states(),
@@ -555,7 +496,7 @@ pub fn run_model(args: &Args, file: &ModelFile, text: &str) -> anyhow::Result<(V
     let Outputs { stage, resume } = prepare_outputs(args, &fingerprint, settings.stopping)?;
     let resumed_at = resume.as_ref().map(sweeps_done);
     let mut obs = observer(args, &fingerprint)?;
-    let run = pipeline::run(file, settings, memory_limit(args.memory_limit_gib), &mut obs, resume)
+    let run = linear::run(file, settings, memory_limit(args.memory_limit_gib), &mut obs, resume)
         .map_err(|e| resume_error(args, e))?;
     let mut summary =
         model_summary(file, &run, args, resumed_at.is_some(), start.elapsed().as_secs_f64());
@@ -564,7 +505,7 @@ pub fn run_model(args: &Args, file: &ModelFile, text: &str) -> anyhow::Result<(V
     obj.insert("sweeps_this_run".into(), json!(obs.sweeps));
     obj.insert("checkpoints_written".into(), json!(obs.writer.as_ref().map(|w| w.written)));
     if let (Some(dir), Some(stage)) = (&args.save, stage) {
-        saved::save(stage, file, text, &run, &summary)
+        linear::saved::save(stage, file, text, &run, &summary)
             .with_context(|| format!("--save {}", dir.display()))?;
     }
     Ok((summary, run))
@@ -655,20 +596,19 @@ struct IntersectionOpts {
     case: Intersection,
     label: String,
     cells: Option<Vec<usize>>,
-    gridding: String,
-    labels: String,
+    gridding: Gridding,
     eps: f64,
-    delta: DeltaChoice,
+    delta: DeltaSource,
     initial: CellChoice,
     stopping: Stopping,
     conventions: Conventions,
 }
 
-/// The soundness conventions of the command line (labels from `labels`, the others from
+/// The soundness conventions of the command line (label faces from `labels`, the others from
 /// their flags; defaults: the sound ones).
-fn conventions_of(args: &Args, labels: &str) -> anyhow::Result<Conventions> {
+fn conventions_of(args: &Args, labels: LabelFaces) -> anyhow::Result<Conventions> {
     let mut c = Conventions::SOUND;
-    c.faces = soundness::parse_faces(labels)?;
+    c.faces = labels;
     if let Some(r) = args.refinement.as_deref() {
         c.refinement = soundness::parse_refinement(r)?;
     }
@@ -693,26 +633,17 @@ fn intersection_opts(
         Some(f) => Intersection::new(f.params.clone(), reading),
         None => Intersection::builtin(reading),
     };
-    let gridding = args.gridding.clone().unwrap_or_else(|| {
-        file.map_or("exact", |f| pipeline::gridding_name(f.gridding)).to_string()
-    });
-    let labels = args.labels.clone().unwrap_or_else(|| {
-        match file.map(|f| f.labels) {
-            Some(LabelFaces::Interior) => "interior",
-            _ => "all-faces",
-        }
-        .to_string()
-    });
+    let labels = match args.labels.as_deref() {
+        Some(word) => soundness::parse_faces(word)?,
+        None => file.map_or(LabelFaces::All, |f| f.labels),
+    };
     let delta = match args.delta.as_deref() {
         Some(d) => parse_delta(d)?,
-        None => file.map_or(DeltaChoice::Computed, |f| DeltaChoice::of_source(f.delta)),
+        None => file.map_or(DeltaSource::Computed, |f| f.delta),
     };
     let initial = match args.initial.as_deref() {
         Some(i) => parse_initial(i)?,
-        None => match file.map(|f| f.initial_cell) {
-            Some(InitialCell::Containing) => CellChoice::Containing,
-            _ => CellChoice::BestInEps,
-        },
+        None => file.map_or(CellChoice::BestInEps, |f| f.initial_cell),
     };
     let threshold = args.threshold.or(file.map(|f| f.threshold)).unwrap_or(1e-6);
     let max_sweeps = args.max_sweeps.or(file.map(|f| f.max_sweeps)).unwrap_or(10_000);
@@ -725,13 +656,16 @@ fn intersection_opts(
         Some(n) => Stopping::Sweeps(n),
         None => Stopping::Converge { threshold, max_sweeps },
     };
-    let conventions = conventions_of(args, &labels)?;
+    let conventions = conventions_of(args, labels)?;
+    let gridding = match args.gridding.as_deref() {
+        Some(word) => common::parse_gridding(word)?,
+        None => file.map_or(Gridding::Exact, |f| f.gridding),
+    };
     Ok(IntersectionOpts {
         case,
         label: file.map_or("intersection".to_string(), |f| f.name.clone()),
         cells: args.cells.clone().or(file.map(|f| f.cells.clone())),
         gridding,
-        labels,
         eps: args.eps.or(file.map(|f| f.epsilon)).unwrap_or(0.2),
         delta,
         initial,
@@ -747,29 +681,40 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let choice = o.initial;
     let delta_choice = o.delta;
     let conv = o.conventions;
-    let mut setup = glue::AbstractionSetup::parse(
-        case,
-        &o.cells,
-        &o.gridding,
-        &o.labels,
-        o.eps,
-        args.memory_limit_gib,
-    )?;
-    setup.margin = args.grid_margin;
+    let counts = o.cells.clone().unwrap_or_else(|| case_chain::DEFAULT_CELLS.to_vec());
+    if counts.len() != 4 {
+        return Err(bad_input(format!(
+            "--cells: the intersection proxy has 4 axes (v_A, s_A, v_S, s_S), got {} count(s)",
+            counts.len()
+        )));
+    }
+    let settings = CaseSettings {
+        counts,
+        margin: args.grid_margin,
+        gridding: o.gridding,
+        epsilon: o.eps,
+        relation_epsilon: o.eps,
+        delta: delta_choice,
+        delta2_norm: args.delta2_norm,
+        conventions: conv,
+        memory_limit_gib: args.memory_limit_gib,
+    };
     let config =
         SynthConfig { stopping: o.stopping, upper_bound: args.upper_bound, par: Par::Rayon };
+    let gridding = o.gridding.name();
+    let labels = soundness::faces_name(conv.faces);
     let fingerprint = format!(
         "intersection {} | params {} | reading {} | cells {:?} | margin {} | gridding {} | labels {} | reach {} | eps {:e} | delta {} | delta2 {} | {:?} | upper {}",
         o.label,
         saved::fingerprint(format!("{:?}", case.params()).as_bytes()),
         case.reading().as_str(),
-        setup.counts,
-        setup.margin,
-        o.gridding,
-        o.labels,
+        settings.counts,
+        settings.margin,
+        gridding,
+        labels,
         conv.reach.as_str(),
         o.eps,
-        delta_choice.describe(),
+        delta_choice.name(),
         args.delta2_norm.as_str(),
         o.stopping,
         args.upper_bound
@@ -781,50 +726,18 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     // The automaton first: a formula whose automaton is too large is refused before the
     // abstraction is built.
     let formula = case.params().spec.formula.clone();
-    let propositions: Vec<String> = glue::PROPOSITIONS.iter().map(|p| p.to_string()).collect();
-    let dfa = Dfa::from_formula_text(&formula, &propositions).map_err(|e| {
+    let dfa = case_chain::automaton(case).map_err(|e| {
         bad_input(format!(
             "{}: spec.formula: '{formula}': {e}",
             file.map_or("data/intersection.toml", |f| f.origin.as_str())
         ))
     })?;
-    // The gridding relation first: its ellipsoid gives the labels' reach and the coupling.
-    let relation = match delta_choice {
-        DeltaChoice::Computed => Some(
-            crate::intersection::gridding::delta3(case, &setup.counts, setup.mode, setup.eps)
-                .context("δ₃ (gridding relation)")?,
-        ),
-        _ => None,
-    };
-    if conv.reach == ReachSource::Relation
-        && let Some(rel) = &relation
-    {
-        setup.reach = rel.reach();
-    }
-    let abs = glue::build_abstraction(case, &setup).context("building the abstraction")?;
-    let (delta, delta_parts, relation_d): (
-        Box<dyn CellDelta>,
-        Value,
-        Option<nalgebra::DMatrix<f64>>,
-    ) = match (delta_choice, &relation) {
-        (DeltaChoice::Const(x), _) => (Box::new(ConstCellDelta(x)), Value::Null, None),
-        (DeltaChoice::Computed, Some(rel)) => {
-            let (d, parts, rel_d) = glue::computed_delta(case, rel, &abs, args.delta2_norm)?;
-            (d, parts, Some(rel_d))
-        }
-        _ => (Box::new(ConstCellDelta(0.0)), Value::Null, None),
-    };
-    let coupling_a_bar = relation.as_ref().map(|rel| {
-        let problem =
-            crate::intersection::gridding::gridding_problem(case, &abs.grid, setup.mode, setup.eps)
-                .expect("the problem was built for the relation");
-        problem.closed_loop(&rel.g, rel.k.as_ref())
-    });
+    // The chain: the gridding relation (its ellipsoid gives the labels' reach and the
+    // coupling), the abstraction, δ lifted to the cells, the relation's ball.
+    let prepared = case_chain::prepare(case, &settings)?;
+    let abs = &prepared.abstraction;
     let build_s = start.elapsed().as_secs_f64();
-    let n_active = dfa.sweep_order().iter().map(|s| s.states.len()).sum();
-    let memory_bytes =
-        synth::memory_estimate(abs.grid.n_cells(), abs.inputs.len(), n_active, args.upper_bound)
-            + abs.operator.scratch_bytes();
+    let memory_bytes = prepared.synthesis_memory_bytes(&dfa, args.upper_bound);
     let limit_bytes = (args.memory_limit_gib * (1u64 << 30) as f64) as u64;
     if memory_bytes > limit_bytes {
         return Err(bad_input(format!(
@@ -834,43 +747,33 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         )));
     }
     let t_synth = Instant::now();
-    let result: Synthesis = synthesize_from(
-        abs.operator.as_ref(),
-        abs.labels.as_ref(),
+    let result: Synthesis = case_chain::synthesize(
+        &prepared,
+        &abs.labels,
         &dfa,
-        delta.as_ref(),
+        prepared.delta.as_ref(),
         &config,
         &mut obs,
         resume,
     )
-    .map_err(|e| resume_error(args, e.into()))?;
+    .map_err(|e| resume_error(args, e))?;
     let synth_s = t_synth.elapsed().as_secs_f64();
 
     // Best-in-ε looks only at related cells: the relation's D-ellipsoid when δ is computed.
-    let ball = crate::modelfile::pipeline::relation_ball(&abs.grid, o.eps, relation_d.as_ref());
-    let props = dfa.propositions().to_vec();
-    let value_at = |values: &synth::ValueField, c: CellChoice, x0: &[f64]| match conv.first_letter {
-        FirstLetter::Concrete => initial_value(
+    let value_at = |values: &synth::ValueField, c: CellChoice, x0: &[f64]| {
+        case_chain::value_at(
+            case,
+            &prepared,
+            &abs.labels,
             &dfa,
             values,
             &result.policy,
-            &abs.grid,
-            &ball,
+            conv.first_letter,
             c,
             x0,
-            glue::output_letter(case, x0, &props),
-        ),
-        FirstLetter::WorstOverEps => synth::initial_value_unknown_letter(
-            &dfa,
-            abs.labels.as_ref(),
-            values,
-            &result.policy,
-            &abs.grid,
-            &ball,
-            c,
-            x0,
-        ),
+        )
     };
+    let inputs = abs.inputs.points();
     let mut initial_states = Vec::new();
     let mut p_robust = Vec::new();
     let mut p_upper = Vec::new();
@@ -878,7 +781,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     for s in &case.params().initial_states {
         let iv = value_at(&result.lower, choice, &s.proxy);
         let up = result.upper.as_ref().and_then(|u| value_at(u, choice, &s.proxy));
-        let u = iv.and_then(|v| v.input).map(|i| abs.inputs[i.index()].clone());
+        let u = iv.and_then(|v| v.input).map(|i| inputs[i.index()].clone());
         let cell = iv.and_then(|v| v.cell);
         p_robust.push(iv.map(|v| v.value));
         p_upper.push(up.map(|v| v.value));
@@ -887,7 +790,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "name": s.name,
             "x0": s.proxy,
             "cell": cell.map(|c| c.index()),
-            "cell_centre": cell.map(|c| glue::centre_of(&abs.grid, c)),
+            "cell_centre": cell.map(|c| case_chain::centre_of(&abs.grid, c)),
             "p_robust": iv.map(|v| v.value),
             "p_upper": up.map(|v| v.value),
             "dfa_state": iv.map(|v| v.dfa_state.index()),
@@ -907,55 +810,50 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     }
     // The guarantee: computed δ with a verified relation and the sound conventions.
     let mut voids = conv.voids();
-    match (&delta_choice, &relation) {
-        (DeltaChoice::Computed, Some(rel)) if rel.verification.verified => {}
-        (DeltaChoice::Computed, _) => voids.push("the gridding relation did not verify".into()),
+    match (&delta_choice, &prepared.relation) {
+        (DeltaSource::Computed, Some(rel)) if rel.verification.verified => {}
+        (DeltaSource::Computed, _) => voids.push("the gridding relation did not verify".into()),
         _ => voids.push(format!(
             "δ = {}: not the relations' δ, nothing transfers to the concrete system",
-            delta_choice.describe()
+            delta_choice.name()
         )),
     }
-    if conv.refinement == RefinementKind::Coupled && coupling_a_bar.is_none() {
+    let coupled = prepared.coupling_a_bar.is_some();
+    if conv.refinement == RefinementKind::Coupled && !coupled {
         voids.push(
             "coupled refinement without a computed relation: the controller falls back to per-step"
                 .into(),
         );
     }
     let guarantee = voids.is_empty();
-    let vanishing: Vec<Value> = abs_region_status(&abs);
+    let vanishing: Vec<Value> = regions_json(&abs.labels);
     let sccs = sccs_json(&result.lower_sccs);
-    let label_reach: Vec<f64> = setup.reach.clone().unwrap_or_else(|| vec![o.eps; 4]);
-    let settings = json!({
+    let label_reach: Vec<f64> = prepared.reach.clone().unwrap_or_else(|| vec![o.eps; 4]);
+    let delta = prepared.delta.as_ref();
+    let settings_json = json!({
         "reading": case.reading().as_str(),
-        "gridding": o.gridding,
-        "labels": o.labels,
+        "gridding": gridding,
+        "labels": labels,
         "label_reach": conv.reach.as_str(),
         "label_reach_values": label_reach,
         "first_letter": conv.first_letter.as_str(),
-        "refinement": if coupling_a_bar.is_some() { conv.refinement.as_str() } else { "per-step" },
+        "refinement": if coupled { conv.refinement.as_str() } else { "per-step" },
         "eps": o.eps,
-        "delta": delta_choice.describe(),
-        "delta_parts": delta_parts,
+        "delta": delta_choice.name(),
+        "delta_parts": prepared.delta_parts,
         "initial": choice.as_str(),
         "delta_range": [delta.min(), delta.max()],
-        "relation_d": relation_d.as_ref().map(glue::relation_d_json),
-        "coupling_a_bar": coupling_a_bar.as_ref().map(glue::relation_d_json),
         "guarantee": guarantee,
         "not_a_guarantee": voids,
     });
     if let (Some(dir), Some(stage)) = (&args.save, stage) {
-        let info = SaveInfo {
-            scenario: o.label.clone(),
-            formula: formula.clone(),
-            settings: settings.clone(),
-            model_fingerprint: glue::params_fingerprint(case),
-        };
-        glue::save(stage, &info, &abs.grid, &abs.inputs, abs.labels.as_ref(), &dfa, &result)
+        let info = SaveInfo { scenario: o.label.clone(), settings: settings_json.clone() };
+        case_chain::save(stage, case, &info, &prepared, &dfa, &result)
             .with_context(|| format!("--save {}", dir.display()))?;
     }
     let wall_s = start.elapsed().as_secs_f64();
     if args.json {
-        let v = json!({
+        let mut v = json!({
             "p_robust": p_robust,
             "first_input": first_input,
             "sweeps": result.sweeps,
@@ -963,7 +861,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "stop_reason": result.stop.as_str(),
             "delta_range": [delta.min(), delta.max()],
             "wall_s": wall_s,
-            "delta_parts": delta_parts,
+            "delta_parts": prepared.delta_parts,
             "p_robust_by_initial": by_convention,
             "guarantee": guarantee,
             "not_a_guarantee": voids,
@@ -973,15 +871,15 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "scenario": o.label,
             "model_file": file.map(|f| f.origin.clone()),
             "reading": case.reading().as_str(),
-            "gridding": o.gridding,
-            "labels": o.labels,
+            "gridding": gridding,
+            "labels": labels,
             "eps": o.eps,
-            "delta": delta_choice.describe(),
+            "delta": delta_choice.name(),
             "initial": choice.as_str(),
             "cells": abs.grid.counts(),
-            "grid_margin": setup.margin,
+            "grid_margin": settings.margin,
             "n_cells": abs.grid.n_cells(),
-            "n_inputs": abs.inputs.len(),
+            "n_inputs": inputs.len(),
             "formula": formula,
             "propositions": dfa.propositions(),
             "initial_states": initial_states,
@@ -996,18 +894,22 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "checkpoint": args.checkpoint.as_ref().map(|d| d.display().to_string()),
             "saved": args.save.as_ref().map(|d| d.display().to_string()),
         });
+        let notes = abs.labels.region_notes();
+        if !notes.is_empty() {
+            v["region_notes"] = json!(notes);
+        }
         out(serde_json::to_string(&v)?);
     } else {
         out(format!(
             "scenario {} | reading {} | gridding {} | labels {} (reach {} {:?}) | ε {} | δ {} ∈ [{:.4}, {:.4}] | initial {} | refinement {}",
             o.label,
             case.reading(),
-            o.gridding,
-            o.labels,
+            gridding,
+            labels,
             conv.reach.as_str(),
             label_reach.iter().map(|r| (r * 1e4).round() / 1e4).collect::<Vec<_>>(),
             o.eps,
-            delta_choice.describe(),
+            delta_choice.name(),
             delta.min(),
             delta.max(),
             choice.as_str(),
@@ -1017,7 +919,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "grid {:?} = {} cells × {} inputs | {} sweeps, {} (residual {:.3e}) | build {:.2} s, synthesis {:.2} s",
             abs.grid.counts(),
             abs.grid.n_cells(),
-            abs.inputs.len(),
+            inputs.len(),
             result.sweeps,
             result.stop.as_str(),
             result.stop.residual(),
@@ -1047,6 +949,9 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         for line in soundness::not_a_guarantee_lines(&voids) {
             out(line);
         }
+        for n in abs.labels.region_notes() {
+            out(format!("note: {n}"));
+        }
         if resumed {
             out(format!(
                 "resumed from the checkpoint in {}",
@@ -1062,8 +967,9 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
 
 /// The `regions` JSON key: per proposition whether it vanishes (no cell is surely inside)
 /// or covers everything (no cell is surely outside) under the labels' reach.
-fn abs_region_status(abs: &glue::Abstraction) -> Vec<Value> {
-    abs.region_status
+fn regions_json(labels: &abstraction::EpsLabelling) -> Vec<Value> {
+    labels
+        .region_status()
         .iter()
         .map(|r| json!({ "name": r.name, "never_certain": r.never_certain, "never_excluded": r.never_excluded }))
         .collect()
@@ -1095,9 +1001,9 @@ mod tests {
         assert_eq!(parse_initial("containing").unwrap(), CellChoice::Containing);
         assert_eq!(parse_initial("best-in-eps").unwrap(), CellChoice::BestInEps);
         assert!(parse_initial("nearest").unwrap_err().to_string().contains("--initial"));
-        assert_eq!(parse_delta("none").unwrap(), DeltaChoice::None);
-        assert_eq!(parse_delta("computed").unwrap(), DeltaChoice::Computed);
-        assert_eq!(parse_delta("const:0.15").unwrap(), DeltaChoice::Const(0.15));
+        assert_eq!(parse_delta("none").unwrap(), DeltaSource::None);
+        assert_eq!(parse_delta("computed").unwrap(), DeltaSource::Computed);
+        assert_eq!(parse_delta("const:0.15").unwrap(), DeltaSource::Const(0.15));
         let e = parse_delta("const:1.5").unwrap_err();
         assert!(e.to_string().contains("--delta") && e.to_string().contains("1.5"), "{e}");
         assert!(parse_delta("big").unwrap_err().to_string().contains("'big'"));

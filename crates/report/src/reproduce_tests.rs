@@ -1,6 +1,11 @@
 //! The pipeline on a tiny grid: report and JSON agree, and the guarantee holds in simulation.
 
-use super::*;
+use pipeline::Gridding;
+use scenarios::reproduce::Quiet;
+use scenarios::reproduce::results::Results;
+
+use crate::reproduce::{Options, run};
+use crate::tables::table;
 
 #[test]
 fn tiny_pipeline_report_matches_json_and_bounds_hold() {
@@ -9,15 +14,16 @@ fn tiny_pipeline_report_matches_json_and_bounds_hold() {
         results_root: root.clone(),
         name: Some("tiny".into()),
         force: true,
-        quiet: true,
-        cells: vec![20, 24, 20, 36],
-        runs: 300,
-        seed: 7,
-        gridding: abstraction::kernel::GriddingMode::Exact,
-        memory_limit_gib: 2.0,
         command: vec!["test".into()],
+        computation: scenarios::reproduce::Options {
+            cells: vec![20, 24, 20, 36],
+            runs: 300,
+            seed: 7,
+            gridding: Gridding::Exact,
+            memory_limit_gib: 2.0,
+        },
     };
-    let (dir, results) = run(&opts).unwrap();
+    let (dir, results) = run(&opts, &Quiet).unwrap();
     for f in ["report.md", "results.json", "manifest.json"] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
@@ -77,7 +83,7 @@ fn tiny_pipeline_report_matches_json_and_bounds_hold() {
     }
     // A second run with the same name refuses without --force.
     let again = Options { force: false, ..opts };
-    let err = run(&again).unwrap_err();
+    let err = run(&again, &Quiet).unwrap_err();
     assert!(format!("{err:#}").contains("--force"), "{err:#}");
     std::fs::remove_dir_all(&root).unwrap();
 }
@@ -96,7 +102,7 @@ fn docs_tables_match_committed_results() {
             continue;
         };
         let results: Results = serde_json::from_str(&text).unwrap();
-        let table = results.table();
+        let table = table(&results);
         assert!(page.contains(&table), "docs/reproduction.md lacks the table of {run}:\n{table}");
         let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
         assert!(report.contains(&table), "docs/results/{run}/report.md lacks its table");

@@ -29,13 +29,13 @@ use relations::{Counterexample, DeltaNorm, Inclusion};
 use serde_json::{Value, json};
 
 use super::common::{self, bad_input, out};
-use crate::conventions::NoiseReading;
-use crate::intersection::Intersection;
-use crate::intersection::deltas::{
+use scenarios::conventions::NoiseReading;
+use scenarios::intersection::Intersection;
+use scenarios::intersection::deltas::{
     Delta2Grid, InclusionSetup, delta1_per_input, delta2_field, env_var_name, proxy_contract,
     proxy_var_name,
 };
-use crate::registry::ScenarioName;
+use scenarios::registry::ScenarioName;
 
 /// Arguments of `surrogate deltas`.
 #[derive(Debug, clap::Args)]
@@ -123,7 +123,7 @@ pub struct Computed {
     verdict: Inclusion,
     setup: InclusionSetup,
     contract: Option<agc::ProxyContract>,
-    delta1: Vec<crate::intersection::deltas::Delta1Row>,
+    delta1: Vec<scenarios::intersection::deltas::Delta1Row>,
     delta1_max: f64,
     delta2_max: f64,
     grid: Delta2Grid,
@@ -140,7 +140,7 @@ pub struct Computed {
 pub fn compute(args: &Args) -> anyhow::Result<Computed> {
     let scenario = ScenarioName::parse(&args.scenario)?;
     if scenario != ScenarioName::Intersection {
-        return Err(scenario.intersection_only("the behavioural inclusion with δ₁ and δ₂"));
+        return Err(scenario.intersection_only("the behavioural inclusion with δ₁ and δ₂").into());
     }
     compute_for(&Intersection::builtin(args.reading), args)
 }

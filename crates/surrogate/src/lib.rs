@@ -1,4 +1,9 @@
-//! The `surrogate` command line: one module per subcommand.
+//! # surrogate: the command line
+//!
+//! One module per subcommand; flags are parsed with clap, results printed as text or one JSON
+//! object, long syntheses show progress bars ([`progress`]). The work itself is the
+//! `pipeline` crate's (model files), the `scenarios` crate's (the case studies) and the
+//! `report` crate's (the reproduction's files); no crate depends on this one.
 //!
 //! Contract: flags and JSON keys named by the issues are public; they are added to, never
 //! renamed. Every subcommand exits with code 2 and a one-line message on bad input, and 1 on
@@ -18,6 +23,7 @@ pub mod common;
 pub mod delta3;
 pub mod deltas;
 pub mod export;
+pub mod progress;
 pub mod reproduce;
 pub mod simulate;
 pub mod synth;
@@ -147,7 +153,7 @@ fn run_cli() -> i32 {
         Ok(()) => 0,
         Err(e) => {
             common::print_error_line(&format!("error: {e:#}"));
-            if e.chain().any(|c| c.is::<BadInput>()) { 2 } else { 1 }
+            if common::is_input_error(&e) { 2 } else { 1 }
         }
     }
 }

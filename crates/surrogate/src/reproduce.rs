@@ -7,9 +7,11 @@
 
 use std::path::PathBuf;
 
+use report::reproduce::{self, Options};
+use scenarios::intersection::gridding::PAPER_COUNTS;
+
 use super::common::{self, bad_input, out};
-use crate::intersection::gridding::PAPER_COUNTS;
-use crate::reproduce::{self, Options};
+use crate::progress::Bars;
 
 /// The quick grid of the default run: the paper-size shape [`PAPER_COUNTS`] halved per axis,
 /// 62 × 52 × 62 × 100 ≈ 2.0·10⁷ cells (1/16 of the paper's), half a minute on 2 cores.
@@ -63,15 +65,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             cells.len()
         )));
     }
-    let gridding = match args.gridding.as_str() {
-        "exact" => abstraction::kernel::GriddingMode::Exact,
-        "compatible" => abstraction::kernel::GriddingMode::COMPATIBLE_DEFAULT,
-        other => {
-            return Err(bad_input(format!(
-                "--gridding: unknown mode '{other}' (expected exact or compatible)"
-            )));
-        }
-    };
+    let gridding = common::parse_gridding(&args.gridding)?;
     if !(args.memory_limit_gib > 0.0) || !args.memory_limit_gib.is_finite() {
         return Err(bad_input(format!(
             "--memory-limit-gib: {} must be > 0",
@@ -84,15 +78,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         results_root: args.results.clone(),
         name: args.name.clone(),
         force: args.force,
-        quiet: args.quiet,
-        cells,
-        runs: args.runs,
-        seed: args.seed,
-        gridding,
-        memory_limit_gib: args.memory_limit_gib,
         command: std::env::args().collect(),
+        computation: scenarios::reproduce::Options {
+            cells,
+            runs: args.runs,
+            seed: args.seed,
+            gridding,
+            memory_limit_gib: args.memory_limit_gib,
+        },
     };
-    let (dir, results) = reproduce::run(&opts)?;
+    let (dir, results) = reproduce::run(&opts, &Bars { quiet: args.quiet })?;
     out(format!("wrote {}", dir.display()));
     for (key, r) in &results.readings {
         out(format!(

@@ -30,12 +30,14 @@ use serde_json::{Value, json};
 use synth::StateKind;
 
 use super::common::{self, bad_input, out};
-use crate::conventions::NoiseReading;
-use crate::intersection::Intersection;
-use crate::modelfile::intersection::IntersectionFile;
-use crate::modelfile::pipeline::{self, Overrides, Settings};
-use crate::modelfile::{DeltaSource, GriddingMode, ModelFile};
-use crate::registry::{self, Source};
+use pipeline::chain;
+use pipeline::linear::{self, Overrides, Settings};
+use pipeline::{DeltaSource, Gridding, ModelFile};
+use scenarios::conventions::NoiseReading;
+use scenarios::intersection::Intersection;
+use scenarios::intersection::chain as case_chain;
+use scenarios::intersection::file::IntersectionFile;
+use scenarios::registry::{self, Source};
 
 /// Arguments of `surrogate check`.
 #[derive(Debug, clap::Args)]
@@ -82,9 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 fn relation_json(file: &ModelFile, settings: &Settings, cells: &[usize]) -> Value {
-    match pipeline::grid_and_inputs(file, settings)
-        .and_then(|(grid, _)| pipeline::relation(file, settings, &grid))
-    {
+    match linear::grid(file, settings).and_then(|grid| linear::relation(file, settings, &grid)) {
         Ok(r) => json!({
             "ok": true,
             "delta": r.delta,
@@ -150,7 +150,7 @@ fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<Str
     };
     let settings = Settings::resolve(file, &overrides)?;
     let mut problems = Vec::new();
-    let dfa = pipeline::automaton(file)?;
+    let dfa = linear::automaton(file)?;
     let sccs: Vec<Value> = dfa
         .sweep_order()
         .iter()
@@ -171,9 +171,10 @@ fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<Str
         "sccs": sccs,
         "propositions": dfa.propositions(),
     });
-    let (grid, inputs) = pipeline::grid_and_inputs(file, &settings)?;
-    let axes = pipeline::output_axes(file);
-    let std_devs = pipeline::grid_std_devs(file, &settings);
+    let grid = linear::grid(file, &settings)?;
+    let inputs = linear::inputs(file)?;
+    let axes = linear::output_axes(file);
+    let std_devs = linear::grid_std_devs(file, &settings);
     let route = match &std_devs {
         Ok(sd) => match FactoredModel::from_linear(
             grid.clone(),
@@ -200,10 +201,10 @@ fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<Str
     // allocates, so a failure here is the estimate itself.
     let memory = if axes.is_ok() && std_devs.is_ok() {
         // The labels' reach from the relation when δ is computed (as synth does).
-        let reach = pipeline::delta(file, &settings, &grid)
+        let reach = linear::delta(file, &settings, &grid)
             .ok()
-            .and_then(|d| pipeline::label_reach(&settings, &d));
-        match pipeline::build_abstraction(file, &settings, pipeline::n_active(&dfa), limit, reach) {
+            .and_then(|d| linear::label_reach(&settings, &d));
+        match linear::build_abstraction(file, &settings, chain::n_active(&dfa), limit, reach) {
             Ok(abs) => {
                 let census = if grid.n_cells() <= CENSUS_LIMIT {
                     json!(label_census(&abs.labels, grid.n_cells()))
@@ -245,7 +246,7 @@ fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<Str
         })
         .collect();
     let mut relation = serde_json::Map::new();
-    for mode in [GriddingMode::Exact, GriddingMode::Compatible] {
+    for mode in [Gridding::Exact, Gridding::Compatible] {
         let o = Overrides { gridding: Some(mode), ..overrides.clone() };
         let s = Settings::resolve(file, &o)?;
         let r = relation_json(file, &s, &s.cells);
@@ -255,11 +256,11 @@ fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<Str
         {
             problems.push(format!(
                 "relation ({} mode): {}",
-                pipeline::gridding_name(mode),
+                mode.name(),
                 r["error"].as_str().unwrap_or("?")
             ));
         }
-        relation.insert(pipeline::gridding_name(mode).to_string(), r);
+        relation.insert(mode.name().to_string(), r);
     }
     let report = json!({
         "ok": problems.is_empty(),
@@ -273,9 +274,9 @@ fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<Str
         "noise_diagonal": file.model.noise_cov.is_diagonal(),
         "noise_truncated": matches!(file.model.noise, gmdp_core::Noise::Truncated(_)),
         "parameters": file.model.params.as_ref().map(|p| p.to_string()),
-        "gridding": pipeline::gridding_name(settings.gridding),
+        "gridding": settings.gridding.name(),
         "eps": settings.epsilon,
-        "delta_source": pipeline::delta_source_name(settings.delta),
+        "delta_source": settings.delta.name(),
         "guarantee": settings.guarantee(),
         "notes": settings.notes,
         "grid": {
@@ -321,29 +322,25 @@ fn check_intersection(
         .cells
         .clone()
         .or(file.map(|f| f.cells.clone()))
-        .unwrap_or_else(|| crate::intersection::synthesis::DEFAULT_CELLS.to_vec());
+        .unwrap_or_else(|| case_chain::DEFAULT_CELLS.to_vec());
     let eps = args.eps.or(file.map(|f| f.epsilon)).unwrap_or(0.2);
     let mut problems = Vec::new();
     if deltas["bi_holds"] != json!(true) {
         problems.push("the behavioural inclusion S ⊒ E is not proved".to_string());
     }
     let mut delta3 = serde_json::Map::new();
-    for (name, mode) in [
-        ("exact", abstraction::kernel::GriddingMode::Exact),
-        ("compatible", abstraction::kernel::GriddingMode::COMPATIBLE_DEFAULT),
-    ] {
-        let v = match crate::intersection::gridding::delta3(&case, &cells, mode, eps) {
+    for gridding in [Gridding::Exact, Gridding::Compatible] {
+        let name = gridding.name();
+        let mode = case_chain::kernel(gridding);
+        let v = match scenarios::intersection::gridding::delta3(&case, &cells, mode, eps) {
             Ok(r) => {
                 json!({ "ok": true, "delta3": r.delta, "r": r.r, "route": r.route.name(), "verified": r.verification.verified, "invariance_ratio": r.verification.invariance_ratio })
             }
             Err(e) => json!({ "ok": false, "error": format!("{e:#}") }),
         };
-        let own_mode = file.map_or(GriddingMode::Exact, |f| f.gridding);
+        let own_mode = file.map_or(Gridding::Exact, |f| f.gridding);
         let own_delta = file.map_or(DeltaSource::Computed, |f| f.delta);
-        if v["ok"] == json!(false)
-            && own_delta == DeltaSource::Computed
-            && pipeline::gridding_name(own_mode) == name
-        {
+        if v["ok"] == json!(false) && own_delta == DeltaSource::Computed && own_mode == gridding {
             problems.push(format!("δ₃ ({name} mode): {}", v["error"].as_str().unwrap_or("?")));
         }
         delta3.insert(name.to_string(), v);

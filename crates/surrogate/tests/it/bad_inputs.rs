@@ -5,16 +5,16 @@
 
 use std::path::{Path, PathBuf};
 
-use scenarios::folder::reseal;
-use scenarios::modelfile::checkpoint::{decode, encode, state_path};
+use pipeline::checkpoint::{decode, encode, state_path};
+use pipeline::folder::reseal;
 use synth::{Checkpoint, SynthState};
 
 use crate::support::{TempDir, run, s};
 
-const CARPARK2D: &str = include_str!("../../data/carpark2d.toml");
-const DELIVERY: &str = include_str!("../../data/package-delivery.toml");
-const INTERSECTION: &str = include_str!("../../data/intersection-model.toml");
-const MY_ROBOT: &str = include_str!("../../data/my-robot.toml");
+const CARPARK2D: &str = include_str!("../../../scenarios/data/carpark2d.toml");
+const DELIVERY: &str = include_str!("../../../scenarios/data/package-delivery.toml");
+const INTERSECTION: &str = include_str!("../../../scenarios/data/intersection-model.toml");
+const MY_ROBOT: &str = include_str!("../../../scenarios/data/my-robot.toml");
 
 /// How a case builds its input.
 enum Input {

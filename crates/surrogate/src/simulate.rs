@@ -38,12 +38,14 @@ use serde_json::{Value, json};
 use synth::{CellChoice, RefinedController};
 
 use super::common::{self, bad_input, out};
-use crate::conventions::{DiscardRule, NoiseReading};
-use crate::intersection::Intersection;
-use crate::modelfile::intersection::IntersectionFile;
-use crate::modelfile::pipeline;
-use crate::modelfile::{ModelFile, saved};
-use crate::registry::{self, Source};
+use pipeline::ModelFile;
+use pipeline::linear::{self, saved::SavedModelController};
+use pipeline::saved::{self, ModelKind};
+use pipeline::soundness::RefinementKind;
+use scenarios::conventions::{DiscardRule, NoiseReading};
+use scenarios::intersection::Intersection;
+use scenarios::intersection::file::IntersectionFile;
+use scenarios::registry::{self, Source};
 
 /// Arguments of `surrogate simulate`.
 #[derive(Debug, clap::Args)]
@@ -219,21 +221,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, None, Some(dir)) => {
             // The folder alone: its manifest says which kind it is (and a damaged or
             // incomplete folder is named with what is wrong).
-            let folder = crate::folder::Verified::open(dir)
-                .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?;
-            match folder.folder_format() {
-                Some(saved::SAVE_FORMAT) => None,
-                Some(crate::intersection::synthesis::SAVE_FORMAT) => {
+            let refused = |e: pipeline::PipelineError| {
+                bad_input(format!("--controller policy:{}: {e:#}", dir.display()))
+            };
+            match saved::folder_kind(dir).map_err(refused)? {
+                Some(ModelKind::Linear) => None,
+                Some(ModelKind::Intersection) => {
                     return Err(bad_input(format!(
                         "--controller policy:{}: an intersection controller; give --scenario intersection (or --model FILE of the intersection template) with it",
                         dir.display()
                     )));
                 }
-                other => {
+                None => {
+                    let folder = pipeline::folder::Verified::open(dir).map_err(refused)?;
+                    let other = folder.folder_format();
                     return Err(bad_input(format!(
                         "--controller policy:{}: {}: unknown folder format {other:?}",
                         dir.display(),
-                        dir.join(crate::folder::MANIFEST).display()
+                        dir.join(pipeline::folder::MANIFEST).display()
                     )));
                 }
             }
@@ -272,10 +277,10 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let x0 = parse_x0(&case, args.x0.as_deref().unwrap_or("1"))?;
     let policy_dir = controller_text.strip_prefix("policy:").map(std::path::PathBuf::from);
     let refinement =
-        args.refinement.as_deref().map(crate::soundness::parse_refinement).transpose()?;
+        args.refinement.as_deref().map(pipeline::soundness::parse_refinement).transpose()?;
     let refined = match &policy_dir {
         Some(dir) => Some(
-            crate::intersection::synthesis::refined_controller(&case, dir, refinement)
+            scenarios::intersection::chain::refined_controller(&case, dir, refinement)
                 .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?,
         ),
         None => None,
@@ -434,9 +439,9 @@ fn model_const(file: &ModelFile, text: &str) -> anyhow::Result<Vec<f64>> {
 fn load_folder(
     dir: &Path,
     given: Option<(&ModelFile, &str)>,
-) -> anyhow::Result<saved::SavedModelController> {
+) -> anyhow::Result<SavedModelController> {
     // A folder that does not load is the user's input (exit code 2).
-    let loaded = saved::load(dir)
+    let loaded = linear::saved::load(dir)
         .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?;
     if let Some((file, text)) = given
         && saved::fingerprint(text.as_bytes()) != saved::fingerprint(loaded.text.as_bytes())
@@ -505,20 +510,20 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
         &horizon_from,
     )?;
     let refinement =
-        args.refinement.as_deref().map(crate::soundness::parse_refinement).transpose()?;
+        args.refinement.as_deref().map(pipeline::soundness::parse_refinement).transpose()?;
     let controller = match (loaded, text.as_str()) {
         (Some(l), _) => {
             let rule = l.choice;
             let use_rule = refinement.unwrap_or(l.settings.conventions.refinement);
             let coupling = match use_rule {
-                crate::soundness::RefinementKind::Coupled => l.coupling.clone(),
-                crate::soundness::RefinementKind::PerStep => None,
+                RefinementKind::Coupled => l.coupling.clone(),
+                RefinementKind::PerStep => None,
             };
             let mut settings = l.settings.clone();
             settings.conventions.refinement = use_rule;
             let guarantee =
                 l.header["settings"]["guarantee"].as_bool().unwrap_or(false) && coupling.is_some();
-            let c = pipeline::refined_controller(
+            let c = linear::refined_controller(
                 &l.file,
                 l.grid.clone(),
                 l.dfa.clone(),
@@ -530,7 +535,7 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
                 coupling,
             );
             let at = move |x: &[f64], choice: CellChoice| {
-                pipeline::initial_value_at(
+                linear::initial_value_at(
                     &l.file,
                     &settings,
                     &l.labels,
@@ -539,7 +544,7 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
                     &l.values,
                     &l.policy,
                     &l.ball,
-                    pipeline::initial_cell_of(choice),
+                    choice,
                     x,
                 )
                 .map(|v| v.value)
@@ -554,10 +559,10 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
             sargs.memory_limit_gib = args.memory_limit_gib;
             sargs.refinement = args.refinement.clone();
             let (_, r) = super::synth::run_model(&sargs, &file, &model_text)?;
-            let rule = pipeline::cell_choice(r.settings.initial_cell);
+            let rule = r.settings.initial_cell;
             let coupling = match (r.settings.conventions.refinement, &r.delta.relation) {
-                (crate::soundness::RefinementKind::Coupled, Some(rel)) => {
-                    Some(pipeline::coupling_rule(&file, &r.settings, &r.abstraction.grid, rel))
+                (RefinementKind::Coupled, Some(rel)) => {
+                    Some(linear::coupling_rule(&file, &r.settings, &r.abstraction.grid, rel)?)
                 }
                 _ => None,
             };
@@ -566,7 +571,7 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
             let dfa = Arc::new(r.dfa.clone());
             let values = Arc::new(r.synthesis.lower.clone());
             let policy = Arc::new(r.synthesis.policy.clone());
-            let c = pipeline::refined_controller(
+            let c = linear::refined_controller(
                 &file,
                 grid.clone(),
                 dfa.clone(),
@@ -580,7 +585,7 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
             let (labels, ball, settings) = (r.abstraction.labels, r.ball, r.settings);
             let file_for_at = file.clone();
             let at = move |x: &[f64], choice: CellChoice| {
-                pipeline::initial_value_at(
+                linear::initial_value_at(
                     &file_for_at,
                     &settings,
                     &labels,
@@ -589,7 +594,7 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
                     &values,
                     &policy,
                     &ball,
-                    pipeline::initial_cell_of(choice),
+                    choice,
                     x,
                 )
                 .map(|v| v.value)
@@ -611,17 +616,17 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
         seed: args.seed.unwrap_or(file.simulation.seed),
         horizon: args.horizon.unwrap_or(file.simulation.horizon),
         par: Par::Rayon,
-        params: pipeline::params_choice(&file, uniform),
+        params: linear::params_choice(&file, uniform),
     };
-    let dfa = Arc::new(pipeline::automaton(&file)?);
+    let dfa = Arc::new(linear::automaton(&file)?);
     let mut results = Vec::new();
     for (name, x0) in &x0s {
         let summary = match &controller {
             ModelController::Refined { controller, .. } => {
-                pipeline::monte_carlo(&file, controller.as_ref(), dfa.clone(), x0, &config)?
+                linear::monte_carlo(&file, controller.as_ref(), dfa.clone(), x0, &config)?
             }
             ModelController::Const(u) => {
-                pipeline::monte_carlo(&file, &ConstController(u.clone()), dfa.clone(), x0, &config)?
+                linear::monte_carlo(&file, &ConstController(u.clone()), dfa.clone(), x0, &config)?
             }
         };
         let mut v = summary_json(&summary);

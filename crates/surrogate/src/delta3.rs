@@ -17,10 +17,10 @@ use nalgebra::DMatrix;
 use serde_json::json;
 
 use super::common::{self, bad_input, out};
-use crate::conventions::NoiseReading;
-use crate::intersection::Intersection;
-use crate::intersection::gridding::{self, PAPER_COUNTS};
-use crate::registry::ScenarioName;
+use scenarios::conventions::NoiseReading;
+use scenarios::intersection::Intersection;
+use scenarios::intersection::gridding::{self, PAPER_COUNTS};
+use scenarios::registry::ScenarioName;
 
 /// Arguments of `surrogate delta3`.
 #[derive(Debug, clap::Args)]
@@ -50,13 +50,7 @@ pub struct Args {
 
 /// Parses `--gridding`.
 pub fn parse_gridding(text: &str) -> anyhow::Result<GriddingMode> {
-    match text {
-        "exact" => Ok(GriddingMode::Exact),
-        "compatible" => Ok(GriddingMode::COMPATIBLE_DEFAULT),
-        other => Err(bad_input(format!(
-            "--gridding: unknown mode '{other}' (expected exact or compatible)"
-        ))),
-    }
+    Ok(scenarios::intersection::chain::kernel(common::parse_gridding(text)?))
 }
 
 fn matrix_json(m: &DMatrix<f64>) -> serde_json::Value {
@@ -91,7 +85,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let scenario = ScenarioName::parse(&args.scenario)?;
     let case = match scenario {
         ScenarioName::Intersection => Intersection::builtin(args.reading),
-        other => return Err(other.intersection_only("`surrogate delta3`")),
+        other => return Err(other.intersection_only("`surrogate delta3`").into()),
     };
     if !(args.eps > 0.0) {
         return Err(bad_input("--eps: ε₃ must be > 0"));
@@ -152,7 +146,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cli::BadInput;
 
     fn args(cells: Option<Vec<usize>>, gridding: &str, eps: f64) -> Args {
         Args {
@@ -167,7 +160,7 @@ mod tests {
     }
 
     fn is_bad_input(e: &anyhow::Error) -> bool {
-        e.chain().any(|c| c.is::<BadInput>())
+        crate::common::is_input_error(e)
     }
 
     #[test]

@@ -27,12 +27,12 @@ use serde_json::json;
 use super::common::{self, bad_input, out};
 use super::delta3::parse_gridding;
 use super::simulate::parse_x0;
-use crate::conventions::NoiseReading;
-use crate::intersection::Intersection;
-use crate::intersection::gridding;
-use crate::modelfile::ModelFile;
-use crate::modelfile::pipeline::{self, Overrides, Settings};
-use crate::registry::{self, Source};
+use pipeline::ModelFile;
+use pipeline::linear::{self, Overrides, Settings};
+use scenarios::conventions::NoiseReading;
+use scenarios::intersection::Intersection;
+use scenarios::intersection::gridding;
+use scenarios::registry::{self, Source};
 
 /// Arguments of `surrogate export`.
 #[derive(Debug, clap::Args)]
@@ -130,7 +130,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // the grid (lost mass), which the formula's Pmax counts as failure.
     let regions_only = |s| {
         let mut l = labels_of(&labelling, s);
-        l.retain(|name| name != pipeline::DOMAIN_PROPOSITION);
+        l.retain(|name| name != linear::DOMAIN_PROPOSITION);
         l
     };
     write_drn(&mut w, &mdp, &regions_only, &[init], &meta)
@@ -175,9 +175,10 @@ fn run_model(args: &Args, file: &ModelFile) -> anyhow::Result<()> {
         ..Overrides::default()
     };
     let settings = Settings::resolve(file, &overrides)?;
-    let (grid, inputs) = pipeline::grid_and_inputs(file, &settings)?;
-    let axes = pipeline::output_axes(file)?;
-    let std_devs = pipeline::grid_std_devs(file, &settings)?;
+    let grid = linear::grid(file, &settings)?;
+    let inputs = linear::inputs(file)?;
+    linear::output_axes(file)?;
+    let std_devs = linear::grid_std_devs(file, &settings)?;
     let x0 = super::simulate::parse_model_x0(file, &args.init).map_err(|e| {
         bad_input(format!("--init: {}", e.to_string().trim_start_matches("--x0: ")))
     })?;
@@ -211,7 +212,7 @@ fn run_model(args: &Args, file: &ModelFile) -> anyhow::Result<()> {
         },
     )
     .map_err(|e| bad_input(format!("{e} (use fewer --cells or a larger --memory-limit-gib)")))?;
-    let labelling = pipeline::labelling(file, &settings, &grid, &axes, None)?;
+    let labelling = linear::labelling(file, &settings, &grid, None)?;
     let gname = match kernel {
         GriddingMode::Exact => "exact".to_string(),
         GriddingMode::Compatible { tolerance } => format!("compatible (tolerance {tolerance:e})"),
@@ -229,7 +230,7 @@ fn run_model(args: &Args, file: &ModelFile) -> anyhow::Result<()> {
     // the grid (lost mass), which the formula's Pmax counts as failure.
     let regions_only = |s| {
         let mut l = labels_of(&labelling, s);
-        l.retain(|name| name != pipeline::DOMAIN_PROPOSITION);
+        l.retain(|name| name != linear::DOMAIN_PROPOSITION);
         l
     };
     write_drn(&mut w, &mdp, &regions_only, &[init], &meta)
@@ -242,7 +243,7 @@ fn run_model(args: &Args, file: &ModelFile) -> anyhow::Result<()> {
         "choices": grid.n_cells() * mdp.n_inputs() + 1,
         "transitions": mdp.n_transitions(),
         "cells": grid.counts(),
-        "gridding": pipeline::gridding_name(settings.gridding),
+        "gridding": settings.gridding.name(),
         "scenario": file.name,
         "eps": args.eps,
         "init_cell": init.index(),

@@ -2,7 +2,8 @@
 
 use std::fmt;
 
-use crate::conventions::{DiscardRule, NoiseReading};
+use pipeline::{Gridding, InputError, ModelFileError, PipelineError};
+use scenarios::conventions::{DiscardRule, NoiseReading};
 
 /// Marks an error as the user's input (exit code 2).
 #[derive(Debug)]
@@ -21,15 +22,25 @@ pub fn bad_input(message: impl Into<String>) -> anyhow::Error {
     anyhow::Error::new(BadInput(message.into()))
 }
 
-/// `--gridding` of a model-file or scenario run, parsed (`exact` or `compatible`).
-pub fn parse_gridding_arg(
-    text: Option<&str>,
-) -> anyhow::Result<Option<crate::modelfile::GriddingMode>> {
-    text.map(|g| {
-        crate::modelfile::pipeline::parse_gridding(g)
-            .map_err(|e| bad_input(format!("--gridding: {e}")))
+/// Whether an error is the user's input (exit code 2): this crate's [`BadInput`], or an
+/// input error of the libraries ([`pipeline::InputError`], a model file's error).
+pub fn is_input_error(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.is::<BadInput>()
+            || c.is::<InputError>()
+            || c.is::<ModelFileError>()
+            || c.downcast_ref::<PipelineError>().is_some_and(PipelineError::is_input)
     })
-    .transpose()
+}
+
+/// `--gridding`, parsed (`exact` or `compatible`).
+pub fn parse_gridding(text: &str) -> anyhow::Result<Gridding> {
+    Gridding::parse(text).map_err(|e| bad_input(format!("--gridding: {e}")))
+}
+
+/// `--gridding` of a model-file or scenario run when given.
+pub fn parse_gridding_arg(text: Option<&str>) -> anyhow::Result<Option<Gridding>> {
+    text.map(parse_gridding).transpose()
 }
 
 /// Refuses `--reading` for a model file (the file names its own noise convention).
@@ -74,17 +85,7 @@ pub type CellCounts = Vec<usize>;
 /// this cannot make a run faster on any machine this tool targets).
 pub const MAX_THREADS: usize = 1024;
 
-/// The most sweeps a run may ask for (`--sweeps`, `--max-sweeps`, `--checkpoint-every`, the
-/// model file's `synthesis.max_sweeps` / `fixed_sweeps`); a checkpoint claiming more is
-/// implausible and refused.
-pub const MAX_SWEEPS: usize = 100_000_000;
-
-/// The longest Monte-Carlo episode (`--horizon`, `simulation.horizon`).
-pub const MAX_HORIZON: usize = 1_000_000_000;
-
-/// The most simulated steps (runs × horizon) of one Monte-Carlo call: at about 10⁷ steps per
-/// second and thread, more is hours of computation.
-pub const MAX_SIMULATED_STEPS: u128 = 10_000_000_000;
+pub use pipeline::limits::{MAX_HORIZON, MAX_SIMULATED_STEPS, MAX_SWEEPS};
 
 /// Points per axis of the δ₂ grid of `surrogate deltas --grid` (N² evaluations).
 pub const MAX_DELTA2_GRID: usize = 4096;
@@ -120,10 +121,7 @@ pub fn parse_horizon(s: &str) -> Result<usize, String> {
     Ok(n)
 }
 
-/// Refuses a Monte-Carlo run before anything is allocated when its outcomes would not fit
-/// in `memory_limit_gib` (one [`gmdp_core::Outcome`] is kept per episode) or it would
-/// simulate more than [`MAX_SIMULATED_STEPS`] steps; `runs_from` and `horizon_from` name
-/// where the numbers came from (a flag or the model file's field).
+/// Refuses a Monte-Carlo run before anything is allocated ([`pipeline::limits::check_monte_carlo`]).
 pub fn check_monte_carlo(
     runs: u64,
     horizon: usize,
@@ -131,22 +129,13 @@ pub fn check_monte_carlo(
     runs_from: &str,
     horizon_from: &str,
 ) -> anyhow::Result<()> {
-    let per_run = std::mem::size_of::<gmdp_core::Outcome>() as u128;
-    let bytes = runs as u128 * per_run;
-    let limit = (memory_limit_gib * (1u64 << 30) as f64) as u128;
-    if bytes > limit {
-        return Err(bad_input(format!(
-            "{runs_from} {runs}: the outcomes need about {bytes} bytes ({:.1} GiB, {per_run} bytes per run), over the memory limit of {limit} bytes; refused before allocating (lower the runs or raise --memory-limit-gib)",
-            bytes as f64 / (1u64 << 30) as f64
-        )));
-    }
-    let steps = runs as u128 * horizon as u128;
-    if steps > MAX_SIMULATED_STEPS {
-        return Err(bad_input(format!(
-            "{runs_from} {runs} × {horizon_from} {horizon} = {steps} simulated steps exceed the cap of {MAX_SIMULATED_STEPS} (at about 10⁷ steps per second and thread that is hours); lower the runs or the horizon"
-        )));
-    }
-    Ok(())
+    Ok(pipeline::limits::check_monte_carlo(
+        runs,
+        horizon,
+        memory_limit_gib,
+        runs_from,
+        horizon_from,
+    )?)
 }
 
 /// `usize ≥ 1`.

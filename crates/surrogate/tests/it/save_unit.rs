@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use crate::support::{TempDir, bin, json, run, s};
 
-const MY_ROBOT: &str = include_str!("../../data/my-robot.toml");
+const MY_ROBOT: &str = include_str!("../../../scenarios/data/my-robot.toml");
 
 /// The synthesis of a model file on the README's grid (36 000 cells), saved to `dir`.
 fn synth_args<'a>(model: &'a str, dir: &'a str) -> Vec<&'a str> {
