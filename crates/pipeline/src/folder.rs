@@ -184,7 +184,7 @@ impl Staging {
             Ok(_) if !dir.is_dir() => {
                 return Err(PipelineError::setting(
                     format!("{flag} {}", dir.display()),
-                    format!("exists and is not a folder"),
+                    "exists and is not a folder".to_string(),
                 ));
             }
             Ok(_) => {
@@ -201,7 +201,7 @@ impl Staging {
                 if !names.is_empty() && !force {
                     return Err(PipelineError::setting(
                         format!("{flag} {}", dir.display()),
-                        format!("the folder exists and is not empty; pass --force to overwrite it"),
+                        "the folder exists and is not empty; pass --force to overwrite it".to_string(),
                     ));
                 }
                 if let Some(other) = names.iter().find(|n| !is_controller_file(n)) {
@@ -419,7 +419,7 @@ fn swap_into_place(tmp: &Path, dir: &Path) -> Result<()> {
 /// before opening them, so nothing blocks or reads forever).
 pub fn read_regular(path: &Path, cap: u64) -> Result<Vec<u8>> {
     let meta = std::fs::metadata(path)
-        .map_err(|e| PipelineError::io(format!("{}: missing", path.display()), &path, e))?;
+        .map_err(|e| PipelineError::io(format!("{}: missing", path.display()), path, e))?;
     if !meta.is_file() {
         refuse!(path, "{}: not a regular file", path.display());
     }
@@ -434,7 +434,7 @@ pub fn read_regular(path: &Path, cap: u64) -> Result<Vec<u8>> {
     let mut bytes = Vec::with_capacity(meta.len() as usize);
     File::open(path)
         .and_then(|f| f.take(cap.saturating_add(1)).read_to_end(&mut bytes))
-        .map_err(|e| PipelineError::io(format!("{}: cannot read", path.display()), &path, e))?;
+        .map_err(|e| PipelineError::io(format!("{}: cannot read", path.display()), path, e))?;
     if bytes.len() as u64 > cap {
         refuse!(path, "{}: more than the limit of {cap} bytes", path.display());
     }

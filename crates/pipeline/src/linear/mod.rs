@@ -290,8 +290,6 @@ impl Settings {
     }
 }
 
-/// Name of a gridding mode (`exact`, `compatible`).
-
 fn file_error(file: &ModelFile, field: &str, message: impl Into<String>) -> PipelineError {
     file.error(field, message).into()
 }

@@ -907,7 +907,7 @@ fn abstraction_section(
             format!("{n_inputs_total} inputs in all; at most 65536"),
         ));
     }
-    let gridding = gridding_word(&cx, ab.gridding.as_ref())?;
+    let gridding = gridding_word(cx, ab.gridding.as_ref())?;
     let truncation = match &ab.truncation {
         None => 1e-12,
         Some(t) => {
@@ -922,7 +922,7 @@ fn abstraction_section(
             v
         }
     };
-    let labels = label_faces_word(&cx, ab.labels.as_ref())?;
+    let labels = label_faces_word(cx, ab.labels.as_ref())?;
     let label_norm = match &ab.label_norm {
         None => LabelNorm::Inf,
         Some(w) => parse_label_norm(w.get_ref())
