@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use scenarios::modelfile::checkpoint::{decode, validate};
+use pipeline::checkpoint::{decode, validate};
 
 fuzz_target!(|data: &[u8]| {
     // With the trailing checksum recomputed half of the time, so that mutations reach the

@@ -5,7 +5,7 @@
 
 use clap::Parser;
 use libfuzzer_sys::fuzz_target;
-use scenarios::cli::{Cli, Command, common, synth};
+use surrogate::{Cli, Command, common, synth};
 
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else { return };

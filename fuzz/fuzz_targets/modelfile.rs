@@ -3,20 +3,21 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use scenarios::modelfile::pipeline::{self, Overrides, Settings};
-use scenarios::modelfile::AnyModelFile;
+use pipeline::linear::{self, Overrides, Settings};
+use scenarios::AnyModelFile;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(text) = std::str::from_utf8(data) {
         if let Ok(AnyModelFile::Linear(file)) = AnyModelFile::parse(text, "fuzz.toml") {
             if let Ok(settings) = Settings::resolve(&file, &Overrides::default()) {
                 // Cheap steps only: no operator is built.
-                let _ = pipeline::grid_and_inputs(&file, &settings);
-                let _ = pipeline::output_axes(&file);
-                let _ = pipeline::grid_std_devs(&file, &settings);
+                let _ = linear::grid(&file, &settings);
+                let _ = linear::inputs(&file);
+                let _ = linear::output_axes(&file);
+                let _ = linear::grid_std_devs(&file, &settings);
             }
             if file.regions.len() <= 6 {
-                let _ = pipeline::automaton(&file);
+                let _ = linear::automaton(&file);
             }
         }
     }

@@ -42,8 +42,8 @@ fuzz_target!(|data: &[u8]| {
         rest = &rest[(3 + len).min(rest.len())..];
     }
     if flags & 1 == 1 {
-        let _ = scenarios::folder::reseal(dir);
+        let _ = pipeline::folder::reseal(dir);
     }
-    let _ = scenarios::modelfile::saved::load(dir);
-    let _ = scenarios::intersection::synthesis::load(dir);
+    let _ = pipeline::linear::saved::load(dir);
+    let _ = pipeline::SavedFolder::open(dir);
 });

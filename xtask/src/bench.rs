@@ -316,12 +316,12 @@ pub(crate) fn run(args: &[String]) -> Result {
     run_step(
         "build bench_large, roofline, surrogate (release)",
         cargo()
-            .args(["build", "--release", "--locked", "-p", "benches", "-p", "scenarios"])
+            .args(["build", "--release", "--locked", "-p", "benches", "-p", "surrogate"])
             .args(["--bin", "bench_large", "--bin", "roofline", "--bin", "surrogate"])
             .args(&features),
     )?;
-    let large = root.join("target/release/bench_large");
-    let surrogate = root.join("target/release/surrogate");
+    let large = crate::target_dir().join("release/bench_large");
+    let surrogate = crate::target_dir().join("release/surrogate");
     let mut records: Vec<Record> = Vec::new();
     let mut md = String::new();
 
@@ -331,7 +331,7 @@ pub(crate) fn run(args: &[String]) -> Result {
             "cargo bench -p abstraction --bench backup",
             cargo().args(["bench", "--locked", "-p", "abstraction", "--bench", "backup"]),
         )?;
-        let lines = criterion_results(&root.join("target/criterion/backup"));
+        let lines = criterion_results(&crate::target_dir().join("criterion/backup"));
         md.push_str("## Criterion: one backup (`cargo bench -p abstraction --bench backup`)\n\n");
         md.push_str("| benchmark | median s | 95 % interval s |\n|---|---|---|\n");
         for l in &lines {

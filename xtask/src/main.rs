@@ -19,7 +19,7 @@ const USAGE: &str = "\
 usage: cargo xtask <command> [options]
 
 commands:
-  ci                      fmt --check, clippy -D warnings, the tests, the docs
+  ci                      fmt --check, clippy -D warnings, the tests, the examples, the docs
   reproduce [--full] [--name NAME] [--force] [--quiet] [--threads N]
                           the paper's case study end to end into results/<name>/
   storm-check [--quick]   compare our maximal reachability with Storm's (creates a Python venv)
@@ -90,6 +90,15 @@ pub(crate) fn root() -> PathBuf {
         .to_path_buf()
 }
 
+/// Where cargo puts the binaries it builds for us: `$CARGO_TARGET_DIR` when set, else
+/// `target/` of the workspace.
+pub(crate) fn target_dir() -> PathBuf {
+    env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .map(|p| if p.is_absolute() { p } else { root().join(p) })
+        .unwrap_or_else(|| root().join("target"))
+}
+
 /// The cargo that runs us.
 pub(crate) fn cargo() -> Command {
     let mut c = Command::new(env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
@@ -155,6 +164,20 @@ pub(crate) fn scenario_features() -> Vec<String> {
     vec!["--no-default-features".into()]
 }
 
+/// The example programs CI runs, one or more per library crate: `(package, example)`.
+/// (`tidy` checks that every file under `crates/*/examples/` is listed.)
+pub(crate) const EXAMPLES: [(&str, &str); 9] = [
+    ("gmdp-core", "monte_carlo"),
+    ("relations", "inclusion"),
+    ("agc", "contract"),
+    ("abstraction", "one_backup"),
+    ("synth", "explicit_mdp"),
+    ("pipeline", "model_file"),
+    ("pipeline", "end_to_end"),
+    ("scenarios", "intersection"),
+    ("report", "heatmap"),
+];
+
 fn ci(args: &[String]) -> Result {
     if let Some(a) = args.first() {
         return Err(XtaskError::Usage(format!("ci takes no arguments, got '{a}'")));
@@ -181,6 +204,14 @@ fn ci(args: &[String]) -> Result {
             .args(&features)
             .env("SURROGATE_NO_AVX512", "1"),
     )?;
+    for (package, example) in EXAMPLES {
+        run_step(
+            &format!("cargo run -p {package} --example {example}"),
+            cargo()
+                .args(["run", "--quiet", "--locked", "-p", package, "--example", example])
+                .args(&features),
+        )?;
+    }
     run_step(
         "cargo doc (warnings denied)",
         cargo()
@@ -209,10 +240,10 @@ fn reproduce(args: &[String]) -> Result {
     run_step(
         "build surrogate (release)",
         cargo()
-            .args(["build", "--release", "--locked", "-p", "scenarios", "--bin", "surrogate"])
+            .args(["build", "--release", "--locked", "-p", "surrogate", "--bin", "surrogate"])
             .args(&features),
     )?;
-    let bin = root().join("target/release/surrogate");
+    let bin = target_dir().join("release/surrogate");
     run_step(
         "surrogate reproduce",
         Command::new(bin)

@@ -162,11 +162,11 @@ pub(crate) fn run(args: &[String]) -> Result {
     eprintln!("storm-check: building surrogate (release)");
     run_cmd(
         cargo()
-            .args(["build", "--release", "--quiet", "-p", "scenarios", "--bin", "surrogate"])
+            .args(["build", "--release", "--quiet", "-p", "surrogate", "--bin", "surrogate"])
             .args(scenario_features()),
         "cargo build",
     )?;
-    let surrogate = root.join("target/release/surrogate");
+    let surrogate = crate::target_dir().join("release/surrogate");
     let dir = root.join("target/storm-check");
     std::fs::create_dir_all(&dir)
         .map_err(|e| XtaskError::Failed(format!("creating {}: {e}", dir.display())))?;

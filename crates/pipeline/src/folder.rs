@@ -201,7 +201,8 @@ impl Staging {
                 if !names.is_empty() && !force {
                     return Err(PipelineError::setting(
                         format!("{flag} {}", dir.display()),
-                        "the folder exists and is not empty; pass --force to overwrite it".to_string(),
+                        "the folder exists and is not empty; pass --force to overwrite it"
+                            .to_string(),
                     ));
                 }
                 if let Some(other) = names.iter().find(|n| !is_controller_file(n)) {
