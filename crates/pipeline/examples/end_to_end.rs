@@ -60,7 +60,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // The lower bound at x₀, the DFA reading x₀'s own letter, the best cell in the ball.
     let x0 = [0.0, 1.0];
-    let letter =
+    let letter: gmdp_core::Letter =
         regions.iter().enumerate().filter(|(_, (_, r))| r.contains(&x0)).map(|(i, _)| 1 << i).sum();
     let ball = relation_ball(grid.dim(), eps, Some(&relation.d));
     let v = initial_value(

@@ -21,7 +21,6 @@
 
 use std::sync::Arc;
 
-use abstraction::memory::synthesis_memory_estimate;
 use abstraction::sparse::{build_sparse_from_fn, sparse_memory_estimate};
 use abstraction::{
     AbstractionError, CompatibleOperator, EpsLabelling, ExactOperator, FactoredModel, Grid,
@@ -260,14 +259,28 @@ pub fn build_abstraction(
     .map_err(BuildError::Model)?;
     let memory = match config.synthesis {
         Some((n_active, upper_bound)) => {
-            let mut memory =
-                synthesis_memory_estimate(grid.n_cells(), n_active, true, &operator_estimate);
-            if upper_bound {
-                memory.add(
-                    "upper-bound value arrays (f64 per active DFA state)",
-                    (grid.n_cells() as u64).saturating_mul(8 * n_active as u64),
-                );
-            }
+            // In place (no output array) on the exact operator always, on the compatible one
+            // with the separable gather; the sparse operator backs up into a second array.
+            let in_place = match (&route, config.kernel) {
+                (Route::Tensor(_), GriddingMode::Exact) => true,
+                (Route::Tensor(m), GriddingMode::Compatible { .. }) => {
+                    CompatibleOperator::in_place_for(m)
+                }
+                (Route::Sparse, _) => false,
+            };
+            let mut memory = MemoryEstimate::new();
+            memory.add(
+                "synthesis: value arrays (twice with the upper bound), W, the output array \
+                 unless in place, argmax, policy, letter cache",
+                synth::memory_estimate_with(
+                    grid.n_cells(),
+                    inputs.len(),
+                    n_active,
+                    upper_bound,
+                    in_place,
+                ),
+            );
+            memory.extend_from("operator: ", &operator_estimate);
             memory
                 .check(&format!("the synthesis of '{}'", system.name), config.limit)
                 .map_err(BuildError::Memory)?;

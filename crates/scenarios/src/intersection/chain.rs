@@ -216,16 +216,19 @@ impl Prepared {
         })
     }
 
-    /// The memory of a synthesis on this abstraction beyond the labelling (value arrays,
-    /// policy, the operator's scratch), in bytes.
+    /// The memory of a synthesis on this abstraction beyond the labelling, in bytes: the
+    /// synthesis' arrays (no output array when the backup runs in place) and what the
+    /// operator holds and allocates.
     pub fn synthesis_memory_bytes(&self, dfa: &Dfa, upper_bound: bool) -> u64 {
         let abs = &self.abstraction;
-        synth::memory_estimate(
+        synth::memory_estimate_with(
             abs.grid.n_cells(),
             abs.inputs.len(),
             chain::n_active(dfa),
             upper_bound,
+            abs.operator.in_place_is_free(),
         ) + abs.operator.scratch_bytes()
+            + abs.operator.held_bytes()
     }
 }
 
