@@ -379,8 +379,9 @@ mod tests {
         }
     }
 
+    /// Exit code 2 (the CLI's own classification: `BadInput` or a library's input error).
     fn is_bad_input(e: &anyhow::Error) -> bool {
-        e.chain().any(|c| c.is::<common::BadInput>())
+        common::is_input_error(e)
     }
 
     /// The public JSON keys of issue 3 are present with the documented shapes.

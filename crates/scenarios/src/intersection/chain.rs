@@ -679,8 +679,12 @@ mod tests {
         let other = Intersection::new(other, NoiseReading::Variance);
         let err = refined_controller(&other, &dir, None).err().unwrap();
         assert!(format!("{err:#}").contains("other intersection parameters"), "{err:#}");
+        // The manifest is checked on opening, every array when it is read.
         std::fs::write(dir.join("value_q0.f64"), [0u8; 12]).unwrap();
-        let err = SavedFolder::open(&dir).err().unwrap();
+        let err = SavedFolder::open(&dir)
+            .and_then(|folder| folder.arrays(&automaton(&case).unwrap()).map(|_| ()))
+            .err()
+            .unwrap();
         assert!(format!("{err:#}").contains("12 bytes"), "{err:#}");
         std::fs::remove_dir_all(&dir).unwrap();
     }

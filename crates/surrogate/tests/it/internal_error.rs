@@ -18,7 +18,7 @@ fn a_panic_is_one_line_and_exit_code_70() {
         assert_eq!(stderr.lines().count(), 1, "{where_} × {threads} threads: {stderr}");
         assert!(stderr.starts_with("surrogate: internal error: panicked at "), "{stderr}");
         // The place: the file and line of the panic.
-        assert!(stderr.contains("src/cli/mod.rs:"), "{stderr}");
+        assert!(stderr.contains("crates/surrogate/src/lib.rs:"), "{stderr}");
         assert!(stderr.contains("injected panic"), "{stderr}");
         assert!(!stderr.contains("RUST_BACKTRACE"), "{stderr}");
     }
