@@ -88,10 +88,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Situation { probability: 0.3, p_robust: 0.19 },
     ])?;
     assert!((p_star - (0.7 * 0.58 + 0.3 * 0.19)).abs() < 1e-15);
-    println!(
-        "consequent: ε = {}, δ = {:?}; p* = {p_star:.4}",
-        consequent.epsilon(),
-        consequent.delta()
-    );
+    println!("consequent on A × E: ε = {}; Theorem 3: p* = {p_star:.4}", consequent.epsilon(),);
     Ok(())
 }

@@ -21,15 +21,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a = DMatrix::from_row_slice(2, 2, &[0.5, 0.0, 1.0, 1.0]);
     let b = DMatrix::from_row_slice(2, 1, &[1.0, 0.0]);
     let std_devs = [0.3, 0.3];
-    let grid = Grid::new(AxisBox::new(vec![-2.0, 0.0], vec![2.0, 10.0])?, vec![40, 100])?;
+    let grid = Grid::new(AxisBox::new(vec![-2.0, 0.0], vec![2.0, 10.0])?, vec![120, 300])?;
     let inputs = InputGrid::linspace(&AxisBox::new(vec![-1.0], vec![1.0])?, &[5])?;
     let model = FactoredModel::from_linear(grid.clone(), inputs, &a, &b, None, &std_devs)?;
 
     // The gridding relation R = {‖x − x̂‖_D ≤ ε} with its δ (Definition 5).
-    let eps = 0.2;
+    let eps = 0.1;
     let b_w = DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&std_devs));
     let c = DMatrix::identity(2, 2);
-    let problem = GriddingProblem::new(a, b_w, c, &grid, GriddingMode::Exact, eps);
+    let problem = GriddingProblem::new(a.clone(), b_w, c, &grid, GriddingMode::Exact, eps);
     let relation = gridding_relation(&problem, &LmiSettings::DEFAULT)?;
     assert!(relation.verification.verified, "the relation re-verifies");
 
@@ -41,7 +41,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut spec =
         LabelSpec::new(vec![0, 1], regions.clone(), eps, LabelNorm::Euclidean, LabelFaces::All);
     spec.reach = relation.reach();
-    let labels = EpsLabelling::from_spec(&grid, spec)?;
+    let labels = EpsLabelling::from_spec(&grid, spec.clone())?;
     for note in labels.region_notes() {
         println!("note: {note}");
     }
@@ -83,8 +83,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     println!("P(!hazard U dock) ≥ {:.4} from x₀ = {x0:?}", v.value);
 
-    // The abstraction as an explicit MDP, exported for Storm (DRN).
-    let mdp = build_sparse(&model, GriddingMode::Exact, 0.0, MemoryLimit::gib(1.0))?;
+    // The abstraction as an explicit MDP for Storm (DRN), on a 12 × 30 copy of the grid (the
+    // DRN of the 36 000 cells above, with rows of ~10³ entries, would take gigabytes).
+    let grid = Grid::new(grid.domain().clone(), vec![12, 30])?;
+    let labels = EpsLabelling::from_spec(&grid, spec)?;
+    let coarse =
+        FactoredModel::from_linear(grid.clone(), model.inputs().clone(), &a, &b, None, &std_devs)?;
+    let mdp = build_sparse(&coarse, GriddingMode::Exact, 1e-9, MemoryLimit::gib(1.0))?;
     // A cell is labelled with a proposition when every letter it may read holds it.
     let sure = |s: StateId| -> Vec<String> {
         let letters = labels.possible_letters(s);
