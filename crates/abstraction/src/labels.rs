@@ -108,6 +108,29 @@ pub struct RegionStatus {
     pub never_excluded: bool,
 }
 
+impl RegionStatus {
+    /// A sentence for a result when the region vanishes (no cell is surely inside it, so a
+    /// specification that needs to reach it has value 0 everywhere) or covers everything (no
+    /// cell is surely outside it); `None` when neither holds.
+    pub fn note(&self) -> Option<String> {
+        match (self.never_certain, self.never_excluded) {
+            (false, false) => None,
+            (true, false) => Some(format!(
+                "region '{}' vanishes under the labels' reach: no cell is surely inside it (values that need it to hold are 0; a finer grid or a smaller ε may help)",
+                self.name
+            )),
+            (false, true) => Some(format!(
+                "region '{}' covers everything under the labels' reach: no cell is surely outside it",
+                self.name
+            )),
+            (true, true) => Some(format!(
+                "region '{}' is undecided at every cell under the labels' reach: no cell is surely inside or surely outside it",
+                self.name
+            )),
+        }
+    }
+}
+
 /// The ε-labelling of a grid (see the module docs).
 #[derive(Clone, Debug)]
 pub struct EpsLabelling {
@@ -118,6 +141,8 @@ pub struct EpsLabelling {
     /// Per proposition, whether the Euclidean condition applies (regions over the output).
     euclidean_applies: Vec<bool>,
     propositions: Vec<String>,
+    /// Whether the last proposition is the domain's.
+    has_domain: bool,
     epsilon: f64,
     reach: Vec<f64>,
     reach_from_relation: bool,
@@ -164,7 +189,8 @@ impl EpsLabelling {
         if !(epsilon >= 0.0) || !epsilon.is_finite() {
             return Err(invalid("epsilon", format!("{epsilon} is not a finite number ≥ 0")));
         }
-        let n_props = regions.len() + usize::from(domain.is_some());
+        let has_domain = domain.is_some();
+        let n_props = regions.len() + usize::from(has_domain);
         if n_props > 10 {
             return Err(invalid("regions", format!("{n_props} propositions; at most 10")));
         }
@@ -282,6 +308,7 @@ impl EpsLabelling {
             prop_axes,
             euclidean_applies,
             propositions,
+            has_domain,
             epsilon,
             reach,
             reach_from_relation,
@@ -337,6 +364,25 @@ impl EpsLabelling {
                     .iter()
                     .enumerate()
                     .all(|(k, &a)| self.dist[p][k].iter().all(|&d| d <= self.reach[a])),
+            })
+            .collect()
+    }
+
+    /// The notes of [`RegionStatus::note`] for every region that vanishes or covers everything
+    /// (empty when none does).
+    ///
+    /// The domain proposition ([`LabelSpec::with_domain`]), when there is one, is the grid's
+    /// own box: every cell lies within reach of it, so it is noted only when it vanishes.
+    pub fn region_notes(&self) -> Vec<String> {
+        let n_regions = self.propositions.len() - usize::from(self.has_domain);
+        self.region_status()
+            .into_iter()
+            .enumerate()
+            .filter_map(|(p, mut status)| {
+                if p >= n_regions {
+                    status.never_excluded = false;
+                }
+                status.note()
             })
             .collect()
     }

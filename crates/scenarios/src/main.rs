@@ -1,5 +1,0 @@
-//! The `surrogate` command-line tool.
-
-fn main() {
-    std::process::exit(scenarios::cli::main());
-}

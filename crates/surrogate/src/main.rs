@@ -1,0 +1,5 @@
+//! The `surrogate` command-line tool.
+
+fn main() {
+    std::process::exit(surrogate::main());
+}
