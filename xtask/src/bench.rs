@@ -331,6 +331,29 @@ pub(crate) fn run(args: &[String]) -> Result {
             "cargo bench -p abstraction --bench backup",
             cargo().args(["bench", "--locked", "-p", "abstraction", "--bench", "backup"]),
         )?;
+        // The `route/` group again on each narrower SIMD route the CPU has (the routes are
+        // chosen once per process, so one process per route; the widest ran above).
+        let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let flags = cpuinfo.lines().find(|l| l.starts_with("flags")).unwrap_or("");
+        let mut narrower: Vec<(&str, Vec<&str>)> = Vec::new();
+        if flags.contains(" avx512f") {
+            narrower.push(("AVX2+FMA", vec!["SURROGATE_NO_AVX512"]));
+        }
+        if flags.contains(" avx2") {
+            narrower.push(("portable", vec!["SURROGATE_NO_AVX512", "SURROGATE_NO_AVX2"]));
+        }
+        for (route, switches) in narrower {
+            let mut cmd = cargo();
+            cmd.args(["bench", "--locked", "-p", "abstraction", "--bench", "backup", "--"]);
+            cmd.arg("route/");
+            for sw in switches {
+                cmd.env(sw, "1");
+            }
+            run_step(
+                &format!("cargo bench -p abstraction --bench backup -- route/ ({route})"),
+                &mut cmd,
+            )?;
+        }
         let lines = criterion_results(&root.join("target/criterion/backup"));
         md.push_str("## Criterion: one backup (`cargo bench -p abstraction --bench backup`)\n\n");
         md.push_str("| benchmark | median s | 95 % interval s |\n|---|---|---|\n");

@@ -6,7 +6,8 @@
 //! ns per cell and GFlop/s (the operator's own flop count divided by the median of a few
 //! timed backups). The in-place backup is timed, the path synthesis takes (the W refill
 //! before each backup is inside the criterion timing, about 1 ns per cell; the summary line
-//! excludes it). Run: `cargo bench -p abstraction --bench backup`.
+//! excludes it). Run: `cargo bench -p abstraction --bench backup`. The `route/…` group times
+//! one 10⁶-cell backup on the SIMD route in use (see [`routes`]).
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -96,5 +97,20 @@ fn backups(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, backups);
+/// One backup of each operator at 10⁶ cells on the vector route in use, named with it
+/// (`route/<level>/…`): `cargo xtask bench` runs this group once per route the CPU has,
+/// narrowing it with `SURROGATE_NO_AVX512` / `SURROGATE_NO_AVX2` (the routes are chosen
+/// once per process), e.g. `SURROGATE_NO_AVX2=1 SURROGATE_NO_AVX512=1 cargo bench -p
+/// abstraction --bench backup -- route/`.
+fn routes(c: &mut Criterion) {
+    let level = gmdp_core::simd::level().as_str();
+    let (label, counts) = SHAPES[0];
+    let cfg = OperatorConfig::with_limit(MemoryLimit::gib(8.0));
+    let exact = ExactOperator::new(proxy(&counts), &cfg).unwrap();
+    run_case(c, &format!("route/{level}/exact/{label}"), &exact, exact.flops_per_backup());
+    let compat = CompatibleOperator::new(proxy(&counts), 1e-6, &cfg).unwrap();
+    run_case(c, &format!("route/{level}/compatible/{label}"), &compat, compat.flops_per_backup());
+}
+
+criterion_group!(benches, backups, routes);
 criterion_main!(benches);

@@ -76,6 +76,16 @@ pub fn round_down_factor(n: usize) -> f64 {
     ROUND_DOWN.min(1.0 - NORMAL_MASS_REL_ERR - gamma(n + 4))
 }
 
+/// The factor every (f64, already rounded-down) kernel entry of an axis with `n` cells is
+/// multiplied by before it is rounded down to f32 (docs/soundness.md §8, "Single
+/// precision"): `1 − γ₃₂(n + 2) − 2⁻⁴⁰`, with `γ₃₂(k) = k u/(1 − k u)`, `u = 2⁻²⁴`. The
+/// `γ₃₂(n + 2)` pays for the f32 contraction along the axis (at most `n` terms) with a
+/// relative `2u` left over for the subtraction of δ; the `2⁻⁴⁰` covers the rounding of the
+/// f64 product itself.
+pub fn f32_round_down_factor(n: usize) -> f64 {
+    1.0 - gmdp_core::real::gamma(n + 2, <f32 as gmdp_core::Real>::UNIT_ROUNDOFF) - 2f64.powi(-40)
+}
+
 /// Exact masses `k(j | mean)` of every cell `j` of `axis`, rounded down.
 pub fn exact_row(grid: &Grid, axis: usize, mean: f64, std_dev: f64, out: &mut [f64]) {
     let n = grid.counts()[axis];

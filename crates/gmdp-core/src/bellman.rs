@@ -21,6 +21,7 @@
 
 use crate::epsdelta::CellDelta;
 use crate::ids::{InputId, StateId};
+use crate::real::Real;
 
 /// Whether a kernel may use the rayon thread pool.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -35,8 +36,10 @@ pub enum Par {
 /// The argmax of a backup: one input index per state (u16: up to 65 536 inputs).
 pub type ArgmaxIndex = u16;
 
-/// A finite model that can apply a robust Bellman backup.
-pub trait BellmanOperator: Sync {
+/// A finite model that can apply a robust Bellman backup, in precision `R` (f64 unless
+/// named: `BellmanOperator` is `BellmanOperator<f64>`; the tensor operators also come in
+/// f32, with every rounding taken the safe way, see [`crate::real`]).
+pub trait BellmanOperator<R: Real = f64>: Sync {
     /// Number of states (cells).
     fn n_states(&self) -> usize;
 
@@ -47,7 +50,8 @@ pub trait BellmanOperator: Sync {
     ///
     /// # Arguments
     /// - `w`: W on every state; **consumed**: on return its contents are unspecified.
-    /// - `w_outside`: the value of mass leaving the state space (0 lower bound, 1 upper).
+    /// - `w_outside`: the value of mass leaving the state space (0 lower bound, 1 upper; an
+    ///   f32 operator rounds δ the way the bound needs: up for 0, down otherwise).
     /// - `delta`: δ(s, u), subtracted from each expectation before the maximum.
     /// - `value`: receives `max_u (E[W] − δ)` per state (not clipped).
     /// - `argmax`: when given, receives the first maximising input per state.
@@ -56,17 +60,17 @@ pub trait BellmanOperator: Sync {
     /// If a buffer has the wrong length (caller bug).
     fn backup(
         &self,
-        w: &mut [f64],
-        w_outside: f64,
+        w: &mut [R],
+        w_outside: R,
         delta: &dyn CellDelta,
         par: Par,
-        value: &mut [f64],
+        value: &mut [R],
         argmax: Option<&mut [ArgmaxIndex]>,
     );
 
     /// `Σ_{s'} P(s' | s, u) W(s') + (1 − Σ P) w_outside` for one state and input (reports,
     /// checks; may cost O(n_states)).
-    fn expectation(&self, w: &[f64], w_outside: f64, state: StateId, input: InputId) -> f64;
+    fn expectation(&self, w: &[R], w_outside: R, state: StateId, input: InputId) -> f64;
 
     /// Bytes the backup allocates beyond the caller's buffers (for memory estimates).
     fn scratch_bytes(&self) -> u64;
@@ -90,13 +94,13 @@ pub trait BellmanOperator: Sync {
     /// If a buffer has the wrong length (caller bug).
     fn backup_in_place(
         &self,
-        w: &mut [f64],
-        w_outside: f64,
+        w: &mut [R],
+        w_outside: R,
         delta: &dyn CellDelta,
         par: Par,
         argmax: Option<&mut [ArgmaxIndex]>,
     ) {
-        let mut value = vec![0.0; w.len()];
+        let mut value = vec![R::ZERO; w.len()];
         self.backup(w, w_outside, delta, par, &mut value, argmax);
         w.copy_from_slice(&value);
     }

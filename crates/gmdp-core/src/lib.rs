@@ -84,9 +84,11 @@ pub mod interconnect;
 pub mod interval;
 pub mod noise;
 pub mod normal;
+pub mod real;
 pub mod region;
 pub mod rng;
 pub mod sim;
+pub mod simd;
 
 pub use adversary::{Adversary, AdversaryFamily, AmbiguitySet, FnAdversaryFamily};
 pub use bellman::{ArgmaxIndex, BellmanOperator, Par};
@@ -101,6 +103,7 @@ pub use ids::{DfaStateId, InputId, ProductState, StateId};
 pub use interconnect::{EnvDisturbance, Interconnection, interconnect};
 pub use interval::Interval;
 pub use noise::{Covariance, Noise, TruncatedGaussian};
+pub use real::{Precision, Real};
 pub use region::{AxisBox, Faces};
 pub use sim::{
     ConstController, Controller, ExitAction, FnController, McConfig, McSummary, Monitor, Outcome,

@@ -932,49 +932,69 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
     }
 }
 
-/// Clips the backup output, keeps the iteration monotone, updates the policy where the value
-/// strictly increased (lower bound), and returns the sup-norm change.
 /// One run of at most 64 cells of [`finish`]: the clipped monotone values written over
-/// `out`, the mask of the cells that strictly improved and the largest change. Eight cells
-/// at a time on the AVX-512 route (the same operations: a maximum is exact, so the order of
-/// the residual's maxima does not matter; the old value is the NaN-free operand where the
-/// two routes' `max`/`min` conventions differ), so the same bits.
+/// `out`, the mask of the cells that strictly improved and the largest change, on the widest
+/// vector route in use ([`gmdp_core::simd::level`]; `SURROGATE_NO_AVX512` and
+/// `SURROGATE_NO_AVX2` force narrower ones).
 #[inline]
 fn finish_run(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64, f64) {
+    finish_run_on(gmdp_core::simd::level(), bound, out, old)
+}
+
+/// The portable twin of the vector routes of [`finish_run`], from cell `from` on.
+#[inline]
+fn finish_run_portable(bound: Bound, out: &mut [f64], old: &[f64], from: usize) -> (u64, f64) {
+    let mut improved = 0u64;
+    let mut residual: f64 = 0.0;
+    for k in from..out.len() {
+        let (raw, p) = (out[k], old[k]);
+        let clipped = if raw > 0.0 { raw.min(1.0) } else { 0.0 };
+        let v = match bound {
+            Bound::Lower => clipped.max(p),
+            Bound::Upper => clipped.min(p),
+        };
+        improved |= u64::from(v > p) << k;
+        residual = residual.max((v - p).abs());
+        out[k] = v;
+    }
+    (improved, residual)
+}
+
+/// [`finish_run`] on the route of `level` (the portable twin when the CPU lacks it). Eight
+/// (AVX-512) or four (AVX2) cells at a time with the same operations, so the same bits: a
+/// maximum is exact, so the order of the residual's maxima does not matter; the old value is
+/// the NaN-free operand where the two `max`/`min` conventions differ (`vmaxpd` returns its
+/// second operand when one is NaN, Rust's `max` the non-NaN one), and a NaN change (a NaN
+/// old value) is skipped by the residual as by `f64::max`.
+fn finish_run_on(
+    level: gmdp_core::simd::SimdLevel,
+    bound: Bound,
+    out: &mut [f64],
+    old: &[f64],
+) -> (u64, f64) {
+    use gmdp_core::simd::{SimdLevel, cpu_supports};
     let n = out.len().min(64);
     let (out, old) = (&mut out[..n], &old[..n]);
-    let scalar = |out: &mut [f64], old: &[f64], from: usize| {
-        let mut improved = 0u64;
-        let mut residual: f64 = 0.0;
-        for k in from..out.len() {
-            let (raw, p) = (out[k], old[k]);
-            let clipped = if raw > 0.0 { raw.min(1.0) } else { 0.0 };
-            let v = match bound {
-                Bound::Lower => clipped.max(p),
-                Bound::Upper => clipped.min(p),
-            };
-            improved |= u64::from(v > p) << k;
-            residual = residual.max((v - p).abs());
-            out[k] = v;
-        }
-        (improved, residual)
-    };
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVX512: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        // `SURROGATE_NO_AVX512` forces the portable routes, as in the abstraction crate.
-        let avx512 = *AVX512.get_or_init(|| {
-            std::arch::is_x86_feature_detected!("avx512f")
-                && std::env::var_os("SURROGATE_NO_AVX512").is_none()
-        });
-        if avx512 {
+    let done = match level {
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512 if cpu_supports(SimdLevel::Avx512) => {
             // SAFETY: AVX-512F detected; the two slices have the same length n ≤ 64.
-            let (m, r, done) = unsafe { finish_run_avx512(bound, out, old) };
-            let (m2, r2) = scalar(out, old, done);
-            return (m | m2, r.max(r2));
+            Some(unsafe { finish_run_avx512(bound, out, old) })
         }
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2Fma if cpu_supports(SimdLevel::Avx2Fma) => {
+            // SAFETY: AVX2 detected; the two slices have the same length n ≤ 64.
+            Some(unsafe { finish_run_avx2(bound, out, old) })
+        }
+        _ => None,
+    };
+    match done {
+        Some((m, r, done)) => {
+            let (m2, r2) = finish_run_portable(bound, out, old, done);
+            (m | m2, r.max(r2))
+        }
+        None => finish_run_portable(bound, out, old, 0),
     }
-    scalar(out, old, 0)
 }
 
 /// The first `8 ⌊n/8⌋` cells of [`finish_run`]; returns the mask, the residual and how many
@@ -1008,7 +1028,8 @@ unsafe fn finish_run_avx512(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64,
                 Bound::Upper => _mm512_min_pd(p, clipped),
             };
             improved |= u64::from(_mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, p)) << k;
-            res = _mm512_max_pd(res, _mm512_abs_pd(_mm512_sub_pd(v, p)));
+            // The running maximum second: a NaN change (NaN old value) leaves it alone.
+            res = _mm512_max_pd(_mm512_abs_pd(_mm512_sub_pd(v, p)), res);
             _mm512_storeu_pd(out.as_mut_ptr().add(k), v);
         }
         k += 8;
@@ -1016,6 +1037,53 @@ unsafe fn finish_run_avx512(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64,
     (improved, _mm512_reduce_max_pd(res), k)
 }
 
+/// The first `4 ⌊n/4⌋` cells of [`finish_run`] on AVX2; returns the mask, the residual and
+/// how many cells it did.
+///
+/// # Safety
+/// AVX2 must be available; `out` and `old` of the same length ≤ 64.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn finish_run_avx2(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64, f64, usize) {
+    use std::arch::x86_64::*;
+    let n = out.len();
+    assert!(old.len() == n && n <= 64, "run lengths");
+    let zero = _mm256_setzero_pd();
+    let one = _mm256_set1_pd(1.0);
+    // |x|: the sign bit cleared.
+    let magnitude = _mm256_castsi256_pd(_mm256_set1_epi64x(i64::MAX));
+    let mut res = zero;
+    let mut improved = 0u64;
+    let mut k = 0;
+    while k + 4 <= n {
+        // SAFETY: k + 4 ≤ n for both slices.
+        unsafe {
+            let raw = _mm256_loadu_pd(out.as_ptr().add(k));
+            let p = _mm256_loadu_pd(old.as_ptr().add(k));
+            // raw > 0 (ordered: NaN is not) → min(raw, 1) (raw is not NaN there), else +0.
+            let pos = _mm256_cmp_pd::<_CMP_GT_OQ>(raw, zero);
+            let clipped = _mm256_and_pd(pos, _mm256_min_pd(raw, one));
+            // The second operand on NaN: the clipped value, never NaN (as on AVX-512).
+            let v = match bound {
+                Bound::Lower => _mm256_max_pd(p, clipped),
+                Bound::Upper => _mm256_min_pd(p, clipped),
+            };
+            let up = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(v, p)) as u64;
+            improved |= up << k;
+            res = _mm256_max_pd(_mm256_and_pd(_mm256_sub_pd(v, p), magnitude), res);
+            _mm256_storeu_pd(out.as_mut_ptr().add(k), v);
+        }
+        k += 4;
+    }
+    // The lanes are never NaN: their maximum in any order.
+    let mut lanes = [0.0f64; 4];
+    // SAFETY: four f64 into a four-element array.
+    unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), res) };
+    (improved, lanes.iter().fold(0.0f64, |m, &x| m.max(x)), k)
+}
+
+/// Clips the backup output, keeps the iteration monotone, updates the policy where the value
+/// strictly increased (lower bound), and returns the sup-norm change.
 fn finish(
     bound: Bound,
     out: &mut [f64],
@@ -1188,6 +1256,63 @@ mod tests {
             for k in 0..n {
                 prop_assert_eq!(tg.get(k), tw.get(k), "policy entry {}", k);
             }
+        }
+    }
+
+    /// Every vector route of `finish_run` the CPU runs (AVX2+FMA, AVX-512) gives the bits
+    /// of the portable twin (values, improvement mask, residual) on random runs of every
+    /// length up to 64, with NaN, ±0, ±∞, negative and above-one raw values and NaN, ±0 and
+    /// ∞ old values, for both bounds; the test names the routes it ran and skipped.
+    #[test]
+    fn finish_run_routes_equal_the_portable_twin_bitwise() {
+        use gmdp_core::simd::{self, SimdLevel};
+        let (ran, skipped) = simd::route_report();
+        eprintln!("finish routes run: {ran:?}; skipped (CPU lacks them): {skipped:?}");
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let mut pick = |specials: &[f64]| {
+            let r = next();
+            let i = (r % 64) as usize;
+            if i < specials.len() { specials[i] } else { (r >> 11) as f64 / (1u64 << 53) as f64 }
+        };
+        let mut compared = [0usize; 2];
+        for case in 0..400 {
+            let n = case % 65;
+            let raw: Vec<f64> = (0..n)
+                .map(|_| {
+                    pick(&[f64::NAN, -0.0, 0.0, f64::INFINITY, f64::NEG_INFINITY, -0.25, 1.5, 1.0])
+                })
+                .collect();
+            let old: Vec<f64> =
+                (0..n).map(|_| pick(&[f64::NAN, 0.0, -0.0, 1.0, f64::INFINITY, 0.5])).collect();
+            for bound in [Bound::Lower, Bound::Upper] {
+                let mut want = raw.clone();
+                let (wm, wr) = finish_run_portable(bound, &mut want, &old, 0);
+                for (li, level) in [SimdLevel::Avx2Fma, SimdLevel::Avx512].into_iter().enumerate() {
+                    if !simd::cpu_supports(level) {
+                        continue;
+                    }
+                    let mut got = raw.clone();
+                    let (gm, gr) = finish_run_on(level, bound, &mut got, &old);
+                    assert_eq!(gm, wm, "{level:?} {bound:?} n={n}: improvement mask");
+                    assert_eq!(gr.to_bits(), wr.to_bits(), "{level:?} {bound:?} n={n}: residual");
+                    assert_eq!(
+                        got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        "{level:?} {bound:?} n={n}: values"
+                    );
+                    compared[li] += 1;
+                }
+            }
+        }
+        eprintln!("finish: {compared:?} runs compared bitwise (AVX2+FMA, AVX-512)");
+        for (li, level) in [SimdLevel::Avx2Fma, SimdLevel::Avx512].into_iter().enumerate() {
+            assert_eq!(compared[li] > 0, simd::cpu_supports(level), "{level:?}");
         }
     }
 

@@ -9,7 +9,7 @@
 use gmdp_core::{ArgmaxIndex, BellmanOperator, CellDelta, InputId, Par, StateId};
 use rayon::prelude::*;
 
-use super::kernels::{BlockBuffers, fold_max, fold_max_const, gather, gather_fold_max_const};
+use super::kernels::{BlockBuffers, Lane, fold_max, fold_max_const, gather, gather_fold_max_const};
 use super::{OperatorConfig, PAR_MIN_CELLS, input_group, subtract_outside, workers};
 use crate::contract::{AxisKernel, contract_axis};
 use crate::error::Result;
@@ -19,11 +19,12 @@ use crate::model::FactoredModel;
 use crate::shared::{ColumnBlock, ColumnBlocks};
 use crate::sparse::brute_force_expectation;
 
-/// The reference toolbox's operator (snapped mean, truncated Toeplitz); see the module docs.
-pub struct CompatibleOperator {
+/// The reference toolbox's operator (snapped mean, truncated Toeplitz) in precision `T`
+/// (f64 unless named); see the module docs.
+pub struct CompatibleOperator<T = f64> {
     model: FactoredModel,
     tolerance: f64,
-    toeplitz: Vec<AxisKernel>,
+    toeplitz: Vec<AxisKernel<T>>,
     /// Per axis: snapped lattice index, `[(u_eff · n_sel + sel) · n + i]`.
     snap: Vec<Vec<i64>>,
     snap_by_input: Vec<bool>,
@@ -71,8 +72,32 @@ struct GatherPlan {
 }
 
 impl CompatibleOperator {
-    /// The memory the operator needs (Toeplitz matrices, snap tables, per-worker scratch).
+    /// The memory the f64 operator needs (Toeplitz matrices, snap tables, per-worker
+    /// scratch).
     pub fn memory_estimate(model: &FactoredModel) -> MemoryEstimate {
+        Self::memory_estimate_in(model)
+    }
+
+    /// Builds the f64 operator with the toolbox's truncation `tolerance` (1e-6 in its
+    /// tutorials).
+    pub fn new(model: FactoredModel, tolerance: f64, config: &OperatorConfig) -> Result<Self> {
+        Self::new_in(model, tolerance, config)
+    }
+
+    /// Whether the operator of `model` (either precision) backs up in place without a
+    /// state-sized buffer ([`BellmanOperator::in_place_is_free`]), from the sizes alone (for
+    /// memory estimates before it is built).
+    pub fn in_place_for(model: &FactoredModel) -> bool {
+        Self::plan_sizes(model).is_some()
+    }
+}
+
+// The bound is a crate-private (sealed) trait: the precisions are f64 and f32.
+#[allow(private_bounds)]
+impl<T: Lane> CompatibleOperator<T> {
+    /// The memory the operator of precision `T` needs (Toeplitz matrices, snap tables,
+    /// per-worker scratch).
+    pub fn memory_estimate_in(model: &FactoredModel) -> MemoryEstimate {
         let grid = model.grid();
         let mut e = MemoryEstimate::new();
         let mut toe = 0u64;
@@ -81,7 +106,7 @@ impl CompatibleOperator {
             let n = grid.counts()[a] as u128;
             toe = toe.saturating_add(bytes_of(
                 2 * n * n + crate::contract::packed_lhs_len(n as usize, n as usize) as u128,
-                8,
+                T::BYTES,
             ));
             let n_sel = model.axes()[a].parent.map_or(1, |(p, _)| grid.counts()[p]) as u128;
             let nu = if model.is_input_dependent(a) { model.n_inputs() as u128 } else { 1 };
@@ -98,7 +123,7 @@ impl CompatibleOperator {
         let contraction = nmax * crate::contract::COL_CHUNK.max(crate::contract::ROW_CHUNK) as u128;
         let gather = (model.n_inputs() as u128 + 1) * GATHER_CHUNK as u128;
         let mut per_worker = contraction + gather;
-        let mut shared = 0u128;
+        let mut shared = 0u64;
         if let Some((a_size, m_size)) = Self::plan_sizes(model) {
             // Row buffer, column block (+ best, argmax, δ runs), the offset tables.
             let bw = gather_block_width(m_size) as u128;
@@ -108,17 +133,26 @@ impl CompatibleOperator {
                     + a_size as u128 * bw / 4
                     + model.n_inputs() as u128 * bw,
             );
-            shared = a_size as u128 * model.n_inputs() as u128 + m_size as u128;
+            // usize offsets (and their u32 copies, counted at the same width).
+            shared = bytes_of(a_size as u128 * model.n_inputs() as u128 + m_size as u128, 8);
         }
-        bytes_of(per_worker * workers() + shared, 8)
+        // An f32 backup also converts δ from an f64 run per worker.
+        let delta64 = if T::BYTES == 8 {
+            0
+        } else {
+            bytes_of(model.n_inputs() as u128 * GATHER_CHUNK.max(GATHER_BLOCK) as u128, 8)
+        };
+        bytes_of(per_worker * workers(), T::BYTES)
+            .saturating_add(shared)
+            .saturating_add(delta64.saturating_mul(workers() as u64))
     }
 
-    /// Builds the operator with the toolbox's truncation `tolerance` (1e-6 in its tutorials).
-    pub fn new(model: FactoredModel, tolerance: f64, config: &OperatorConfig) -> Result<Self> {
+    /// Builds the operator of precision `T` with the toolbox's truncation `tolerance`.
+    pub fn new_in(model: FactoredModel, tolerance: f64, config: &OperatorConfig) -> Result<Self> {
         if !(tolerance >= 0.0) || !tolerance.is_finite() {
             return Err(crate::error::invalid("tolerance", format!("{tolerance} is not ≥ 0")));
         }
-        let estimate = Self::memory_estimate(&model);
+        let estimate = Self::memory_estimate_in(&model);
         estimate.check("compatible operator", config.memory_limit)?;
         let grid = model.grid();
         let d = grid.dim();
@@ -136,7 +170,7 @@ impl CompatibleOperator {
                     row[j] = c[i.abs_diff(j)];
                 }
             }
-            toeplitz.push(k.finish());
+            toeplitz.push(T::from_f64_kernel(k.finish()));
             let n_sel = ax.parent.map_or(1, |(p, _)| grid.counts()[p]);
             let by_input = model.is_input_dependent(a);
             let nu = if by_input { model.n_inputs() } else { 1 };
@@ -157,13 +191,6 @@ impl CompatibleOperator {
             Self { model, tolerance, toeplitz, snap, snap_by_input, plan: None, scratch, held };
         op.plan = op.gather_plan();
         Ok(op)
-    }
-
-    /// Whether the operator of `model` backs up in place without a state-sized buffer
-    /// ([`BellmanOperator::in_place_is_free`]), from the sizes alone (for memory estimates
-    /// before it is built).
-    pub fn in_place_for(model: &FactoredModel) -> bool {
-        Self::plan_sizes(model).is_some()
     }
 
     /// `(rows, columns)` of the separable gather, when the axes split (and the column
@@ -258,8 +285,8 @@ impl CompatibleOperator {
     fn run_planned(
         &self,
         plan: &GatherPlan,
-        w: &mut [f64],
-        w_outside: f64,
+        w: &mut [T],
+        w_outside: T,
         delta: &dyn CellDelta,
         par: Par,
         argmax: Option<&mut [ArgmaxIndex]>,
@@ -270,24 +297,28 @@ impl CompatibleOperator {
         self.convolve(w, w_outside, par);
         Self::gather_columns(plan, w, par);
         let n_inputs = self.model.n_inputs();
+        let upper = w_outside != T::ZERO;
         let ctx = RowCtx {
             plan,
             n_inputs,
             const_delta: delta.is_state_independent(),
             const_deltas: (0..n_inputs)
-                .map(|u| delta.delta(StateId::new(0), InputId::new(u)))
+                .map(|u| T::backup_delta(delta.delta(StateId::new(0), InputId::new(u)), upper))
                 .collect(),
             delta,
             w_outside,
+            upper,
         };
         let bw = gather_block_width(plan.m_size);
         let blocks = ColumnBlocks::new(w, None, argmax, plan.a_size, plan.m_size, bw);
-        blocks.for_each(par, |bufs: &mut BlockBuffers, block| Self::gather_rows(&ctx, bufs, block));
+        blocks.for_each(par, |bufs: &mut BlockBuffers<T>, block| {
+            Self::gather_rows(&ctx, bufs, block)
+        });
     }
 
     /// `T (W − w_outside)` in place: `W − w_outside`, then the Toeplitz convolution along
     /// every axis.
-    fn convolve(&self, w: &mut [f64], w_outside: f64, par: Par) {
+    fn convolve(&self, w: &mut [T], w_outside: T, par: Par) {
         let grid = self.model.grid();
         subtract_outside(w, w_outside, par);
         for a in 0..grid.dim() {
@@ -297,19 +328,19 @@ impl CompatibleOperator {
 
     /// The column part of the gather, row by row in place (a lost column contributes 0 to
     /// the shifted expectation); nothing when every column maps to itself.
-    fn gather_columns(plan: &GatherPlan, w: &mut [f64], par: Par) {
-        let col_task = |buf: &mut Vec<f64>, row: &mut [f64]| {
+    fn gather_columns(plan: &GatherPlan, w: &mut [T], par: Par) {
+        let col_task = |buf: &mut Vec<T>, row: &mut [T]| {
             buf.clear();
             buf.extend_from_slice(row);
             match &plan.col_idx {
                 Some(idx) => {
                     // A lost column reads the appended zero.
-                    buf.push(0.0);
+                    buf.push(T::ZERO);
                     gather(buf, idx, row);
                 }
                 None => {
                     for (x, &o) in row.iter_mut().zip(&plan.col_off) {
-                        *x = if o == usize::MAX { 0.0 } else { buf[o] };
+                        *x = if o == usize::MAX { T::ZERO } else { buf[o] };
                     }
                 }
             }
@@ -327,12 +358,16 @@ impl CompatibleOperator {
     }
 
     /// The row part of the gather and the maximum over inputs for one column block.
-    fn gather_rows(ctx: &RowCtx<'_>, bufs: &mut BlockBuffers, block: &mut ColumnBlock<'_, f64>) {
+    fn gather_rows(
+        ctx: &RowCtx<'_, T>,
+        bufs: &mut BlockBuffers<T>,
+        block: &mut ColumnBlock<'_, T>,
+    ) {
         let wb = block.width();
         block.read(&mut bufs.gathered);
-        bufs.best.resize(wb, 0.0);
+        bufs.best.resize(wb, T::ZERO);
         bufs.arg.resize(wb, 0);
-        bufs.delta.resize(ctx.n_inputs * wb, 0.0);
+        bufs.delta.resize(ctx.n_inputs * wb, T::ZERO);
         if wb == 1 && ctx.const_delta && Self::gather_single_column_const(ctx, bufs, block) {
             return;
         }
@@ -344,16 +379,23 @@ impl CompatibleOperator {
         let (m_size, n_inputs) = (plan.m_size, ctx.n_inputs);
         // A lost row contributes 0 to the shifted expectation: value w_outside − δ.
         bufs.slab.clear();
-        bufs.slab.resize(wb, 0.0);
+        bufs.slab.resize(wb, T::ZERO);
         for ia in 0..plan.a_size {
             let first = ia * m_size + block.first();
             if !ctx.const_delta {
                 for u in 0..n_inputs {
                     let d = &mut bufs.delta[u * wb..(u + 1) * wb];
-                    ctx.delta.fill(InputId::new(u), StateId::new(first), d);
+                    T::fill_backup_delta(
+                        ctx.delta,
+                        InputId::new(u),
+                        StateId::new(first),
+                        d,
+                        &mut bufs.delta64,
+                        ctx.upper,
+                    );
                 }
             }
-            bufs.best.fill(f64::NEG_INFINITY);
+            bufs.best.fill(T::NEG_INFINITY);
             bufs.arg.fill(0);
             for u in 0..n_inputs {
                 let ro = plan.row_off[ia * n_inputs + u];
@@ -386,20 +428,20 @@ impl CompatibleOperator {
     /// strict-improvement rule as the other routes, so the same bits). Only when the block
     /// is the whole tensor (`M = 1`); returns whether it ran.
     fn gather_single_column_const(
-        ctx: &RowCtx<'_>,
-        bufs: &mut BlockBuffers,
-        block: &mut ColumnBlock<'_, f64>,
+        ctx: &RowCtx<'_, T>,
+        bufs: &mut BlockBuffers<T>,
+        block: &mut ColumnBlock<'_, T>,
     ) -> bool {
         let plan = ctx.plan;
         let a_size = plan.a_size;
         let Some((out, mut args)) = block.whole() else { return false };
-        out.fill(f64::NEG_INFINITY);
+        out.fill(T::NEG_INFINITY);
         if let Some(a) = args.as_deref_mut() {
             a.fill(0);
         }
         if let Some(table) = &plan.by_input {
             // A lost row reads the appended zero.
-            bufs.gathered.push(0.0);
+            bufs.gathered.push(T::ZERO);
             for u in 0..ctx.n_inputs {
                 gather_fold_max_const(
                     &bufs.gathered,
@@ -419,7 +461,7 @@ impl CompatibleOperator {
             for ia in 0..a_size {
                 let ro = plan.row_off[ia * ctx.n_inputs + u];
                 // A lost row contributes 0 to the shifted expectation.
-                let e = if ro == usize::MAX { 0.0 } else { bufs.gathered[ro] };
+                let e = if ro == usize::MAX { T::ZERO } else { bufs.gathered[ro] };
                 let v = e + ctx.w_outside - d;
                 if v > out[ia] {
                     out[ia] = v;
@@ -434,24 +476,31 @@ impl CompatibleOperator {
 
     /// A block of one column: a plain gather, cell by cell.
     fn gather_single_column(
-        ctx: &RowCtx<'_>,
-        bufs: &mut BlockBuffers,
-        block: &mut ColumnBlock<'_, f64>,
+        ctx: &RowCtx<'_, T>,
+        bufs: &mut BlockBuffers<T>,
+        block: &mut ColumnBlock<'_, T>,
     ) {
         let plan = ctx.plan;
-        let mut d1 = [0.0f64];
+        let mut d1 = [T::ZERO];
         for ia in 0..plan.a_size {
             let first = ia * plan.m_size + block.first();
-            let mut best = f64::NEG_INFINITY;
+            let mut best = T::NEG_INFINITY;
             let mut arg: ArgmaxIndex = 0;
             for u in 0..ctx.n_inputs {
                 let ro = plan.row_off[ia * ctx.n_inputs + u];
                 // A lost row contributes 0 to the shifted expectation.
-                let e = if ro == usize::MAX { 0.0 } else { bufs.gathered[ro] };
+                let e = if ro == usize::MAX { T::ZERO } else { bufs.gathered[ro] };
                 let d = if ctx.const_delta {
                     ctx.const_deltas[u]
                 } else {
-                    ctx.delta.fill(InputId::new(u), StateId::new(first), &mut d1);
+                    T::fill_backup_delta(
+                        ctx.delta,
+                        InputId::new(u),
+                        StateId::new(first),
+                        &mut d1,
+                        &mut bufs.delta64,
+                        ctx.upper,
+                    );
                     d1[0]
                 };
                 let v = e + ctx.w_outside - d;
@@ -507,7 +556,9 @@ impl CompatibleOperator {
     }
 }
 
-impl BellmanOperator for CompatibleOperator {
+// The bound is a crate-private (sealed) trait: the precisions are f64 and f32.
+#[allow(private_bounds)]
+impl<T: Lane> BellmanOperator<T> for CompatibleOperator<T> {
     fn n_states(&self) -> usize {
         self.model.grid().n_cells()
     }
@@ -518,11 +569,11 @@ impl BellmanOperator for CompatibleOperator {
 
     fn backup(
         &self,
-        w: &mut [f64],
-        w_outside: f64,
+        w: &mut [T],
+        w_outside: T,
         delta: &dyn CellDelta,
         par: Par,
-        value: &mut [f64],
+        value: &mut [T],
         argmax: Option<&mut [ArgmaxIndex]>,
     ) {
         let grid = self.model.grid();
@@ -541,24 +592,34 @@ impl BellmanOperator for CompatibleOperator {
             return;
         }
         self.convolve(w, w_outside, par);
-        let w: &[f64] = w;
+        let w: &[T] = w;
         let n_inputs = self.model.n_inputs();
         let const_delta = delta.is_state_independent();
-        let const_deltas: Vec<f64> =
-            (0..n_inputs).map(|u| delta.delta(StateId::new(0), InputId::new(u))).collect();
-        let chunk_task = |dbuf: &mut Vec<f64>,
+        let upper = w_outside != T::ZERO;
+        let const_deltas: Vec<T> = (0..n_inputs)
+            .map(|u| T::backup_delta(delta.delta(StateId::new(0), InputId::new(u)), upper))
+            .collect();
+        let chunk_task = |bufs: &mut (Vec<T>, Vec<f64>),
                           c: usize,
-                          vals: &mut [f64],
+                          vals: &mut [T],
                           args: Option<&mut [ArgmaxIndex]>| {
             let first = c * GATHER_CHUNK;
             let len = vals.len();
-            dbuf.resize(n_inputs * len, 0.0);
+            let (dbuf, d64) = bufs;
+            dbuf.resize(n_inputs * len, T::ZERO);
             for u in 0..n_inputs {
                 let d = &mut dbuf[u * len..(u + 1) * len];
                 if const_delta {
                     d.fill(const_deltas[u]);
                 } else {
-                    delta.fill(InputId::new(u), StateId::new(first), d);
+                    T::fill_backup_delta(
+                        delta,
+                        InputId::new(u),
+                        StateId::new(first),
+                        d,
+                        d64,
+                        upper,
+                    );
                 }
             }
             let mut multi = vec![0usize; grid.dim()];
@@ -568,7 +629,7 @@ impl BellmanOperator for CompatibleOperator {
             for k in 0..len {
                 // The input-independent axes once per cell, the others per input.
                 let base = self.partial_offset(&multi, None);
-                let mut best = f64::NEG_INFINITY;
+                let mut best = T::NEG_INFINITY;
                 let mut arg: ArgmaxIndex = 0;
                 if let Some(base) = base {
                     for (u, o) in offsets.iter_mut().enumerate() {
@@ -604,7 +665,7 @@ impl BellmanOperator for CompatibleOperator {
         };
         match (par, argmax) {
             (Par::Seq, argmax) => {
-                let mut dbuf = Vec::new();
+                let mut dbuf = (Vec::new(), Vec::new());
                 let mut argmax = argmax;
                 if let Some(a) = argmax.as_deref() {
                     assert_eq!(a.len(), n_cells, "argmax length");
@@ -623,7 +684,7 @@ impl BellmanOperator for CompatibleOperator {
                     .par_chunks_mut(GATHER_CHUNK)
                     .zip(argmax.par_chunks_mut(GATHER_CHUNK))
                     .enumerate()
-                    .for_each_init(Vec::new, |dbuf, (c, (vals, args))| {
+                    .for_each_init(<(Vec<T>, Vec<f64>)>::default, |dbuf, (c, (vals, args))| {
                         chunk_task(dbuf, c, vals, Some(args))
                     });
             }
@@ -631,15 +692,17 @@ impl BellmanOperator for CompatibleOperator {
                 value
                     .par_chunks_mut(GATHER_CHUNK)
                     .enumerate()
-                    .for_each_init(Vec::new, |dbuf, (c, vals)| chunk_task(dbuf, c, vals, None));
+                    .for_each_init(<(Vec<T>, Vec<f64>)>::default, |dbuf, (c, vals)| {
+                        chunk_task(dbuf, c, vals, None)
+                    });
             }
         }
     }
 
     fn backup_in_place(
         &self,
-        w: &mut [f64],
-        w_outside: f64,
+        w: &mut [T],
+        w_outside: T,
         delta: &dyn CellDelta,
         par: Par,
         argmax: Option<&mut [ArgmaxIndex]>,
@@ -647,7 +710,7 @@ impl BellmanOperator for CompatibleOperator {
         match &self.plan {
             Some(plan) => self.run_planned(plan, w, w_outside, delta, par, argmax),
             None => {
-                let mut value = vec![0.0; w.len()];
+                let mut value = vec![T::ZERO; w.len()];
                 self.backup(w, w_outside, delta, par, &mut value, argmax);
                 w.copy_from_slice(&value);
             }
@@ -658,12 +721,13 @@ impl BellmanOperator for CompatibleOperator {
         self.plan.is_some()
     }
 
-    fn expectation(&self, w: &[f64], w_outside: f64, state: StateId, input: InputId) -> f64 {
+    fn expectation(&self, w: &[T], w_outside: T, state: StateId, input: InputId) -> f64 {
+        let w64 = T::slice_to_f64(w);
         brute_force_expectation(
             &self.model,
             GriddingMode::Compatible { tolerance: self.tolerance },
-            w,
-            w_outside,
+            &w64,
+            w_outside.to_f64(),
             state,
             input,
         )
@@ -679,12 +743,14 @@ impl BellmanOperator for CompatibleOperator {
 }
 
 /// What every row-gather task of one backup shares.
-struct RowCtx<'a> {
+struct RowCtx<'a, T> {
     plan: &'a GatherPlan,
     n_inputs: usize,
     /// δ is the same for every cell (then `const_deltas[u]` is input u's).
     const_delta: bool,
-    const_deltas: Vec<f64>,
+    const_deltas: Vec<T>,
     delta: &'a dyn CellDelta,
-    w_outside: f64,
+    w_outside: T,
+    /// An upper bound is computed (`w_outside ≠ 0`): δ is rounded down in f32.
+    upper: bool,
 }

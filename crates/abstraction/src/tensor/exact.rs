@@ -8,9 +8,9 @@
 
 use gmdp_core::{ArgmaxIndex, BellmanOperator, CellDelta, InputId, Par, StateId};
 
-use super::kernels::{BlockBuffers, contract_block, fold_max, fold_max_const};
+use super::kernels::{BlockBuffers, Lane, contract_block, fold_max, fold_max_const};
 use super::{OperatorConfig, PAR_MIN_CELLS, input_group, subtract_outside, workers};
-use crate::contract::{AxisKernel, Operand, contract_axis};
+use crate::contract::{AxisKernel, Elem, Operand, contract_axis};
 use crate::error::Result;
 use crate::kernel::{GriddingMode, round_down_factor};
 use crate::memory::{MemoryEstimate, bytes_of};
@@ -18,7 +18,7 @@ use crate::model::FactoredModel;
 use crate::shared::{ColumnBlock, ColumnBlocks};
 use crate::sparse::brute_force_expectation;
 
-fn exact_kernel(model: &FactoredModel, axis: usize, input: usize) -> AxisKernel {
+fn exact_kernel<T: Elem>(model: &FactoredModel, axis: usize, input: usize) -> AxisKernel<T> {
     let grid = model.grid();
     let n = grid.counts()[axis];
     let ax = &model.axes()[axis];
@@ -38,33 +38,34 @@ fn exact_kernel(model: &FactoredModel, axis: usize, input: usize) -> AxisKernel 
             }
         }
     }
-    k.finish()
+    T::from_f64_kernel(k.finish())
 }
 
-fn kernel_bytes(model: &FactoredModel, axis: usize) -> u64 {
+fn kernel_bytes(model: &FactoredModel, axis: usize, bytes: u128) -> u64 {
     let grid = model.grid();
     let n = grid.counts()[axis] as u128;
     let n_sel = model.axes()[axis].parent.map_or(1, |(p, _)| grid.counts()[p]) as u128;
     // The matrices, their transposes and their packed panels.
     bytes_of(
         (2 * n * n + crate::contract::packed_lhs_len(n as usize, n as usize) as u128) * n_sel,
-        8,
+        bytes,
     )
 }
 
-/// The exact (cell-integral) operator; see the module docs.
-pub struct ExactOperator {
+/// The exact (cell-integral) operator in precision `T` (f64 unless named); see the module
+/// docs.
+pub struct ExactOperator<T = f64> {
     model: FactoredModel,
     g: usize,
     /// Kernels of the input-independent axes g..d.
-    fixed: Vec<AxisKernel>,
+    fixed: Vec<AxisKernel<T>>,
     /// Pool of kernels of the input-dependent group and `agent[u][a]` indices into it.
-    pool: Vec<AxisKernel>,
+    pool: Vec<AxisKernel<T>>,
     agent: Vec<Vec<usize>>,
     /// Axis 0's kernels of all inputs stacked, `[(u·n₀ + i)·n₀ + j]` (with two or more
     /// input-dependent axes; empty otherwise), and their packed panels.
-    stacked: Vec<f64>,
-    stacked_packed: Vec<f64>,
+    stacked: Vec<T>,
+    stacked_packed: Vec<T>,
     block_width: usize,
     scratch: u64,
     /// Bytes of the kernels (the estimate's other part).
@@ -72,8 +73,28 @@ pub struct ExactOperator {
 }
 
 impl ExactOperator {
-    /// The memory the operator needs (kernels plus per-worker scratch), from sizes alone.
+    /// The memory the f64 operator needs (kernels plus per-worker scratch), from sizes
+    /// alone.
     pub fn memory_estimate(
+        model: &FactoredModel,
+        config: &OperatorConfig,
+    ) -> Result<MemoryEstimate> {
+        Self::memory_estimate_in(model, config)
+    }
+
+    /// Builds the f64 operator; refuses before allocating when the estimate exceeds the
+    /// limit.
+    pub fn new(model: FactoredModel, config: &OperatorConfig) -> Result<Self> {
+        Self::new_in(model, config)
+    }
+}
+
+// The bound is a crate-private (sealed) trait: the precisions are f64 and f32.
+#[allow(private_bounds)]
+impl<T: Lane> ExactOperator<T> {
+    /// The memory the operator of precision `T` needs (kernels plus per-worker scratch),
+    /// from sizes alone.
+    pub fn memory_estimate_in(
         model: &FactoredModel,
         config: &OperatorConfig,
     ) -> Result<MemoryEstimate> {
@@ -85,7 +106,7 @@ impl ExactOperator {
         for a in 0..d {
             let copies =
                 if a < g && model.is_input_dependent(a) { model.n_inputs() as u64 } else { 1 };
-            kb = kb.saturating_add(kernel_bytes(model, a).saturating_mul(copies));
+            kb = kb.saturating_add(kernel_bytes(model, a, T::BYTES).saturating_mul(copies));
         }
         if g >= 2 {
             // Axis 0's kernels stacked over the inputs, and packed.
@@ -93,7 +114,7 @@ impl ExactOperator {
             let m = model.n_inputs() as u128 * n0;
             kb = kb.saturating_add(bytes_of(
                 m * n0 + crate::contract::packed_lhs_len(m as usize, n0 as usize) as u128,
-                8,
+                T::BYTES,
             ));
         }
         e.add("per-axis kernels", kb);
@@ -110,23 +131,26 @@ impl ExactOperator {
         let contraction = nmax * crate::contract::COL_CHUNK.max(crate::contract::ROW_CHUNK) as u128;
         // Block buffer, the stacked first-axis result (n_u blocks), two contraction buffers,
         // best values, argmax (u16), δ run, the last axis' slab and the scratch of the
-        // input-independent contractions.
+        // input-independent contractions (in elements of T), and the f64 δ run of f32.
         let n_u = model.n_inputs() as u128;
         let per_worker =
             (4 + n_u) * a_size * bw + 2 * bw + nmax * bw + contraction + a_size * bw / 4;
-        bytes_of(per_worker * workers(), 8)
+        let delta64 = if T::BYTES == 8 { 0 } else { bytes_of(bw, 8) };
+        bytes_of(per_worker * workers(), T::BYTES)
+            .saturating_add(delta64.saturating_mul(workers() as u64))
     }
 
-    /// Builds the operator; refuses before allocating when the estimate exceeds the limit.
-    pub fn new(model: FactoredModel, config: &OperatorConfig) -> Result<Self> {
+    /// Builds the operator of precision `T`; refuses before allocating when the estimate
+    /// exceeds the limit.
+    pub fn new_in(model: FactoredModel, config: &OperatorConfig) -> Result<Self> {
         if config.block_width == 0 {
             return Err(crate::error::invalid("block_width", "must be at least 1"));
         }
-        let estimate = Self::memory_estimate(&model, config)?;
+        let estimate = Self::memory_estimate_in(&model, config)?;
         estimate.check("exact operator", config.memory_limit)?;
         let g = input_group(&model)?;
         let d = model.grid().dim();
-        let fixed: Vec<AxisKernel> = (g..d).map(|a| exact_kernel(&model, a, 0)).collect();
+        let fixed: Vec<AxisKernel<T>> = (g..d).map(|a| exact_kernel(&model, a, 0)).collect();
         let mut pool = Vec::new();
         let mut agent = vec![vec![0usize; g]; model.n_inputs()];
         for a in 0..g {
@@ -151,7 +175,7 @@ impl ExactOperator {
                 st.extend_from_slice(pool[row[0]].matrix(0));
             }
             let m = model.n_inputs() * n0;
-            let mut packed = vec![0.0; crate::contract::packed_lhs_len(m, n0)];
+            let mut packed = vec![T::ZERO; crate::contract::packed_lhs_len(m, n0)];
             let op = Operand { ptr: st.as_ptr(), row_stride: n0, col_stride: 1 };
             // SAFETY: the operand names the m × n₀ matrix `st`.
             unsafe { crate::contract::pack_lhs(m, n0, op, &mut packed) };
@@ -194,7 +218,7 @@ impl ExactOperator {
 }
 
 /// What every block task of one backup shares: the sizes, δ and the value of lost mass.
-struct BlockCtx<'a> {
+struct BlockCtx<'a, T> {
     /// The grid's counts.
     counts: &'a [usize],
     /// Cells of the input-dependent axes (rows of a block).
@@ -204,24 +228,28 @@ struct BlockCtx<'a> {
     n_inputs: usize,
     /// δ is the same for every cell (then `const_deltas[u]` is input u's).
     const_delta: bool,
-    const_deltas: Vec<f64>,
+    const_deltas: Vec<T>,
     delta: &'a dyn CellDelta,
-    w_outside: f64,
+    w_outside: T,
+    /// An upper bound is computed (`w_outside ≠ 0`): δ is rounded down in f32.
+    upper: bool,
     /// The parent of each input-dependent axis.
     agent_parents: Vec<Option<usize>>,
 }
 
-impl ExactOperator {
+// The bound is a crate-private (sealed) trait: the precisions are f64 and f32.
+#[allow(private_bounds)]
+impl<T: Lane> ExactOperator<T> {
     /// The backup into `value`, or into `w` itself when `value` is `None` (each block reads
     /// all of its cells into its own buffer before it writes any of them, and blocks own
     /// disjoint cells, so the in-place form is exact).
     fn run(
         &self,
-        w: &mut [f64],
-        w_outside: f64,
+        w: &mut [T],
+        w_outside: T,
         delta: &dyn CellDelta,
         par: Par,
-        value: Option<&mut [f64]>,
+        value: Option<&mut [T]>,
         argmax: Option<&mut [ArgmaxIndex]>,
     ) {
         let grid = self.model.grid();
@@ -232,12 +260,14 @@ impl ExactOperator {
         let ctx = self.block_ctx(delta, w_outside);
         let bw = self.block_width.min(ctx.m_size).max(1);
         let blocks = ColumnBlocks::new(w, value, argmax, ctx.a_size, ctx.m_size, bw);
-        blocks.for_each(par, |bufs: &mut BlockBuffers, block| self.block_backup(&ctx, bufs, block));
+        blocks.for_each(par, |bufs: &mut BlockBuffers<T>, block| {
+            self.block_backup(&ctx, bufs, block)
+        });
     }
 
     /// The input-independent stage: `W − w_outside`, contracted in place along the axes
     /// `g..d` (a child after its parent, its kernel picked by the parent's source index).
-    fn contract_fixed_axes(&self, w: &mut [f64], w_outside: f64, par: Par) {
+    fn contract_fixed_axes(&self, w: &mut [T], w_outside: T, par: Par) {
         let grid = self.model.grid();
         subtract_outside(w, w_outside, par);
         for a in self.g..grid.dim() {
@@ -246,10 +276,11 @@ impl ExactOperator {
         }
     }
 
-    fn block_ctx<'a>(&'a self, delta: &'a dyn CellDelta, w_outside: f64) -> BlockCtx<'a> {
+    fn block_ctx<'a>(&'a self, delta: &'a dyn CellDelta, w_outside: T) -> BlockCtx<'a, T> {
         let counts = self.model.grid().counts();
         let g = self.g;
         let n_inputs = self.model.n_inputs();
+        let upper = w_outside != T::ZERO;
         BlockCtx {
             counts,
             a_size: counts[..g].iter().product(),
@@ -257,10 +288,11 @@ impl ExactOperator {
             n_inputs,
             const_delta: delta.is_state_independent(),
             const_deltas: (0..n_inputs)
-                .map(|u| delta.delta(StateId::new(0), InputId::new(u)))
+                .map(|u| T::backup_delta(delta.delta(StateId::new(0), InputId::new(u)), upper))
                 .collect(),
             delta,
             w_outside,
+            upper,
             agent_parents: (0..g).map(|a| self.model.axes()[a].parent.map(|(p, _)| p)).collect(),
         }
     }
@@ -269,9 +301,9 @@ impl ExactOperator {
     /// input-dependent axes input by input, the maximum over inputs minus δ written back.
     fn block_backup(
         &self,
-        ctx: &BlockCtx<'_>,
-        bufs: &mut BlockBuffers,
-        block: &mut ColumnBlock<'_, f64>,
+        ctx: &BlockCtx<'_, T>,
+        bufs: &mut BlockBuffers<T>,
+        block: &mut ColumnBlock<'_, T>,
     ) {
         let g = self.g;
         let wb = block.width();
@@ -280,10 +312,10 @@ impl ExactOperator {
         let len = ctx.a_size * wb;
         block.read(&mut bufs.gathered);
         if g >= 3 {
-            bufs.work.resize(len, 0.0);
+            bufs.work.resize(len, T::ZERO);
         }
         if g >= 4 {
-            bufs.work2.resize(len, 0.0);
+            bufs.work2.resize(len, T::ZERO);
         }
         let y_off = self.stacked_first_axis(ctx, bufs, &shape);
         if g <= 2 {
@@ -301,8 +333,8 @@ impl ExactOperator {
     /// then splits a cache line); 0 when nothing is stacked.
     fn stacked_first_axis(
         &self,
-        ctx: &BlockCtx<'_>,
-        bufs: &mut BlockBuffers,
+        ctx: &BlockCtx<'_, T>,
+        bufs: &mut BlockBuffers<T>,
         shape: &[usize],
     ) -> usize {
         if self.g < 2 {
@@ -312,8 +344,10 @@ impl ExactOperator {
         let len: usize = shape.iter().product();
         let n0 = shape[0];
         let cols = len / n0;
-        bufs.y.resize(n_inputs * len + 8, 0.0);
-        let y_off = bufs.y.as_ptr().align_offset(64).min(8);
+        // At most 64 bytes (8 f64 or 16 f32 elements) to the next boundary.
+        let pad = 64 / T::BYTES as usize;
+        bufs.y.resize(n_inputs * len + pad, T::ZERO);
+        let y_off = bufs.y.as_ptr().align_offset(64).min(pad);
         // SAFETY: the stacked matrix is (n_u·n₀) × n₀, the block n₀ × cols and y
         // (n_u·n₀) × cols, all distinct buffers.
         unsafe {
@@ -338,11 +372,11 @@ impl ExactOperator {
     /// array is written and read back); then the maximum written back.
     fn fold_general(
         &self,
-        ctx: &BlockCtx<'_>,
-        bufs: &mut BlockBuffers,
+        ctx: &BlockCtx<'_, T>,
+        bufs: &mut BlockBuffers<T>,
         shape: &[usize],
         y_off: usize,
-        block: &mut ColumnBlock<'_, f64>,
+        block: &mut ColumnBlock<'_, T>,
     ) {
         let g = self.g;
         let (a_size, m_size, wb) = (ctx.a_size, ctx.m_size, block.width());
@@ -351,10 +385,10 @@ impl ExactOperator {
         let stacked = g >= 2;
         let agent_parents = &ctx.agent_parents;
         bufs.best.clear();
-        bufs.best.resize(len, f64::NEG_INFINITY);
+        bufs.best.resize(len, T::NEG_INFINITY);
         bufs.arg.clear();
         bufs.arg.resize(len, 0);
-        bufs.delta.resize(wb, 0.0);
+        bufs.delta.resize(wb, T::ZERO);
         for u in 0..ctx.n_inputs {
             // With the stacked first axis, input u's result of axis 0 is already in y.
             let first_axis = if stacked { 1 } else { 0 };
@@ -362,12 +396,12 @@ impl ExactOperator {
             let mut cur = 0usize;
             for a in first_axis..g.saturating_sub(1) {
                 let k = &self.pool[self.agent[u][a]];
-                let start: &[f64] = if stacked {
+                let start: &[T] = if stacked {
                     &bufs.y[y_off + u * len..y_off + (u + 1) * len]
                 } else {
                     &bufs.gathered
                 };
-                let (src, dst, next): (&[f64], &mut [f64], usize) = match cur {
+                let (src, dst, next): (&[T], &mut [T], usize) = match cur {
                     0 => (start, &mut bufs.work, 1),
                     1 => (&bufs.work, &mut bufs.work2, 2),
                     _ => (&bufs.work2, &mut bufs.work, 1),
@@ -375,7 +409,7 @@ impl ExactOperator {
                 contract_block(src, dst, shape, a, k, agent_parents[a]);
                 cur = next;
             }
-            let cur: &[f64] = match cur {
+            let cur: &[T] = match cur {
                 0 if stacked => &bufs.y[y_off + u * len..y_off + (u + 1) * len],
                 0 => &bufs.gathered,
                 1 => &bufs.work,
@@ -391,9 +425,9 @@ impl ExactOperator {
                     agent_parents[g - 1].map_or(1, |p| shape[p + 1..g - 1].iter().product());
                 (Some(&self.pool[self.agent[u][g - 1]]), between)
             };
-            bufs.slab.resize(n_last * wb, 0.0);
+            bufs.slab.resize(n_last * wb, T::ZERO);
             for o in 0..outer {
-                let slab: &[f64] = match last_k {
+                let slab: &[T] = match last_k {
                     None => &cur[o * wb..(o + 1) * wb],
                     Some(k) => {
                         let sel = agent_parents[g - 1].map_or(0, |p| (o / between) % shape[p]);
@@ -417,10 +451,13 @@ impl ExactOperator {
                             arg,
                         );
                     } else {
-                        ctx.delta.fill(
+                        T::fill_backup_delta(
+                            ctx.delta,
                             InputId::new(u),
                             StateId::new(ia * m_size + r0),
                             &mut bufs.delta,
+                            &mut bufs.delta64,
+                            ctx.upper,
                         );
                         fold_max(row, ctx.w_outside, &bufs.delta, u as ArgmaxIndex, best, arg);
                     }
@@ -443,11 +480,11 @@ impl ExactOperator {
     /// the general route, so the bits are the same.
     fn fold_slabs(
         &self,
-        ctx: &BlockCtx<'_>,
-        bufs: &mut BlockBuffers,
+        ctx: &BlockCtx<'_, T>,
+        bufs: &mut BlockBuffers<T>,
         shape: &[usize],
         y_off: usize,
-        block: &mut ColumnBlock<'_, f64>,
+        block: &mut ColumnBlock<'_, T>,
     ) {
         let g = self.g;
         debug_assert!(g <= 2 && shape.len() == g + 1);
@@ -461,20 +498,20 @@ impl ExactOperator {
         let parent = if g == 0 { None } else { self.model.axes()[g - 1].parent.map(|(p, _)| p) };
         let between: usize = parent.map_or(1, |p| shape[p + 1..g - 1].iter().product());
         let slab_len = n_last * wb;
-        bufs.slab.resize(slab_len, 0.0);
+        bufs.slab.resize(slab_len, T::ZERO);
         bufs.best.clear();
-        bufs.best.resize(slab_len, f64::NEG_INFINITY);
+        bufs.best.resize(slab_len, T::NEG_INFINITY);
         bufs.arg.clear();
         bufs.arg.resize(slab_len, 0);
-        let BlockBuffers { gathered, y, slab, best, arg, delta: dbuf, .. } = bufs;
+        let BlockBuffers { gathered, y, slab, best, arg, delta: dbuf, delta64, .. } = bufs;
         for o in 0..outer {
-            best.fill(f64::NEG_INFINITY);
+            best.fill(T::NEG_INFINITY);
             arg.fill(0);
             let sel = parent.map_or(0, |p| (o / between) % shape[p]);
             for u in 0..n_inputs {
-                let cur: &[f64] =
+                let cur: &[T] =
                     if stacked { &y[y_off + u * len..y_off + (u + 1) * len] } else { gathered };
-                let rows: &[f64] = if g == 0 {
+                let rows: &[T] = if g == 0 {
                     &cur[o * wb..(o + 1) * wb]
                 } else {
                     let k = &self.pool[self.agent[u][g - 1]];
@@ -499,8 +536,15 @@ impl ExactOperator {
                     let b = &mut best[i * wb..(i + 1) * wb];
                     let a = &mut arg[i * wb..(i + 1) * wb];
                     let ia = o * n_last + i;
-                    dbuf.resize(wb, 0.0);
-                    ctx.delta.fill(InputId::new(u), StateId::new(ia * m_size + r0), dbuf);
+                    dbuf.resize(wb, T::ZERO);
+                    T::fill_backup_delta(
+                        ctx.delta,
+                        InputId::new(u),
+                        StateId::new(ia * m_size + r0),
+                        dbuf,
+                        delta64,
+                        ctx.upper,
+                    );
                     fold_max(row, ctx.w_outside, dbuf, u as ArgmaxIndex, b, a);
                 }
             }
@@ -515,7 +559,9 @@ impl ExactOperator {
     }
 }
 
-impl BellmanOperator for ExactOperator {
+// The bound is a crate-private (sealed) trait: the precisions are f64 and f32.
+#[allow(private_bounds)]
+impl<T: Lane> BellmanOperator<T> for ExactOperator<T> {
     fn n_states(&self) -> usize {
         self.model.grid().n_cells()
     }
@@ -526,11 +572,11 @@ impl BellmanOperator for ExactOperator {
 
     fn backup(
         &self,
-        w: &mut [f64],
-        w_outside: f64,
+        w: &mut [T],
+        w_outside: T,
         delta: &dyn CellDelta,
         par: Par,
-        value: &mut [f64],
+        value: &mut [T],
         argmax: Option<&mut [ArgmaxIndex]>,
     ) {
         self.run(w, w_outside, delta, par, Some(value), argmax);
@@ -538,8 +584,8 @@ impl BellmanOperator for ExactOperator {
 
     fn backup_in_place(
         &self,
-        w: &mut [f64],
-        w_outside: f64,
+        w: &mut [T],
+        w_outside: T,
         delta: &dyn CellDelta,
         par: Par,
         argmax: Option<&mut [ArgmaxIndex]>,
@@ -551,8 +597,16 @@ impl BellmanOperator for ExactOperator {
         true
     }
 
-    fn expectation(&self, w: &[f64], w_outside: f64, state: StateId, input: InputId) -> f64 {
-        brute_force_expectation(&self.model, GriddingMode::Exact, w, w_outside, state, input)
+    fn expectation(&self, w: &[T], w_outside: T, state: StateId, input: InputId) -> f64 {
+        let w64 = T::slice_to_f64(w);
+        brute_force_expectation(
+            &self.model,
+            GriddingMode::Exact,
+            &w64,
+            w_outside.to_f64(),
+            state,
+            input,
+        )
     }
 
     fn scratch_bytes(&self) -> u64 {

@@ -2,260 +2,326 @@
 //! over inputs, the gathers of the compatible operator, the out-of-place contraction of a
 //! block, and the per-worker buffers of a block task.
 //!
-//! Every SIMD route does the same operations in the same order as its portable twin (an
-//! ordered `>` for the maximum, so NaN never wins), so both give the same bits.
+//! Each fold and gather has a portable route here and vector routes (`avx512.rs` and
+//! `avx2.rs`, f64) picked per call by [`Lane`]; every vector route does the same
+//! operations in the same order as its portable twin (an ordered `>` for the maximum, so
+//! NaN never wins), so all give the same bits.
 
-use gmdp_core::ArgmaxIndex;
+use gmdp_core::simd::{self, SimdLevel};
+use gmdp_core::{ArgmaxIndex, Real};
 
-use crate::contract::AxisKernel;
+use crate::contract::{AxisKernel, Elem};
+
+/// The δ of a fold: one per cell or one for all.
+#[derive(Clone, Copy)]
+pub(crate) enum Delta<'a, T> {
+    PerCell(&'a [T]),
+    Const(T),
+}
+
+/// An element type of the operators with its vector routes of the folds and gathers.
+/// Crate-private like [`Elem`], which seals the precisions of `ExactOperator<T>` and
+/// `CompatibleOperator<T>` to f64 and f32.
+///
+/// Each method runs its portable twin's operations on the vector route of `level` and
+/// returns `true`, or returns `false`, touching nothing, when `level` has no route for this
+/// type or the CPU lacks it (so a test may ask for any level). The hot paths pass
+/// [`gmdp_core::simd::level`].
+pub(crate) trait Lane: Elem {
+    /// [`fold_portable`] on the route of `level`. The slices have the length of `e`
+    /// (checked by the caller).
+    fn fold_on(
+        level: SimdLevel,
+        e: &[Self],
+        w_outside: Self,
+        delta: Delta<'_, Self>,
+        u: ArgmaxIndex,
+        best: &mut [Self],
+        arg: &mut [ArgmaxIndex],
+    ) -> bool;
+
+    /// [`gather_portable`] on the route of `level`. `idx.len() == out.len()`, every index
+    /// below `g.len() ≤ i32::MAX` (checked by the caller).
+    fn gather_on(level: SimdLevel, g: &[Self], idx: &[u32], out: &mut [Self]) -> bool;
+
+    /// [`gather_fold_portable`] on the route of `level`. Lengths and indices as
+    /// [`gather_fold_max_const`] checks them.
+    #[allow(clippy::too_many_arguments)]
+    fn gather_fold_on(
+        level: SimdLevel,
+        g: &[Self],
+        idx: &[u32],
+        w_outside: Self,
+        delta: Self,
+        u: ArgmaxIndex,
+        best: &mut [Self],
+        arg: Option<&mut [ArgmaxIndex]>,
+    ) -> bool;
+}
+
+impl Lane for f64 {
+    #[inline]
+    fn fold_on(
+        level: SimdLevel,
+        e: &[f64],
+        w_outside: f64,
+        delta: Delta<'_, f64>,
+        u: ArgmaxIndex,
+        best: &mut [f64],
+        arg: &mut [ArgmaxIndex],
+    ) -> bool {
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx512 if simd::cpu_has_avx512() => {
+                // SAFETY: AVX-512F/BW/VL detected; the slices have the length of `e`.
+                unsafe { super::avx512::fold_avx512(e, w_outside, delta, u, best, arg) };
+                true
+            }
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx2Fma if simd::cpu_has_avx2_fma() => {
+                // SAFETY: AVX2 and FMA detected; the slices have the length of `e`.
+                unsafe { super::avx2::fold_avx2(e, w_outside, delta, u, best, arg) };
+                true
+            }
+            _ => {
+                let _ = (e, w_outside, delta, u, best, arg);
+                false
+            }
+        }
+    }
+
+    #[inline]
+    fn gather_on(level: SimdLevel, g: &[f64], idx: &[u32], out: &mut [f64]) -> bool {
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx512 if simd::cpu_has_avx512() => {
+                // SAFETY: AVX-512F detected; lengths and indices by the caller's checks.
+                unsafe { super::avx512::gather_avx512(g, idx, out) };
+                true
+            }
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx2Fma if simd::cpu_has_avx2_fma() => {
+                // SAFETY: AVX2 detected; lengths and indices by the caller's checks.
+                unsafe { super::avx2::gather_avx2(g, idx, out) };
+                true
+            }
+            _ => {
+                let _ = (g, idx, out);
+                false
+            }
+        }
+    }
+
+    #[inline]
+    fn gather_fold_on(
+        level: SimdLevel,
+        g: &[f64],
+        idx: &[u32],
+        w_outside: f64,
+        delta: f64,
+        u: ArgmaxIndex,
+        best: &mut [f64],
+        arg: Option<&mut [ArgmaxIndex]>,
+    ) -> bool {
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx512 if simd::cpu_has_avx512() => {
+                // SAFETY: AVX-512F/BW/VL detected; lengths and indices by the caller's checks.
+                unsafe {
+                    super::avx512::gather_fold_avx512(g, idx, w_outside, delta, u, best, arg)
+                };
+                true
+            }
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx2Fma if simd::cpu_has_avx2_fma() => {
+                // SAFETY: AVX2 detected; lengths and indices by the caller's checks.
+                unsafe { super::avx2::gather_fold_avx2(g, idx, w_outside, delta, u, best, arg) };
+                true
+            }
+            _ => {
+                let _ = (g, idx, w_outside, delta, u, best, arg);
+                false
+            }
+        }
+    }
+}
+
+impl Lane for f32 {
+    #[inline]
+    fn fold_on(
+        level: SimdLevel,
+        e: &[f32],
+        w_outside: f32,
+        delta: Delta<'_, f32>,
+        u: ArgmaxIndex,
+        best: &mut [f32],
+        arg: &mut [ArgmaxIndex],
+    ) -> bool {
+        let _ = (level, e, w_outside, delta, u, best, arg);
+        false
+    }
+
+    #[inline]
+    fn gather_on(level: SimdLevel, g: &[f32], idx: &[u32], out: &mut [f32]) -> bool {
+        let _ = (level, g, idx, out);
+        false
+    }
+
+    #[inline]
+    fn gather_fold_on(
+        level: SimdLevel,
+        g: &[f32],
+        idx: &[u32],
+        w_outside: f32,
+        delta: f32,
+        u: ArgmaxIndex,
+        best: &mut [f32],
+        arg: Option<&mut [ArgmaxIndex]>,
+    ) -> bool {
+        let _ = (level, g, idx, w_outside, delta, u, best, arg);
+        false
+    }
+}
 
 /// `best[r], arg[r] ← (e[r] + w_outside − δ[r], u)` where that is strictly larger (the first
-/// maximiser wins ties; NaN never wins). Eight cells at a time on the AVX-512 route, written
-/// without branches otherwise so that it vectorises; the same expression and the same
-/// ordered comparison on both, so the same bits.
+/// maximiser wins ties; NaN never wins), on the widest route in use.
 #[inline]
-pub(super) fn fold_max(
-    e: &[f64],
-    w_outside: f64,
-    delta: &[f64],
+pub(super) fn fold_max<T: Lane>(
+    e: &[T],
+    w_outside: T,
+    delta: &[T],
     u: ArgmaxIndex,
-    best: &mut [f64],
+    best: &mut [T],
     arg: &mut [ArgmaxIndex],
 ) {
     let n = e.len();
     let (delta, best, arg) = (&delta[..n], &mut best[..n], &mut arg[..n]);
-    #[cfg(target_arch = "x86_64")]
-    if crate::contract::avx512bw_available() {
-        // SAFETY: AVX-512F/BW/VL detected; all four slices have length n.
-        unsafe { fold_avx512(e, w_outside, Delta::PerCell(delta), u, best, arg) };
-        return;
-    }
-    for r in 0..n {
-        let v = e[r] + w_outside - delta[r];
-        let better = v > best[r];
-        best[r] = if better { v } else { best[r] };
-        arg[r] = if better { u } else { arg[r] };
+    if !T::fold_on(simd::level(), e, w_outside, Delta::PerCell(delta), u, best, arg) {
+        fold_portable(e, w_outside, Delta::PerCell(delta), u, best, arg);
     }
 }
 
 /// [`fold_max`] with the same δ for every cell (the same expression, so the same bits).
 #[inline]
-pub(super) fn fold_max_const(
-    e: &[f64],
-    w_outside: f64,
-    delta: f64,
+pub(super) fn fold_max_const<T: Lane>(
+    e: &[T],
+    w_outside: T,
+    delta: T,
     u: ArgmaxIndex,
-    best: &mut [f64],
+    best: &mut [T],
     arg: &mut [ArgmaxIndex],
 ) {
     let n = e.len();
     let (best, arg) = (&mut best[..n], &mut arg[..n]);
-    #[cfg(target_arch = "x86_64")]
-    if crate::contract::avx512bw_available() {
-        // SAFETY: AVX-512F/BW/VL detected; all three slices have length n.
-        unsafe { fold_avx512(e, w_outside, Delta::Const(delta), u, best, arg) };
-        return;
-    }
-    for r in 0..n {
-        let v = e[r] + w_outside - delta;
-        let better = v > best[r];
-        best[r] = if better { v } else { best[r] };
-        arg[r] = if better { u } else { arg[r] };
+    if !T::fold_on(simd::level(), e, w_outside, Delta::Const(delta), u, best, arg) {
+        fold_portable(e, w_outside, Delta::Const(delta), u, best, arg);
     }
 }
 
-/// The δ of a fold: one per cell or one for all.
-#[derive(Clone, Copy)]
-enum Delta<'a> {
-    PerCell(&'a [f64]),
-    Const(f64),
-}
-
-/// See [`fold_max`].
+/// The portable route of [`fold_max`] and [`fold_max_const`], written without branches so
+/// that it vectorises.
 ///
-/// # Safety
-/// AVX-512F, BW and VL must be available; `best`, `arg` and a per-cell δ at least as long as
-/// `e`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
-unsafe fn fold_avx512(
-    e: &[f64],
-    w_outside: f64,
-    delta: Delta<'_>,
+/// # Panics
+/// If `best`, `arg` or a per-cell δ is shorter than `e`.
+#[inline]
+pub(crate) fn fold_portable<T: Real>(
+    e: &[T],
+    w_outside: T,
+    delta: Delta<'_, T>,
     u: ArgmaxIndex,
-    best: &mut [f64],
+    best: &mut [T],
     arg: &mut [ArgmaxIndex],
 ) {
-    use std::arch::x86_64::*;
     let n = e.len();
-    let vw = _mm512_set1_pd(w_outside);
-    let vu = _mm_set1_epi16(u as i16);
-    let d_at = |r: usize| match delta {
-        Delta::PerCell(d) => d[r],
-        Delta::Const(d) => d,
-    };
-    let mut r = 0;
-    // SAFETY (loop): r + 8 ≤ n ≤ every slice's length.
-    while r + 8 <= n {
-        unsafe {
-            let vd = match delta {
-                Delta::PerCell(d) => _mm512_loadu_pd(d.as_ptr().add(r)),
-                Delta::Const(d) => _mm512_set1_pd(d),
-            };
-            let v = _mm512_sub_pd(_mm512_add_pd(_mm512_loadu_pd(e.as_ptr().add(r)), vw), vd);
-            let b = _mm512_loadu_pd(best.as_ptr().add(r));
-            let m = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, b);
-            _mm512_storeu_pd(best.as_mut_ptr().add(r), _mm512_mask_mov_pd(b, m, v));
-            let p = arg.as_mut_ptr().add(r) as *mut __m128i;
-            _mm_storeu_si128(p, _mm_mask_mov_epi16(_mm_loadu_si128(p), m, vu));
+    let (best, arg) = (&mut best[..n], &mut arg[..n]);
+    match delta {
+        Delta::PerCell(d) => {
+            let d = &d[..n];
+            for r in 0..n {
+                let v = e[r] + w_outside - d[r];
+                let better = v > best[r];
+                best[r] = if better { v } else { best[r] };
+                arg[r] = if better { u } else { arg[r] };
+            }
         }
-        r += 8;
-    }
-    for r in r..n {
-        let v = e[r] + w_outside - d_at(r);
-        if v > best[r] {
-            best[r] = v;
-            arg[r] = u;
+        Delta::Const(d) => {
+            for r in 0..n {
+                let v = e[r] + w_outside - d;
+                let better = v > best[r];
+                best[r] = if better { v } else { best[r] };
+                arg[r] = if better { u } else { arg[r] };
+            }
         }
     }
 }
 
-/// `out[i] = g[idx[i]]`; eight at a time with a vector gather on the AVX-512 route.
+/// `out[i] = g[idx[i]]`, with a vector gather where one runs.
 ///
-/// Every index must be below `g.len()`: the portable route checks each one; the vector route
-/// relies on the table invariant, asserted where [`GatherPlan::col_idx`] is built (indices
-/// at most `M`, with `g` the row copy plus the appended zero, `M + 1` long).
+/// Every index must be below `g.len()`: the portable route checks each one; the vector
+/// routes rely on the table invariant, asserted where `GatherPlan::col_idx` is built
+/// (indices at most `M`, with `g` the row copy plus the appended zero, `M + 1` long).
 ///
 /// # Panics
 /// Unless `idx.len() == out.len()`.
 #[inline]
-pub(super) fn gather(g: &[f64], idx: &[u32], out: &mut [f64]) {
+pub(super) fn gather<T: Lane>(g: &[T], idx: &[u32], out: &mut [T]) {
     assert_eq!(idx.len(), out.len(), "gather lengths");
-    #[cfg(target_arch = "x86_64")]
-    if crate::contract::avx512bw_available() {
-        assert!(g.len() <= i32::MAX as usize, "gather source too long for 32-bit indices");
-        // SAFETY: AVX-512F detected; lengths checked; every index < g.len() (the table
-        // invariant, asserted where the table is built).
-        unsafe { gather_avx512(g, idx, out) };
-        return;
+    assert!(g.len() <= i32::MAX as usize, "gather source too long for 32-bit indices");
+    if !T::gather_on(simd::level(), g, idx, out) {
+        gather_portable(g, idx, out);
     }
+}
+
+/// The portable route of [`gather`] (every index checked).
+#[inline]
+pub(crate) fn gather_portable<T: Copy>(g: &[T], idx: &[u32], out: &mut [T]) {
     for (o, &i) in out.iter_mut().zip(idx) {
         *o = g[i as usize];
     }
 }
 
-/// See [`gather`].
-///
-/// # Safety
-/// AVX-512F must be available; `idx.len() == out.len()`, every index below `g.len()`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn gather_avx512(g: &[f64], idx: &[u32], out: &mut [f64]) {
-    use std::arch::x86_64::*;
-    let n = idx.len();
-    let mut i = 0;
-    while i + 8 <= n {
-        // SAFETY: i + 8 ≤ n for idx and out; the indices by the caller's contract.
-        unsafe {
-            let ix = _mm256_loadu_si256(idx.as_ptr().add(i) as *const __m256i);
-            _mm512_storeu_pd(out.as_mut_ptr().add(i), _mm512_i32gather_pd::<8>(ix, g.as_ptr()));
-        }
-        i += 8;
-    }
-    for i in i..n {
-        // SAFETY: as above.
-        out[i] = unsafe { *g.get_unchecked(idx[i] as usize) };
-    }
-}
-
 /// `best[i], arg[i] ← (g[idx[i]] + w_outside − δ, u)` where that is strictly larger: the
 /// one-column gather of the compatible operator, input by input. The same expression and
-/// rule as [`fold_max_const`] (an ordered `>`: NaN never wins), so the same bits on both
-/// routes; the AVX-512 route gathers eight cells at a time and selects under a mask.
+/// rule as [`fold_max_const`] (an ordered `>`: NaN never wins), so the same bits on every
+/// route; the vector routes gather a register of cells at a time and select under a mask.
 ///
 /// # Panics
 /// Unless `g.len() > best.len() == idx.len()`; the indices must be at most `best.len()`
-/// (the [`GatherPlan::by_input`] invariant, asserted where the table is built).
+/// (the `GatherPlan::by_input` invariant, asserted where the table is built).
 #[inline]
-pub(super) fn gather_fold_max_const(
-    g: &[f64],
+pub(super) fn gather_fold_max_const<T: Lane>(
+    g: &[T],
     idx: &[u32],
-    w_outside: f64,
-    delta: f64,
+    w_outside: T,
+    delta: T,
     u: ArgmaxIndex,
-    best: &mut [f64],
+    best: &mut [T],
     arg: Option<&mut [ArgmaxIndex]>,
 ) {
     let n = idx.len();
     assert!(best.len() == n && g.len() > n, "gather lengths");
+    assert!(g.len() <= i32::MAX as usize, "gather source too long for 32-bit indices");
     if let Some(a) = &arg {
         assert_eq!(a.len(), n, "argmax length");
     }
-    #[cfg(target_arch = "x86_64")]
-    if crate::contract::avx512bw_available() {
-        // SAFETY: AVX-512F/BW/VL detected; lengths checked above, indices by the invariant.
-        unsafe { gather_fold_avx512(g, idx, w_outside, delta, u, best, arg) };
-        return;
-    }
-    let at = |i: usize| {
-        debug_assert!((idx[i] as usize) < g.len());
-        // SAFETY: idx[i] ≤ n < g.len() (the table invariant).
-        unsafe { *g.get_unchecked(idx[i] as usize) }
-    };
     let mut arg = arg;
-    for i in 0..n {
-        let v = at(i) + w_outside - delta;
-        if v > best[i] {
-            best[i] = v;
-            if let Some(a) = arg.as_deref_mut() {
-                a[i] = u;
-            }
-        }
+    if !T::gather_fold_on(simd::level(), g, idx, w_outside, delta, u, best, arg.as_deref_mut()) {
+        gather_fold_portable(g, idx, w_outside, delta, u, best, arg);
     }
 }
 
-/// See [`gather_fold_max_const`].
-///
-/// # Safety
-/// AVX-512F, BW and VL must be available; lengths and indices as there.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
-unsafe fn gather_fold_avx512(
-    g: &[f64],
+/// The portable route of [`gather_fold_max_const`] (every index checked).
+pub(crate) fn gather_fold_portable<T: Real>(
+    g: &[T],
     idx: &[u32],
-    w_outside: f64,
-    delta: f64,
+    w_outside: T,
+    delta: T,
     u: ArgmaxIndex,
-    best: &mut [f64],
+    best: &mut [T],
     mut arg: Option<&mut [ArgmaxIndex]>,
 ) {
-    use std::arch::x86_64::*;
-    let n = idx.len();
-    let vw = _mm512_set1_pd(w_outside);
-    let vd = _mm512_set1_pd(delta);
-    let vu = _mm_set1_epi16(u as i16);
-    let mut i = 0;
-    // SAFETY (whole loop): i + 8 ≤ n = the length of idx, best and arg; every gathered
-    // index is < g.len() (the caller's contract), and below 2³¹ (the table is u32 with
-    // values ≤ n, n < 2³¹ where it is built).
-    while i + 8 <= n {
-        unsafe {
-            let ix = _mm256_loadu_si256(idx.as_ptr().add(i) as *const __m256i);
-            let e = _mm512_i32gather_pd::<8>(ix, g.as_ptr());
-            let v = _mm512_sub_pd(_mm512_add_pd(e, vw), vd);
-            let b = _mm512_loadu_pd(best.as_ptr().add(i));
-            let m = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, b);
-            _mm512_storeu_pd(best.as_mut_ptr().add(i), _mm512_mask_mov_pd(b, m, v));
-            if let Some(a) = arg.as_deref_mut() {
-                let p = a.as_mut_ptr().add(i) as *mut __m128i;
-                _mm_storeu_si128(p, _mm_mask_mov_epi16(_mm_loadu_si128(p), m, vu));
-            }
-        }
-        i += 8;
-    }
-    for i in i..n {
-        // SAFETY: as above.
-        let v = unsafe { *g.get_unchecked(idx[i] as usize) } + w_outside - delta;
+    for i in 0..idx.len() {
+        let v = g[idx[i] as usize] + w_outside - delta;
         if v > best[i] {
             best[i] = v;
             if let Some(a) = arg.as_deref_mut() {
@@ -267,13 +333,14 @@ unsafe fn gather_fold_avx512(
 
 /// Out-of-place contraction of a (small, per-task) row-major tensor along `axis`:
 /// `dst[o, i, c] = Σ_j K_sel(o)[i, j] src[o, j, c]`, the matrix selected by the index of
-/// `parent` in `o` (see [`contract_axis`]). Sequential; one GEMM per outer index.
-pub(super) fn contract_block(
-    src: &[f64],
-    dst: &mut [f64],
+/// `parent` in `o` (see [`crate::contract::contract_axis`]). Sequential; one GEMM per outer
+/// index.
+pub(super) fn contract_block<T: Elem>(
+    src: &[T],
+    dst: &mut [T],
     shape: &[usize],
     axis: usize,
-    kernel: &AxisKernel,
+    kernel: &AxisKernel<T>,
     parent: Option<usize>,
 ) {
     let n = shape[axis];
@@ -289,15 +356,32 @@ pub(super) fn contract_block(
     }
 }
 
-/// The per-worker buffers of a block task (reused from block to block).
-#[derive(Default)]
-pub(super) struct BlockBuffers {
-    pub(super) gathered: Vec<f64>,
-    pub(super) work: Vec<f64>,
-    pub(super) work2: Vec<f64>,
-    pub(super) y: Vec<f64>,
-    pub(super) slab: Vec<f64>,
-    pub(super) best: Vec<f64>,
+/// The per-worker buffers of a block task (reused from block to block); `delta64` is the
+/// f64 δ run an f32 backup converts from.
+pub(super) struct BlockBuffers<T> {
+    pub(super) gathered: Vec<T>,
+    pub(super) work: Vec<T>,
+    pub(super) work2: Vec<T>,
+    pub(super) y: Vec<T>,
+    pub(super) slab: Vec<T>,
+    pub(super) best: Vec<T>,
     pub(super) arg: Vec<ArgmaxIndex>,
-    pub(super) delta: Vec<f64>,
+    pub(super) delta: Vec<T>,
+    pub(super) delta64: Vec<f64>,
+}
+
+impl<T> Default for BlockBuffers<T> {
+    fn default() -> Self {
+        Self {
+            gathered: Vec::new(),
+            work: Vec::new(),
+            work2: Vec::new(),
+            y: Vec::new(),
+            slab: Vec::new(),
+            best: Vec::new(),
+            arg: Vec::new(),
+            delta: Vec::new(),
+            delta64: Vec::new(),
+        }
+    }
 }

@@ -39,6 +39,10 @@
 //! gathers they share (each SIMD route beside its portable twin), and
 //! `shared::ColumnBlocks` (crate-private) the column-block access of their block tasks.
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 mod compatible;
 mod exact;
 mod kernels;
@@ -48,7 +52,7 @@ pub(crate) mod tests;
 pub use compatible::CompatibleOperator;
 pub use exact::ExactOperator;
 
-use gmdp_core::Par;
+use gmdp_core::{Par, Real};
 use rayon::prelude::*;
 
 use crate::error::{AbstractionError, Result};
@@ -110,14 +114,15 @@ pub(crate) fn workers() -> u128 {
     rayon::current_num_threads().max(1) as u128
 }
 
-pub(crate) fn subtract_outside(w: &mut [f64], w_outside: f64, par: Par) {
-    if w_outside == 0.0 {
+/// `W − w_outside` in place (nothing for 0).
+pub(crate) fn subtract_outside<T: Real>(w: &mut [T], w_outside: T, par: Par) {
+    if w_outside == T::ZERO {
         return;
     }
     match par {
-        Par::Seq => w.iter_mut().for_each(|v| *v -= w_outside),
+        Par::Seq => w.iter_mut().for_each(|v| *v = *v - w_outside),
         Par::Rayon => {
-            w.par_chunks_mut(1 << 16).for_each(|c| c.iter_mut().for_each(|v| *v -= w_outside))
+            w.par_chunks_mut(1 << 16).for_each(|c| c.iter_mut().for_each(|v| *v = *v - w_outside))
         }
     }
 }

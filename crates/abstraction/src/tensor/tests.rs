@@ -376,3 +376,105 @@ fn a_last_block_of_one_column_gathers_its_own_cells() {
         compare_in_place(&op, cols as u64);
     }
 }
+
+/// Random f64 values for the route tests: mostly in [−1, 1], with exact ties, ±0, ±∞ and
+/// NaN mixed in.
+fn route_values(n: usize, seed: u64) -> Vec<f64> {
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..n)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            match x % 41 {
+                0 => f64::NAN,
+                1 => f64::INFINITY,
+                2 => f64::NEG_INFINITY,
+                3 => 0.0,
+                4 => -0.0,
+                5..=9 => 0.5,
+                _ => (x >> 11) as f64 / (1u64 << 52) as f64 - 1.0,
+            }
+        })
+        .collect()
+}
+
+fn bits(x: &[f64]) -> Vec<u64> {
+    x.iter().map(|v| v.to_bits()).collect()
+}
+
+/// Every vector route of the folds and gathers the CPU runs (AVX2+FMA, AVX-512) gives the
+/// bits of its portable twin on random inputs (with ties, ±0, ±∞ and NaN), on every length
+/// remainder; the test names the routes it ran and the ones it skipped.
+#[test]
+fn fold_and_gather_routes_equal_their_portable_twins_bitwise() {
+    use super::kernels::{Delta, Lane, fold_portable, gather_fold_portable, gather_portable};
+    use gmdp_core::ArgmaxIndex;
+    use gmdp_core::simd::{self, SimdLevel};
+    let (ran, skipped) = simd::route_report();
+    eprintln!("fold/gather routes run: {ran:?}; skipped (CPU lacks them): {skipped:?}");
+    let mut compared = [0usize; 3];
+    for (case, n) in
+        [0usize, 1, 3, 4, 5, 7, 8, 9, 15, 16, 17, 31, 64, 100, 257].into_iter().enumerate()
+    {
+        let seed = case as u64 * 7 + 1;
+        let e = route_values(n, seed);
+        let d = route_values(n, seed + 1);
+        let best0 = route_values(n, seed + 2);
+        let arg0: Vec<ArgmaxIndex> = (0..n).map(|i| (i * 31 % 7) as ArgmaxIndex).collect();
+        let g = route_values(2 * n + 1, seed + 3);
+        let idx: Vec<u32> = (0..n).map(|i| ((i * 7919 + case) % (2 * n + 1)) as u32).collect();
+        for (w_outside, dc) in [(0.0, 0.01), (1.0, 0.25), (0.5, f64::NAN)] {
+            let u: ArgmaxIndex = 3;
+            // Portable results.
+            let (mut pb, mut pa) = (best0.clone(), arg0.clone());
+            fold_portable(&e, w_outside, Delta::PerCell(&d), u, &mut pb, &mut pa);
+            let (mut cb, mut ca) = (best0.clone(), arg0.clone());
+            fold_portable(&e, w_outside, Delta::Const(dc), u, &mut cb, &mut ca);
+            let mut go = vec![0.0; n];
+            gather_portable(&g, &idx, &mut go);
+            let (mut fb, mut fa) = (best0.clone(), arg0.clone());
+            gather_fold_portable(&g, &idx, w_outside, dc, u, &mut fb, Some(&mut fa));
+            let mut fb2 = best0.clone();
+            gather_fold_portable(&g, &idx, w_outside, dc, u, &mut fb2, None);
+            for (li, level) in [SimdLevel::Avx2Fma, SimdLevel::Avx512].into_iter().enumerate() {
+                let (mut b, mut a) = (best0.clone(), arg0.clone());
+                if !f64::fold_on(level, &e, w_outside, Delta::PerCell(&d), u, &mut b, &mut a) {
+                    assert!(!simd::cpu_supports(level), "{level:?} supported but not run");
+                    continue;
+                }
+                assert_eq!((bits(&b), &a), (bits(&pb), &pa), "{level:?} fold n={n}");
+                let (mut b, mut a) = (best0.clone(), arg0.clone());
+                assert!(f64::fold_on(level, &e, w_outside, Delta::Const(dc), u, &mut b, &mut a));
+                assert_eq!((bits(&b), &a), (bits(&cb), &ca), "{level:?} fold const n={n}");
+                let mut o = vec![0.0; n];
+                assert!(f64::gather_on(level, &g, &idx, &mut o));
+                assert_eq!(bits(&o), bits(&go), "{level:?} gather n={n}");
+                let (mut b, mut a) = (best0.clone(), arg0.clone());
+                assert!(f64::gather_fold_on(
+                    level,
+                    &g,
+                    &idx,
+                    w_outside,
+                    dc,
+                    u,
+                    &mut b,
+                    Some(&mut a)
+                ));
+                assert_eq!((bits(&b), &a), (bits(&fb), &fa), "{level:?} gather fold n={n}");
+                let mut b = best0.clone();
+                assert!(f64::gather_fold_on(level, &g, &idx, w_outside, dc, u, &mut b, None));
+                assert_eq!(bits(&b), bits(&fb2), "{level:?} gather fold, no argmax, n={n}");
+                compared[li + 1] += 1;
+            }
+            compared[0] += 1;
+        }
+    }
+    // Each supported route compared on every case: the test cannot pass vacuously there.
+    for (li, level) in [SimdLevel::Avx2Fma, SimdLevel::Avx512].into_iter().enumerate() {
+        if simd::cpu_supports(level) {
+            assert_eq!(compared[li + 1], compared[0], "{level:?}");
+        }
+    }
+    eprintln!("fold/gather: {compared:?} cases compared (portable, AVX2+FMA, AVX-512)");
+}
