@@ -172,14 +172,16 @@ fn ci(args: &[String]) -> Result {
         "cargo test --workspace",
         cargo().args(["test", "--workspace", "--locked"]).args(&features),
     )?;
-    // The kernels' unit and oracle tests once more on the portable routes (on a CPU with
-    // AVX-512 the first run took the vector routes; this one checks the others).
+    // The kernels' unit and oracle tests once more on the portable routes (the first run
+    // took the widest vector routes the CPU has; the route tests also call every supported
+    // route directly, whatever the switches).
     run_step(
-        "cargo test -p abstraction -p synth (portable routes: SURROGATE_NO_AVX512=1)",
+        "cargo test -p abstraction -p synth (portable routes: SURROGATE_NO_AVX512=1 SURROGATE_NO_AVX2=1)",
         cargo()
             .args(["test", "-p", "abstraction", "-p", "synth", "--locked", "--lib"])
             .args(&features)
-            .env("SURROGATE_NO_AVX512", "1"),
+            .env("SURROGATE_NO_AVX512", "1")
+            .env("SURROGATE_NO_AVX2", "1"),
     )?;
     run_step(
         "cargo doc (warnings denied)",

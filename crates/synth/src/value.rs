@@ -1263,6 +1263,8 @@ mod tests {
     /// of the portable twin (values, improvement mask, residual) on random runs of every
     /// length up to 64, with NaN, ±0, ±∞, negative and above-one raw values and NaN, ±0 and
     /// ∞ old values, for both bounds; the test names the routes it ran and skipped.
+    // The routes run and skipped are part of the report.
+    #[allow(clippy::print_stderr)]
     #[test]
     fn finish_run_routes_equal_the_portable_twin_bitwise() {
         use gmdp_core::simd::{self, SimdLevel};

@@ -598,10 +598,12 @@ pub(crate) unsafe fn gemm_overwriting<T: Elem>(
 /// the chain every register kernel computes (skipping a step whose product is an exact zero
 /// of a finite sum leaves its bits alone). Not a production route: without FMA hardware
 /// `mul_add` is a library call, and [`gemm`] takes faer (a different summation order)
-/// instead. The tests compare every register kernel the CPU runs with it, bit for bit.
+/// instead (so it is compiled for the tests alone, which compare every register kernel the
+/// CPU runs with it, bit for bit).
 ///
 /// # Safety
 /// As [`gemm`].
+#[cfg(test)]
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn gemm_reference<T: Elem>(
     m: usize,

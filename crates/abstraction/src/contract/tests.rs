@@ -168,6 +168,8 @@ fn gemm_matches_definition_on_all_remainders() {
 
 /// The routes of [`gemm`] this CPU runs (the portable twin [`gemm_reference`] always), and
 /// the names of the ones it cannot run, printed by the route tests.
+// The routes run and skipped are part of the report.
+#[allow(clippy::print_stderr)]
 fn gemm_routes() -> Vec<SimdLevel> {
     let (ran, skipped) = simd::route_report();
     eprintln!("gemm routes run: {ran:?}; skipped (CPU lacks them): {skipped:?}");
@@ -231,6 +233,8 @@ fn gemm_route(
 /// sequential FMA chain on random operands, on every remainder of the tiles (8 × 24 panels,
 /// 4 × 12 AVX2 register tiles), for strided left-hand sides in both orientations, with and
 /// without a pre-packed A, and with B in one aligned 24-column panel (the direct read).
+// The routes run and skipped are part of the report.
+#[allow(clippy::print_stderr)]
 #[test]
 fn every_gemm_route_gives_the_fma_chain_bitwise_on_random_operands() {
     let routes = gemm_routes();

@@ -406,6 +406,8 @@ fn bits(x: &[f64]) -> Vec<u64> {
 /// Every vector route of the folds and gathers the CPU runs (AVX2+FMA, AVX-512) gives the
 /// bits of its portable twin on random inputs (with ties, ±0, ±∞ and NaN), on every length
 /// remainder; the test names the routes it ran and the ones it skipped.
+// The routes run and skipped are part of the report.
+#[allow(clippy::print_stderr)]
 #[test]
 fn fold_and_gather_routes_equal_their_portable_twins_bitwise() {
     use super::kernels::{Delta, Lane, fold_portable, gather_fold_portable, gather_portable};
