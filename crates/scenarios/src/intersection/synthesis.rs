@@ -700,14 +700,14 @@ pub fn refined_controller(
     // The bound holds for the noise it was computed with: a controller of the std-dev reading
     // says nothing about runs under the variance reading (the fingerprint covers the
     // parameters, not the reading).
-    if let Some(saved_reading) = settings["reading"].as_str() {
-        if saved_reading != case.reading().as_str() {
-            bail!(
-                "{}: the controller was synthesised under the {saved_reading} reading, not {} (give --reading {saved_reading}, or leave --reading out)",
-                dir.join("header.json").display(),
-                case.reading().as_str()
-            );
-        }
+    if let Some(saved_reading) = settings["reading"].as_str()
+        && saved_reading != case.reading().as_str()
+    {
+        bail!(
+            "{}: the controller was synthesised under the {saved_reading} reading, not {} (give --reading {saved_reading}, or leave --reading out)",
+            dir.join("header.json").display(),
+            case.reading().as_str()
+        );
     }
     let eps = settings["eps"].as_f64().context("header settings.eps")?;
     let choice = match settings["initial"].as_str() {
