@@ -21,7 +21,7 @@
 //!    ([`DOMAIN_PROPOSITION`], [`synth::Dfa::with_invariant`]): leaving the state space is a
 //!    violation, as the Monte Carlo counts it.
 //! 4. [`delta`]: δ of the gridding relation `R = {‖x − x̂‖_D ≤ ε}` between the nominal
-//!    model and its grid abstraction (docs/syscore-semantics.md; an `(ε, δ)`-sub-simulation
+//!    model and its grid abstraction (docs/toolbox-semantics.md; an `(ε, δ)`-sub-simulation
 //!    relation, Definition 5 of the paper), from the coupling-compensator LMI and
 //!    re-verified; or none, or a constant. Its ellipsoid gives the labels' reach per axis.
 //! 5. [`synthesize_run`] ([`crate::chain::synthesize`]): robust value iteration on the DFA product (converged or a fixed

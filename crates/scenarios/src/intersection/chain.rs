@@ -535,12 +535,12 @@ pub fn save(
 }
 
 /// The noise reading a saved intersection controller was synthesised under
-/// (`settings.reading` of its `header.json`), read without loading the arrays; `None` when
-/// the folder has no readable header (the full load then reports what is wrong).
+/// (`settings.reading` of its verified header, through [`SavedFolder::open`], without
+/// reading the arrays); `None` when the folder does not open (the full load in
+/// [`refined_controller`] then reports what is wrong).
 pub fn saved_reading(dir: &Path) -> Option<NoiseReading> {
-    let text = std::fs::read_to_string(dir.join("header.json")).ok()?;
-    let header: Value = serde_json::from_str(&text).ok()?;
-    header["settings"]["reading"].as_str()?.parse().ok()
+    let folder = SavedFolder::open(dir).ok()?;
+    folder.header["settings"]["reading"].as_str()?.parse().ok()
 }
 
 /// Step 5: the refined controller of a saved folder ([`controller`]): the first cell under the
