@@ -24,8 +24,8 @@ use std::sync::Arc;
 use abstraction::sparse::{build_sparse_from_fn, sparse_memory_estimate};
 use abstraction::{
     AbstractionError, CompatibleOperator, EpsLabelling, ExactOperator, FactoredModel, Grid,
-    GriddingMode, GriddingProblem, GriddingRelation, InputGrid, LabelFaces, LabelNorm, LabelSpec,
-    LmiSettings, MemoryEstimate, MemoryLimit, OperatorConfig,
+    GridCellDelta, GriddingMode, GriddingProblem, GriddingRelation, InputGrid, LabelFaces,
+    LabelNorm, LabelSpec, LmiSettings, MemoryEstimate, MemoryLimit, OperatorConfig,
 };
 use gmdp_core::{
     AxisBox, BellmanOperator, CellDelta, Controller, EpsBall, Gmdp, InputId, Labelling, Letter,
@@ -38,6 +38,7 @@ use synth::{
     Synthesis, ValueField, initial_value, initial_value_unknown_letter, synthesize_from,
 };
 
+use crate::PipelineError;
 use crate::soundness::{FirstLetter, ReachSource};
 
 /// A linear-Gaussian system to abstract on a grid:
@@ -560,4 +561,71 @@ pub fn monte_carlo<C: Controller>(
 ) -> Result<McSummary, gmdp_core::CoreError> {
     let monitor = DfaMonitor::new(dfa, labelling);
     run_monte_carlo(system, x0, controller, &monitor, validity, config)
+}
+
+/// Lifts the parts of δ to the cells of `grid` as a [`GridCellDelta`]:
+/// `δ(x̂, û) = δ₃ + δ₁(û) + sup { δ₂(x, û′) : x ∈ B(x̂), û′ ∈ U }`.
+///
+/// δ₂ is a field over the continuous proxy state and is evaluated where the chain of relations
+/// evaluates it: at the nominal proxy state `x` related to the cell centre `x̂` by the gridding
+/// relation, `‖x − x̂‖_D ≤ ε₃`. The box `B(x̂)` is the bounding box of that ellipsoid,
+/// `x̂_i ± ε₃ √((D⁻¹)_ii)`, enlarged to contain the cell itself; only the axes `delta2_axes`
+/// on which δ₂ depends are tabulated (the others are taken over the whole domain), and the
+/// supremum is [`gmdp_core::DeltaField::sup_over_box`], a sound upper bound.
+///
+/// # Errors
+/// If `d` is not positive definite or a part lies outside [0, 1].
+#[allow(clippy::too_many_arguments)]
+pub fn lift_delta(
+    grid: &Grid,
+    d: &nalgebra::DMatrix<f64>,
+    eps3: f64,
+    delta3: f64,
+    delta1: &[f64],
+    delta2: &dyn gmdp_core::DeltaField,
+    delta2_axes: &[usize],
+    inputs: &[Vec<f64>],
+) -> Result<GridCellDelta, PipelineError> {
+    let d_inv = d.clone().try_inverse().ok_or_else(|| {
+        PipelineError::Failed("the gridding relation's D is not invertible".into())
+    })?;
+    let dim = grid.dim();
+    let mut reach = Vec::with_capacity(dim);
+    for i in 0..dim {
+        let v = d_inv[(i, i)];
+        if !(v > 0.0) {
+            return Err(PipelineError::Failed(format!(
+                "the gridding relation's D is not positive definite (D⁻¹[{i}][{i}] = {v})"
+            )));
+        }
+        reach.push((eps3 * v.sqrt()).max(0.5 * grid.widths()[i]));
+    }
+    let domain = grid.domain();
+    let counts: Vec<usize> = delta2_axes.iter().map(|&a| grid.counts()[a]).collect();
+    let n_table: usize = counts.iter().product();
+    let mut table = Vec::with_capacity(n_table);
+    let mut multi = vec![0usize; delta2_axes.len()];
+    for _ in 0..n_table {
+        let mut lower = domain.lower().to_vec();
+        let mut upper = domain.upper().to_vec();
+        for (t, &a) in delta2_axes.iter().enumerate() {
+            let c = grid.axis_centre(a, multi[t]);
+            lower[a] = c - reach[a];
+            upper[a] = c + reach[a];
+        }
+        let region =
+            AxisBox::new(lower, upper).map_err(|e| PipelineError::core("δ₂ lifting box", e))?;
+        let sup = inputs.iter().map(|u| delta2.sup_over_box(&region, u)).fold(0.0, f64::max);
+        table.push(sup.min(1.0));
+        // Next multi-index, last table axis fastest.
+        for t in (0..multi.len()).rev() {
+            multi[t] += 1;
+            if multi[t] < counts[t] {
+                break;
+            }
+            multi[t] = 0;
+        }
+    }
+    GridCellDelta::new(grid, delta3, delta1.to_vec(), delta2_axes.to_vec(), table)
+        .map_err(|e| PipelineError::abstraction("δ lifted to the cells", e))
 }

@@ -10,6 +10,9 @@
 //! - [`modelfile`]: the model-file format (TOML, format 1; `docs/model-files.md`), validated
 //!   once with errors that name the file, the line and the field;
 //! - [`linear`]: the chain of a linear model file (settings with overrides, one [`linear::run`]);
+//! - [`surrogate`]: the contract-based surrogate chain for any agent A, environment E and
+//!   simulator S with an adversary (inclusion, δ₁, δ₂, δ₃, synthesis, refinement, Monte Carlo
+//!   of `A × E`), and [`contract`]: contract files (TOML, format 2) that build it;
 //! - [`soundness`]: the conventions that decide whether a bound is a guarantee
 //!   (`guarantee` / `not_a_guarantee`, docs/soundness.md);
 //! - [`saved`] and [`folder`]: the saved-controller format (one for every model kind, written
@@ -74,6 +77,7 @@
 
 pub mod chain;
 pub mod checkpoint;
+pub mod contract;
 pub mod error;
 pub mod folder;
 pub mod limits;
@@ -81,6 +85,7 @@ pub mod linear;
 pub mod modelfile;
 pub mod saved;
 pub mod soundness;
+pub mod surrogate;
 pub mod words;
 
 pub use chain::{Abstraction, LinearSystem};

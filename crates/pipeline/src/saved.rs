@@ -57,6 +57,8 @@ pub enum ModelKind {
     Linear,
     /// The paper's intersection case study (its parameters' fingerprint is in the manifest).
     Intersection,
+    /// A contract file (`model.toml` is in the folder).
+    Contract,
 }
 
 impl ModelKind {
@@ -65,6 +67,7 @@ impl ModelKind {
         match self {
             ModelKind::Linear => "linear",
             ModelKind::Intersection => "intersection",
+            ModelKind::Contract => "contract",
         }
     }
 }
@@ -358,6 +361,7 @@ fn kind_of_header(header: &Value, hp: &Path) -> Result<ModelKind> {
         Some(SAVE_FORMAT) => match header["model_kind"].as_str() {
             Some("linear") => Ok(ModelKind::Linear),
             Some("intersection") => Ok(ModelKind::Intersection),
+            Some("contract") => Ok(ModelKind::Contract),
             other => refuse!(hp, "{}: unknown model_kind {other:?}", hp.display()),
         },
         _ => refuse!(hp, "{}: format {}, expected '{SAVE_FORMAT}'", hp.display(), header["format"]),
@@ -431,7 +435,7 @@ impl SavedFolder {
         } else {
             None
         };
-        if kind == ModelKind::Linear && model_text.is_none() {
+        if matches!(kind, ModelKind::Linear | ModelKind::Contract) && model_text.is_none() {
             refuse!(dir, "{}: a model-file controller without model.toml", hp.display());
         }
         let g = &header["grid"];

@@ -195,7 +195,7 @@ impl Ctx<'_> {
     }
 
     /// Every value finite and within ±[`MAX_MAGNITUDE`].
-    fn finite(
+    pub fn finite(
         &self,
         span: &Range<usize>,
         field: &str,
@@ -256,7 +256,8 @@ impl Ctx<'_> {
         Ok(())
     }
 
-    fn matrix(
+    /// A matrix with the given shape (when given), every entry finite.
+    pub fn matrix(
         &self,
         m: &Spanned<Vec<Vec<f64>>>,
         field: &str,
@@ -303,7 +304,8 @@ impl Ctx<'_> {
         Ok(DMatrix::from_fn(rows_v.len(), ncols, |i, j| rows_v[i][j]))
     }
 
-    fn boxes(
+    /// A box of `dim` intervals `[lo, hi]`, `lo ≤ hi` (`lo < hi` with `need_volume`).
+    pub fn boxes(
         &self,
         b: &Spanned<Vec<Vec<f64>>>,
         field: &str,

@@ -284,18 +284,11 @@ pub fn value_at(
     chain::initial_value_at(&lookup, choice, x0, output_letter(case, x0, dfa.propositions()))
 }
 
-/// Lifts the parts of δ to the cells of `grid` as a [`GridCellDelta`]:
-/// `δ(x̂, û) = δ₃ + δ₁(û) + sup { δ₂(x, û′) : x ∈ B(x̂), û′ ∈ U }`.
-///
-/// δ₂ is a field over the continuous proxy state and is evaluated where the chain of relations
-/// evaluates it: at the nominal proxy state `x` related to the cell centre `x̂` by the gridding
-/// relation, `‖x − x̂‖_D ≤ ε₃`. The box `B(x̂)` is the bounding box of that ellipsoid,
-/// `x̂_i ± ε₃ √((D⁻¹)_ii)`, enlarged to contain the cell itself; only the axes `delta2_axes`
-/// on which δ₂ depends are tabulated (the others are taken over the whole domain), and the
-/// supremum is [`gmdp_core::DeltaField::sup_over_box`], a sound upper bound.
+/// Lifts the parts of δ to the cells of `grid` ([`chain::lift_delta`]).
 ///
 /// # Errors
 /// If `d` is not positive definite or a part lies outside [0, 1].
+#[allow(clippy::too_many_arguments)]
 pub fn lift_delta(
     grid: &Grid,
     d: &nalgebra::DMatrix<f64>,
@@ -306,42 +299,7 @@ pub fn lift_delta(
     delta2_axes: &[usize],
     inputs: &[Vec<f64>],
 ) -> anyhow::Result<GridCellDelta> {
-    let d_inv = d.clone().try_inverse().context("the gridding relation's D is not invertible")?;
-    let dim = grid.dim();
-    let mut reach = Vec::with_capacity(dim);
-    for i in 0..dim {
-        let v = d_inv[(i, i)];
-        if !(v > 0.0) {
-            bail!("the gridding relation's D is not positive definite (D⁻¹[{i}][{i}] = {v})");
-        }
-        reach.push((eps3 * v.sqrt()).max(0.5 * grid.widths()[i]));
-    }
-    let domain = grid.domain();
-    let counts: Vec<usize> = delta2_axes.iter().map(|&a| grid.counts()[a]).collect();
-    let n_table: usize = counts.iter().product();
-    let mut table = Vec::with_capacity(n_table);
-    let mut multi = vec![0usize; delta2_axes.len()];
-    for _ in 0..n_table {
-        let mut lower = domain.lower().to_vec();
-        let mut upper = domain.upper().to_vec();
-        for (t, &a) in delta2_axes.iter().enumerate() {
-            let c = grid.axis_centre(a, multi[t]);
-            lower[a] = c - reach[a];
-            upper[a] = c + reach[a];
-        }
-        let region = AxisBox::new(lower, upper)?;
-        let sup = inputs.iter().map(|u| delta2.sup_over_box(&region, u)).fold(0.0, f64::max);
-        table.push(sup.min(1.0));
-        // Next multi-index, last table axis fastest.
-        for t in (0..multi.len()).rev() {
-            multi[t] += 1;
-            if multi[t] < counts[t] {
-                break;
-            }
-            multi[t] = 0;
-        }
-    }
-    Ok(GridCellDelta::new(grid, delta3, delta1.to_vec(), delta2_axes.to_vec(), table)?)
+    Ok(chain::lift_delta(grid, d, eps3, delta3, delta1, delta2, delta2_axes, inputs)?)
 }
 
 /// δ(x̂, û) = δ₁(û) + δ₂(x̂) + δ₃ of the case study on the abstraction's grid: δ₃ and D from

@@ -13,6 +13,7 @@
 //! `(v_A, s_A, v_E, s_E)`; `P_S = X^A × X^E`.
 
 pub mod chain;
+pub mod contract;
 pub mod deltas;
 pub mod file;
 pub mod gridding;

@@ -1,0 +1,1 @@
+//! Tests of the surrogate chain (on contract files, see `crate::contract`).
