@@ -8,19 +8,22 @@
 use std::fmt;
 use std::path::Path;
 
+use pipeline::contract::ContractFile;
 use pipeline::modelfile::{ModelFile, ModelFileError, read_model_text, schema};
 use pipeline::{InputError, PipelineError};
 
 use crate::intersection::file::{self as intersection_file, IntersectionFile};
 
-/// A model file of any template: linear (`kind = "linear"`) or the intersection case study
-/// (`kind = "intersection"`).
+/// A model file of any template: linear (`kind = "linear"`), the intersection case study
+/// (`kind = "intersection"`) or a contract file (top-level `kind = "contract"`).
 #[derive(Clone, Debug)]
 pub enum AnyModelFile {
     /// A linear-Gaussian system.
     Linear(Box<ModelFile>),
     /// The intersection template.
     Intersection(Box<IntersectionFile>),
+    /// A contract file (`kind = "contract"`, format 2).
+    Contract(Box<ContractFile>),
 }
 
 impl AnyModelFile {
@@ -32,7 +35,9 @@ impl AnyModelFile {
 
     /// Parses text of any template; `model.kind` decides.
     pub fn parse(text: &str, origin: &str) -> Result<Self, ModelFileError> {
-        if schema::kind_of(text).as_deref() == Some("intersection") {
+        if pipeline::contract::is_contract(text) {
+            Ok(Self::Contract(Box::new(ContractFile::parse(text, origin)?)))
+        } else if schema::kind_of(text).as_deref() == Some("intersection") {
             Ok(Self::Intersection(Box::new(intersection_file::parse(text, origin)?)))
         } else {
             Ok(Self::Linear(Box::new(ModelFile::parse(text, origin)?)))
@@ -136,6 +141,8 @@ pub enum Source {
         /// Its text (saved with controllers, fingerprinted by checkpoints).
         text: String,
     },
+    /// A contract file: the surrogate chain on the user's agent, environment and simulator.
+    Contract(Box<ContractFile>),
 }
 
 impl Source {
@@ -145,6 +152,7 @@ impl Source {
             Source::Intersection(None) => "intersection".into(),
             Source::Intersection(Some(f)) => f.name.clone(),
             Source::Linear { file, .. } => file.name.clone(),
+            Source::Contract(f) => f.name.clone(),
         }
     }
 }
@@ -177,6 +185,7 @@ pub fn resolve(scenario: Option<&str>, model: Option<&Path>) -> Result<Source, P
             Ok(match any {
                 AnyModelFile::Linear(file) => Source::Linear { file, text },
                 AnyModelFile::Intersection(f) => Source::Intersection(Some(f)),
+                AnyModelFile::Contract(f) => Source::Contract(f),
             })
         }
     }

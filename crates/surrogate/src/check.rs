@@ -70,13 +70,17 @@ pub struct Args {
 
 /// Runs `surrogate check`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let (report, problems) =
-        match registry::resolve(args.scenario.as_deref(), args.model.as_deref())? {
-            Source::Linear { file, .. } => check_linear(&args, &file)?,
-            Source::Intersection(file) => check_intersection(&args, file.as_deref())?,
-        };
+    let source = registry::resolve(args.scenario.as_deref(), args.model.as_deref())?;
+    let contract = matches!(source, Source::Contract(_));
+    let (report, problems) = match source {
+        Source::Linear { file, .. } => check_linear(&args, &file)?,
+        Source::Intersection(file) => check_intersection(&args, file.as_deref())?,
+        Source::Contract(file) => super::contract::check(&args, &file)?,
+    };
     if args.json {
         out(serde_json::to_string(&report)?);
+    } else if contract {
+        super::contract::print_check(&report);
     } else {
         print_report(&report);
     }

@@ -95,6 +95,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Intersection::new(f.params.clone(), args.reading.unwrap_or(f.reading))
         }
         Source::Linear { file, .. } => return run_model(&args, &file),
+        Source::Contract(file) => return run_contract(&args, &file),
     };
     let scenario_name = args.scenario.clone().unwrap_or_else(|| "intersection".into());
     let reading = case.reading();
@@ -245,6 +246,99 @@ fn run_model(args: &Args, file: &ModelFile) -> anyhow::Result<()> {
         "cells": grid.counts(),
         "gridding": settings.gridding.name(),
         "scenario": file.name,
+        "eps": args.eps,
+        "init_cell": init.index(),
+    });
+    if args.json {
+        out(serde_json::to_string(&summary)?);
+    } else {
+        out(format!(
+            "wrote {} ({} states, {} transitions, init cell {})",
+            args.out.display(),
+            grid.n_cells() + 1,
+            mdp.n_transitions(),
+            init.index()
+        ));
+    }
+    Ok(())
+}
+
+/// The export of a contract file: the explicit abstraction of the nominal proxy
+/// `(A_r × S)(θ̂, n̂)` on `--cells` (default: the file's grid), ε-labels of the regions at
+/// `--eps`; `--init` selects an initial state of the file (index or name), whose proxy point
+/// labels its cell `init`.
+fn run_contract(args: &Args, file: &pipeline::contract::ContractFile) -> anyhow::Result<()> {
+    if args.reading.is_some() {
+        return Err(bad_input(
+            "--reading: applies to the intersection case study; a contract file names its noise convention",
+        ));
+    }
+    let case = &file.case;
+    let mode = parse_gridding(args.gridding.as_deref().unwrap_or(file.gridding.name()))?;
+    let counts = args.cells.clone().unwrap_or_else(|| file.cells.clone());
+    let grid = case.grid(&counts, 0)?;
+    let k = match args.init.parse::<usize>() {
+        Ok(k) if (1..=file.initial_states.len()).contains(&k) => k - 1,
+        _ => file.initial_states.iter().position(|s| s.name == args.init).ok_or_else(|| {
+            bad_input(format!(
+                "--init: '{}' is neither an index (1..={}) nor a name of the file's initial states",
+                args.init,
+                file.initial_states.len()
+            ))
+        })?,
+    };
+    let y0 = case.proxy_of(&file.initial_states[k].concrete());
+    let init = grid.containing_cell(&y0).ok_or_else(|| {
+        bad_input(format!(
+            "--init: the proxy point {y0:?} lies outside the grid or on its upper boundary"
+        ))
+    })?;
+    let system = case.system()?;
+    let model = abstraction::FactoredModel::from_linear(
+        grid.clone(),
+        system.inputs.clone(),
+        &system.a,
+        &system.b,
+        Some(&system.offset),
+        &system.grid_std_devs,
+    )?;
+    let mdp = build_sparse(&model, mode, args.min_entry, MemoryLimit::gib(args.memory_limit_gib))
+        .map_err(|e| {
+        bad_input(format!("{e} (use fewer --cells or a larger --memory-limit-gib)"))
+    })?;
+    let config = pipeline::chain::LabelConfig {
+        epsilon: args.eps,
+        norm: LabelNorm::Inf,
+        faces: LabelFaces::All,
+        reach: None,
+    };
+    let labelling = pipeline::chain::labelling(&system, &grid, &config)?;
+    let mut meta = vec![
+        format!(
+            "scenario: {} (contract file {}; nominal proxy over ({}))",
+            file.name,
+            file.origin,
+            case.proxy_axis_names().join(", ")
+        ),
+        format!("labels: eps {} (inf-norm, all faces)", args.eps),
+        format!("min_entry: {:e}", args.min_entry),
+    ];
+    meta.extend(grid_metadata(&grid, model.inputs(), mode.name()));
+    let f = File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut w = BufWriter::new(f);
+    write_drn(&mut w, &mdp, &|s| labels_of(&labelling, s), &[init], &meta)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    w.flush().with_context(|| format!("writing {}", args.out.display()))?;
+    let summary = json!({
+        "out": args.out.display().to_string(),
+        "format": "drn",
+        "states": grid.n_cells() + 1,
+        "choices": grid.n_cells() * mdp.n_inputs() + 1,
+        "transitions": mdp.n_transitions(),
+        "cells": counts,
+        "gridding": mode.name(),
+        "scenario": file.name,
+        "kind": "contract",
         "eps": args.eps,
         "init_cell": init.index(),
     });

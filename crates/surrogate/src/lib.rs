@@ -20,6 +20,7 @@ use clap::{Parser, Subcommand};
 
 pub mod check;
 pub mod common;
+pub mod contract;
 pub mod delta3;
 pub mod deltas;
 pub mod export;

@@ -226,6 +226,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             };
             match saved::folder_kind(dir).map_err(refused)? {
                 Some(ModelKind::Linear) => None,
+                Some(ModelKind::Contract) => {
+                    return Err(bad_input(format!(
+                        "--controller policy:{}: a contract-file controller; give --model FILE (the contract file it was synthesised for) with it",
+                        dir.display()
+                    )));
+                }
                 Some(ModelKind::Intersection) => {
                     return Err(bad_input(format!(
                         "--controller policy:{}: an intersection controller; give --scenario intersection (or --model FILE of the intersection template) with it",
@@ -248,6 +254,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     match source {
         Some(Source::Intersection(file)) => run_intersection(&args, file.as_deref()),
         Some(Source::Linear { file, text }) => run_model(&args, Some((&file, &text))),
+        Some(Source::Contract(file)) => crate::contract::simulate(&args, &file),
         None => run_model(&args, None),
     }
 }

@@ -209,17 +209,21 @@ fn memory_limit(gib: f64) -> MemoryLimit {
 }
 
 /// What [`prepare_outputs`] sets up before any work.
-struct Outputs {
+pub(crate) struct Outputs {
     /// The staging folder of `--save` (created now, so an unwritable place fails early).
-    stage: Option<Staging>,
+    pub(crate) stage: Option<Staging>,
     /// The state to resume from (`--resume`), checked.
-    resume: Option<SynthState>,
+    pub(crate) resume: Option<SynthState>,
 }
 
 /// Checks `--save` and `--checkpoint` before any work (both must be writable: the save's
 /// staging folder is created and the checkpoint folder probed), and reads and checks the
 /// state to resume from against the sweep cap of `stopping`.
-fn prepare_outputs(args: &Args, fingerprint: &str, stopping: Stopping) -> anyhow::Result<Outputs> {
+pub(crate) fn prepare_outputs(
+    args: &Args,
+    fingerprint: &str,
+    stopping: Stopping,
+) -> anyhow::Result<Outputs> {
     if let Some(dir) = &args.save
         && args.checkpoint.as_deref() == Some(dir.as_path())
     {
@@ -251,7 +255,7 @@ fn prepare_outputs(args: &Args, fingerprint: &str, stopping: Stopping) -> anyhow
 
 /// A resume state that does not fit the run is the user's input (exit code 2), named with
 /// the checkpoint file.
-fn resume_error(args: &Args, e: PipelineError) -> anyhow::Error {
+pub(crate) fn resume_error(args: &Args, e: PipelineError) -> anyhow::Error {
     match (&e, &args.checkpoint) {
         (
             PipelineError::Synth { source: source @ synth::SynthError::BadResume { .. }, .. },
@@ -289,7 +293,7 @@ impl Observer for Progress {
     }
 }
 
-fn observer(args: &Args, fingerprint: &str) -> anyhow::Result<Progress> {
+pub(crate) fn observer(args: &Args, fingerprint: &str) -> anyhow::Result<Progress> {
     let writer = match &args.checkpoint {
         Some(dir) => {
             Some(CheckpointWriter::new(dir, args.checkpoint_every, fingerprint.to_string())?)
@@ -309,6 +313,7 @@ fn sweeps_done(state: &SynthState) -> usize {
 pub fn run(args: Args) -> anyhow::Result<()> {
     match registry::resolve(args.scenario.as_deref(), args.model.as_deref())? {
         Source::Intersection(file) => run_intersection(&args, file.as_deref()),
+        Source::Contract(file) => crate::contract::synth(&args, &file),
         Source::Linear { file, text } => {
             let (summary, _) = run_model(&args, &file, &text)?;
             if args.json {
@@ -606,7 +611,7 @@ struct IntersectionOpts {
 
 /// The soundness conventions of the command line (label faces from `labels`, the others from
 /// their flags; defaults: the sound ones).
-fn conventions_of(args: &Args, labels: LabelFaces) -> anyhow::Result<Conventions> {
+pub(crate) fn conventions_of(args: &Args, labels: LabelFaces) -> anyhow::Result<Conventions> {
     let mut c = Conventions::SOUND;
     c.faces = labels;
     if let Some(r) = args.refinement.as_deref() {

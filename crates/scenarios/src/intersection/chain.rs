@@ -18,9 +18,7 @@ use std::sync::Arc;
 
 use abstraction::{Grid, GridCellDelta, GriddingMode, GriddingRelation};
 use anyhow::{Context, bail};
-use gmdp_core::{
-    AxisBox, CellDelta, ConstCellDelta, EpsBall, Labelling, Letter, McConfig, McSummary, Par,
-};
+use gmdp_core::{CellDelta, ConstCellDelta, EpsBall, Labelling, Letter, McConfig, McSummary, Par};
 use nalgebra::DMatrix;
 use pipeline::chain::{
     self, Abstraction, AbstractionConfig, ControllerParts, LabelConfig, LinearSystem, ValueLookup,
