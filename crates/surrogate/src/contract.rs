@@ -761,7 +761,8 @@ pub fn simulate(args: &crate::simulate::Args, file: &ContractFile) -> anyhow::Re
             let ua = case.agent.input_space().expect("the agent has inputs");
             if u.len() != ua.dim() || !ua.contains(&u) {
                 return Err(bad_input(format!(
-                    "--controller: const:{text} is not an input of U ({} component(s) in {:?})",
+                    "--controller: const:{text} is not an input of U of {} ({} component(s) in {:?})",
+                    file.origin,
                     ua.dim(),
                     (0..ua.dim()).map(|i| ua.interval(i)).collect::<Vec<_>>()
                 )));

@@ -18,6 +18,7 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod aware;
 pub mod check;
 pub mod common;
 pub mod contract;
@@ -58,6 +59,8 @@ pub enum Command {
     Export(export::Args),
     /// Check a model file: grid, memory, DFA, labels, the relations it allows.
     Check(check::Args),
+    /// Situational awareness (Theorem 3): p* = Σ P_i p_i over the situations of a file.
+    Aware(aware::Args),
     /// The paper's case study end to end (report, JSON, figures, manifest).
     Reproduce(reproduce::Args),
 }
@@ -148,6 +151,7 @@ fn run_cli() -> i32 {
         Command::Deltas(args) => deltas::run(args),
         Command::Export(args) => export::run(args),
         Command::Check(args) => check::run(args),
+        Command::Aware(args) => aware::run(args),
         Command::Reproduce(args) => reproduce::run(args),
     };
     match result {

@@ -24,6 +24,7 @@
 //! expression the column.
 
 mod schema;
+pub mod situations;
 
 use abstraction::LabelFaces;
 use synth::CellChoice;

@@ -292,6 +292,11 @@ impl<'a> Cx<'a> {
             if let Some(c) = names.constants.get(name) {
                 return Ok(Expr::constant(*c));
             }
+            if let Some((Kind::Constant, _)) = names.map.get(name) {
+                return Err(format!(
+                    "constant '{name}' has no value yet: the constants refer to each other in a cycle"
+                ));
+            }
             let Some(&(kind, i)) = names.map.get(name) else {
                 if FUNCTIONS.iter().any(|(f, _)| *f == name) {
                     return Err(format!("'{name}' is a function: call it as {name}(…)"));
@@ -503,11 +508,7 @@ fn constants(
             }
         }
         if !progress {
-            let mut e = last_err.expect("a pending constant failed");
-            if e.message.contains("is a constant, not allowed") {
-                e.message = format!("{} (the constants refer to each other in a cycle)", e.message);
-            }
-            return Err(e);
+            return Err(last_err.expect("a pending constant failed"));
         }
         pending = still;
     }
@@ -523,16 +524,13 @@ struct Params {
 
 fn params_section(
     cx: &Cx<'_>,
-    names: &mut Names,
     raw: Option<&Spanned<RawParams>>,
     field: &str,
-    kind: Kind,
 ) -> Result<Params, ModelFileError> {
     let Some(p) = raw else {
         return Ok(Params { names: vec![], range: None, nominal: vec![], terms: None });
     };
     let p = p.get_ref();
-    declare(cx, names, &p.names, &format!("{field}.names"), kind)?;
     let n = p.names.get_ref().len();
     let range = cx.base.boxes(&p.range, &format!("{field}.box"), n, false)?;
     check_len(cx, &p.nominal.span(), &format!("{field}.nominal"), p.nominal.get_ref().len(), n)?;
@@ -624,12 +622,29 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
         ));
     }
     let mut names = Names { map: BTreeMap::new(), constants: BTreeMap::new() };
+    // Every name is declared before any expression is read, so that a name used in the
+    // wrong place is named with its kind (not as unknown).
+    for (list, field, kind) in [
+        (&raw.agent.get_ref().states, "agent.states", Kind::AgentState),
+        (&raw.agent.get_ref().inputs, "agent.inputs", Kind::AgentInput),
+        (&raw.environment.get_ref().states, "environment.states", Kind::EnvState),
+        (&raw.simulator.get_ref().states, "simulator.states", Kind::SimState),
+        (&raw.adversary.get_ref().hidden, "adversary.hidden", Kind::Hidden),
+    ] {
+        declare(&cx, &mut names, list, field, kind)?;
+    }
+    for (p, field, kind) in [
+        (raw.agent.get_ref().params.as_ref(), "agent.params.names", Kind::AgentParam),
+        (raw.environment.get_ref().params.as_ref(), "environment.params.names", Kind::EnvParam),
+    ] {
+        if let Some(p) = p {
+            declare(&cx, &mut names, &p.get_ref().names, field, kind)?;
+        }
+    }
     constants(&cx, &mut names, &raw.constants)?;
 
     // ---- the agent A and A_r
     let ag = raw.agent.get_ref();
-    declare(&cx, &mut names, &ag.states, "agent.states", Kind::AgentState)?;
-    declare(&cx, &mut names, &ag.inputs, "agent.inputs", Kind::AgentInput)?;
     let n_a = ag.states.get_ref().len();
     let n_u = ag.inputs.get_ref().len();
     let a0 = cx.matrix(&names, ag.a.get_ref(), &ag.a.span(), "agent.A", n_a, n_a)?;
@@ -655,7 +670,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
         per_axis.push(k as usize);
     }
     let agent_noise = noise_of(&cx, &ag.noise, "agent.noise", n_a, false)?;
-    let pa = params_section(&cx, &mut names, ag.params.as_ref(), "agent.params", Kind::AgentParam)?;
+    let pa = params_section(&cx, ag.params.as_ref(), "agent.params")?;
     let mut agent_terms = Vec::new();
     match (&pa.terms, pa.names.len()) {
         (None, 0) => {}
@@ -757,12 +772,10 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
 
     // ---- the environment E
     let en = raw.environment.get_ref();
-    declare(&cx, &mut names, &en.states, "environment.states", Kind::EnvState)?;
     let n_e = en.states.get_ref().len();
     let xe = cx.base.boxes(&en.state_space, "environment.state_space", n_e, true)?;
     let env_noise = noise_of(&cx, &en.noise, "environment.noise", n_e, true)?;
-    let pe =
-        params_section(&cx, &mut names, en.params.as_ref(), "environment.params", Kind::EnvParam)?;
+    let pe = params_section(&cx, en.params.as_ref(), "environment.params")?;
     if let Some((_, span)) = &pe.terms {
         return Err(cx.err(
             span,
@@ -788,7 +801,6 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
 
     // ---- the simulator S and P
     let si = raw.simulator.get_ref();
-    declare(&cx, &mut names, &si.states, "simulator.states", Kind::SimState)?;
     let n_s = si.states.get_ref().len();
     check_len(&cx, &si.project.span(), "simulator.project", si.project.get_ref().len(), n_s)?;
     let mut p_axes = Vec::new();
@@ -888,7 +900,6 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
 
     // ---- the adversary
     let ad = raw.adversary.get_ref();
-    declare(&cx, &mut names, &ad.hidden, "adversary.hidden", Kind::Hidden)?;
     let n_h = ad.hidden.get_ref().len();
     let h = cx.base.boxes(&ad.range, "adversary.box", n_h, false)?;
     check_len(&cx, &ad.family.span(), "adversary.family", ad.family.get_ref().len(), n_s)?;

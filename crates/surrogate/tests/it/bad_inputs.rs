@@ -15,6 +15,7 @@ const CARPARK2D: &str = include_str!("../../../scenarios/data/carpark2d.toml");
 const DELIVERY: &str = include_str!("../../../scenarios/data/package-delivery.toml");
 const INTERSECTION: &str = include_str!("../../../scenarios/data/intersection-model.toml");
 const MY_ROBOT: &str = include_str!("../../../scenarios/data/my-robot.toml");
+const CONTRACT: &str = include_str!("../../../scenarios/data/intersection-contract.toml");
 
 /// How a case builds its input.
 enum Input {
@@ -1372,6 +1373,159 @@ fn issue14_cases() -> Vec<Case> {
     ]
 }
 
+const CHECK_C: &[&str] = &["check", "--model", "{FILE}", "--cells", "4,6,4,6"];
+const SYNTH_C: &[&str] = &["synth", "--model", "{FILE}", "--cells", "4,6,4,6", "--sweeps", "2"];
+
+/// Issue 16: contract files (expressions, kinds of variables, boxes, dimensions, the
+/// inclusion) and situation files.
+fn contract_cases() -> Vec<Case> {
+    use Input::*;
+    let edit = |from, to, args, line| Edit { base: CONTRACT, from, to, args, line };
+    let deep = leak(format!("\"psi + tau*{}dpsi{}\",", "(".repeat(200), ")".repeat(200)));
+    let fam = "\"tau*v_S*cos(eta_beta + eta_psi)\"";
+    vec![
+        Case {
+            what: "contract: unknown variable in E's dynamics",
+            input: edit("\"psi + tau*dpsi\",", "\"psi + tau*dpsii\",", CHECK_C, true),
+            expect: &["environment.dynamics[2]", "unknown variable 'dpsii'", "column"],
+        },
+        Case {
+            what: "contract: unknown function in the adversary",
+            input: edit(fam, "\"tau*v_S*cosh(eta_beta + eta_psi)\"", CHECK_C, true),
+            expect: &["adversary.family[1]", "unknown function 'cosh'"],
+        },
+        Case {
+            what: "contract: an E state inside S's adversary",
+            input: edit(fam, "\"tau*v_E*cos(eta_beta + eta_psi)\"", CHECK_C, true),
+            expect: &["adversary.family[1]", "'v_E' is a state of the environment", "adversary"],
+        },
+        Case {
+            what: "contract: a state A_r drops inside S's adversary",
+            input: edit(fam, "\"tau*v_S*cos(eta_beta + eta_psi) + xi_A\"", CHECK_C, true),
+            expect: &["adversary.family[1]", "'xi_A'", "A_r drops"],
+        },
+        Case {
+            what: "contract: a hidden variable in E's dynamics",
+            input: edit("\"psi + tau*dpsi\",", "\"psi + tau*eta_psi\",", CHECK_C, true),
+            expect: &["environment.dynamics[2]", "'eta_psi' is a hidden variable"],
+        },
+        Case {
+            what: "contract: non-finite constant",
+            input: edit("b = 0.001", "b = inf", CHECK_C, true),
+            expect: &["constants.b", "not a finite number"],
+        },
+        Case {
+            what: "contract: constants in a cycle",
+            input: edit("k_beta = \"C*g*mu\"\nk_psi = \"C*g*l*mu*m/I_z\"", "k_beta = \"2*k_psi\"\nk_psi = \"k_beta/2\"", CHECK_C, false),
+            expect: &["constants.k_", "has no value yet", "cycle"],
+        },
+        Case {
+            what: "contract: a division that can reach zero over X^E",
+            input: edit("[0.75, 3.75], [0.0, 5.5], [-0.5, 0.5]]\nnoise", "[0.0, 3.75], [0.0, 5.5], [-0.5, 0.5]]\nnoise", CHECK_C, false),
+            expect: &["environment.dynamics[0]", "undefined", "X^E × X^A × Θ^E"],
+        },
+        Case {
+            what: "contract: agent B with a missing row",
+            input: edit("B = [[\"b\"], [\"tau\"], [0]]", "B = [[\"b\"], [\"tau\"]]", CHECK_C, true),
+            expect: &["agent.B", "has 2 rows, expected 3"],
+        },
+        Case {
+            what: "contract: one dynamics expression too few",
+            input: edit("  \"s_y + tau*v_E*sin(beta + psi)\",\n", "", CHECK_C, false),
+            expect: &["environment.dynamics", "has 5 entries, expected 6"],
+        },
+        Case {
+            what: "contract: θ̂ outside Θ",
+            input: edit("nominal = [0.8]", "nominal = [0.9]", CHECK_C, true),
+            expect: &["agent.params.nominal[0]", "outside Θ"],
+        },
+        Case {
+            what: "contract: η̂ outside H",
+            input: edit("nominal = [0.0, 0.0]", "nominal = [0.0, 0.5]", CHECK_C, true),
+            expect: &["adversary.nominal[1]", "outside H"],
+        },
+        Case {
+            what: "contract: a name used twice",
+            input: edit("\"s_x\", \"s_y\"]", "\"s_x\", \"v_A\"]", CHECK_C, true),
+            expect: &["environment.states[5]", "'v_A' is already a state of the agent"],
+        },
+        Case {
+            what: "contract: a nominal adversary that is not affine",
+            input: edit("family = [\"0\",", "family = [\"0.001*v_S*v_S\",", CHECK_C, false),
+            expect: &["adversary.nominal", "not affine"],
+        },
+        Case {
+            what: "contract: an expression nested too deep",
+            input: edit("\"psi + tau*dpsi\",", deep, CHECK_C, true),
+            expect: &["environment.dynamics[2]", "nested deeper than 128"],
+        },
+        Case {
+            what: "contract: the witness leaves the hidden box",
+            input: edit("box = [[-0.05, 0.05], [-0.05, 0.05]]", "box = [[-0.04, 0.04], [-0.05, 0.05]]", SYNTH_C, false),
+            expect: &["adversary", "inclusion S(N) ⊒ E fails", "witness", "beta ="],
+        },
+        Case {
+            what: "contract: an adversary that does not cover E",
+            input: edit(fam, "\"tau*v_S*cos(eta_beta)\"", SYNTH_C, false),
+            expect: &["adversary", "inclusion S(N) ⊒ E fails", "(b) dynamics", "x^E:"],
+        },
+        Case {
+            what: "contract: unknown proposition in the formula",
+            input: edit("(safe & !collision) U target", "(safe & !crash) U target", CHECK_C, true),
+            expect: &["spec.formula", "crash"],
+        },
+        Case {
+            what: "contract: a region with neither box nor domain",
+            input: edit("name = \"safe\"\ndomain = true", "name = \"safe\"", CHECK_C, false),
+            expect: &["regions[0]", "domain = true"],
+        },
+        Case {
+            what: "contract: --cells with the wrong number of axes",
+            input: edit("format = 2", "format = 2", &["synth", "--model", "{FILE}", "--cells", "4,6,4"], false),
+            expect: &["--cells", "4 axes", "v_A, s_A, v_S, s_S"],
+        },
+        Case {
+            what: "contract: --reading on a contract file",
+            input: edit("format = 2", "format = 2", &["synth", "--model", "{FILE}", "--reading", "std-dev"], false),
+            expect: &["--reading", "names its noise convention"],
+        },
+        Case {
+            what: "contract: simulate with a constant input outside U",
+            input: edit("format = 2", "format = 2", &["simulate", "--model", "{FILE}", "--controller", "const:9", "--runs", "3"], false),
+            expect: &["--controller", "const:9"],
+        },
+        Case {
+            what: "contract: format 3",
+            input: edit("format = 2", "format = 3", CHECK_C, true),
+            expect: &["format", "unsupported format 3"],
+        },
+        Case {
+            what: "situations: probabilities above 1",
+            input: Bytes {
+                bytes: b"format = 2\nkind = \"situations\"\nname = \"x\"\n[[situations]]\nname = \"a\"\nmodel = \"a.toml\"\nprobability = 0.7\n[[situations]]\nname = \"b\"\nmodel = \"b.toml\"\nprobability = 0.6\n",
+                args: &["aware", "--file", "{FILE}"],
+            },
+            expect: &["probabilities sum to", "above 1"],
+        },
+        Case {
+            what: "situations: a probability outside [0, 1]",
+            input: Bytes {
+                bytes: b"format = 2\nkind = \"situations\"\nname = \"x\"\n[[situations]]\nname = \"a\"\nmodel = \"a.toml\"\nprobability = 1.5\n",
+                args: &["aware", "--file", "{FILE}"],
+            },
+            expect: &["situations[0].probability", "1.5"],
+        },
+        Case {
+            what: "situations: a model that does not exist",
+            input: Bytes {
+                bytes: b"format = 2\nkind = \"situations\"\nname = \"x\"\n[[situations]]\nname = \"a\"\nmodel = \"no-such-contract.toml\"\nprobability = 0.5\n",
+                args: &["aware", "--file", "{FILE}"],
+            },
+            expect: &["no-such-contract.toml", "cannot read"],
+        },
+    ]
+}
+
 /// A `'static` text built at run time (the table holds `&'static str`).
 fn leak(text: String) -> &'static str {
     Box::leak(text.into_boxed_str())
@@ -1472,8 +1626,9 @@ fn line_of(text: &str, needle: &str) -> usize {
 fn every_bad_input_is_a_one_line_error_with_exit_code_2() {
     let dir = TempDir::new("bad-inputs");
     let fx = fixtures(&dir);
-    let cases = cases();
-    assert!(cases.len() >= 120, "{} cases", cases.len());
+    let mut cases = cases();
+    cases.extend(contract_cases());
+    assert!(cases.len() >= 140, "{} cases", cases.len());
     let mut failures = Vec::new();
     for (k, case) in cases.iter().enumerate() {
         let path = dir.join(&format!("case{k}.toml"));
