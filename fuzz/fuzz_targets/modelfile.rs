@@ -1,5 +1,6 @@
 //! Fuzz target: the model-file loader (every template) returns a value or an error, never
-//! panics; a linear file that loads also resolves its default settings, grid and automaton.
+//! panics; a linear file that loads also resolves its default settings, grid and automaton,
+//! and a contract file its nominal proxy and automaton.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
@@ -8,7 +9,14 @@ use scenarios::AnyModelFile;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(text) = std::str::from_utf8(data) {
-        if let Ok(AnyModelFile::Linear(file)) = AnyModelFile::parse(text, "fuzz.toml") {
+        let parsed = AnyModelFile::parse(text, "fuzz.toml");
+        if let Ok(AnyModelFile::Contract(file)) = &parsed {
+            let _ = file.case.system();
+            if file.case.regions.len() <= 6 {
+                let _ = pipeline::surrogate::automaton(&file.case);
+            }
+        }
+        if let Ok(AnyModelFile::Linear(file)) = parsed {
             if let Ok(settings) = Settings::resolve(&file, &Overrides::default()) {
                 // Cheap steps only: no operator is built.
                 let _ = linear::grid(&file, &settings);
