@@ -29,7 +29,7 @@ pub mod situations;
 use abstraction::LabelFaces;
 use synth::CellChoice;
 
-pub use schema::{FORMAT, is_contract};
+pub use schema::{DEFAULT_PROOF_BOXES, FORMAT, MAX_PROOF_BOXES, is_contract};
 
 use crate::modelfile::{ModelFileError, RelationSpec, SimulationSpec, SynthesisSpec};
 use crate::surrogate::SurrogateCase;

@@ -27,6 +27,13 @@ use crate::surrogate::{CaseNames, SurrogateCase};
 /// The format version of contract files.
 pub const FORMAT: i64 = 2;
 
+/// The boxes one interval proof of the inclusion may visit unless `adversary.proof_boxes`
+/// says otherwise.
+pub const DEFAULT_PROOF_BOXES: usize = 4096;
+
+/// The most boxes `adversary.proof_boxes` may ask for.
+pub const MAX_PROOF_BOXES: usize = 1 << 20;
+
 /// Whether a text is a contract file (top-level `kind = "contract"`).
 pub fn is_contract(text: &str) -> bool {
     let Ok(v) = toml::from_str::<toml::Table>(text) else { return false };
@@ -129,6 +136,7 @@ struct RawAdversary {
     family: Spanned<Vec<Spanned<String>>>,
     witness: Spanned<Vec<Spanned<String>>>,
     nominal: Spanned<Vec<f64>>,
+    proof_boxes: Option<Spanned<i64>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -932,6 +940,20 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
         }
     }
     let eta_hat = ad.nominal.get_ref().clone();
+    let proof_boxes = match &ad.proof_boxes {
+        None => DEFAULT_PROOF_BOXES,
+        Some(v) => {
+            let n = *v.get_ref();
+            if !(1..=MAX_PROOF_BOXES as i64).contains(&n) {
+                return Err(cx.err(
+                    &v.span(),
+                    "adversary.proof_boxes",
+                    format!("must lie in 1..={MAX_PROOF_BOXES}, got {n}"),
+                ));
+            }
+            n as usize
+        }
+    };
     let family = Arc::new(
         ExprAdversaryFamily::new(
             format!("{} adversary", raw.name.get_ref()),
@@ -1135,6 +1157,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
         ambiguity,
         witness,
         nominal_hidden: eta_hat,
+        proof_boxes,
         theta_nominal,
         proxy_nominal,
         inputs,

@@ -25,14 +25,14 @@ pub struct Delta1Row {
 
 impl SurrogateCase {
     /// Definition 3: `S(N) ⊒ E` via `P` and `F` with the witness η*, over `X^E × X^A × Θ^E`
-    /// (the default effort: 4096 boxes, 256 samples, seed 0).
+    /// (the case's proof effort in boxes, 256 samples, seed 0).
     ///
     /// # Errors
     /// When the problem is malformed (dimensions); a failed inclusion is an
-    /// [`Inclusion::Refuted`] or [`Inclusion::Unproved`], not an error.
+    /// [`Inclusion::Fails`] or [`Inclusion::Unproved`], not an error.
     pub fn check_inclusion(&self) -> Result<Inclusion> {
         self.check_inclusion_with(&InclusionConfig {
-            max_boxes: 4096,
+            max_boxes: self.proof_boxes,
             search_samples: 256,
             seed: 0,
         })

@@ -118,6 +118,8 @@ pub struct SurrogateCase {
     pub witness: Vec<Expr>,
     /// η̂: the nominal adversary `n̂ = n_η̂`.
     pub nominal_hidden: Vec<f64>,
+    /// The boxes one interval proof of the inclusion may visit.
+    pub proof_boxes: usize,
     /// The nominal parameters: A's, then E's.
     pub theta_nominal: Vec<f64>,
     /// The nominal proxy `(A_r × S)(θ̂, n̂)` (linear).
