@@ -71,6 +71,24 @@ pub fn describe_counterexample(case: &SurrogateCase, cx: &Counterexample) -> Str
             named(&case.names.params[n_pa.min(case.names.params.len())..], t)
         ));
     }
+    if let (Some(x), Some(o)) = (&cx.state, &cx.observation) {
+        let theta = cx.theta.clone().unwrap_or_default();
+        let eta: Vec<f64> = case
+            .witness
+            .iter()
+            .map(|w| {
+                w.eval(&|v| match v.slot {
+                    gmdp_core::expr::Slot::State => x.get(v.idx()).copied().unwrap_or(f64::NAN),
+                    gmdp_core::expr::Slot::Observation => {
+                        o.get(v.idx()).copied().unwrap_or(f64::NAN)
+                    }
+                    gmdp_core::expr::Slot::Param => theta.get(v.idx()).copied().unwrap_or(f64::NAN),
+                    _ => f64::NAN,
+                })
+            })
+            .collect();
+        where_.push(format!("η* = ({})", named(&case.names.hidden, &eta)));
+    }
     let refuted = match &cx.refutation {
         Some(r) => format!(" — refuted for every η ∈ H: {}", r.statement),
         None => " — the witness fails there (no member of N was shown to work either)".into(),
