@@ -93,7 +93,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             std::fs::create_dir_all(d)
                 .map_err(|e| bad_input(format!("--save {}: {e}", d.display())))?;
         }
-        let chain = crate::contract::run_chain(&sargs, &file)?;
+        let chain = crate::synth::contract::run_chain(&sargs, &file)?;
         let p_i = chain.summary["initial_states"][k]["p_robust"].as_f64();
         all_guaranteed &= chain.guarantee && p_i.is_some();
         let case = &file.case;

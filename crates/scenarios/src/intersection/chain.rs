@@ -578,7 +578,7 @@ pub fn refined_controller(
 mod tests {
     use super::*;
     use crate::conventions::NoiseReading;
-    use gmdp_core::{CellLocator, StateId};
+    use gmdp_core::{AxisBox, CellLocator, StateId};
     use synth::{NoObserver, Stopping};
 
     fn small() -> (Intersection, Prepared, Dfa) {

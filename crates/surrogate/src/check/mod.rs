@@ -21,6 +21,8 @@
 //! initial_states, relation` (per mode), `problems`; intersection: `bi_holds, delta1_max,
 //! delta2_max, delta3` (per mode), `problems`.
 
+pub mod contract;
+
 use std::path::PathBuf;
 
 use abstraction::memory::MemoryLimit;
@@ -75,12 +77,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (report, problems) = match source {
         Source::Linear { file, .. } => check_linear(&args, &file)?,
         Source::Intersection(file) => check_intersection(&args, file.as_deref())?,
-        Source::Contract(file) => super::contract::check(&args, &file)?,
+        Source::Contract(file) => contract::check(&args, &file)?,
     };
     if args.json {
         out(serde_json::to_string(&report)?);
     } else if contract {
-        super::contract::print_check(&report);
+        contract::print_check(&report);
     } else {
         print_report(&report);
     }

@@ -29,6 +29,8 @@
 //! `guarantee`, `unrelated_steps`. With `--x0 all` the object is `{ "results": [ … ] }`, one
 //! entry per initial state.
 
+pub mod contract;
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -254,7 +256,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     match source {
         Some(Source::Intersection(file)) => run_intersection(&args, file.as_deref()),
         Some(Source::Linear { file, text }) => run_model(&args, Some((&file, &text))),
-        Some(Source::Contract(file)) => crate::contract::simulate(&args, &file),
+        Some(Source::Contract(file)) => contract::simulate(&args, &file),
         None => run_model(&args, None),
     }
 }

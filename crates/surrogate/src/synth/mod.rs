@@ -40,6 +40,8 @@
 //! folder as a unit ([`pipeline::folder`]): a kill leaves the old or the new controller, never a
 //! mix; `--force` replaces only a folder that holds nothing but a saved controller.
 
+pub mod contract;
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -313,7 +315,7 @@ fn sweeps_done(state: &SynthState) -> usize {
 pub fn run(args: Args) -> anyhow::Result<()> {
     match registry::resolve(args.scenario.as_deref(), args.model.as_deref())? {
         Source::Intersection(file) => run_intersection(&args, file.as_deref()),
-        Source::Contract(file) => crate::contract::synth(&args, &file),
+        Source::Contract(file) => contract::synth(&args, &file),
         Source::Linear { file, text } => {
             let (summary, _) = run_model(&args, &file, &text)?;
             if args.json {
