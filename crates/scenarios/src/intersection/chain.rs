@@ -1,5 +1,8 @@
-//! The case study's chain, assembled once from the generic steps of [`pipeline::chain`] and
-//! called by both `surrogate synth --scenario intersection` and the reproduction:
+//! The case study's chain: the generic contract-based chain of [`pipeline::surrogate`] on the
+//! case study's models ([`super::contract::surrogate_case`]), with what is specific to it —
+//! initial states given as proxy points, the discard rules of the paper's Monte Carlo, the
+//! noise reading of saved controllers. Called by both `surrogate synth --scenario
+//! intersection` and the reproduction:
 //!
 //! 1. [`automaton`]: the DFA of the formula over [`PROPOSITIONS`];
 //! 2. [`prepare`]: the gridding relation (ε₃, δ₃) on the proxy grid (when δ is computed), the
@@ -18,16 +21,14 @@ use std::sync::Arc;
 
 use abstraction::{Grid, GridCellDelta, GriddingMode, GriddingRelation};
 use anyhow::{Context, bail};
-use gmdp_core::{CellDelta, ConstCellDelta, EpsBall, Labelling, Letter, McConfig, McSummary, Par};
+use gmdp_core::{CellDelta, EpsBall, Labelling, Letter, McConfig, McSummary, Par};
 use nalgebra::DMatrix;
-use pipeline::chain::{
-    self, Abstraction, AbstractionConfig, ControllerParts, LabelConfig, LinearSystem, ValueLookup,
-};
+use pipeline::chain::{self, Abstraction, ValueLookup};
 use pipeline::folder::Staging;
-use pipeline::saved::{self, ModelKind, SaveRecord, SavedFolder};
-use pipeline::{Conventions, DeltaSource, FirstLetter, Gridding, PipelineError};
+use pipeline::saved::{self, ModelKind, SavedFolder};
+use pipeline::{FirstLetter, PipelineError};
 use relations::ambiguity::DeltaNorm;
-use serde_json::{Value, json};
+use serde_json::Value;
 use synth::{
     CellChoice, Dfa, InitialValue, Observer, Policy, RefinedController, SynthConfig, SynthState,
     Synthesis, ValueField,
@@ -73,37 +74,11 @@ pub fn centre_of(grid: &Grid, cell: gmdp_core::StateId) -> Vec<f64> {
 /// [`gridding::COARSE_COUNTS`] (3.5·10⁶ cells) over (v_A, s_A, v_S, s_S).
 pub const DEFAULT_CELLS: [usize; 4] = gridding::COARSE_COUNTS;
 
-/// The kernel of a gridding word for the case study (the compatible kernels with the
-/// reference tolerance 10⁻⁶).
-pub fn kernel(gridding: Gridding) -> GriddingMode {
-    match gridding {
-        Gridding::Exact => GriddingMode::Exact,
-        Gridding::Compatible => GriddingMode::COMPATIBLE_DEFAULT,
-    }
-}
+/// The kernel of a gridding word (the compatible kernels with the reference tolerance 10⁻⁶).
+pub use pipeline::surrogate::kernel;
 
 /// The settings of one run of the chain.
-#[derive(Clone, Debug, PartialEq)]
-pub struct CaseSettings {
-    /// Cells per axis of (v_A, s_A, v_S, s_S).
-    pub counts: Vec<usize>,
-    /// Cells added beyond every face of the proxy domain (0: the grid is `P_S`).
-    pub margin: usize,
-    /// Exact or compatible kernels.
-    pub gridding: Gridding,
-    /// ε of the labels (and of the initial ball without a relation).
-    pub epsilon: f64,
-    /// ε₃ of the gridding relation (ε minus ε₁ + ε₂; equal to ε when those are 0).
-    pub relation_epsilon: f64,
-    /// Where δ comes from.
-    pub delta: DeltaSource,
-    /// The norm of Theorem 2's offset in δ₂.
-    pub delta2_norm: DeltaNorm,
-    /// The conventions (label faces and reach for the abstraction's labels).
-    pub conventions: Conventions,
-    /// Memory limit of the operator (GiB).
-    pub memory_limit_gib: f64,
-}
+pub use pipeline::surrogate::CaseSettings;
 
 /// The automaton of the case study's formula over [`PROPOSITIONS`].
 ///
@@ -115,119 +90,16 @@ pub fn automaton(case: &Intersection) -> Result<Dfa, synth::SynthError> {
 }
 
 /// Everything the synthesis of one run needs (step 2 of the module docs).
-pub struct Prepared {
-    /// The nominal proxy.
-    pub system: LinearSystem,
-    /// The abstraction (grid, inputs, operator, the labels of the settings' conventions).
-    pub abstraction: Abstraction,
-    /// The gridding relation (δ computed).
-    pub relation: Option<GriddingRelation>,
-    /// δ(x̂, û) of every backup.
-    pub delta: Box<dyn CellDelta>,
-    /// The parts of a computed δ (JSON; `null` otherwise).
-    pub delta_parts: Value,
-    /// The relation's ball (the Euclidean ε-ball without a relation).
-    pub ball: EpsBall,
-    /// The coupling's `Ā` (δ computed).
-    pub coupling_a_bar: Option<DMatrix<f64>>,
-    /// The labels' reach per axis (`None`: ε).
-    pub reach: Option<Vec<f64>>,
-    /// Seconds spent on the gridding relation.
-    pub relation_s: f64,
-    /// Seconds spent on the abstraction and δ.
-    pub build_s: f64,
-}
+pub use pipeline::surrogate::Prepared;
 
-/// Step 2 of the module docs.
+/// Step 2 of the module docs: [`pipeline::surrogate::prepare`] on the case study's
+/// [`super::contract::surrogate_case`].
 ///
 /// # Errors
 /// When the grid does not fit the proxy, no relation exists at ε₃, the operator exceeds the
 /// memory limit, or a part of δ cannot be computed.
 pub fn prepare(case: &Intersection, settings: &CaseSettings) -> anyhow::Result<Prepared> {
-    let system = gridding::system(case)?;
-    let mode = kernel(settings.gridding);
-    let t = std::time::Instant::now();
-    // The gridding relation first: its ellipsoid gives the labels' reach and the coupling.
-    let relation = match settings.delta {
-        DeltaSource::Computed => Some(
-            gridding::delta3(case, &settings.counts, mode, settings.relation_epsilon)
-                .context("δ₃ (gridding relation)")?,
-        ),
-        _ => None,
-    };
-    let relation_s = t.elapsed().as_secs_f64();
-    let t = std::time::Instant::now();
-    let reach = chain::label_reach(settings.conventions.reach, relation.as_ref());
-    let grid = gridding::proxy_grid_with_margin(case, &settings.counts, settings.margin)?;
-    let config = AbstractionConfig {
-        kernel: mode,
-        truncation: 1e-12,
-        labels: LabelConfig {
-            epsilon: settings.epsilon,
-            norm: abstraction::LabelNorm::Inf,
-            faces: settings.conventions.faces,
-            reach: reach.clone(),
-        },
-        limit: abstraction::MemoryLimit::gib(settings.memory_limit_gib),
-        synthesis: None,
-    };
-    let abstraction = chain::build_abstraction(&system, grid, &config)
-        .map_err(|e| PipelineError::abstraction("building the abstraction", e.into_inner()))?;
-    let (delta, delta_parts): (Box<dyn CellDelta>, Value) = match (settings.delta, &relation) {
-        (DeltaSource::Const(x), _) => (Box::new(ConstCellDelta(x)), Value::Null),
-        (DeltaSource::Computed, Some(rel)) => {
-            let (d, parts) = computed_delta(case, rel, &abstraction, settings.delta2_norm)?;
-            (Box::new(d), parts)
-        }
-        _ => (Box::new(ConstCellDelta(0.0)), Value::Null),
-    };
-    let ball = match &relation {
-        Some(rel) => chain::relation_ball(&abstraction.grid, rel.epsilon, Some(&rel.d)),
-        None => chain::relation_ball(&abstraction.grid, settings.epsilon, None),
-    };
-    let coupling_a_bar =
-        relation.as_ref().map(|rel| chain::closed_loop(&system, &abstraction.grid, mode, rel));
-    Ok(Prepared {
-        system,
-        abstraction,
-        relation,
-        delta,
-        delta_parts,
-        ball,
-        coupling_a_bar,
-        reach,
-        relation_s,
-        build_s: t.elapsed().as_secs_f64(),
-    })
-}
-
-impl Prepared {
-    /// The coupling rule of the relation (docs/soundness.md), when δ was computed.
-    pub fn coupling(&self, gridding: Gridding) -> Option<synth::CouplingRule> {
-        self.coupling_a_bar.as_ref().map(|a_bar| {
-            chain::coupling_rule(
-                &self.system,
-                a_bar,
-                gridding == Gridding::Compatible,
-                &self.abstraction.grid,
-            )
-        })
-    }
-
-    /// The memory of a synthesis on this abstraction beyond the labelling, in bytes: the
-    /// synthesis' arrays (no output array when the backup runs in place) and what the
-    /// operator holds and allocates.
-    pub fn synthesis_memory_bytes(&self, dfa: &Dfa, upper_bound: bool) -> u64 {
-        let abs = &self.abstraction;
-        synth::memory_estimate_with(
-            abs.grid.n_cells(),
-            abs.inputs.len(),
-            chain::n_active(dfa),
-            upper_bound,
-            abs.operator.in_place_is_free(),
-        ) + abs.operator.scratch_bytes()
-            + abs.operator.held_bytes()
-    }
+    Ok(pipeline::surrogate::prepare(&super::contract::surrogate_case(case)?, settings)?)
 }
 
 /// Step 3: robust value iteration of `dfa` on the prepared abstraction with `labels` (the
@@ -244,16 +116,7 @@ pub fn synthesize(
     observer: &mut dyn Observer,
     resume: Option<SynthState>,
 ) -> Result<Synthesis, PipelineError> {
-    chain::synthesize(
-        prepared.abstraction.operator.as_ref(),
-        labels,
-        dfa,
-        delta,
-        config,
-        observer,
-        resume,
-    )
-    .map_err(|e| PipelineError::synth("synthesis", e))
+    pipeline::surrogate::synthesize(prepared, labels, dfa, delta, config, observer, resume)
 }
 
 /// Step 3: the bound at the proxy initial state `x0` under `choice` ([`chain::initial_value_at`]):
@@ -300,60 +163,44 @@ pub fn lift_delta(
     Ok(chain::lift_delta(grid, d, eps3, delta3, delta1, delta2, delta2_axes, inputs)?)
 }
 
-/// δ(x̂, û) = δ₁(û) + δ₂(x̂) + δ₃ of the case study on the abstraction's grid: δ₃ and D from
-/// the gridding relation ([`gridding::delta3`]: ε = ε₁ + ε₂ + ε₃ with ε₁ = ε₂ = 0), δ₁ per
-/// input and the δ₂ field under `norm` from [`super::deltas`], lifted by [`lift_delta`] (δ₂
-/// depends on v_A and v_S, grid axes 0 and 2). Returns the field and a JSON record of its
-/// parts.
+/// δ(x̂, û) = δ₁(û) + δ₂(x̂) + δ₃ of the case study on the abstraction's grid
+/// ([`pipeline::surrogate::computed_delta`]: δ₃ and D from the gridding relation, δ₁ per
+/// input, the δ₂ field under `norm` lifted over the axes its offsets read, v_A and v_S).
+/// Returns the field and a JSON record of its parts.
+///
+/// # Errors
+/// When a part cannot be computed.
 pub fn computed_delta(
     case: &Intersection,
     relation: &GriddingRelation,
     abs: &Abstraction,
     norm: DeltaNorm,
 ) -> anyhow::Result<(GridCellDelta, Value)> {
-    let delta1: Vec<f64> = super::deltas::delta1_per_input(case)
-        .context("δ₁ (model-order reduction)")?
-        .iter()
-        .map(|r| r.delta1)
-        .collect();
-    let field =
-        super::deltas::delta2_field(case, norm, None).context("δ₂ (ambiguity compensation)")?;
-    let lifted = lift_delta(
-        &abs.grid,
-        &relation.d,
-        relation.epsilon,
-        relation.delta,
-        &delta1,
-        &field,
-        &[0, 2],
-        abs.inputs.points(),
-    )?;
-    let parts = json!({
-        "delta1_per_input": delta1,
-        "delta2_norm": norm.as_str(),
-        "delta2_max_lifted": gmdp_core::CellDelta::max(&lifted) - relation.delta - delta1.iter().copied().fold(0.0, f64::max),
-        "delta3": relation.delta,
-        "delta3_r": relation.r,
-        "delta3_route": relation.route.name(),
-        "delta3_verified": relation.verification.verified,
-    });
-    Ok((lifted, parts))
+    Ok(pipeline::surrogate::computed_delta(
+        &super::contract::surrogate_case(case)?,
+        relation,
+        abs,
+        norm,
+    )?)
 }
 
 /// The coupling rule of the proxy's gridding relation (docs/soundness.md) from a recorded
-/// `Ā` ([`chain::coupling_rule`] on the nominal proxy).
+/// `Ā` ([`pipeline::surrogate::coupling_rule`]).
+///
+/// # Errors
+/// When `Ā` does not fit the proxy.
 pub fn coupling_rule(
     case: &Intersection,
     a_bar: &DMatrix<f64>,
     mode: GriddingMode,
     grid: &Grid,
 ) -> anyhow::Result<synth::CouplingRule> {
-    let system = gridding::system(case)?;
-    let n = system.a.nrows();
-    if a_bar.nrows() != n || a_bar.ncols() != n {
-        bail!("the coupling's Ā is {}×{}, the proxy has {n} axes", a_bar.nrows(), a_bar.ncols());
-    }
-    Ok(chain::coupling_rule(&system, a_bar, matches!(mode, GriddingMode::Compatible { .. }), grid))
+    Ok(pipeline::surrogate::coupling_rule(
+        &super::contract::surrogate_case(case)?,
+        a_bar,
+        mode,
+        grid,
+    )?)
 }
 
 /// Step 4: the refined controller of the case study for the 9-D closed loop `A × E`: the
@@ -373,25 +220,17 @@ pub fn controller(
     inputs: Vec<Vec<f64>>,
     coupling: Option<synth::CouplingRule>,
 ) -> anyhow::Result<RefinedController> {
-    if inputs.is_empty() {
-        bail!("no inputs");
-    }
-    let fallback = chain::fallback_input(&inputs, &[0.0]);
-    let parts = ControllerParts {
-        labelling: output_labelling(case, dfa.propositions()),
+    Ok(pipeline::surrogate::controller(
+        &super::contract::surrogate_case(case)?,
         dfa,
         policy,
         values,
         grid,
         ball,
         choice,
-        map: Arc::new(|x: &[f64], out: &mut [f64]| {
-            out.copy_from_slice(&Intersection::proxy_of(x));
-        }),
         inputs,
-        fallback,
-    };
-    Ok(chain::refined_controller(parts, coupling))
+        coupling,
+    )?)
 }
 
 /// The letter of a concrete output for the controller and the monitor ([`output_letter`]).
@@ -466,28 +305,15 @@ pub fn save(
     dfa: &Dfa,
     result: &Synthesis,
 ) -> Result<(), PipelineError> {
-    let abs = &prepared.abstraction;
-    let record = SaveRecord {
+    let sc_case = super::contract::surrogate_case(case)
+        .map_err(|e| PipelineError::Failed(format!("{e:#}")))?;
+    let info = pipeline::surrogate::SaveInfo {
         kind: ModelKind::Intersection,
         scenario: &info.scenario,
         model_file: None,
-        model_fingerprint: params_fingerprint(case),
-        model_text: None,
-        formula: Some(&case.params().spec.formula),
-        grid: &abs.grid,
-        inputs: abs.inputs.points(),
-        labels: &abs.labels,
-        dfa,
-        synthesis: result,
         settings: info.settings.clone(),
-        relation_d: prepared.relation.as_ref().map(|r| &r.d),
-        coupling_a_bar: prepared.coupling_a_bar.as_ref(),
-        label_reach_values: Some(abs.labels.reach().to_vec()),
-        delta: None,
-        summary: None,
-        report: None,
     };
-    saved::save(stage, &record)
+    pipeline::surrogate::save(stage, &sc_case, &info, prepared, dfa, result)
 }
 
 /// The noise reading a saved intersection controller was synthesised under
@@ -579,6 +405,8 @@ mod tests {
     use super::*;
     use crate::conventions::NoiseReading;
     use gmdp_core::{AxisBox, CellLocator, StateId};
+    use pipeline::{Conventions, DeltaSource, Gridding};
+    use serde_json::json;
     use synth::{NoObserver, Stopping};
 
     fn small() -> (Intersection, Prepared, Dfa) {

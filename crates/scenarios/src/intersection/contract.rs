@@ -3,6 +3,58 @@
 //! inclusion, δ₁, δ₂, δ₃, values, bounds and Monte-Carlo counts (the tests below, on a small
 //! grid; docs/validation.md records the comparison on the quick grid).
 
+use std::sync::Arc;
+
+use anyhow::Context;
+use gmdp_core::AmbiguitySet;
+use pipeline::surrogate::{CaseNames, SurrogateCase};
+use relations::Projection;
+
+use super::{Intersection, axis, deltas, gridding};
+
+/// The case study as the generic chain's [`SurrogateCase`], built from this module's own
+/// models (`Intersection::agent`, `environment`, `simulator`, …): what
+/// [`super::chain`] runs. The same case comes from [`CONTRACT_TOML`] through a contract file;
+/// the tests check that both give the same numbers.
+///
+/// # Errors
+/// When a model cannot be built from the parameters.
+pub fn surrogate_case(case: &Intersection) -> anyhow::Result<SurrogateCase> {
+    let setup = deltas::InclusionSetup::new(case)?;
+    let family = Arc::new(deltas::adversary_family(case.tau()));
+    let ambiguity = AmbiguitySet::new(family.clone(), setup.ambiguity.hidden().clone())?;
+    let system = gridding::system(case)?;
+    let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    Ok(SurrogateCase {
+        name: "intersection".into(),
+        agent: case.agent()?,
+        reduced_agent: case.reduced_agent()?,
+        agent_map: Projection::from_matrix("F", &case.map_f())?,
+        environment: setup.environment,
+        simulator: setup.simulator,
+        state_map: setup.state_map,
+        family,
+        ambiguity,
+        witness: setup.witness,
+        nominal_hidden: vec![0.0, 0.0],
+        proof_boxes: pipeline::contract::DEFAULT_PROOF_BOXES,
+        theta_nominal: case.theta_nominal(),
+        proxy_nominal: case.proxy_nominal().context("the nominal proxy")?,
+        inputs: system.inputs,
+        regions: system.regions,
+        formula: case.params().spec.formula.clone(),
+        names: CaseNames {
+            agent: names(&axis::NAMES[0..3]),
+            inputs: names(&["u"]),
+            environment: names(&deltas::ENV_STATE_NAMES),
+            simulator: names(&["v_S", "s_S"]),
+            hidden: names(&["β", "Ψ"]),
+            params: names(&["θ^A", "θ^E"]),
+        },
+        fingerprint: super::chain::params_fingerprint(case),
+    })
+}
+
 /// The text of `data/intersection-contract.toml` (the variance reading).
 pub const CONTRACT_TOML: &str = include_str!("../../data/intersection-contract.toml");
 
