@@ -954,8 +954,11 @@ fn witness_range(prep: &Prepared<'_>) -> WitnessRange {
             }
             continue;
         }
-        range_ok = false;
+        // The range is proved when every leaf of the bisection is inside H: a box that is
+        // neither inside nor surely outside is split (its halves decide), and only a box
+        // surely outside, or one that cannot be split further, fails the proof.
         if surely_outside {
+            range_ok = false;
             outside_points.push(b.centre());
             continue;
         }
@@ -964,7 +967,10 @@ fn witness_range(prep: &Prepared<'_>) -> WitnessRange {
                 stack.push(l);
                 stack.push(r);
             }
-            _ => outside_points.push(b.centre()),
+            _ => {
+                range_ok = false;
+                outside_points.push(b.centre());
+            }
         }
     }
     WitnessRange { ok: range_ok, boxes, outside_points, enclosure }
@@ -1266,6 +1272,23 @@ mod tests {
             proptest::prop_assert_eq!(cx.condition, Condition::Dynamics);
             proptest::prop_assert!(cx.refutation.is_some());
         }
+    }
+
+    /// A witness whose natural interval enclosure over the whole domain is wider than H
+    /// (the dependency `x² − x²`) while its range is inside: the bisection proves it (a
+    /// split box is decided by its halves).
+    #[test]
+    fn a_witness_range_that_needs_bisection_is_proved() {
+        let t = toy((-0.25, 0.25), 0.2);
+        let x = Expr::state(0);
+        let w = &x + 3.0 * (&x * &x - &x * &x);
+        let verdict = run(&t, std::slice::from_ref(&w));
+        let cert = verdict.certificate().expect("the bisection proves the range");
+        assert!(cert.witness_boxes() > 1, "{} boxes", cert.witness_boxes());
+        assert!(cert.witness_enclosure()[0].is_subset_of(Interval::new(-0.25, 0.25)));
+        // With H = [−0.19, 0.19] the range (±0.2) is not inside: no proof.
+        let t = toy((-0.19, 0.19), 0.2);
+        assert!(!run(&t, &[w]).holds());
     }
 
     #[test]
