@@ -626,6 +626,13 @@ pub fn lift_delta(
             multi[t] = 0;
         }
     }
-    GridCellDelta::new(grid, delta3, delta1.to_vec(), delta2_axes.to_vec(), table)
+    // δ₂ that reads no state axis is one number (the supremum over the domain): it joins the
+    // constant part, rounded up.
+    let (constant, table) = if delta2_axes.is_empty() {
+        (relations::bounds::add_up(delta3, table[0]), Vec::new())
+    } else {
+        (delta3, table)
+    };
+    GridCellDelta::new(grid, constant, delta1.to_vec(), delta2_axes.to_vec(), table)
         .map_err(|e| PipelineError::abstraction("δ lifted to the cells", e))
 }

@@ -530,6 +530,21 @@ mod tests {
         }
     }
 
+    /// A δ₂ that reads no state axis (here 0.01|x₀| + 0.02|x₂| lifted over no axes: its
+    /// supremum over the whole domain) joins the constant part.
+    #[test]
+    fn lifted_delta_without_state_axes_is_a_constant() {
+        use gmdp_core::{CellDelta, DeltaField};
+        let case = Intersection::builtin(NoiseReading::Variance);
+        let grid = gridding::proxy_grid(&case, &[4, 3, 5, 3]).unwrap();
+        let d = nalgebra::DMatrix::identity(4, 4);
+        let inputs = vec![vec![0.0]];
+        let lifted = lift_delta(&grid, &d, 0.1, 0.05, &[0.02], &Linear2, &[], &inputs).unwrap();
+        let sup = Linear2.sup_over_box(grid.domain(), &[0.0]);
+        assert!(lifted.max() >= 0.05 + sup + 0.02 && lifted.max() <= 0.05 + sup + 0.02 + 1e-15);
+        assert_eq!(lifted.min(), lifted.max());
+    }
+
     #[test]
     fn lifted_delta_bounds_the_field_on_the_related_ellipsoid() {
         use gmdp_core::{CellDelta, DeltaField, InputId};
