@@ -2,6 +2,7 @@
 
 mod bad_inputs;
 mod checkpoint;
+mod contract;
 mod internal_error;
 mod save_unit;
 mod soundness;
