@@ -29,13 +29,14 @@ use abstraction::{
 };
 use gmdp_core::{
     AxisBox, BellmanOperator, CellDelta, Controller, EpsBall, Gmdp, InputId, Labelling, Letter,
-    McConfig, McSummary, ValidityRegion, run_monte_carlo,
+    McConfig, McSummary, Precision, ValidityRegion, run_monte_carlo,
 };
 use nalgebra::{DMatrix, DVector};
 use synth::{
     AbstractMap, CellChoice, CouplingRule, Dfa, DfaMonitor, InitialValue, Observer,
     OutputLabelling, Policy, RefinedController, Refinement, SynthConfig, SynthError, SynthState,
     Synthesis, ValueField, initial_value, initial_value_unknown_letter, synthesize_from,
+    synthesize_in,
 };
 
 use crate::soundness::{FirstLetter, ReachSource};
@@ -161,6 +162,67 @@ pub struct AbstractionConfig {
     /// When given, the synthesis' value arrays are counted in the estimate checked before
     /// anything is allocated: `(active DFA states, with an upper bound)`.
     pub synthesis: Option<(usize, bool)>,
+    /// The precision of the operator and the value iteration (f64 unless asked; f32 only on
+    /// the tensor operators, docs/soundness.md §8, "Single precision").
+    pub precision: Precision,
+}
+
+/// The Bellman operator of an abstraction, in the precision it was built in.
+pub enum Operator {
+    /// Double precision (every route).
+    F64(Box<dyn BellmanOperator>),
+    /// Single precision (the tensor operators).
+    F32(Box<dyn BellmanOperator<f32>>),
+}
+
+impl Operator {
+    /// Its precision.
+    pub fn precision(&self) -> Precision {
+        match self {
+            Operator::F64(_) => Precision::F64,
+            Operator::F32(_) => Precision::F32,
+        }
+    }
+
+    /// The f64 operator (`None` for an f32 one).
+    pub fn as_f64(&self) -> Option<&dyn BellmanOperator> {
+        match self {
+            Operator::F64(op) => Some(op.as_ref()),
+            Operator::F32(_) => None,
+        }
+    }
+
+    /// Number of states.
+    pub fn n_states(&self) -> usize {
+        match self {
+            Operator::F64(op) => op.n_states(),
+            Operator::F32(op) => op.n_states(),
+        }
+    }
+
+    /// [`BellmanOperator::in_place_is_free`].
+    pub fn in_place_is_free(&self) -> bool {
+        match self {
+            Operator::F64(op) => op.in_place_is_free(),
+            Operator::F32(op) => op.in_place_is_free(),
+        }
+    }
+
+    /// [`BellmanOperator::scratch_bytes`].
+    pub fn scratch_bytes(&self) -> u64 {
+        match self {
+            Operator::F64(op) => op.scratch_bytes(),
+            Operator::F32(op) => op.scratch_bytes(),
+        }
+    }
+
+    /// [`BellmanOperator::held_bytes`].
+    pub fn held_bytes(&self) -> u64 {
+        match self {
+            Operator::F64(op) => op.held_bytes(),
+            Operator::F32(op) => op.held_bytes(),
+        }
+    }
 }
 
 /// The finite abstraction of a linear system.
@@ -169,8 +231,8 @@ pub struct Abstraction {
     pub grid: Grid,
     /// The gridded inputs.
     pub inputs: InputGrid,
-    /// The Bellman operator.
-    pub operator: Box<dyn BellmanOperator>,
+    /// The Bellman operator (in the precision of [`AbstractionConfig::precision`]).
+    pub operator: Operator,
     /// `tensor` (matrix-free, per-axis structure) or `sparse` (explicit rows).
     pub route: &'static str,
     /// The ε-labels.
@@ -247,8 +309,23 @@ pub fn build_abstraction(
         Err(AbstractionError::Structure { .. }) => Route::Sparse,
         Err(e) => return Err(BuildError::Model(e)),
     };
+    let f32 = config.precision == Precision::F32;
+    if f32 && matches!(route, Route::Sparse) {
+        return Err(BuildError::Operator(AbstractionError::Invalid {
+            field: "precision",
+            reason: "f32 runs on the tensor operators only; this model has no per-axis \
+                     structure (explicit sparse rows are f64)"
+                .into(),
+        }));
+    }
     let operator_estimate = match (&route, config.kernel) {
+        (Route::Tensor(m), GriddingMode::Exact) if f32 => {
+            ExactOperator::<f32>::memory_estimate_in(m, &op_config)
+        }
         (Route::Tensor(m), GriddingMode::Exact) => ExactOperator::memory_estimate(m, &op_config),
+        (Route::Tensor(m), GriddingMode::Compatible { .. }) if f32 => {
+            Ok(CompatibleOperator::<f32>::memory_estimate_in(m))
+        }
         (Route::Tensor(m), GriddingMode::Compatible { .. }) => {
             Ok(CompatibleOperator::memory_estimate(m))
         }
@@ -272,12 +349,13 @@ pub fn build_abstraction(
             memory.add(
                 "synthesis: value arrays (twice with the upper bound), W, the output array \
                  unless in place, argmax, policy, letter cache",
-                synth::memory_estimate_with(
+                synth::memory_estimate_in(
                     grid.n_cells(),
                     inputs.len(),
                     n_active,
                     upper_bound,
                     in_place,
+                    config.precision,
                 ),
             );
             memory.extend_from("operator: ", &operator_estimate);
@@ -288,17 +366,32 @@ pub fn build_abstraction(
         }
         None => operator_estimate,
     };
-    let (operator, route_name): (Box<dyn BellmanOperator>, &'static str) = match route {
+    let (operator, route_name): (Operator, &'static str) = match route {
         Route::Tensor(model) => match config.kernel {
+            GriddingMode::Exact if f32 => (
+                Operator::F32(Box::new(
+                    ExactOperator::<f32>::new_in(*model, &op_config).map_err(memory_or_operator)?,
+                )),
+                "tensor",
+            ),
             GriddingMode::Exact => (
-                Box::new(ExactOperator::new(*model, &op_config).map_err(memory_or_operator)?),
+                Operator::F64(Box::new(
+                    ExactOperator::new(*model, &op_config).map_err(memory_or_operator)?,
+                )),
+                "tensor",
+            ),
+            GriddingMode::Compatible { tolerance } if f32 => (
+                Operator::F32(Box::new(
+                    CompatibleOperator::<f32>::new_in(*model, tolerance, &op_config)
+                        .map_err(memory_or_operator)?,
+                )),
                 "tensor",
             ),
             GriddingMode::Compatible { tolerance } => (
-                Box::new(
+                Operator::F64(Box::new(
                     CompatibleOperator::new(*model, tolerance, &op_config)
                         .map_err(memory_or_operator)?,
-                ),
+                )),
                 "tensor",
             ),
         },
@@ -331,7 +424,7 @@ pub fn build_abstraction(
                 },
             )
             .map_err(memory_or_operator)?;
-            (Box::new(mdp), "sparse")
+            (Operator::F64(Box::new(mdp)), "sparse")
         }
     };
     let labels = labelling(system, &grid, &config.labels).map_err(BuildError::Labels)?;
@@ -357,7 +450,7 @@ pub fn n_active(dfa: &Dfa) -> usize {
 /// # Errors
 /// When the inputs do not fit together or a resume state does not fit the run.
 pub fn synthesize(
-    operator: &dyn BellmanOperator,
+    operator: &Operator,
     labels: &dyn Labelling,
     dfa: &Dfa,
     delta: &dyn CellDelta,
@@ -365,7 +458,17 @@ pub fn synthesize(
     observer: &mut dyn Observer,
     resume: Option<SynthState>,
 ) -> Result<Synthesis, SynthError> {
-    synthesize_from(operator, labels, dfa, delta, config, observer, resume)
+    match operator {
+        Operator::F64(op) => {
+            synthesize_from(op.as_ref(), labels, dfa, delta, config, observer, resume)
+        }
+        Operator::F32(_) if resume.is_some() => Err(SynthError::BadResume {
+            reason: "checkpoints are f64; an f32 value iteration cannot resume from one".into(),
+        }),
+        Operator::F32(op) => {
+            synthesize_in::<f32, _, _>(op.as_ref(), labels, dfa, delta, config, observer)
+        }
+    }
 }
 
 /// The relation's ball in the grid's state space: the ellipsoid `zᵀ D z ≤ ε²` of a computed

@@ -81,7 +81,12 @@ fn check_policy_attains_values(r: &Run, stride: usize) {
                 r.synthesis.policy.input(q, cell).expect("an active DFA state has a policy table");
             assert!(u.index() < r.abstraction.inputs.len());
             if values[c] > 0.0 {
-                let e = r.abstraction.operator.expectation(&w, 0.0, cell, u);
+                let e = r
+                    .abstraction
+                    .operator
+                    .as_f64()
+                    .expect("model files run in f64")
+                    .expectation(&w, 0.0, cell, u);
                 assert!(
                     e - r.delta.delta >= values[c] - 1e-9,
                     "q{} cell {c}: input {} gives {} − δ {} < V {}",

@@ -221,6 +221,11 @@ pub fn parse_gib(s: &str) -> Result<f64, String> {
     }
 }
 
+/// `--precision`: `f64` or `f32` (exactly).
+pub fn parse_precision(s: &str) -> Result<gmdp_core::Precision, String> {
+    gmdp_core::Precision::parse(s).ok_or_else(|| format!("'{s}' is not a precision (f64 or f32)"))
+}
+
 /// A non-negative finite number (ε).
 pub fn parse_nonnegative(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {

@@ -6,7 +6,7 @@
 //!                 [--refinement coupled|per-step] [--label-reach relation|epsilon]
 //!                 [--first-letter concrete|worst]
 //!                 [--sweeps N | --threshold T --max-sweeps N] [--upper-bound]
-//!                 [--memory-limit-gib G] [--save DIR] [--force]
+//!                 [--memory-limit-gib G] [--precision f64|f32] [--save DIR] [--force]
 //!                 [--checkpoint DIR [--checkpoint-every N] [--resume]] [--json]
 //!   intersection only: [--reading variance|std-dev] [--labels all-faces|interior]
 //!                      [--delta2-norm mahalanobis|euclidean|appendix]
@@ -22,7 +22,8 @@
 //! `sweep-count`), `delta`, `wall_s`, `p_robust_by_initial`, `guarantee` (the bound follows
 //! from docs/soundness.md) with `not_a_guarantee` (the reasons when it does not),
 //! `conventions` (`labels`, `label_reach`, `first_letter`, `refinement`) and `label_reach`
-//! (the reach per axis that was used). For the intersection `delta` is
+//! (the reach per axis that was used), `precision` (`f64` or `f32`, the value iteration's
+//! arithmetic). For the intersection `delta` is
 //! the δ choice (`none`, `computed`, `const:X`) and the field's range is `delta_range`, with
 //! `first_input`, `scenario, reading, gridding, labels, eps, initial, cells, n_cells,
 //! n_inputs, formula, initial_states, p_upper, memory_bytes, build_s, synth_s, sccs`. For
@@ -136,6 +137,11 @@ pub struct Args {
     /// Memory limit of the operator and synthesis, in GiB (checked before allocating).
     #[arg(long, default_value = "8", value_parser = common::parse_gib, allow_hyphen_values = true)]
     pub memory_limit_gib: f64,
+    /// The arithmetic of the operator and the value iteration: `f64` (default) or `f32`
+    /// (half the memory of the value arrays; every rounding taken the safe way,
+    /// docs/soundness.md §8, "Single precision"; the intersection only).
+    #[arg(long, default_value = "f64", value_parser = common::parse_precision)]
+    pub precision: gmdp_core::Precision,
     /// Write the value field, the policy and grid metadata into this folder.
     #[arg(long)]
     pub save: Option<PathBuf>,
@@ -183,6 +189,7 @@ impl Args {
             max_sweeps: None,
             upper_bound: false,
             memory_limit_gib: 8.0,
+            precision: gmdp_core::Precision::F64,
             save: None,
             force: false,
             checkpoint: None,
@@ -323,6 +330,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// The model-file overrides of the command line.
 pub fn model_overrides(args: &Args, file: &ModelFile) -> anyhow::Result<Overrides> {
+    if args.precision != gmdp_core::Precision::F64 {
+        return Err(bad_input(format!(
+            "--precision {}: model files ({}) run in f64 only; single precision is implemented for --scenario intersection",
+            args.precision.as_str(),
+            file.origin
+        )));
+    }
     if args.reading.is_some() {
         return Err(bad_input(format!(
             "--reading: applies to the intersection case study; the model file {} names its noise convention (std_devs, variances or cov)",
@@ -441,7 +455,7 @@ pub fn model_summary(
         .iter()
         .map(|r| json!({ "name": r.name, "never_certain": r.never_certain, "never_excluded": r.never_excluded }))
         .collect();
-    json!({
+    let mut summary = json!({
         "delta": run.delta.delta,
         "p_robust": chosen,
         "sweeps": run.synthesis.sweeps,
@@ -483,7 +497,9 @@ pub fn model_summary(
         "resumed": resumed,
         "checkpoint": args.checkpoint.as_ref().map(|d| d.display().to_string()),
         "saved": args.save.as_ref().map(|d| d.display().to_string()),
-    })
+    });
+    summary["precision"] = json!("f64");
+    summary
 }
 
 /// Runs the pipeline of a model file with the command line's overrides, saves when asked,
@@ -698,7 +714,14 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         delta2_norm: args.delta2_norm,
         conventions: conv,
         memory_limit_gib: args.memory_limit_gib,
+        precision: args.precision,
     };
+    if args.precision != gmdp_core::Precision::F64 && args.checkpoint.is_some() {
+        return Err(bad_input(format!(
+            "--precision {}: checkpoints are written in f64; drop --checkpoint or use --precision f64",
+            args.precision.as_str()
+        )));
+    }
     let config =
         SynthConfig { stopping: o.stopping, upper_bound: args.upper_bound, par: Par::Rayon };
     let gridding = o.gridding.name();
@@ -719,6 +742,10 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         o.stopping,
         args.upper_bound
     );
+    let fingerprint = match args.precision {
+        gmdp_core::Precision::F64 => fingerprint,
+        p => format!("{fingerprint} | precision {}", p.as_str()),
+    };
     let Outputs { stage, resume } = prepare_outputs(args, &fingerprint, o.stopping)?;
     let resumed = resume.is_some();
     let resumed_at = resume.as_ref().map(sweeps_done);
@@ -846,6 +873,11 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         "guarantee": guarantee,
         "not_a_guarantee": voids,
     });
+    // f64 headers stay as they were; an f32 run says so.
+    let mut settings_json = settings_json;
+    if abs.operator.precision() != gmdp_core::Precision::F64 {
+        settings_json["precision"] = json!(abs.operator.precision().as_str());
+    }
     if let (Some(dir), Some(stage)) = (&args.save, stage) {
         let info = SaveInfo { scenario: o.label.clone(), settings: settings_json.clone() };
         case_chain::save(stage, case, &info, &prepared, &dfa, &result)
@@ -869,6 +901,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "label_reach": label_reach,
             "regions": vanishing,
             "scenario": o.label,
+            "precision": abs.operator.precision().as_str(),
             "model_file": file.map(|f| f.origin.clone()),
             "reading": case.reading().as_str(),
             "gridding": gridding,
@@ -916,10 +949,11 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             conv.refinement.as_str()
         ));
         out(format!(
-            "grid {:?} = {} cells × {} inputs | {} sweeps, {} (residual {:.3e}) | build {:.2} s, synthesis {:.2} s",
+            "grid {:?} = {} cells × {} inputs | {} | {} sweeps, {} (residual {:.3e}) | build {:.2} s, synthesis {:.2} s",
             abs.grid.counts(),
             abs.grid.n_cells(),
             inputs.len(),
+            abs.operator.precision().as_str(),
             result.sweeps,
             result.stop.as_str(),
             result.stop.residual(),

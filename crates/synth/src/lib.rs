@@ -93,6 +93,6 @@ pub use refine::{
 pub use scltl::{Formula, ParseError};
 pub use value::{
     Bound, Checkpoint, NoObserver, Observer, SccReport, StopReason, Stopping, SweepEvent,
-    SynthConfig, SynthState, Synthesis, ValueField, memory_estimate, memory_estimate_with,
-    synthesize, synthesize_from,
+    SynthConfig, SynthState, Synthesis, ValueField, ValueReal, memory_estimate, memory_estimate_in,
+    memory_estimate_with, synthesize, synthesize_from, synthesize_in,
 };

@@ -32,10 +32,12 @@
 //! action that produced it from values established strictly earlier), which "argmax at the
 //! last sweep" does not guarantee when inputs tie.
 
+use std::borrow::Cow;
 use std::time::{Duration, Instant};
 
 use gmdp_core::{
-    ArgmaxIndex, BellmanOperator, CellDelta, DfaStateId, Labelling, LetterSetId, Par, StateId,
+    ArgmaxIndex, BellmanOperator, CellDelta, DfaStateId, Labelling, LetterSetId, Par, Precision,
+    Real, StateId,
 };
 use rayon::prelude::*;
 
@@ -204,12 +206,101 @@ pub struct SccReport {
     pub stop: StopReason,
 }
 
+/// The value arrays of one DFA state in the precision of the run that computed them.
+#[derive(Clone, Debug, PartialEq)]
+enum Values {
+    F64(Vec<f64>),
+    F32(Vec<f32>),
+}
+
+impl Values {
+    fn len(&self) -> usize {
+        match self {
+            Values::F64(v) => v.len(),
+            Values::F32(v) => v.len(),
+        }
+    }
+
+    #[inline]
+    fn get(&self, k: usize) -> f64 {
+        match self {
+            Values::F64(v) => v[k],
+            Values::F32(v) => f64::from(v[k]),
+        }
+    }
+
+    fn bytes(&self) -> u64 {
+        match self {
+            Values::F64(v) => v.len() as u64 * 8,
+            Values::F32(v) => v.len() as u64 * 4,
+        }
+    }
+}
+
+/// A precision value iteration runs in: f64 (the default, with the vector routes of the
+/// per-cell pass) or f32 ([`synthesize_in`]). Implemented for `f64` and `f32` only; the
+/// methods are the crate's plumbing.
+pub trait ValueReal: Real {
+    /// One run of at most 64 cells of the clip-and-keep-monotone pass (see `finish`).
+    #[doc(hidden)]
+    fn finish_run(bound: Bound, out: &mut [Self], old: &[Self]) -> (u64, f64);
+    /// The arrays as a value field's storage.
+    #[doc(hidden)]
+    fn into_values(v: Vec<Self>) -> ValuesOf;
+    /// The arrays as f64, when this is f64 (checkpoints are f64).
+    #[doc(hidden)]
+    fn as_f64_arrays(v: &[Vec<Self>]) -> Option<&[Vec<f64>]>;
+    /// f64 arrays (a resume state) in this precision, when this is f64.
+    #[doc(hidden)]
+    fn from_f64_arrays(v: Vec<Vec<f64>>) -> Option<Vec<Vec<Self>>>;
+}
+
+/// The storage of one value array (opaque; see [`ValueReal`]).
+#[doc(hidden)]
+#[derive(Clone, Debug, PartialEq)]
+pub struct ValuesOf(Values);
+
+impl ValueReal for f64 {
+    #[inline]
+    fn finish_run(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64, f64) {
+        finish_run(bound, out, old)
+    }
+    fn into_values(v: Vec<f64>) -> ValuesOf {
+        ValuesOf(Values::F64(v))
+    }
+    fn as_f64_arrays(v: &[Vec<f64>]) -> Option<&[Vec<f64>]> {
+        Some(v)
+    }
+    fn from_f64_arrays(v: Vec<Vec<f64>>) -> Option<Vec<Vec<f64>>> {
+        Some(v)
+    }
+}
+
+impl ValueReal for f32 {
+    #[inline]
+    fn finish_run(bound: Bound, out: &mut [f32], old: &[f32]) -> (u64, f64) {
+        let n = out.len().min(64);
+        finish_run_portable(bound, &mut out[..n], &old[..n], 0)
+    }
+    fn into_values(v: Vec<f32>) -> ValuesOf {
+        ValuesOf(Values::F32(v))
+    }
+    fn as_f64_arrays(_v: &[Vec<f32>]) -> Option<&[Vec<f64>]> {
+        None
+    }
+    fn from_f64_arrays(_v: Vec<Vec<f64>>) -> Option<Vec<Vec<f32>>> {
+        None
+    }
+}
+
 /// Values of the DFA product: a field per active DFA state, 1 on accepting, 0 on sink states.
+/// The arrays keep the precision of the run that computed them ([`ValueField::precision`]);
+/// every read is exact in f64.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ValueField {
     n_cells: usize,
     kinds: Vec<StateKind>,
-    arrays: Vec<Option<Vec<f64>>>,
+    arrays: Vec<Option<Values>>,
     unreached: f64,
 }
 
@@ -229,7 +320,29 @@ impl ValueField {
         for a in arrays.iter().flatten() {
             assert_eq!(a.len(), n_cells, "value array length");
         }
+        let arrays = arrays.into_iter().map(|a| a.map(Values::F64)).collect();
         Self { n_cells, kinds, arrays, unreached }
+    }
+
+    fn from_values(
+        n_cells: usize,
+        kinds: Vec<StateKind>,
+        arrays: Vec<Option<Values>>,
+        unreached: f64,
+    ) -> Self {
+        assert_eq!(kinds.len(), arrays.len(), "one entry per DFA state");
+        for a in arrays.iter().flatten() {
+            assert_eq!(a.len(), n_cells, "value array length");
+        }
+        Self { n_cells, kinds, arrays, unreached }
+    }
+
+    /// The precision of the arrays (f64 unless computed by an f32 [`synthesize_in`]).
+    pub fn precision(&self) -> Precision {
+        match self.arrays.iter().flatten().next() {
+            Some(Values::F32(_)) => Precision::F32,
+            _ => Precision::F64,
+        }
     }
 
     /// Number of cells.
@@ -244,14 +357,27 @@ impl ValueField {
             StateKind::Accepting => 1.0,
             StateKind::Sink => 0.0,
             StateKind::Active => {
-                self.arrays[q.index()].as_ref().map_or(self.unreached, |a| a[cell.index()])
+                self.arrays[q.index()].as_ref().map_or(self.unreached, |a| a.get(cell.index()))
             }
         }
     }
 
-    /// The array of an active, reachable DFA state.
+    /// The array of an active, reachable DFA state of an f64 field (`None` for an f32 field:
+    /// use [`ValueField::array_f64`]).
     pub fn array(&self, q: DfaStateId) -> Option<&[f64]> {
-        self.arrays[q.index()].as_deref()
+        match self.arrays[q.index()].as_ref()? {
+            Values::F64(v) => Some(v),
+            Values::F32(_) => None,
+        }
+    }
+
+    /// The array of an active, reachable DFA state in f64 whatever the field's precision
+    /// (borrowed for f64, converted exactly for f32).
+    pub fn array_f64(&self, q: DfaStateId) -> Option<Cow<'_, [f64]>> {
+        match self.arrays[q.index()].as_ref()? {
+            Values::F64(v) => Some(Cow::Borrowed(v)),
+            Values::F32(v) => Some(Cow::Owned(v.iter().map(|&x| f64::from(x)).collect())),
+        }
     }
 
     /// `min_{a ∈ letters} V(τ(q, a), cell)`: the value at `cell` when the DFA is in `q`
@@ -268,7 +394,7 @@ impl ValueField {
 
     /// Bytes of storage.
     pub fn bytes(&self) -> u64 {
-        self.arrays.iter().flatten().map(|a| a.len() as u64 * 8).sum()
+        self.arrays.iter().flatten().map(Values::bytes).sum()
     }
 }
 
@@ -376,12 +502,26 @@ pub fn memory_estimate_with(
     upper_bound: bool,
     in_place: bool,
 ) -> u64 {
+    memory_estimate_in(n_cells, n_inputs, n_active, upper_bound, in_place, Precision::F64)
+}
+
+/// [`memory_estimate_with`] for a value iteration in `precision` (the value arrays, W and
+/// the output array are of that type; the argmax, the policy and the letter cache are not).
+pub fn memory_estimate_in(
+    n_cells: usize,
+    n_inputs: usize,
+    n_active: usize,
+    upper_bound: bool,
+    in_place: bool,
+    precision: Precision,
+) -> u64 {
     let n = n_cells as u64;
-    let values = n_active as u64 * n * 8 * if upper_bound { 2 } else { 1 };
+    let b = precision.bytes();
+    let values = n_active as u64 * n * b * if upper_bound { 2 } else { 1 };
     let policy = n_active as u64 * (n * bits_per_input(n_inputs) as u64).div_ceil(64) * 8;
     let buffers = if in_place { 1 } else { 2 };
     let letter_cache = if n_cells <= LETTER_CACHE_CELLS { 2 * n } else { 0 };
-    values + buffers * n * 8 + 2 * n + policy + letter_cache
+    values + buffers * n * b + 2 * n + policy + letter_cache
 }
 
 /// Models up to this many cells keep every cell's letter set (2 bytes a cell) instead of
@@ -399,8 +539,8 @@ fn letter_cache<L: Labelling + ?Sized>(labels: &L, n: usize) -> Option<Vec<Lette
 }
 
 #[derive(Clone, Debug)]
-enum Target {
-    Const(f64),
+enum Target<R> {
+    Const(R),
     Min(Vec<usize>),
 }
 
@@ -465,6 +605,63 @@ where
     O: BellmanOperator + ?Sized,
     L: Labelling + ?Sized,
 {
+    synthesize_generic::<f64, O, L>(op, labels, dfa, delta, config, observer, resume)
+}
+
+/// [`synthesize`] in precision `R`: the value arrays, W and the backups in `R` (f32 halves
+/// their memory; the operator then rounds every step the safe way, docs/soundness.md,
+/// "Single precision"). The value fields keep `R` ([`ValueField::precision`]). For f64 it is
+/// [`synthesize`], bit for bit.
+///
+/// # Errors
+/// Those of [`synthesize`]; [`SynthError::Checkpoint`] when the observer asks for
+/// checkpoints in a precision other than f64 (checkpoints are f64).
+pub fn synthesize_in<R, O, L>(
+    op: &O,
+    labels: &L,
+    dfa: &Dfa,
+    delta: &dyn CellDelta,
+    config: &SynthConfig,
+    observer: &mut dyn Observer,
+) -> Result<Synthesis, SynthError>
+where
+    R: ValueReal,
+    O: BellmanOperator<R> + ?Sized,
+    L: Labelling + ?Sized,
+{
+    synthesize_generic::<R, O, L>(op, labels, dfa, delta, config, observer, None)
+}
+
+fn synthesize_generic<R, O, L>(
+    op: &O,
+    labels: &L,
+    dfa: &Dfa,
+    delta: &dyn CellDelta,
+    config: &SynthConfig,
+    observer: &mut dyn Observer,
+    resume: Option<SynthState>,
+) -> Result<Synthesis, SynthError>
+where
+    R: ValueReal,
+    O: BellmanOperator<R> + ?Sized,
+    L: Labelling + ?Sized,
+{
+    if R::PRECISION != Precision::F64 && observer.checkpoint_every().is_some() {
+        return Err(SynthError::Checkpoint {
+            reason: format!(
+                "checkpoints are written in f64; a value iteration in {} cannot take them",
+                R::PRECISION.as_str()
+            ),
+        });
+    }
+    if R::PRECISION != Precision::F64 && resume.is_some() {
+        return Err(SynthError::BadResume {
+            reason: format!(
+                "checkpoints are f64; a value iteration in {} cannot resume from one",
+                R::PRECISION.as_str()
+            ),
+        });
+    }
     let start = Instant::now();
     let n = op.n_states();
     if labels.n_states() != n {
@@ -531,7 +728,7 @@ where
         }
     }
     // W targets per (slot, letter set).
-    let targets: Vec<Vec<Target>> = slots
+    let targets: Vec<Vec<Target<R>>> = slots
         .iter()
         .map(|&q| {
             labels
@@ -542,14 +739,14 @@ where
                     for &a in letters {
                         let t = dfa.next(q, a);
                         match dfa.kind(t) {
-                            StateKind::Sink => return Target::Const(0.0),
+                            StateKind::Sink => return Target::Const(R::ZERO),
                             StateKind::Accepting => {}
                             StateKind::Active => list.push(slot_of[t.index()]),
                         }
                     }
                     list.sort_unstable();
                     list.dedup();
-                    if list.is_empty() { Target::Const(1.0) } else { Target::Min(list) }
+                    if list.is_empty() { Target::Const(R::ONE) } else { Target::Min(list) }
                 })
                 .collect()
         })
@@ -570,6 +767,11 @@ where
         config,
         start,
     };
+    let in_precision = |values: Vec<Vec<f64>>| {
+        R::from_f64_arrays(values).ok_or_else(|| SynthError::BadResume {
+            reason: format!("checkpoints are f64, the run is {}", R::PRECISION.as_str()),
+        })
+    };
     let (mut policy, lower_resume, upper_resume, lower_done) = match resume {
         None => (Policy::zeros(n, op.n_inputs(), &has_table), None, None, None),
         Some(state) => match state.bound {
@@ -578,7 +780,7 @@ where
                 Some(Resume {
                     scc: state.scc,
                     sweep: state.sweep,
-                    values: state.values,
+                    values: in_precision(state.values)?,
                     reports: state.reports,
                 }),
                 None,
@@ -590,10 +792,13 @@ where
                 Some(Resume {
                     scc: state.scc,
                     sweep: state.sweep,
-                    values: state.values,
+                    values: in_precision(state.values)?,
                     reports: state.reports,
                 }),
-                state.lower,
+                match state.lower {
+                    Some((v, r)) => Some((in_precision(v)?, r)),
+                    None => None,
+                },
             ),
         },
     };
@@ -628,33 +833,33 @@ where
     })
 }
 
-fn field(
+fn field<R: ValueReal>(
     dfa: &Dfa,
     n: usize,
     slot_of: &[usize],
-    mut arrays: Vec<Vec<f64>>,
+    mut arrays: Vec<Vec<R>>,
     unreached: f64,
 ) -> ValueField {
     let kinds: Vec<StateKind> = (0..dfa.n_states()).map(|q| dfa.kind(DfaStateId::new(q))).collect();
-    let mut per_state: Vec<Option<Vec<f64>>> = vec![None; dfa.n_states()];
+    let mut per_state: Vec<Option<Values>> = vec![None; dfa.n_states()];
     // Move the arrays out in slot order.
-    let mut taken: Vec<Option<Vec<f64>>> = arrays.drain(..).map(Some).collect();
+    let mut taken: Vec<Option<Vec<R>>> = arrays.drain(..).map(Some).collect();
     for q in 0..dfa.n_states() {
         if slot_of[q] != usize::MAX {
-            per_state[q] = taken[slot_of[q]].take();
+            per_state[q] = taken[slot_of[q]].take().map(|a| R::into_values(a).0);
         }
     }
-    ValueField::from_arrays(n, kinds, per_state, unreached)
+    ValueField::from_values(n, kinds, per_state, unreached)
 }
 
-struct Ctx<'a, O: ?Sized, L: ?Sized> {
+struct Ctx<'a, R, O: ?Sized, L: ?Sized> {
     op: &'a O,
     labels: &'a L,
     /// Every cell's letter set, computed once, on models of at most [`LETTER_CACHE_CELLS`]
     /// cells (where computing them again in every sweep is a visible share of a sweep).
     letter_sets: Option<Vec<LetterSetId>>,
     delta: &'a dyn CellDelta,
-    targets: &'a [Vec<Target>],
+    targets: &'a [Vec<Target<R>>],
     sccs: &'a [Scc],
     slots: &'a [DfaStateId],
     config: &'a SynthConfig,
@@ -662,10 +867,10 @@ struct Ctx<'a, O: ?Sized, L: ?Sized> {
 }
 
 /// Where an interrupted iteration of one bound continues.
-struct Resume {
+struct Resume<R> {
     scc: usize,
     sweep: usize,
-    values: Vec<Vec<f64>>,
+    values: Vec<Vec<R>>,
     reports: Vec<SccReport>,
 }
 
@@ -750,19 +955,19 @@ fn check_resume(
     Ok(())
 }
 
-impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
+impl<R: ValueReal, O: BellmanOperator<R> + ?Sized, L: Labelling + ?Sized> Ctx<'_, R, O, L> {
     fn run(
         &self,
         bound: Bound,
         mut policy_use: PolicyUse<'_>,
-        lower: Option<(&[Vec<f64>], &[SccReport])>,
-        resume: Option<Resume>,
+        lower: Option<(&[Vec<R>], &[SccReport])>,
+        resume: Option<Resume<R>>,
         observer: &mut dyn Observer,
-    ) -> Result<(Vec<Vec<f64>>, Vec<SccReport>), SynthError> {
+    ) -> Result<(Vec<Vec<R>>, Vec<SccReport>), SynthError> {
         let n = self.op.n_states();
         let init = match bound {
-            Bound::Lower => 0.0,
-            Bound::Upper => 1.0,
+            Bound::Lower => R::ZERO,
+            Bound::Upper => R::ONE,
         };
         let w_outside = init;
         let updating = matches!(policy_use, PolicyUse::Update(_));
@@ -778,8 +983,8 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
         };
         // An operator that backs up in place needs no output array (one value array less).
         let in_place = self.op.in_place_is_free();
-        let mut w = vec![0.0; n];
-        let mut out = if in_place { Vec::new() } else { vec![0.0; n] };
+        let mut w = vec![R::ZERO; n];
+        let mut out = if in_place { Vec::new() } else { vec![R::ZERO; n] };
         let mut argmax: Vec<ArgmaxIndex> = if updating { vec![0; n] } else { Vec::new() };
         // Sweeps of this bound so far (decides when checkpoints are taken).
         let mut total: usize = reports.iter().map(|r| r.sweeps).sum::<usize>() + first_sweep;
@@ -865,12 +1070,23 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                         PolicyUse::Update(p) => &**p,
                         PolicyUse::Fixed(p) => *p,
                     };
+                    let (Some(values), lower) = (
+                        R::as_f64_arrays(&values),
+                        match lower {
+                            Some((v, r)) => Some((R::as_f64_arrays(v).unwrap_or(&[]), r)),
+                            None => None,
+                        },
+                    ) else {
+                        return Err(SynthError::Checkpoint {
+                            reason: "checkpoints are written in f64 only".into(),
+                        });
+                    };
                     let checkpoint = Checkpoint {
                         bound,
                         slots: self.slots,
                         scc: k,
                         sweep,
-                        values: &values,
+                        values,
                         reports: &reports,
                         policy,
                         lower,
@@ -898,9 +1114,9 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
 
     /// `W_q(x̂′) = min_{a ∈ L(x̂′)} V(τ(q, a), x̂′)` for the DFA state in `slot`; a NaN entry
     /// counts as `nan_as` (the bound's initial value: 0 for lower, 1 for upper bounds).
-    fn fill_w(&self, w: &mut [f64], slot: usize, values: &[Vec<f64>], nan_as: f64) {
+    fn fill_w(&self, w: &mut [R], slot: usize, values: &[Vec<R>], nan_as: R) {
         let targets = &self.targets[slot];
-        let work = |(c, wc): (usize, &mut [f64])| {
+        let work = |(c, wc): (usize, &mut [R])| {
             let first = c * CHUNK;
             let mut own = Vec::new();
             let sets: &[LetterSetId] = match &self.letter_sets {
@@ -918,7 +1134,7 @@ impl<O: BellmanOperator + ?Sized, L: Labelling + ?Sized> Ctx<'_, O, L> {
                     // the minimum: `f64::min` would skip it and could return +∞, which the
                     // backup clips to 1. It counts as 0 for a lower bound and 1 for an upper.
                     Target::Min(list) => {
-                        list.iter().map(|&s| values[s][first + k]).fold(f64::INFINITY, |m, v| {
+                        list.iter().map(|&s| values[s][first + k]).fold(R::INFINITY, |m, v| {
                             if v.is_nan() { m.min(nan_as) } else { m.min(v) }
                         })
                     }
@@ -943,18 +1159,18 @@ fn finish_run(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64, f64) {
 
 /// The portable twin of the vector routes of [`finish_run`], from cell `from` on.
 #[inline]
-fn finish_run_portable(bound: Bound, out: &mut [f64], old: &[f64], from: usize) -> (u64, f64) {
+fn finish_run_portable<R: Real>(bound: Bound, out: &mut [R], old: &[R], from: usize) -> (u64, f64) {
     let mut improved = 0u64;
     let mut residual: f64 = 0.0;
     for k in from..out.len() {
         let (raw, p) = (out[k], old[k]);
-        let clipped = if raw > 0.0 { raw.min(1.0) } else { 0.0 };
+        let clipped = if raw > R::ZERO { raw.min(R::ONE) } else { R::ZERO };
         let v = match bound {
             Bound::Lower => clipped.max(p),
             Bound::Upper => clipped.min(p),
         };
         improved |= u64::from(v > p) << k;
-        residual = residual.max((v - p).abs());
+        residual = residual.max((v - p).abs().to_f64());
         out[k] = v;
     }
     (improved, residual)
@@ -1084,68 +1300,67 @@ unsafe fn finish_run_avx2(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64, f
 
 /// Clips the backup output, keeps the iteration monotone, updates the policy where the value
 /// strictly increased (lower bound), and returns the sup-norm change.
-fn finish(
+fn finish<R: ValueReal>(
     bound: Bound,
-    out: &mut [f64],
-    old: &[f64],
+    out: &mut [R],
+    old: &[R],
     policy: Option<(&[ArgmaxIndex], u32, &mut [u64])>,
     par: Par,
 ) -> f64 {
     // One cell: the clipped, monotone value (NaN and negative values clip to 0, sound for a
     // lower bound).
-    let step = |raw: f64, old: f64| {
-        let clipped = if raw > 0.0 { raw.min(1.0) } else { 0.0 };
+    let step = |raw: R, old: R| {
+        let clipped = if raw > R::ZERO { raw.min(R::ONE) } else { R::ZERO };
         match bound {
             Bound::Lower => clipped.max(old),
             Bound::Upper => clipped.min(old),
         }
     };
-    let work =
-        |out_c: &mut [f64], old_c: &[f64], pol: Option<(&[ArgmaxIndex], u32, &mut [u64])>| {
-            let mut residual: f64 = 0.0;
-            let Some((arg, bits, words)) = pol else {
-                for (o, &p) in out_c.iter_mut().zip(old_c) {
-                    let v = step(*o, p);
-                    residual = residual.max((v - p).abs());
-                    *o = v;
-                }
-                return residual;
-            };
-            // Runs of 64 cells: the values and a mask of the strictly improved cells first,
-            // then their policy entries (word by word when entries do not straddle words).
-            for (j, (out_r, old_r)) in out_c.chunks_mut(64).zip(old_c.chunks(64)).enumerate() {
-                let (improved, r) = finish_run(bound, out_r, old_r);
-                residual = residual.max(r);
-                if improved == 0 {
-                    continue;
-                }
-                let first = j * 64;
-                if 64 % bits == 0 && out_r.len() == 64 {
-                    let per_word = (64 / bits) as usize;
-                    let low = (1u64 << bits) - 1;
-                    for w in 0..bits as usize {
-                        let mut value = 0u64;
-                        let mut mask = 0u64;
-                        for t in 0..per_word {
-                            let k = w * per_word + t;
-                            let shift = t as u32 * bits;
-                            value |= (u64::from(arg[first + k]) & low) << shift;
-                            mask |= (((improved >> k) & 1) * low) << shift;
-                        }
-                        let word = &mut words[j * bits as usize + w];
-                        *word = (*word & !mask) | (value & mask);
+    let work = |out_c: &mut [R], old_c: &[R], pol: Option<(&[ArgmaxIndex], u32, &mut [u64])>| {
+        let mut residual: f64 = 0.0;
+        let Some((arg, bits, words)) = pol else {
+            for (o, &p) in out_c.iter_mut().zip(old_c) {
+                let v = step(*o, p);
+                residual = residual.max((v - p).abs().to_f64());
+                *o = v;
+            }
+            return residual;
+        };
+        // Runs of 64 cells: the values and a mask of the strictly improved cells first,
+        // then their policy entries (word by word when entries do not straddle words).
+        for (j, (out_r, old_r)) in out_c.chunks_mut(64).zip(old_c.chunks(64)).enumerate() {
+            let (improved, r) = R::finish_run(bound, out_r, old_r);
+            residual = residual.max(r);
+            if improved == 0 {
+                continue;
+            }
+            let first = j * 64;
+            if 64 % bits == 0 && out_r.len() == 64 {
+                let per_word = (64 / bits) as usize;
+                let low = (1u64 << bits) - 1;
+                for w in 0..bits as usize {
+                    let mut value = 0u64;
+                    let mut mask = 0u64;
+                    for t in 0..per_word {
+                        let k = w * per_word + t;
+                        let shift = t as u32 * bits;
+                        value |= (u64::from(arg[first + k]) & low) << shift;
+                        mask |= (((improved >> k) & 1) * low) << shift;
                     }
-                } else {
-                    let mut m = improved;
-                    while m != 0 {
-                        let k = m.trailing_zeros() as usize;
-                        m &= m - 1;
-                        set_bits(words, bits, first + k, arg[first + k] as u32);
-                    }
+                    let word = &mut words[j * bits as usize + w];
+                    *word = (*word & !mask) | (value & mask);
+                }
+            } else {
+                let mut m = improved;
+                while m != 0 {
+                    let k = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    set_bits(words, bits, first + k, arg[first + k] as u32);
                 }
             }
-            residual
-        };
+        }
+        residual
+    };
     match policy {
         Some((argmax, bits, words)) if bits > 0 => {
             let wpc = CHUNK * bits as usize / 64;

@@ -417,6 +417,7 @@ pub fn build_abstraction(
         labels: label_config(settings, reach),
         limit,
         synthesis: Some((n_active, settings.upper_bound)),
+        precision: gmdp_core::Precision::F64,
     };
     chain::build_abstraction(&system, grid, &config)
         .map_err(|e| build_error(file, settings, e, limit))
@@ -533,7 +534,7 @@ pub fn synthesize_run(
     resume: Option<SynthState>,
 ) -> Result<Synthesis> {
     chain::synthesize(
-        abs.operator.as_ref(),
+        &abs.operator,
         &abs.labels,
         dfa,
         &ConstCellDelta(delta),

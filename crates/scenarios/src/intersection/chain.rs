@@ -105,6 +105,9 @@ pub struct CaseSettings {
     pub conventions: Conventions,
     /// Memory limit of the operator (GiB).
     pub memory_limit_gib: f64,
+    /// The precision of the operator and the value iteration (docs/soundness.md §8,
+    /// "Single precision").
+    pub precision: gmdp_core::Precision,
 }
 
 /// The automaton of the case study's formula over [`PROPOSITIONS`].
@@ -172,6 +175,7 @@ pub fn prepare(case: &Intersection, settings: &CaseSettings) -> anyhow::Result<P
         },
         limit: abstraction::MemoryLimit::gib(settings.memory_limit_gib),
         synthesis: None,
+        precision: settings.precision,
     };
     let abstraction = chain::build_abstraction(&system, grid, &config)
         .map_err(|e| PipelineError::abstraction("building the abstraction", e.into_inner()))?;
@@ -221,12 +225,13 @@ impl Prepared {
     /// operator holds and allocates.
     pub fn synthesis_memory_bytes(&self, dfa: &Dfa, upper_bound: bool) -> u64 {
         let abs = &self.abstraction;
-        synth::memory_estimate_with(
+        synth::memory_estimate_in(
             abs.grid.n_cells(),
             abs.inputs.len(),
             chain::n_active(dfa),
             upper_bound,
             abs.operator.in_place_is_free(),
+            abs.operator.precision(),
         ) + abs.operator.scratch_bytes()
             + abs.operator.held_bytes()
     }
@@ -246,16 +251,8 @@ pub fn synthesize(
     observer: &mut dyn Observer,
     resume: Option<SynthState>,
 ) -> Result<Synthesis, PipelineError> {
-    chain::synthesize(
-        prepared.abstraction.operator.as_ref(),
-        labels,
-        dfa,
-        delta,
-        config,
-        observer,
-        resume,
-    )
-    .map_err(|e| PipelineError::synth("synthesis", e))
+    chain::synthesize(&prepared.abstraction.operator, labels, dfa, delta, config, observer, resume)
+        .map_err(|e| PipelineError::synth("synthesis", e))
 }
 
 /// Step 3: the bound at the proxy initial state `x0` under `choice` ([`chain::initial_value_at`]):
@@ -637,6 +634,7 @@ mod tests {
             delta2_norm: DeltaNorm::Mahalanobis,
             conventions: Conventions::PAPER_LIKE,
             memory_limit_gib: 1.0,
+            precision: gmdp_core::Precision::F64,
         };
         let prepared = prepare(&case, &settings).unwrap();
         let dfa = automaton(&case).unwrap();

@@ -135,6 +135,7 @@ fn case_settings(opts: &Options, relation_epsilon: f64) -> CaseSettings {
         delta2_norm: DeltaNorm::Mahalanobis,
         conventions: Conventions::SOUND,
         memory_limit_gib: opts.memory_limit_gib,
+        precision: gmdp_core::Precision::F64,
     }
 }
 
