@@ -41,6 +41,9 @@ use synth::{
 
 use crate::soundness::{FirstLetter, ReachSource};
 
+#[cfg(test)]
+mod precision_tests;
+
 /// A linear-Gaussian system to abstract on a grid:
 /// `x⁺ = A x + B u + c + B_w w`, `w ~ N(0, I)`, output `y = C x` with `C` a selection of
 /// state axes, regions over `y` (the atomic propositions, in bit order).

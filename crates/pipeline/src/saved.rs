@@ -176,9 +176,10 @@ fn write_arrays(
     let mut policy_files = serde_json::Map::new();
     for q in 0..dfa.n_states() {
         let qid = DfaStateId::new(q);
-        if let Some(values) = result.lower.array(qid) {
+        // f64 on disk whatever the run's precision (f32 values convert exactly).
+        if let Some(values) = result.lower.array_f64(qid) {
             let name = format!("value_q{q}.f64");
-            stage.write(&name, |w| write_f64s(w, values))?;
+            stage.write(&name, |w| write_f64s(w, &values))?;
             value_files.insert(format!("{q}"), json!(name));
         }
         if let Some(table) = result.policy.table(qid) {

@@ -480,3 +480,145 @@ fn fold_and_gather_routes_equal_their_portable_twins_bitwise() {
     }
     eprintln!("fold/gather: {compared:?} cases compared (portable, AVX2+FMA, AVX-512)");
 }
+
+/// `max(0, min(1, v))`: the clip synthesis applies to a backup's output.
+fn clip(v: f64) -> f64 {
+    if v > 0.0 { v.min(1.0) } else { 0.0 }
+}
+
+/// One f32 backup against the f64 backup of the same f32 values: the lower bound
+/// (`w_outside = 0`) never above, the upper bound (`w_outside = 1`) never below, after the
+/// clip, by more than `slack` (the f64 route's own rounding, ≤ 10⁻¹² on these sizes); no NaN.
+/// Returns the largest gap `|v₆₄ − v₃₂|` seen.
+fn compare_f32(
+    op32: &dyn BellmanOperator<f32>,
+    op64: &dyn BellmanOperator,
+    salt: u64,
+    what: &str,
+) -> f64 {
+    let n = op64.n_states();
+    let slack = 1e-12;
+    // Values in [0, 1], exactly representable in f32, some at 0 and 1.
+    let w32: Vec<f32> = (0..n)
+        .map(|i| match i % 7 {
+            0 => 0.0,
+            1 => 1.0,
+            _ => pseudo(i, salt) as f32,
+        })
+        .collect();
+    let w64: Vec<f64> = w32.iter().map(|&x| f64::from(x)).collect();
+    let per_state: Vec<f64> = (0..n).map(|i| 0.05 * pseudo(i, salt ^ 5)).collect();
+    let per_input: Vec<f64> = (0..op64.n_inputs()).map(|u| 0.013 * u as f64).collect();
+    let table = TableCellDelta::new(per_state, per_input).unwrap();
+    let constant = gmdp_core::ConstCellDelta(0.0123456789);
+    let mut gap: f64 = 0.0;
+    for (dname, delta) in [("per-cell δ", &table as &dyn CellDelta), ("const δ", &constant)] {
+        for (upper, w_out) in [(false, 0.0), (true, 1.0)] {
+            let mut v32 = vec![0.0f32; n];
+            let mut v64 = vec![0.0f64; n];
+            op32.backup(&mut w32.clone(), w_out as f32, delta, Par::Seq, &mut v32, None);
+            op64.backup(&mut w64.clone(), w_out, delta, Par::Seq, &mut v64, None);
+            let mut inplace = w32.clone();
+            op32.backup_in_place(&mut inplace, w_out as f32, delta, Par::Rayon, None);
+            assert_eq!(inplace, v32, "{what}: f32 in place (parallel) equals backup bitwise");
+            for s in 0..n {
+                assert!(!v32[s].is_nan(), "{what}, {dname}: NaN at cell {s}");
+                let (a, b) = (clip(f64::from(v32[s])), clip(v64[s]));
+                if upper {
+                    assert!(
+                        a >= b - slack,
+                        "{what}, {dname}, upper bound, cell {s}: f32 {a} below f64 {b} (gap {:e})",
+                        b - a
+                    );
+                } else {
+                    assert!(
+                        a <= b + slack,
+                        "{what}, {dname}, lower bound, cell {s}: f32 {a} above f64 {b} (gap {:e})",
+                        a - b
+                    );
+                }
+                gap = gap.max((a - b).abs());
+            }
+        }
+    }
+    gap
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, .. ProptestConfig::default() })]
+
+    /// docs/soundness.md §8, "Single precision": every f32 backup of both operators is at
+    /// most (lower bound) or at least (upper bound) the f64 backup of the same values, i.e.
+    /// the exact-arithmetic backup of the f64 kernels up to the f64 route's own 10⁻¹²; the
+    /// gap is reported in the assertion messages and bounded here by 10⁻⁴ (f32 stays useful).
+    #[test]
+    fn f32_backups_never_exceed_the_exact_f64_backup(model in arb_model(), salt in 0u64..1000) {
+        let cfg = OperatorConfig { memory_limit: MemoryLimit::UNLIMITED, block_width: 1 + (salt as usize % 5) };
+        let e64 = ExactOperator::new(model.clone(), &cfg).unwrap();
+        let e32 = ExactOperator::<f32>::new_in(model.clone(), &cfg).unwrap();
+        let gap = compare_f32(&e32, &e64, salt, "exact");
+        prop_assert!(gap <= 1e-4, "exact: f32 gap {gap:e}");
+        for tol in [0.0, 1e-6] {
+            let c64 = CompatibleOperator::new(model.clone(), tol, &cfg).unwrap();
+            let c32 = CompatibleOperator::<f32>::new_in(model.clone(), tol, &cfg).unwrap();
+            let gap = compare_f32(&c32, &c64, salt, "compatible");
+            prop_assert!(gap <= 1e-4, "compatible: f32 gap {gap:e}");
+        }
+    }
+}
+
+/// The same comparison on grids large enough for every blocked path of the contractions
+/// (column chunks, row chunks, several column blocks, parallel tasks), naming the routes:
+/// the f32 GEMM is faer's on every CPU (f32 has no register kernel; the bound holds for
+/// any summation order) and the f32 folds and gathers are portable code, so the vector
+/// routes of the f64 kernels are not exercised in f32 (they are skipped by design).
+// The routes run and skipped are part of the report.
+#[allow(clippy::print_stderr)]
+#[test]
+fn f32_backups_stay_below_f64_on_larger_grids() {
+    use gmdp_core::simd;
+    let (ran, skipped) = simd::route_report();
+    eprintln!(
+        "f32 backups: GEMM faer (f32, any CPU), folds and gathers portable; f64 comparison on route {:?}; CPU routes {ran:?}, skipped (CPU lacks them) {skipped:?}",
+        simd::level()
+    );
+    let grid = Grid::new(
+        AxisBox::new(vec![-1.0, 0.0, -2.0], vec![1.0, 3.0, 2.0]).unwrap(),
+        vec![37, 21, 45],
+    )
+    .unwrap();
+    let inputs = InputGrid::from_points(1, vec![vec![-0.5], vec![0.0], vec![0.7]]).unwrap();
+    let axes = vec![
+        AxisDynamics {
+            self_coeff: 0.9,
+            parent: None,
+            input_coeffs: vec![0.4],
+            offset: 0.05,
+            std_dev: 0.08,
+        },
+        AxisDynamics {
+            self_coeff: 0.95,
+            parent: Some((0, 0.3)),
+            input_coeffs: vec![0.2],
+            offset: 0.0,
+            std_dev: 0.15,
+        },
+        AxisDynamics {
+            self_coeff: 0.8,
+            parent: None,
+            input_coeffs: vec![0.0],
+            offset: 0.1,
+            std_dev: 0.2,
+        },
+    ];
+    let model = FactoredModel::new(grid, inputs, axes).unwrap();
+    let cfg = OperatorConfig::with_limit(MemoryLimit::UNLIMITED);
+    let e64 = ExactOperator::new(model.clone(), &cfg).unwrap();
+    let e32 = ExactOperator::<f32>::new_in(model.clone(), &cfg).unwrap();
+    let gap = compare_f32(&e32, &e64, 42, "exact, 37 × 21 × 45");
+    let c64 = CompatibleOperator::new(model.clone(), 1e-6, &cfg).unwrap();
+    let c32 = CompatibleOperator::<f32>::new_in(model, 1e-6, &cfg).unwrap();
+    let gap_c = compare_f32(&c32, &c64, 43, "compatible, 37 × 21 × 45");
+    eprintln!("largest |f64 − f32| after the clip: exact {gap:e}, compatible {gap_c:e}");
+    assert!(gap <= 1e-4 && gap_c <= 1e-4, "gaps {gap:e} {gap_c:e}");
+}

@@ -397,6 +397,29 @@ fn cases() -> Vec<Case> {
             expect: &["--eps", "'-1'"],
         },
         Case {
+            what: "unknown precision",
+            input: Args(&["synth", "--scenario", "intersection", "--precision", "f16"]),
+            expect: &["--precision", "'f16'", "f64 or f32"],
+        },
+        Case {
+            what: "f32 on a model file (no f32 route)",
+            input: Args(&["synth", "--scenario", "carpark2d", "--precision", "f32"]),
+            expect: &["--precision f32", "f64 only", "carpark2d.toml"],
+        },
+        Case {
+            what: "f32 with checkpoints (checkpoints are f64)",
+            input: Args(&[
+                "synth",
+                "--scenario",
+                "intersection",
+                "--precision",
+                "f32",
+                "--checkpoint",
+                "/nonexistent-surrogate-dir/ck",
+            ]),
+            expect: &["--precision f32", "checkpoints are written in f64"],
+        },
+        Case {
             what: "zero sweeps",
             input: Args(&["synth", "--scenario", "carpark2d", "--sweeps", "0"]),
             expect: &["--sweeps", "at least 1"],

@@ -119,3 +119,61 @@ fn monte_carlo_of_the_refined_controller_agrees_with_the_truth() {
     assert!(p <= b, "bound {p} above the Monte-Carlo interval [{a}, {b}]");
     assert_eq!(mc["guarantee"], true, "{mc}");
 }
+
+/// docs/soundness.md §8, "Single precision": `--precision f32` on a small intersection grid
+/// reports bounds on the safe side of f64's (lower ≤, upper ≥, within 10⁻³), says so in the
+/// JSON key `precision`, keeps the guarantee, estimates less memory, and its saved
+/// controller loads and simulates.
+#[test]
+fn f32_intersection_is_below_f64() {
+    let tmp = TempDir::new("f32-intersection");
+    let dir = tmp.join("f32");
+    let synth = |precision: &str, save: Option<&str>| {
+        let mut args = vec![
+            "synth",
+            "--scenario",
+            "intersection",
+            "--cells",
+            "20,17,20,32",
+            "--sweeps",
+            "8",
+            "--upper-bound",
+            "--precision",
+            precision,
+            "--json",
+        ];
+        if let Some(d) = save {
+            args.extend_from_slice(&["--save", d]);
+        }
+        json(&run(&args))
+    };
+    let v64 = synth("f64", None);
+    let v32 = synth("f32", Some(s(&dir)));
+    assert_eq!(v64["precision"], serde_json::json!("f64"), "{v64}");
+    assert_eq!(v32["precision"], serde_json::json!("f32"), "{v32}");
+    assert_eq!(v32["guarantee"], v64["guarantee"], "{v32}");
+    assert!(v32["memory_bytes"].as_u64() < v64["memory_bytes"].as_u64());
+    for k in 0..2 {
+        let (l64, l32) = (v64["p_robust"][k].as_f64(), v32["p_robust"][k].as_f64());
+        let (u64_, u32_) = (v64["p_upper"][k].as_f64(), v32["p_upper"][k].as_f64());
+        if let (Some(a), Some(b)) = (l64, l32) {
+            assert!(b <= a + 1e-9 && a - b <= 1e-3, "x₀ #{k}: lower f32 {b} vs f64 {a}");
+        }
+        if let (Some(a), Some(b)) = (u64_, u32_) {
+            assert!(b >= a - 1e-9 && b - a <= 1e-3, "x₀ #{k}: upper f32 {b} vs f64 {a}");
+        }
+    }
+    let controller = format!("policy:{}", s(&dir));
+    let sim = run(&[
+        "simulate",
+        "--scenario",
+        "intersection",
+        "--controller",
+        &controller,
+        "--runs",
+        "3",
+        "--json",
+    ]);
+    let v = json(&sim);
+    assert!(v["p_bounded"].is_number() && v["runs"] == serde_json::json!(3), "{v}");
+}
