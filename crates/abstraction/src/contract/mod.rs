@@ -11,7 +11,8 @@
 //!
 //! The element type is f64 or f32 ([`Elem`]). [`gemm`] is a register-blocked kernel (8 × 24
 //! tiles, both operands packed, the kernels pre-packed when they are built): AVX-512 for f64
-//! when the CPU has it, AVX2+FMA otherwise (f64 and f32), faer without either. Every output
+//! when the CPU has it, AVX2+FMA otherwise (f64, and f32 on every AVX2 CPU), faer without
+//! either. Every output
 //! element is one sequential sum over the contracted index on every route.
 //!
 //! Tasks have fixed shapes that do not depend on the thread count, and every output element
@@ -221,8 +222,9 @@ impl Elem for f32 {
         })
     }
 
-    fn has_register_kernel(_level: SimdLevel) -> bool {
-        false
+    fn has_register_kernel(level: SimdLevel) -> bool {
+        // The AVX2+FMA kernel (also on AVX-512 CPUs: there is no AVX-512 f32 kernel).
+        cfg!(target_arch = "x86_64") && level == SimdLevel::Avx2Fma && simd::cpu_supports(level)
     }
 
     fn from_f64_kernel(k: AxisKernel<f64>) -> AxisKernel<f32> {
@@ -236,7 +238,7 @@ impl Elem for f32 {
     }
 
     unsafe fn gemm_registers(
-        _level: SimdLevel,
+        level: SimdLevel,
         m: usize,
         k: usize,
         cols: usize,
@@ -248,8 +250,29 @@ impl Elem for f32 {
         packed_b: &mut Vec<f32>,
         allow_direct: bool,
     ) {
-        let _ = (m, k, cols, packed_a, b, b_stride, c, c_stride, packed_b, allow_direct);
-        unreachable!("gemm_registers without a register kernel");
+        assert!(Self::has_register_kernel(level), "gemm_registers without a register kernel");
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: AVX2 and FMA detected (asserted above); the rest is the caller's.
+            SimdLevel::Avx2Fma => unsafe {
+                avx2::gemm_f32(
+                    m,
+                    k,
+                    cols,
+                    packed_a,
+                    b,
+                    b_stride,
+                    c,
+                    c_stride,
+                    packed_b,
+                    allow_direct,
+                )
+            },
+            _ => {
+                let _ = (m, k, cols, packed_a, b, b_stride, c, c_stride, packed_b, allow_direct);
+                unreachable!("no f32 register kernel for {level:?}")
+            }
+        }
     }
 
     unsafe fn gemm_faer(

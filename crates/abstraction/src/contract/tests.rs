@@ -179,12 +179,12 @@ fn gemm_routes() -> Vec<SimdLevel> {
 /// `C` of `m × k · k × cols` on the route of `level` (both forms: direct panels allowed or
 /// not, and with `A` packed beforehand or not), all four results checked equal bitwise;
 /// `None` when the CPU cannot run `level`.
-fn gemm_route(
+fn gemm_route<T: Elem>(
     level: SimdLevel,
     (m, k, cols): (usize, usize, usize),
-    a: &[f64],
-    op_of: impl Fn(&[f64]) -> Operand<f64>,
-    b: &[f64],
+    a: &[T],
+    op_of: impl Fn(&[T]) -> Operand<T>,
+    b: &[T],
     b_stride: usize,
 ) -> Option<Vec<u64>> {
     let c_stride = cols + 1;
@@ -192,12 +192,12 @@ fn gemm_route(
     for (direct, prepacked) in [(true, false), (false, false), (true, true), (false, true)] {
         let op = op_of(a);
         let packed = prepacked.then(|| {
-            let mut p = vec![0.0; packed_lhs_len(m, k)];
+            let mut p = vec![T::ZERO; packed_lhs_len(m, k)];
             // SAFETY: `op` names the m × k elements of `a`.
             unsafe { pack_lhs(m, k, op, &mut p) };
             p
         });
-        let mut c = vec![f64::NAN; m * c_stride];
+        let mut c = vec![T::from_f64_down(f64::NAN); m * c_stride];
         // SAFETY: the buffers hold every element the shapes name; C is distinct.
         let ran = unsafe {
             gemm_on(
@@ -221,7 +221,7 @@ fn gemm_route(
             // Columns past `cols` are never written.
             assert!(c[i * c_stride + cols].is_nan(), "{level:?} wrote past the columns");
         }
-        outs.push(c.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+        outs.push(c.iter().map(|x| x.to_f64().to_bits()).collect::<Vec<_>>());
     }
     for o in &outs[1..] {
         assert_eq!(o, &outs[0], "{level:?}: the forms of one route differ");
@@ -385,5 +385,76 @@ fn matches_naive_on_every_layout() {
                 assert_eq!(a, b, "sequential equals parallel bitwise");
             }
         }
+    }
+}
+
+/// The f32 register kernel (AVX2+FMA; there is no AVX-512 f32 kernel) gives the bits of the
+/// portable sequential f32 FMA chain on the shapes of the f64 test (8 × 24 panels, 4 × 24
+/// register tiles and their remainders, both orientations, pre-packed or not, the direct
+/// read); the routes run and skipped are reported.
+// The routes run and skipped are part of the report.
+#[allow(clippy::print_stderr)]
+#[test]
+fn every_f32_gemm_route_gives_the_fma_chain_bitwise() {
+    let mut x = 0x2545_F491_4F6C_DD1Du64;
+    let mut next = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        // Non-negative f32 of full precision in [0, 1) (the operands of a lower bound), and
+        // some exact zeros (skipped steps).
+        if x % 11 == 0 { 0.0f32 } else { (x >> 40) as f32 / (1u64 << 24) as f32 }
+    };
+    let shapes = [
+        (1, 1, 1),
+        (3, 7, 5),
+        (4, 12, 12),
+        (5, 9, 13),
+        (7, 5, 23),
+        (8, 3, 24),
+        (9, 17, 25),
+        (12, 40, 36),
+        (17, 33, 49),
+        (30, 2, 71),
+        (13, 9, 200),
+        (3, 4, 193),
+        (24, 24, 24),
+    ];
+    let (mut ran, mut skipped) = (Vec::new(), Vec::new());
+    let mut compared = 0;
+    for (m, k, cols) in shapes {
+        for transposed in [false, true] {
+            let a: Vec<f32> = (0..m * k).map(|_| next()).collect();
+            let b_stride = if cols == 24 { 24 } else { cols + 3 };
+            let b: Vec<f32> = (0..k * b_stride).map(|_| next()).collect();
+            let op_of = |a: &[f32]| {
+                if transposed {
+                    Operand { ptr: a.as_ptr(), row_stride: 1, col_stride: m }
+                } else {
+                    Operand { ptr: a.as_ptr(), row_stride: k, col_stride: 1 }
+                }
+            };
+            let want = gemm_route(SimdLevel::Portable, (m, k, cols), &a, op_of, &b, b_stride)
+                .expect("the portable route always runs");
+            for level in [SimdLevel::Avx2Fma, SimdLevel::Avx512] {
+                match gemm_route(level, (m, k, cols), &a, op_of, &b, b_stride) {
+                    Some(got) => {
+                        assert_eq!(got, want, "f32 {level:?} {m}x{k}x{cols} transposed {transposed}");
+                        compared += 1;
+                        if !ran.contains(&level) {
+                            ran.push(level);
+                        }
+                    }
+                    None if !skipped.contains(&level) => skipped.push(level),
+                    None => {}
+                }
+            }
+        }
+    }
+    eprintln!(
+        "f32 gemm: {compared} route results compared bitwise with the portable FMA chain; ran {ran:?}, skipped (no f32 kernel or CPU lacks it) {skipped:?}"
+    );
+    if gmdp_core::simd::cpu_supports(SimdLevel::Avx2Fma) {
+        assert!(ran.contains(&SimdLevel::Avx2Fma), "the AVX2 f32 kernel must run on this CPU");
     }
 }
