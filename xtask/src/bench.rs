@@ -3,9 +3,13 @@
 //!
 //! ```text
 //! cargo xtask bench [--vs-storm] [--full] [--no-criterion] [--storm-only] [--scaling-max N]
-//!                   [--out DIR]
+//!                   [--precision-only] [--out DIR]
 //! ```
 //!
+//! - always (and alone with `--precision-only`): f32 against f64 on the same intersection
+//!   grid ([`PRECISION_GRID`], [`PRECISION_SWEEPS`] sweeps with the upper bound, each in its
+//!   own process): seconds per sweep and their ratio, peak RSS against the estimate, and the
+//!   bounds at both x₀ with their differences;
 //! - always: the criterion suite of one backup (`cargo bench -p abstraction --bench backup`;
 //!   medians and 95 % intervals from criterion's `estimates.json`), the machine roofline, the
 //!   backup-scaling table (both operators, 10⁶ … 3.3·10⁸ cells with the paper grid's agent
@@ -45,6 +49,12 @@ const SCALING: &[[usize; 4]] = &[
 
 /// The paper-size grid.
 const PAPER: &str = "125,105,125,200";
+
+/// The grid of the f32-against-f64 comparison (8.4·10⁶ cells: a few seconds per run).
+const PRECISION_GRID: &str = "50,42,50,80";
+
+/// Sweeps of each run of the f32-against-f64 comparison.
+const PRECISION_SWEEPS: &str = "20";
 
 /// A model exported for Storm.
 struct StormCase {
@@ -277,6 +287,7 @@ pub(crate) fn run(args: &[String]) -> Result {
     let mut full = false;
     let mut criterion = true;
     let mut storm_only = false;
+    let mut precision_only = false;
     let mut scaling_max = u64::MAX;
     let mut out_dir = root().join("bench");
     let mut it = args.iter();
@@ -285,6 +296,7 @@ pub(crate) fn run(args: &[String]) -> Result {
             "--vs-storm" => vs_storm = true,
             "--full" => full = true,
             "--no-criterion" => criterion = false,
+            "--precision-only" => precision_only = true,
             "--storm-only" => {
                 storm_only = true;
                 vs_storm = true;
@@ -304,7 +316,7 @@ pub(crate) fn run(args: &[String]) -> Result {
             }
             other => {
                 return Err(XtaskError::Usage(format!(
-                    "bench: unknown option '{other}' (expected --vs-storm, --full, --no-criterion, --storm-only, --scaling-max N, --out DIR)"
+                    "bench: unknown option '{other}' (expected --vs-storm, --full, --no-criterion, --storm-only, --scaling-max N, --precision-only, --out DIR)"
                 )));
             }
         }
@@ -324,6 +336,14 @@ pub(crate) fn run(args: &[String]) -> Result {
     let surrogate = crate::target_dir().join("release/surrogate");
     let mut records: Vec<Record> = Vec::new();
     let mut md = String::new();
+
+    // 0. f32 against f64 on the same grid.
+    if !storm_only {
+        precision_section(&large, &mut md, &mut records)?;
+    }
+    if precision_only {
+        return finish_precision_only(&out_dir, &md, &records, start, &load_before);
+    }
 
     // 1. Criterion.
     if criterion {
@@ -705,5 +725,113 @@ pub(crate) fn run(args: &[String]) -> Result {
             .map_err(|e| XtaskError::Failed(format!("writing {}: {e}", p.display())))?;
         eprintln!("bench: wrote {}", p.display());
     }
+    Ok(())
+}
+
+/// f32 against f64: one `bench_large synth` per precision on [`PRECISION_GRID`] (its own
+/// process, so the peak RSS is its own), seconds per sweep, peak RSS against the estimate,
+/// and the bounds at both x₀.
+fn precision_section(large: &Path, md: &mut String, records: &mut Vec<Record>) -> Result {
+    let mut rows = Vec::new();
+    for precision in ["f64", "f32"] {
+        let rec = capture(
+            "bench_large synth --precision",
+            Command::new(large).args([
+                "synth",
+                "--cells",
+                PRECISION_GRID,
+                "--reading",
+                "variance",
+                "--gridding",
+                "exact",
+                "--sweeps",
+                PRECISION_SWEEPS,
+                "--upper-bound",
+                "--precision",
+                precision,
+            ]),
+        )?;
+        let synth_line = rec.lines.first().cloned().unwrap_or_default();
+        let bench_line = rec.lines.last().cloned().unwrap_or_default();
+        let list = |key: &str| -> Vec<f64> {
+            let pat = format!("\"{key}\":[");
+            synth_line
+                .find(&pat)
+                .map(|at| {
+                    let rest = &synth_line[at + pat.len()..];
+                    rest[..rest.find(']').unwrap_or(0)]
+                        .split(',')
+                        .map(|x| x.trim().parse().unwrap_or(f64::NAN))
+                        .collect()
+                })
+                .unwrap_or_default()
+        };
+        // Both bounds are iterated: the lower and the upper run the same sweep count.
+        let sweeps = num(&synth_line, "sweeps").unwrap_or(f64::NAN) * 2.0;
+        rows.push((
+            precision,
+            num(&synth_line, "synth_s").unwrap_or(f64::NAN) / sweeps,
+            num(&bench_line, "peak_rss_bytes").unwrap_or(f64::NAN),
+            num(&synth_line, "memory_bytes").unwrap_or(f64::NAN),
+            list("p_robust"),
+            list("p_upper"),
+        ));
+        records.push(rec);
+    }
+    let _ = writeln!(
+        md,
+        "## f32 against f64 on {PRECISION_GRID} (`bench_large synth --precision`, {PRECISION_SWEEPS} sweeps of each bound)\n\n\
+         | precision | s per sweep | peak RSS GiB | estimate GiB (beyond the labelling) | p_robust (x₀¹, x₀²) | p_upper (x₀¹, x₀²) |\n|---|---|---|---|---|---|"
+    );
+    for (p, per_sweep, rss, est, lo, up) in &rows {
+        let _ = writeln!(
+            md,
+            "| {p} | {per_sweep:.3} | {} | {} | {lo:?} | {up:?} |",
+            gib(Some(*rss)),
+            gib(Some(*est))
+        );
+    }
+    if let [a, b] = &rows[..] {
+        let diff = |x: &[f64], y: &[f64]| -> Vec<String> {
+            x.iter().zip(y).map(|(u, v)| format!("{:.2e}", u - v)).collect()
+        };
+        let _ = writeln!(
+            md,
+            "\nf64 / f32 time per sweep: **{:.2}×**; peak RSS f32 / f64: **{:.2}**; lower bound f64 − f32 at x₀: {:?}; upper bound f32 − f64: {:?}.\n",
+            a.1 / b.1,
+            b.2 / a.2,
+            diff(&a.4, &b.4),
+            diff(&b.5, &a.5),
+        );
+    }
+    Ok(())
+}
+
+/// `--precision-only`: the comparison alone, printed and written to `bench/precision.md`.
+fn finish_precision_only(
+    out_dir: &Path,
+    md: &str,
+    records: &[Record],
+    start: Instant,
+    load_before: &str,
+) -> Result {
+    let mut text = format!(
+        "# f32 against f64\n\nMachine: {}; commit {}; load {} before, {} after; {:.0} s.\n\n{md}",
+        machine(),
+        commit(),
+        load_before,
+        load_average(),
+        start.elapsed().as_secs_f64()
+    );
+    text.push_str("Commands:\n\n");
+    for r in records {
+        let _ = writeln!(text, "- `{}`", r.command);
+    }
+    std::fs::create_dir_all(out_dir)
+        .map_err(|e| XtaskError::Failed(format!("{}: {e}", out_dir.display())))?;
+    let path = out_dir.join("precision.md");
+    std::fs::write(&path, &text)
+        .map_err(|e| XtaskError::Failed(format!("{}: {e}", path.display())))?;
+    eprintln!("{text}");
     Ok(())
 }

@@ -5,6 +5,7 @@
 //! bench_large backup --cells a,b,c,d --gridding exact|compatible [--reading variance|std-dev]
 //!                    [--reps R] [--roofline] [--block-width B]
 //! bench_large synth --cells a,b,c,d --gridding exact|compatible --reading variance|std-dev
+//!                   [--precision f64|f32] [--sweeps N] [--upper-bound]
 //! bench_large mc --controller DIR [--runs N] [--reading variance|std-dev]
 //! ```
 //!
@@ -259,6 +260,14 @@ fn synth(args: &[String]) -> anyhow::Result<Value> {
     a.save = opt(args, "--save").map(PathBuf::from);
     a.force = a.save.is_some();
     a.json = true;
+    if let Some(p) = opt(args, "--precision") {
+        a.precision = gmdp_core::Precision::parse(p)
+            .with_context(|| format!("--precision: '{p}' is not f64 or f32"))?;
+    }
+    if let Some(n) = opt(args, "--sweeps") {
+        a.sweeps = Some(n.parse().context("--sweeps")?);
+    }
+    a.upper_bound = args.iter().any(|x| x == "--upper-bound");
     let t = Instant::now();
     // Prints the synthesis' own JSON line first.
     surrogate::synth::run(a)?;
@@ -267,6 +276,7 @@ fn synth(args: &[String]) -> anyhow::Result<Value> {
         "cells": counts,
         "reading": opt(args, "--reading").unwrap_or("variance"),
         "gridding": opt(args, "--gridding").unwrap_or("exact"),
+        "precision": opt(args, "--precision").unwrap_or("f64"),
         "threads": threads(),
         "wall_s": t.elapsed().as_secs_f64(),
         "peak_rss_bytes": peak_rss_bytes(),

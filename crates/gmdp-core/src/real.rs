@@ -240,10 +240,30 @@ impl Real for f32 {
     ) {
         scratch.resize(out.len(), 0.0);
         delta.fill(input, first, scratch);
+        if upper {
+            for (o, &d) in out.iter_mut().zip(scratch.iter()) {
+                *o = Self::backup_delta(d, true);
+            }
+            return;
+        }
+        // The lower bound's δ rounded up without branches where `0 ≤ δ ≤ f32::MAX` (the
+        // hot case: `from_f64_up` bit for bit there), `from_f64_up` elsewhere.
         for (o, &d) in out.iter_mut().zip(scratch.iter()) {
-            *o = Self::backup_delta(d, upper);
+            *o = if (0.0..=f64::from(f32::MAX)).contains(&d) {
+                up_non_negative(d)
+            } else {
+                Self::from_f64_up(d)
+            };
         }
     }
+}
+
+/// [`Real::from_f64_up`] for f32 on `0 ≤ x ≤ f32::MAX` without branches: round to nearest,
+/// then one step up (the next bit pattern of a non-negative float) when that fell below.
+#[inline]
+fn up_non_negative(x: f64) -> f32 {
+    let y = x as f32;
+    f32::from_bits(y.to_bits() + u32::from(f64::from(y) < x))
 }
 
 /// `γ(k) = k u / (1 − k u)` of precision `P`, rounded up (the relative error bound of a sum
@@ -276,6 +296,22 @@ mod tests {
             assert!(f32::from_f64_down(-x) <= -(x as f32) || x == 0.0);
         }
         assert!(f32::from_f64_up(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn the_branch_free_rounding_up_is_from_f64_up() {
+        let xs = [0.0, -0.0, 1e-50, 2.5e-40, 1e-45, 0.1, 1.0 / 3.0, 0.5, 1.0, 7e-9, 3.4e38];
+        for &x in &xs {
+            assert_eq!(up_non_negative(x).to_bits(), f32::from_f64_up(x).to_bits(), "{x}");
+        }
+        let mut v = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..10_000 {
+            v ^= v << 13;
+            v ^= v >> 7;
+            v ^= v << 17;
+            let x = (v >> 11) as f64 / (1u64 << 53) as f64;
+            assert_eq!(up_non_negative(x).to_bits(), f32::from_f64_up(x).to_bits(), "{x}");
+        }
     }
 
     #[test]

@@ -439,7 +439,10 @@ fn every_f32_gemm_route_gives_the_fma_chain_bitwise() {
             for level in [SimdLevel::Avx2Fma, SimdLevel::Avx512] {
                 match gemm_route(level, (m, k, cols), &a, op_of, &b, b_stride) {
                     Some(got) => {
-                        assert_eq!(got, want, "f32 {level:?} {m}x{k}x{cols} transposed {transposed}");
+                        assert_eq!(
+                            got, want,
+                            "f32 {level:?} {m}x{k}x{cols} transposed {transposed}"
+                        );
                         compared += 1;
                         if !ran.contains(&level) {
                             ran.push(level);
