@@ -403,7 +403,7 @@ fn every_f32_gemm_route_gives_the_fma_chain_bitwise() {
         x ^= x << 17;
         // Non-negative f32 of full precision in [0, 1) (the operands of a lower bound), and
         // some exact zeros (skipped steps).
-        if x % 11 == 0 { 0.0f32 } else { (x >> 40) as f32 / (1u64 << 24) as f32 }
+        if x.is_multiple_of(11) { 0.0f32 } else { (x >> 40) as f32 / (1u64 << 24) as f32 }
     };
     let shapes = [
         (1, 1, 1),
