@@ -569,17 +569,22 @@ proptest! {
 
 /// The same comparison on grids large enough for every blocked path of the contractions
 /// (column chunks, row chunks, several column blocks, parallel tasks), naming the routes:
-/// the f32 GEMM is faer's on every CPU (f32 has no register kernel; the bound holds for
-/// any summation order) and the f32 folds and gathers are portable code, so the vector
-/// routes of the f64 kernels are not exercised in f32 (they are skipped by design).
+/// the f32 GEMM is the AVX2+FMA register kernel where the CPU has it and the switches allow
+/// it, faer otherwise (`SURROGATE_NO_AVX2=1`, as CI's second pass runs; the bound holds for
+/// any summation order); the f32 folds and gathers are portable code on every CPU.
 // The routes run and skipped are part of the report.
 #[allow(clippy::print_stderr)]
 #[test]
 fn f32_backups_stay_below_f64_on_larger_grids() {
+    use crate::contract::Elem;
     use gmdp_core::simd;
     let (ran, skipped) = simd::route_report();
+    let gemm32 = <f32 as Elem>::register_kernel()
+        .map_or("faer (no f32 register kernel in use)".to_string(), |l| {
+            format!("{l:?} register kernel")
+        });
     eprintln!(
-        "f32 backups: GEMM faer (f32, any CPU), folds and gathers portable; f64 comparison on route {:?}; CPU routes {ran:?}, skipped (CPU lacks them) {skipped:?}",
+        "f32 backups: GEMM {gemm32}, folds and gathers portable; f64 on route {:?}; CPU routes {ran:?}, skipped (CPU lacks them) {skipped:?}",
         simd::level()
     );
     let grid = Grid::new(
