@@ -163,3 +163,55 @@ pub(super) unsafe fn gather_fold_avx2(
         }
     }
 }
+
+/// The f32 twin of [`fold_avx2`]: eight cells at a time, the same expression
+/// (`(e + w_outside) − δ`, no fused operation) and ordered comparison as
+/// `kernels::fold_portable`, so the same bits; the argmax of each half updated as one word.
+///
+/// # Safety
+/// AVX2 and FMA must be available; `best`, `arg` and a per-cell δ at least as long as `e`.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn fold_avx2_f32(
+    e: &[f32],
+    w_outside: f32,
+    delta: Delta<'_, f32>,
+    u: ArgmaxIndex,
+    best: &mut [f32],
+    arg: &mut [ArgmaxIndex],
+) {
+    let n = e.len();
+    assert!(best.len() >= n && arg.len() >= n, "fold lengths");
+    if let Delta::PerCell(d) = delta {
+        assert!(d.len() >= n, "fold lengths");
+    }
+    let vw = _mm256_set1_ps(w_outside);
+    let d_at = |r: usize| match delta {
+        Delta::PerCell(d) => d[r],
+        Delta::Const(d) => d,
+    };
+    let mut r = 0;
+    // SAFETY (loop): r + 8 ≤ n ≤ every slice's length.
+    while r + 8 <= n {
+        unsafe {
+            let vd = match delta {
+                Delta::PerCell(d) => _mm256_loadu_ps(d.as_ptr().add(r)),
+                Delta::Const(d) => _mm256_set1_ps(d),
+            };
+            let v = _mm256_sub_ps(_mm256_add_ps(_mm256_loadu_ps(e.as_ptr().add(r)), vw), vd);
+            let b = _mm256_loadu_ps(best.as_ptr().add(r));
+            let m = _mm256_cmp_ps::<_CMP_GT_OQ>(v, b);
+            _mm256_storeu_ps(best.as_mut_ptr().add(r), _mm256_blendv_ps(b, v, m));
+            let bits = _mm256_movemask_ps(m);
+            select_args(arg.as_mut_ptr().add(r), bits & 15, u);
+            select_args(arg.as_mut_ptr().add(r + 4), bits >> 4, u);
+        }
+        r += 8;
+    }
+    for r in r..n {
+        let v = e[r] + w_outside - d_at(r);
+        if v > best[r] {
+            best[r] = v;
+            arg[r] = u;
+        }
+    }
+}

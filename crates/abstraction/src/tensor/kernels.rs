@@ -3,7 +3,7 @@
 //! block, and the per-worker buffers of a block task.
 //!
 //! Each fold and gather has a portable route here and vector routes (`avx512.rs` and
-//! `avx2.rs`, f64) picked per call by [`Lane`]; every vector route does the same
+//! `avx2.rs`, f64; the folds also in f32 on AVX2) picked per call by [`Lane`]; every vector route does the same
 //! operations in the same order as its portable twin (an ordered `>` for the maximum, so
 //! NaN never wins), so all give the same bits.
 
@@ -157,8 +157,19 @@ impl Lane for f32 {
         best: &mut [f32],
         arg: &mut [ArgmaxIndex],
     ) -> bool {
-        let _ = (level, e, w_outside, delta, u, best, arg);
-        false
+        match level {
+            // One route for f32: AVX2 (AVX-512 CPUs have it too).
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx2Fma | SimdLevel::Avx512 if simd::cpu_has_avx2_fma() => {
+                // SAFETY: AVX2 and FMA detected; the slices have the length of `e`.
+                unsafe { super::avx2::fold_avx2_f32(e, w_outside, delta, u, best, arg) };
+                true
+            }
+            _ => {
+                let _ = (e, w_outside, delta, u, best, arg);
+                false
+            }
+        }
     }
 
     #[inline]

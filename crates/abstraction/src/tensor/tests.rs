@@ -571,7 +571,8 @@ proptest! {
 /// (column chunks, row chunks, several column blocks, parallel tasks), naming the routes:
 /// the f32 GEMM is the AVX2+FMA register kernel where the CPU has it and the switches allow
 /// it, faer otherwise (`SURROGATE_NO_AVX2=1`, as CI's second pass runs; the bound holds for
-/// any summation order); the f32 folds and gathers are portable code on every CPU.
+/// any summation order); the f32 folds have an AVX2 route (bitwise equal to the portable
+/// one), the gathers are portable code on every CPU.
 // The routes run and skipped are part of the report.
 #[allow(clippy::print_stderr)]
 #[test]
@@ -584,7 +585,8 @@ fn f32_backups_stay_below_f64_on_larger_grids() {
             format!("{l:?} register kernel")
         });
     eprintln!(
-        "f32 backups: GEMM {gemm32}, folds and gathers portable; f64 on route {:?}; CPU routes {ran:?}, skipped (CPU lacks them) {skipped:?}",
+        "f32 backups: GEMM {gemm32}, folds on route {:?} (AVX2 or portable), gathers portable; f64 on route {:?}; CPU routes {ran:?}, skipped (CPU lacks them) {skipped:?}",
+        simd::level(),
         simd::level()
     );
     let grid = Grid::new(
@@ -626,4 +628,56 @@ fn f32_backups_stay_below_f64_on_larger_grids() {
     let gap_c = compare_f32(&c32, &c64, 43, "compatible, 37 × 21 × 45");
     eprintln!("largest |f64 − f32| after the clip: exact {gap:e}, compatible {gap_c:e}");
     assert!(gap <= 1e-4 && gap_c <= 1e-4, "gaps {gap:e} {gap_c:e}");
+}
+
+/// The f32 fold's AVX2 route (the one f32 vector route of the folds; also taken on AVX-512
+/// CPUs) gives the bits of its portable twin on every length remainder, with NaN, ±0, ties,
+/// per-cell and constant δ; the routes run and skipped are reported.
+// The routes run and skipped are part of the report.
+#[allow(clippy::print_stderr)]
+#[test]
+fn f32_fold_routes_equal_the_portable_twin_bitwise() {
+    use super::kernels::{Delta, Lane, fold_portable};
+    use gmdp_core::simd::SimdLevel;
+    let to32 = |v: Vec<f64>| -> Vec<f32> { v.into_iter().map(|x| x as f32).collect() };
+    let (mut ran, mut skipped) = (Vec::new(), Vec::new());
+    let mut compared = 0;
+    for n in 0..37usize {
+        let seed = 1000 + n as u64 * 7;
+        let e = to32(route_values(n, seed));
+        let d = to32(route_values(n, seed + 1));
+        let best0 = to32(route_values(n, seed + 2));
+        // The AVX-512 level takes the same AVX2 code for f32: only the AVX2 level is asked.
+        for level in [SimdLevel::Avx2Fma] {
+            for (delta, w_out) in [
+                (Delta::PerCell(&d[..]), 0.0f32),
+                (Delta::PerCell(&d[..]), 1.0),
+                (Delta::Const(0.25f32), 0.0),
+                (Delta::Const(-0.0f32), 1.0),
+            ] {
+                let (mut b1, mut a1) = (best0.clone(), vec![3u16; n]);
+                let (mut b2, mut a2) = (best0.clone(), vec![3u16; n]);
+                fold_portable(&e, w_out, delta, 7, &mut b1, &mut a1);
+                if !f32::fold_on(level, &e, w_out, delta, 7, &mut b2, &mut a2) {
+                    if !skipped.contains(&level) {
+                        skipped.push(level);
+                    }
+                    continue;
+                }
+                if !ran.contains(&level) {
+                    ran.push(level);
+                }
+                let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&b2), bits(&b1), "{level:?} n = {n}");
+                assert_eq!(a2, a1, "{level:?} n = {n}");
+                compared += 1;
+            }
+        }
+    }
+    eprintln!(
+        "f32 fold: {compared} cases compared bitwise; ran {ran:?}, skipped (CPU lacks them) {skipped:?}"
+    );
+    if gmdp_core::simd::cpu_supports(SimdLevel::Avx2Fma) {
+        assert!(ran.contains(&SimdLevel::Avx2Fma), "the AVX2 f32 fold must run on this CPU");
+    }
 }
