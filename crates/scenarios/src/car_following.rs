@@ -12,7 +12,6 @@ mod tests {
     use std::sync::Arc;
 
     use super::*;
-    use gmdp_core::CellDelta;
     use pipeline::contract::ContractFile;
     use pipeline::surrogate::{self as sc, CaseSettings};
     use pipeline::{Conventions, DeltaSource, Gridding};
@@ -62,6 +61,7 @@ mod tests {
             delta2_norm: DeltaNorm::Mahalanobis,
             conventions: Conventions::SOUND,
             memory_limit_gib: 2.0,
+            precision: gmdp_core::Precision::F64,
         };
         let p = sc::prepare(c, &settings).unwrap();
         let rel = p.relation.as_ref().unwrap();

@@ -480,3 +480,204 @@ fn fold_and_gather_routes_equal_their_portable_twins_bitwise() {
     }
     eprintln!("fold/gather: {compared:?} cases compared (portable, AVX2+FMA, AVX-512)");
 }
+
+/// `max(0, min(1, v))`: the clip synthesis applies to a backup's output.
+fn clip(v: f64) -> f64 {
+    if v > 0.0 { v.min(1.0) } else { 0.0 }
+}
+
+/// One f32 backup against the f64 backup of the same f32 values: the lower bound
+/// (`w_outside = 0`) never above, the upper bound (`w_outside = 1`) never below, after the
+/// clip, by more than `slack` (the f64 route's own rounding, ≤ 10⁻¹² on these sizes); no NaN.
+/// Returns the largest gap `|v₆₄ − v₃₂|` seen.
+fn compare_f32(
+    op32: &dyn BellmanOperator<f32>,
+    op64: &dyn BellmanOperator,
+    salt: u64,
+    what: &str,
+) -> f64 {
+    let n = op64.n_states();
+    let slack = 1e-12;
+    // Values in [0, 1], exactly representable in f32, some at 0 and 1.
+    let w32: Vec<f32> = (0..n)
+        .map(|i| match i % 7 {
+            0 => 0.0,
+            1 => 1.0,
+            _ => pseudo(i, salt) as f32,
+        })
+        .collect();
+    let w64: Vec<f64> = w32.iter().map(|&x| f64::from(x)).collect();
+    let per_state: Vec<f64> = (0..n).map(|i| 0.05 * pseudo(i, salt ^ 5)).collect();
+    let per_input: Vec<f64> = (0..op64.n_inputs()).map(|u| 0.013 * u as f64).collect();
+    let table = TableCellDelta::new(per_state, per_input).unwrap();
+    let constant = gmdp_core::ConstCellDelta(0.0123456789);
+    let mut gap: f64 = 0.0;
+    for (dname, delta) in [("per-cell δ", &table as &dyn CellDelta), ("const δ", &constant)] {
+        for (upper, w_out) in [(false, 0.0), (true, 1.0)] {
+            let mut v32 = vec![0.0f32; n];
+            let mut v64 = vec![0.0f64; n];
+            op32.backup(&mut w32.clone(), w_out as f32, delta, Par::Seq, &mut v32, None);
+            op64.backup(&mut w64.clone(), w_out, delta, Par::Seq, &mut v64, None);
+            let mut inplace = w32.clone();
+            op32.backup_in_place(&mut inplace, w_out as f32, delta, Par::Rayon, None);
+            assert_eq!(inplace, v32, "{what}: f32 in place (parallel) equals backup bitwise");
+            for s in 0..n {
+                assert!(!v32[s].is_nan(), "{what}, {dname}: NaN at cell {s}");
+                let (a, b) = (clip(f64::from(v32[s])), clip(v64[s]));
+                if upper {
+                    assert!(
+                        a >= b - slack,
+                        "{what}, {dname}, upper bound, cell {s}: f32 {a} below f64 {b} (gap {:e})",
+                        b - a
+                    );
+                } else {
+                    assert!(
+                        a <= b + slack,
+                        "{what}, {dname}, lower bound, cell {s}: f32 {a} above f64 {b} (gap {:e})",
+                        a - b
+                    );
+                }
+                gap = gap.max((a - b).abs());
+            }
+        }
+    }
+    gap
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, .. ProptestConfig::default() })]
+
+    /// docs/soundness.md §8, "Single precision": every f32 backup of both operators is at
+    /// most (lower bound) or at least (upper bound) the f64 backup of the same values, i.e.
+    /// the exact-arithmetic backup of the f64 kernels up to the f64 route's own 10⁻¹²; the
+    /// gap is reported in the assertion messages and bounded here by 10⁻⁴ (f32 stays useful).
+    #[test]
+    fn f32_backups_never_exceed_the_exact_f64_backup(model in arb_model(), salt in 0u64..1000) {
+        let cfg = OperatorConfig { memory_limit: MemoryLimit::UNLIMITED, block_width: 1 + (salt as usize % 5) };
+        let e64 = ExactOperator::new(model.clone(), &cfg).unwrap();
+        let e32 = ExactOperator::<f32>::new_in(model.clone(), &cfg).unwrap();
+        let gap = compare_f32(&e32, &e64, salt, "exact");
+        prop_assert!(gap <= 1e-4, "exact: f32 gap {gap:e}");
+        for tol in [0.0, 1e-6] {
+            let c64 = CompatibleOperator::new(model.clone(), tol, &cfg).unwrap();
+            let c32 = CompatibleOperator::<f32>::new_in(model.clone(), tol, &cfg).unwrap();
+            let gap = compare_f32(&c32, &c64, salt, "compatible");
+            prop_assert!(gap <= 1e-4, "compatible: f32 gap {gap:e}");
+        }
+    }
+}
+
+/// The same comparison on grids large enough for every blocked path of the contractions
+/// (column chunks, row chunks, several column blocks, parallel tasks), naming the routes:
+/// the f32 GEMM is the AVX2+FMA register kernel where the CPU has it and the switches allow
+/// it, faer otherwise (`SURROGATE_NO_AVX2=1`, as CI's second pass runs; the bound holds for
+/// any summation order); the f32 folds have an AVX2 route (bitwise equal to the portable
+/// one), the gathers are portable code on every CPU.
+// The routes run and skipped are part of the report.
+#[allow(clippy::print_stderr)]
+#[test]
+fn f32_backups_stay_below_f64_on_larger_grids() {
+    use crate::contract::Elem;
+    use gmdp_core::simd;
+    let (ran, skipped) = simd::route_report();
+    let gemm32 = <f32 as Elem>::register_kernel()
+        .map_or("faer (no f32 register kernel in use)".to_string(), |l| {
+            format!("{l:?} register kernel")
+        });
+    eprintln!(
+        "f32 backups: GEMM {gemm32}, folds on route {:?} (AVX2 or portable), gathers portable; f64 on route {:?}; CPU routes {ran:?}, skipped (CPU lacks them) {skipped:?}",
+        simd::level(),
+        simd::level()
+    );
+    let grid = Grid::new(
+        AxisBox::new(vec![-1.0, 0.0, -2.0], vec![1.0, 3.0, 2.0]).unwrap(),
+        vec![37, 21, 45],
+    )
+    .unwrap();
+    let inputs = InputGrid::from_points(1, vec![vec![-0.5], vec![0.0], vec![0.7]]).unwrap();
+    let axes = vec![
+        AxisDynamics {
+            self_coeff: 0.9,
+            parent: None,
+            input_coeffs: vec![0.4],
+            offset: 0.05,
+            std_dev: 0.08,
+        },
+        AxisDynamics {
+            self_coeff: 0.95,
+            parent: Some((0, 0.3)),
+            input_coeffs: vec![0.2],
+            offset: 0.0,
+            std_dev: 0.15,
+        },
+        AxisDynamics {
+            self_coeff: 0.8,
+            parent: None,
+            input_coeffs: vec![0.0],
+            offset: 0.1,
+            std_dev: 0.2,
+        },
+    ];
+    let model = FactoredModel::new(grid, inputs, axes).unwrap();
+    let cfg = OperatorConfig::with_limit(MemoryLimit::UNLIMITED);
+    let e64 = ExactOperator::new(model.clone(), &cfg).unwrap();
+    let e32 = ExactOperator::<f32>::new_in(model.clone(), &cfg).unwrap();
+    let gap = compare_f32(&e32, &e64, 42, "exact, 37 × 21 × 45");
+    let c64 = CompatibleOperator::new(model.clone(), 1e-6, &cfg).unwrap();
+    let c32 = CompatibleOperator::<f32>::new_in(model, 1e-6, &cfg).unwrap();
+    let gap_c = compare_f32(&c32, &c64, 43, "compatible, 37 × 21 × 45");
+    eprintln!("largest |f64 − f32| after the clip: exact {gap:e}, compatible {gap_c:e}");
+    assert!(gap <= 1e-4 && gap_c <= 1e-4, "gaps {gap:e} {gap_c:e}");
+}
+
+/// The f32 fold's AVX2 route (the one f32 vector route of the folds; also taken on AVX-512
+/// CPUs) gives the bits of its portable twin on every length remainder, with NaN, ±0, ties,
+/// per-cell and constant δ; the routes run and skipped are reported.
+// The routes run and skipped are part of the report.
+#[allow(clippy::print_stderr)]
+#[test]
+fn f32_fold_routes_equal_the_portable_twin_bitwise() {
+    use super::kernels::{Delta, Lane, fold_portable};
+    use gmdp_core::simd::SimdLevel;
+    let to32 = |v: Vec<f64>| -> Vec<f32> { v.into_iter().map(|x| x as f32).collect() };
+    let (mut ran, mut skipped) = (Vec::new(), Vec::new());
+    let mut compared = 0;
+    for n in 0..37usize {
+        let seed = 1000 + n as u64 * 7;
+        let e = to32(route_values(n, seed));
+        let d = to32(route_values(n, seed + 1));
+        let best0 = to32(route_values(n, seed + 2));
+        // The AVX-512 level takes the same AVX2 code for f32: only the AVX2 level is asked.
+        for level in [SimdLevel::Avx2Fma] {
+            for (delta, w_out) in [
+                (Delta::PerCell(&d[..]), 0.0f32),
+                (Delta::PerCell(&d[..]), 1.0),
+                (Delta::Const(0.25f32), 0.0),
+                (Delta::Const(-0.0f32), 1.0),
+            ] {
+                let (mut b1, mut a1) = (best0.clone(), vec![3u16; n]);
+                let (mut b2, mut a2) = (best0.clone(), vec![3u16; n]);
+                fold_portable(&e, w_out, delta, 7, &mut b1, &mut a1);
+                if !f32::fold_on(level, &e, w_out, delta, 7, &mut b2, &mut a2) {
+                    if !skipped.contains(&level) {
+                        skipped.push(level);
+                    }
+                    continue;
+                }
+                if !ran.contains(&level) {
+                    ran.push(level);
+                }
+                let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&b2), bits(&b1), "{level:?} n = {n}");
+                assert_eq!(a2, a1, "{level:?} n = {n}");
+                compared += 1;
+            }
+        }
+    }
+    eprintln!(
+        "f32 fold: {compared} cases compared bitwise; ran {ran:?}, skipped (CPU lacks them) {skipped:?}"
+    );
+    if gmdp_core::simd::cpu_supports(SimdLevel::Avx2Fma) {
+        assert!(ran.contains(&SimdLevel::Avx2Fma), "the AVX2 f32 fold must run on this CPU");
+    }
+}

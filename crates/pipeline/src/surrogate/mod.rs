@@ -341,6 +341,9 @@ pub struct CaseSettings {
     pub conventions: Conventions,
     /// Memory limit of the operator (GiB).
     pub memory_limit_gib: f64,
+    /// The precision of the operator and the value iteration (docs/soundness.md §8,
+    /// "Single precision"; f32 on the tensor operators only).
+    pub precision: gmdp_core::Precision,
 }
 
 /// The kernel of a gridding word (the compatible kernels with tolerance 10⁻⁶).
@@ -423,6 +426,7 @@ pub fn prepare(case: &SurrogateCase, settings: &CaseSettings) -> Result<Prepared
         },
         limit: abstraction::MemoryLimit::gib(settings.memory_limit_gib),
         synthesis: None,
+        precision: settings.precision,
     };
     let abstraction = chain::build_abstraction(&system, grid, &config)
         .map_err(|e| PipelineError::abstraction("building the abstraction", e.into_inner()))?;
@@ -470,12 +474,13 @@ impl Prepared {
     /// The memory of a synthesis on this abstraction beyond the labelling, in bytes.
     pub fn synthesis_memory_bytes(&self, dfa: &Dfa, upper_bound: bool) -> u64 {
         let abs = &self.abstraction;
-        synth::memory_estimate_with(
+        synth::memory_estimate_in(
             abs.grid.n_cells(),
             abs.inputs.len(),
             chain::n_active(dfa),
             upper_bound,
             abs.operator.in_place_is_free(),
+            abs.operator.precision(),
         ) + abs.operator.scratch_bytes()
             + abs.operator.held_bytes()
     }
@@ -532,16 +537,8 @@ pub fn synthesize(
     observer: &mut dyn Observer,
     resume: Option<SynthState>,
 ) -> Result<Synthesis> {
-    chain::synthesize(
-        prepared.abstraction.operator.as_ref(),
-        labels,
-        dfa,
-        delta,
-        config,
-        observer,
-        resume,
-    )
-    .map_err(|e| PipelineError::synth("synthesis", e))
+    chain::synthesize(&prepared.abstraction.operator, labels, dfa, delta, config, observer, resume)
+        .map_err(|e| PipelineError::synth("synthesis", e))
 }
 
 /// Step 5: the bound at the concrete initial state `x0` (of `A × E`) under `choice`: the cell

@@ -421,6 +421,7 @@ mod tests {
             delta2_norm: DeltaNorm::Mahalanobis,
             conventions: Conventions::PAPER_LIKE,
             memory_limit_gib: 1.0,
+            precision: gmdp_core::Precision::F64,
         };
         let prepared = prepare(&case, &settings).unwrap();
         let dfa = automaton(&case).unwrap();

@@ -95,6 +95,7 @@ mod tests {
             delta2_norm: DeltaNorm::Mahalanobis,
             conventions: Conventions::SOUND,
             memory_limit_gib: 2.0,
+            precision: gmdp_core::Precision::F64,
         };
         let b = sc::CaseSettings {
             counts: a.counts.clone(),
@@ -106,6 +107,7 @@ mod tests {
             delta2_norm: a.delta2_norm,
             conventions: a.conventions,
             memory_limit_gib: a.memory_limit_gib,
+            precision: gmdp_core::Precision::F64,
         };
         (a, b)
     }

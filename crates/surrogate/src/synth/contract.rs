@@ -39,6 +39,13 @@ pub fn run_settings(args: &synth_cmd::Args, file: &ContractFile) -> anyhow::Resu
     if args.ignore_quirks {
         return Err(bad_input("--ignore-quirks: a contract file has no reproduction quirks"));
     }
+    if args.precision != gmdp_core::Precision::F64 {
+        return Err(bad_input(format!(
+            "--precision {}: contract files ({}) run in f64 only; single precision is implemented for --scenario intersection",
+            args.precision.as_str(),
+            file.origin
+        )));
+    }
     let labels = match args.labels.as_deref() {
         Some(word) => soundness::parse_faces(word)?,
         None => file.labels,
@@ -91,6 +98,7 @@ pub fn run_settings(args: &synth_cmd::Args, file: &ContractFile) -> anyhow::Resu
             delta2_norm: args.delta2_norm,
             conventions,
             memory_limit_gib: args.memory_limit_gib,
+            precision: gmdp_core::Precision::F64,
         },
         initial,
         stopping,
@@ -293,6 +301,7 @@ pub fn run_chain(args: &synth_cmd::Args, file: &ContractFile) -> anyhow::Result<
         "scenario": file.name,
         "kind": "contract",
         "model_file": file.origin,
+        "precision": "f64",
         "gridding": settings.gridding.name(),
         "labels": labels,
         "eps": settings.epsilon,
