@@ -19,19 +19,21 @@ use serde_json::{Value, json};
 
 use crate::common::bad_input;
 
-/// The one-line refusal of a failed inclusion.
+/// The one-line refusal of a failed inclusion: the file, the line of its `[adversary]`
+/// table, and the counterexample.
 pub fn inclusion_failure(file: &ContractFile, verdict: &Inclusion) -> Option<String> {
     let case = &file.case;
+    let at = match file.text.lines().position(|l| l.trim_start().starts_with("[adversary]")) {
+        Some(i) => format!("{}:{}", file.origin, i + 1),
+        None => file.origin.clone(),
+    };
     match verdict {
         Inclusion::Holds { .. } => None,
-        Inclusion::Fails { counterexample, .. } => Some(format!(
-            "{}: adversary: {}",
-            file.origin,
-            describe_counterexample(case, counterexample)
-        )),
+        Inclusion::Fails { counterexample, .. } => {
+            Some(format!("{at}: adversary: {}", describe_counterexample(case, counterexample)))
+        }
         Inclusion::Unproved { reason, .. } => Some(format!(
-            "{}: adversary: the behavioural inclusion S(N) ⊒ E is not proved: {reason}",
-            file.origin
+            "{at}: adversary: the behavioural inclusion S(N) ⊒ E is not proved: {reason}"
         )),
     }
 }

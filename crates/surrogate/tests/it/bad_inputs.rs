@@ -1485,12 +1485,12 @@ fn contract_cases() -> Vec<Case> {
         Case {
             what: "contract: the witness leaves the hidden box",
             input: edit("box = [[-0.05, 0.05], [-0.05, 0.05]]", "box = [[-0.04, 0.04], [-0.05, 0.05]]", SYNTH_C, false),
-            expect: &["adversary", "inclusion S(N) ⊒ E fails", "witness", "beta ="],
+            expect: &["adversary", "inclusion S(N) ⊒ E fails", "witness", "beta =", "η* = (eta_beta", ".toml:73: adversary"],
         },
         Case {
             what: "contract: an adversary that does not cover E",
             input: edit(fam, "\"tau*v_S*cos(eta_beta)\"", SYNTH_C, false),
-            expect: &["adversary", "inclusion S(N) ⊒ E fails", "(b) dynamics", "x^E:"],
+            expect: &["adversary", "inclusion S(N) ⊒ E fails", "(b) dynamics", "x^E:", "component 1", ".toml:73: adversary"],
         },
         Case {
             what: "contract: unknown proposition in the formula",
