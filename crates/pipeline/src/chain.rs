@@ -670,7 +670,7 @@ pub fn monte_carlo<C: Controller>(
 }
 
 /// Lifts the parts of δ to the cells of `grid` as a [`GridCellDelta`]:
-/// `δ(x̂, û) = δ₃ + δ₁(û) + sup { δ₂(x, û′) : x ∈ B(x̂), û′ ∈ U }`.
+/// `δ(x̂, û) = δ₃ + δ₁(û) + max_{û′} sup { δ₂(x, û′) : x ∈ B(x̂) }` over the gridded inputs `û′`.
 ///
 /// δ₂ is a field over the continuous proxy state and is evaluated where the chain of relations
 /// evaluates it: at the nominal proxy state `x` related to the cell centre `x̂` by the gridding
@@ -704,7 +704,7 @@ pub fn lift_delta(
                 "the gridding relation's D is not positive definite (D⁻¹[{i}][{i}] = {v})"
             )));
         }
-        reach.push((eps3 * v.sqrt()).max(0.5 * grid.widths()[i]));
+        reach.push((eps3 * v.sqrt()).next_up().max(0.5 * grid.widths()[i]));
     }
     let domain = grid.domain();
     let counts: Vec<usize> = delta2_axes.iter().map(|&a| grid.counts()[a]).collect();
@@ -735,7 +735,7 @@ pub fn lift_delta(
     // δ₂ that reads no state axis is one number (the supremum over the domain): it joins the
     // constant part, rounded up.
     let (constant, table) = if delta2_axes.is_empty() {
-        (relations::bounds::add_up(delta3, table[0]), Vec::new())
+        (relations::bounds::add_up(delta3, table[0]).min(1.0), Vec::new())
     } else {
         (delta3, table)
     };

@@ -251,6 +251,22 @@ impl AmbiguityCompensation {
         &self.offsets
     }
 
+    /// The state axes the bound reads: the canonical offsets' when their coefficients are
+    /// exact (then they are the bound's expressions), else the raw offsets' (the bound falls
+    /// back to them).
+    pub fn state_axes(&self) -> Vec<usize> {
+        let mut axes = std::collections::BTreeSet::new();
+        let mut add = |vars: std::collections::BTreeSet<Var>| {
+            axes.extend(vars.into_iter().filter(|v| v.slot == Slot::State).map(|v| v.idx()));
+        };
+        if self.exact {
+            self.offsets.iter().for_each(|p| add(p.vars()));
+        } else {
+            self.raw_offsets.iter().for_each(|e| add(e.vars()));
+        }
+        axes.into_iter().collect()
+    }
+
     /// The norm.
     pub fn norm(&self) -> DeltaNorm {
         self.norm

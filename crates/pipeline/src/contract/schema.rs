@@ -1044,6 +1044,7 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
 
     // ---- regions, spec, settings, initial states
     let mut regions = Vec::new();
+    let mut domain_regions = Vec::new();
     let mut seen = BTreeSet::new();
     for (i, r) in raw.regions.get_ref().iter().enumerate() {
         let span = r.span();
@@ -1069,6 +1070,9 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
                 ));
             }
         };
+        if r.domain {
+            domain_regions.push(regions.len());
+        }
         regions.push((name.clone(), b));
     }
     if regions.is_empty() {
@@ -1080,13 +1084,36 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
     }
     let formula = raw.spec.get_ref().formula.get_ref().clone();
     let props: Vec<String> = regions.iter().map(|(n, _)| n.clone()).collect();
-    synth::Dfa::from_formula_text(&formula, &props).map_err(|e| {
+    let dfa = synth::Dfa::from_formula_text(&formula, &props).map_err(|e| {
         cx.err(
             &raw.spec.get_ref().formula.span(),
             "spec.formula",
             format!("'{}': {e}", abbreviate(&formula)),
         )
     })?;
+    // The relations are proved on X^A × X^E only (δ₁ over A's box, the witness range and E's
+    // well-definedness for observations in X^A): an undecided run must not continue once the
+    // proxy leaves its domain. The formula must therefore fail (or be already satisfied) on
+    // every letter without the domain region, from every reachable undecided state.
+    if domain_regions.is_empty() {
+        return Err(cx.err(
+            &raw.regions.span(),
+            "regions",
+            "no region with domain = true: the formula must fail when the proxy leaves its domain, where the relations are proved (add [[regions]] name = \"safe\" domain = true and keep it in the formula)",
+        ));
+    }
+    if let Some(q) = leaves_domain_undecided(&dfa, &domain_regions) {
+        return Err(cx.err(
+            &raw.spec.get_ref().formula.span(),
+            "spec.formula",
+            format!(
+                "'{}': from DFA state {q} a letter without '{}' leaves the specification undecided; the relations are proved on the proxy's domain only, so the formula must fail there (write it as ({} & …) U …)",
+                abbreviate(&formula),
+                regions[domain_regions[0]].0,
+                regions[domain_regions[0]].0
+            ),
+        ));
+    }
     let abs = raw.abstraction.get_ref();
     check_len(&cx, &abs.cells.span(), "abstraction.cells", abs.cells.get_ref().len(), n_p)?;
     let mut cells = Vec::new();
@@ -1132,6 +1159,23 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<ContractFile, ModelFileE
             &format!("initial_states[{i}].environment"),
             s.environment.get_ref(),
         )?;
+        for (part, values, b) in
+            [("agent", s.agent.get_ref(), &xa), ("environment", s.environment.get_ref(), &xe)]
+        {
+            for (k, v) in values.iter().enumerate() {
+                let (lo, hi) = b.interval(k);
+                if !(lo <= *v && *v <= hi) {
+                    let span = if part == "agent" { s.agent.span() } else { s.environment.span() };
+                    return Err(cx.err(
+                        &span,
+                        format!("initial_states[{i}].{part}[{k}]"),
+                        format!(
+                            "{v} lies outside the {part}'s state box [{lo}, {hi}]: the relations are proved on X^A × X^E only"
+                        ),
+                    ));
+                }
+            }
+        }
         initial_states.push(ContractInitial {
             name: s.name.clone(),
             agent: s.agent.get_ref().clone(),
@@ -1310,4 +1354,32 @@ fn input_grid(u: &AxisBox, per_axis: &[usize]) -> Result<InputGrid, String> {
         }
     }
     InputGrid::from_points(u.dim(), points).map_err(|e| e.to_string())
+}
+
+/// The first reachable undecided DFA state from which a letter without every domain region
+/// leads to a state that is neither a sink nor accepting (`None`: the formula fails, or is
+/// already satisfied, whenever the proxy leaves its domain).
+fn leaves_domain_undecided(dfa: &synth::Dfa, domain_bits: &[usize]) -> Option<usize> {
+    use synth::StateKind;
+    let mut seen = vec![false; dfa.n_states()];
+    let mut stack = vec![dfa.initial()];
+    seen[dfa.initial().index()] = true;
+    while let Some(q) = stack.pop() {
+        if dfa.kind(q) != StateKind::Active {
+            continue;
+        }
+        for a in 0..dfa.n_letters() {
+            let letter = a as gmdp_core::Letter;
+            let next = dfa.next(q, letter);
+            let in_domain = domain_bits.iter().all(|&b| letter & (1 << b) != 0);
+            if !in_domain && dfa.kind(next) == StateKind::Active {
+                return Some(q.index());
+            }
+            if !seen[next.index()] {
+                seen[next.index()] = true;
+                stack.push(next);
+            }
+        }
+    }
+    None
 }

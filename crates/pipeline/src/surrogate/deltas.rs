@@ -171,15 +171,8 @@ pub fn proxy_family_exprs(case: &SurrogateCase) -> Result<Vec<Expr>> {
     Ok(out)
 }
 
-/// The proxy axes the δ₂ offsets read (the axes δ₂ is tabulated over when lifted to cells).
+/// The proxy axes the δ₂ bound reads (the axes δ₂ is tabulated over when lifted to cells;
+/// [`AmbiguityCompensation::state_axes`]).
 pub fn offset_axes(field: &AmbiguityCompensation) -> Vec<usize> {
-    let mut axes = std::collections::BTreeSet::new();
-    for p in field.offsets() {
-        for v in p.vars() {
-            if v.slot == Slot::State {
-                axes.insert(v.idx());
-            }
-        }
-    }
-    axes.into_iter().collect()
+    field.state_axes()
 }

@@ -234,6 +234,15 @@ pub fn run_chain(args: &synth_cmd::Args, file: &ContractFile) -> anyhow::Result<
     if let Err(e) = &contract {
         voids.push(format!("Theorem 1 does not compose the relations: {e}"));
     }
+    if settings.delta == DeltaSource::Computed {
+        let field = case.delta2_field(settings.delta2_norm, None)?;
+        if !settings.delta2_norm.is_sound_for(field.cov()) {
+            voids.push(format!(
+                "δ₂ with the {} norm is not Theorem 2's bound for this noise covariance (use --delta2-norm mahalanobis)",
+                settings.delta2_norm.as_str()
+            ));
+        }
+    }
     let coupled = prepared.coupling_a_bar.is_some();
     if conv.refinement == RefinementKind::Coupled && !coupled {
         voids.push(

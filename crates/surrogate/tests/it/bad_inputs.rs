@@ -1523,6 +1523,26 @@ fn contract_cases() -> Vec<Case> {
             expect: &["format", "unsupported format 3"],
         },
         Case {
+            what: "contract: an initial state outside X^A",
+            input: edit("agent = [0.0, 2.960, 1.387]", "agent = [0.2, 2.960, 1.387]", CHECK_C, true),
+            expect: &["initial_states[0].agent[0]", "outside the agent's state box"],
+        },
+        Case {
+            what: "contract: an initial state outside X^E",
+            input: edit("environment = [0.0, 0.0, 0.0, 2.296, 0.014, 0.0]", "environment = [0.0, 0.0, 0.0, 4.0, 0.014, 0.0]", CHECK_C, true),
+            expect: &["initial_states[0].environment[3]", "outside the environment's state box"],
+        },
+        Case {
+            what: "contract: a formula that goes on outside the domain",
+            input: edit("(safe & !collision) U target", "!collision U target", CHECK_C, true),
+            expect: &["spec.formula", "leaves the specification undecided", "(safe & …) U …"],
+        },
+        Case {
+            what: "contract: no domain region",
+            input: edit("name = \"safe\"\ndomain = true", "name = \"safe\"\nbox = [[0.0, 3.0], [0.0, 3.5], [0.75, 3.75], [0.0, 5.5]]", CHECK_C, false),
+            expect: &["regions", "no region with domain = true"],
+        },
+        Case {
             what: "situations: probabilities above 1",
             input: Bytes {
                 bytes: b"format = 2\nkind = \"situations\"\nname = \"x\"\n[[situations]]\nname = \"a\"\nmodel = \"a.toml\"\nprobability = 0.7\n[[situations]]\nname = \"b\"\nmodel = \"b.toml\"\nprobability = 0.6\n",

@@ -53,9 +53,13 @@ fn a_contract_file_synthesises_saves_and_simulates_with_a_guarantee() {
     // Without the folder's model: a contract controller needs its file.
     let out = run(&["simulate", "--controller", &format!("policy:{}", s(&ctrl)), "--runs", "3"]);
     assert_eq!(out.status.code(), Some(2));
-    // A hand-set δ is NOT A GUARANTEE.
+    // A hand-set δ, or δ₂ in a norm that is not Theorem 2's for this covariance, is NOT A
+    // GUARANTEE.
     let v = json(&run(&["synth", "--model", s(&f), "--delta", "const:0", "--json"]));
     assert_eq!(v["guarantee"], false);
+    let v = json(&run(&["synth", "--model", s(&f), "--delta2-norm", "euclidean", "--json"]));
+    assert_eq!(v["guarantee"], false, "{v}");
+    assert!(v["not_a_guarantee"].to_string().contains("euclidean"), "{v}");
 }
 
 #[test]
