@@ -42,7 +42,7 @@ pub struct Args {
     /// Memory limit of each synthesis, in GiB.
     #[arg(long, default_value = "8", value_parser = common::parse_gib, allow_hyphen_values = true)]
     pub memory_limit_gib: f64,
-    /// Save each situation's controller into DIR/<situation name>.
+    /// Save each situation's controller into `DIR/NAME` (NAME: the situation's name).
     #[arg(long)]
     pub save: Option<PathBuf>,
     /// Replace existing saved controllers.
