@@ -170,3 +170,17 @@ pub(crate) fn select_x0(file: &ContractFile, text: Option<&str>) -> anyhow::Resu
         }
     }
 }
+
+/// The reason a δ₂ norm voids the guarantee: it is not Theorem 2's bound for the proxy's
+/// noise covariance `cov` (only the Mahalanobis norm is in general).
+pub(crate) fn delta2_norm_void(
+    norm: relations::DeltaNorm,
+    cov: &gmdp_core::Covariance,
+) -> Option<String> {
+    (!norm.is_sound_for(cov)).then(|| {
+        format!(
+            "δ₂ with the {} norm is not Theorem 2's bound for this noise covariance (use --delta2-norm mahalanobis)",
+            norm.as_str()
+        )
+    })
+}

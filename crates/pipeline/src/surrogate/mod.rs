@@ -204,15 +204,7 @@ impl SurrogateCase {
 
     /// The letter of a proxy point or concrete output `y = (F x^A, P x^E)` (closed boxes).
     pub fn output_letter(&self, y: &[f64], propositions: &[String]) -> Letter {
-        let mut letter = 0;
-        for (bit, name) in propositions.iter().enumerate() {
-            if let Some((_, b)) = self.regions.iter().find(|(n, _)| n == name)
-                && b.contains(y)
-            {
-                letter |= 1 << bit;
-            }
-        }
-        letter
+        letter_of(&self.regions, y, propositions)
     }
 
     /// The nominal proxy as the chain's [`LinearSystem`]: `A`, `B`, the offset, `B_w =
@@ -598,17 +590,21 @@ pub fn output_labelling(
 ) -> Arc<synth::OutputLabelling> {
     let regions = case.regions.clone();
     let propositions = propositions.to_vec();
-    Arc::new(move |y: &[f64]| {
-        let mut letter = 0;
-        for (bit, name) in propositions.iter().enumerate() {
-            if let Some((_, b)) = regions.iter().find(|(n, _)| n == name)
-                && b.contains(y)
-            {
-                letter |= 1 << bit;
-            }
+    Arc::new(move |y: &[f64]| letter_of(&regions, y, &propositions))
+}
+
+/// The letter of `y` over `propositions`: bit `k` set when `y` lies in the (closed) region
+/// named by proposition `k`.
+fn letter_of(regions: &[(String, AxisBox)], y: &[f64], propositions: &[String]) -> Letter {
+    let mut letter = 0;
+    for (bit, name) in propositions.iter().enumerate() {
+        if let Some((_, b)) = regions.iter().find(|(n, _)| n == name)
+            && b.contains(y)
+        {
+            letter |= 1 << bit;
         }
-        letter
-    })
+    }
+    letter
 }
 
 /// Step 6: the refined controller of `A × E`: the concrete state maps to `(F x^A, P x^E)`,

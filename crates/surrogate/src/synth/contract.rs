@@ -236,12 +236,7 @@ pub fn run_chain(args: &synth_cmd::Args, file: &ContractFile) -> anyhow::Result<
     }
     if settings.delta == DeltaSource::Computed {
         let field = case.delta2_field(settings.delta2_norm, None)?;
-        if !settings.delta2_norm.is_sound_for(field.cov()) {
-            voids.push(format!(
-                "δ₂ with the {} norm is not Theorem 2's bound for this noise covariance (use --delta2-norm mahalanobis)",
-                settings.delta2_norm.as_str()
-            ));
-        }
+        voids.extend(crate::contract::delta2_norm_void(settings.delta2_norm, field.cov()));
     }
     let coupled = prepared.coupling_a_bar.is_some();
     if conv.refinement == RefinementKind::Coupled && !coupled {

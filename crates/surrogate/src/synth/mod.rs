@@ -854,12 +854,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     }
     if delta_choice == DeltaSource::Computed {
         let field = scenarios::intersection::deltas::delta2_field(case, args.delta2_norm, None)?;
-        if !args.delta2_norm.is_sound_for(field.cov()) {
-            voids.push(format!(
-                "δ₂ with the {} norm is not Theorem 2's bound for this noise covariance (use --delta2-norm mahalanobis)",
-                args.delta2_norm.as_str()
-            ));
-        }
+        voids.extend(crate::contract::delta2_norm_void(args.delta2_norm, field.cov()));
     }
     let coupled = prepared.coupling_a_bar.is_some();
     if conv.refinement == RefinementKind::Coupled && !coupled {
