@@ -9,6 +9,17 @@ use rayon::prelude::*;
 /// Uses AVX-512 or AVX2+FMA when the CPU has them (runtime detection), with enough independent
 /// accumulators to hide the FMA latency; falls back to scalar `mul_add`.
 pub fn peak_fma_gflops(threads: usize) -> f64 {
+    peak_of(threads, fma_kernel)
+}
+
+/// Peak single-precision FMA throughput in GFlop/s (2 flops per FMA, twice the lanes of
+/// [`peak_fma_gflops`] per register) on `threads` threads, measured the same way.
+pub fn peak_fma_gflops_f32(threads: usize) -> f64 {
+    peak_of(threads, fma_kernel_f32)
+}
+
+/// The best rate of `kernel` (returns its flops) over five timed runs on `threads` threads.
+fn peak_of(threads: usize, kernel: fn(u64, f64) -> u64) -> f64 {
     let iters: u64 = 20_000_000;
     // One OS thread per kernel, released together by a barrier; each records its own start
     // and end, and the rate is the flops over the span from the first start to the last end.
@@ -26,7 +37,7 @@ pub fn peak_fma_gflops(threads: usize) -> f64 {
                     s.spawn(move || {
                         barrier.wait();
                         let start = Instant::now();
-                        let flops = fma_kernel(iters, t as f64 * 1e-9);
+                        let flops = kernel(iters, t as f64 * 1e-9);
                         (flops, start, Instant::now())
                     })
                 })
@@ -90,6 +101,31 @@ fn fma_kernel(iters: u64, seed: f64) -> u64 {
     iters * 8 * 2
 }
 
+/// [`fma_kernel`] in f32; returns the number of flops performed.
+fn fma_kernel_f32(iters: u64, seed: f64) -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked just above).
+            return unsafe { x86::fma512_ps(iters, seed as f32) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+            return unsafe { x86::fma256_ps(iters, seed as f32) };
+        }
+    }
+    let mut acc = [seed as f32; 8];
+    let (a, b) = (0.999_999_9f32, 1e-9f32);
+    for _ in 0..iters {
+        for x in acc.iter_mut() {
+            *x = x.mul_add(a, b);
+        }
+    }
+    std::hint::black_box(acc);
+    iters * 8 * 2
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::*;
@@ -120,6 +156,34 @@ mod x86 {
         }
         std::hint::black_box(acc);
         iters * 12 * 8 * 2
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn fma256_ps(iters: u64, seed: f32) -> u64 {
+        let a = _mm256_set1_ps(0.999_999_9);
+        let b = _mm256_set1_ps(1e-9);
+        let mut acc = [_mm256_set1_ps(seed); 12];
+        for _ in 0..iters {
+            for x in acc.iter_mut() {
+                *x = _mm256_fmadd_ps(*x, a, b);
+            }
+        }
+        std::hint::black_box(acc);
+        iters * 12 * 8 * 2
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn fma512_ps(iters: u64, seed: f32) -> u64 {
+        let a = _mm512_set1_ps(0.999_999_9);
+        let b = _mm512_set1_ps(1e-9);
+        let mut acc = [_mm512_set1_ps(seed); 12];
+        for _ in 0..iters {
+            for x in acc.iter_mut() {
+                *x = _mm512_fmadd_ps(*x, a, b);
+            }
+        }
+        std::hint::black_box(acc);
+        iters * 12 * 16 * 2
     }
 }
 

@@ -6,10 +6,10 @@
 //!                   [--precision-only] [--out DIR]
 //! ```
 //!
-//! - always (and alone with `--precision-only`): f32 against f64 on the same intersection
-//!   grid ([`PRECISION_GRID`], [`PRECISION_SWEEPS`] sweeps with the upper bound, each in its
-//!   own process): seconds per sweep and their ratio, peak RSS against the estimate, and the
-//!   bounds at both x₀ with their differences;
+//! - always (and alone with `--precision-only`): f32 against f64, each run in its own
+//!   process: on the paper grid to convergence, alternated twice (seconds per sweep and their
+//!   ratio, peak RSS and its ratio, the bounds at both x₀), the peak RSS against the estimate
+//!   on [`MEMORY_SHAPES`], and both bounds on [`PRECISION_GRID`] ([`PRECISION_SWEEPS`] sweeps);
 //! - always: the criterion suite of one backup (`cargo bench -p abstraction --bench backup`;
 //!   medians and 95 % intervals from criterion's `estimates.json`), the machine roofline, the
 //!   backup-scaling table (both operators, 10⁶ … 3.3·10⁸ cells with the paper grid's agent
@@ -50,11 +50,16 @@ const SCALING: &[[usize; 4]] = &[
 /// The paper-size grid.
 const PAPER: &str = "125,105,125,200";
 
-/// The grid of the f32-against-f64 comparison (8.4·10⁶ cells: a few seconds per run).
+/// The grid of the f32-against-f64 comparison of both bounds (8.4·10⁶ cells: a few seconds
+/// per run).
 const PRECISION_GRID: &str = "50,42,50,80";
 
 /// Sweeps of each run of the f32-against-f64 comparison.
 const PRECISION_SWEEPS: &str = "20";
+
+/// The grids on which the f32-against-f64 comparison checks the peak RSS against the
+/// estimate (8.4·10⁶, 2·10⁷ and 8.6·10⁷ cells; the paper grid's runs add 3.3·10⁸).
+const MEMORY_SHAPES: [&str; 3] = ["50,42,50,80", "62,52,62,100", "90,76,90,140"];
 
 /// A model exported for Storm.
 struct StormCase {
@@ -728,80 +733,175 @@ pub(crate) fn run(args: &[String]) -> Result {
     Ok(())
 }
 
-/// f32 against f64: one `bench_large synth` per precision on [`PRECISION_GRID`] (its own
-/// process, so the peak RSS is its own), seconds per sweep, peak RSS against the estimate,
-/// and the bounds at both x₀.
+/// One `bench_large synth` run of the precision comparison: what its two JSON lines say.
+struct PrecisionRun {
+    precision: &'static str,
+    cells: &'static str,
+    sweeps: f64,
+    per_sweep: f64,
+    peak: f64,
+    estimate: f64,
+    peak_estimate: f64,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+}
+
+/// Runs `bench_large synth` on `cells` in `precision` with `extra` arguments (its own
+/// process, so the peak RSS is its own).
+fn precision_run(
+    large: &Path,
+    cells: &'static str,
+    precision: &'static str,
+    extra: &[&str],
+    records: &mut Vec<Record>,
+) -> Result<PrecisionRun> {
+    let mut args = vec!["synth", "--cells", cells, "--reading", "variance", "--gridding", "exact"];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["--precision", precision]);
+    let rec = capture("bench_large synth --precision", Command::new(large).args(&args))?;
+    let synth_line = rec.lines.first().cloned().unwrap_or_default();
+    let bench_line = rec.lines.last().cloned().unwrap_or_default();
+    let list = |key: &str| -> Vec<f64> {
+        let pat = format!("\"{key}\":[");
+        synth_line
+            .find(&pat)
+            .map(|at| {
+                let rest = &synth_line[at + pat.len()..];
+                rest[..rest.find(']').unwrap_or(0)]
+                    .split(',')
+                    .map(|x| x.trim().parse().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    // With the upper bound both bounds are iterated, the same sweep count each.
+    let bounds = if extra.contains(&"--upper-bound") { 2.0 } else { 1.0 };
+    let sweeps = num(&synth_line, "sweeps").unwrap_or(f64::NAN);
+    let run = PrecisionRun {
+        precision,
+        cells,
+        sweeps,
+        per_sweep: num(&synth_line, "synth_s").unwrap_or(f64::NAN) / (sweeps * bounds),
+        peak: num(&bench_line, "peak_rss_bytes").unwrap_or(f64::NAN),
+        estimate: num(&synth_line, "memory_bytes").unwrap_or(f64::NAN),
+        peak_estimate: num(&synth_line, "memory_peak_estimate_bytes").unwrap_or(f64::NAN),
+        lower: list("p_robust"),
+        upper: list("p_upper"),
+    };
+    records.push(rec);
+    Ok(run)
+}
+
+/// f32 against f64, each run in its own `bench_large synth` process: on the paper grid to
+/// convergence, f64 and f32 alternated twice (seconds per sweep, peak RSS, bounds); the peak
+/// RSS against the estimate on [`MEMORY_SHAPES`] (two sweeps each); both bounds on
+/// [`PRECISION_GRID`] ([`PRECISION_SWEEPS`] sweeps of each).
 fn precision_section(large: &Path, md: &mut String, records: &mut Vec<Record>) -> Result {
-    let mut rows = Vec::new();
-    for precision in ["f64", "f32"] {
-        let rec = capture(
-            "bench_large synth --precision",
-            Command::new(large).args([
-                "synth",
-                "--cells",
-                PRECISION_GRID,
-                "--reading",
-                "variance",
-                "--gridding",
-                "exact",
-                "--sweeps",
-                PRECISION_SWEEPS,
-                "--upper-bound",
-                "--precision",
-                precision,
-            ]),
-        )?;
-        let synth_line = rec.lines.first().cloned().unwrap_or_default();
-        let bench_line = rec.lines.last().cloned().unwrap_or_default();
-        let list = |key: &str| -> Vec<f64> {
-            let pat = format!("\"{key}\":[");
-            synth_line
-                .find(&pat)
-                .map(|at| {
-                    let rest = &synth_line[at + pat.len()..];
-                    rest[..rest.find(']').unwrap_or(0)]
-                        .split(',')
-                        .map(|x| x.trim().parse().unwrap_or(f64::NAN))
-                        .collect()
-                })
-                .unwrap_or_default()
-        };
-        // Both bounds are iterated: the lower and the upper run the same sweep count.
-        let sweeps = num(&synth_line, "sweeps").unwrap_or(f64::NAN) * 2.0;
-        rows.push((
-            precision,
-            num(&synth_line, "synth_s").unwrap_or(f64::NAN) / sweeps,
-            num(&bench_line, "peak_rss_bytes").unwrap_or(f64::NAN),
-            num(&synth_line, "memory_bytes").unwrap_or(f64::NAN),
-            list("p_robust"),
-            list("p_upper"),
-        ));
-        records.push(rec);
+    let mut paper = Vec::new();
+    for _ in 0..2 {
+        for precision in ["f64", "f32"] {
+            paper.push(precision_run(large, PAPER, precision, &[], records)?);
+        }
     }
     let _ = writeln!(
         md,
-        "## f32 against f64 on {PRECISION_GRID} (`bench_large synth --precision`, {PRECISION_SWEEPS} sweeps of each bound)\n\n\
-         | precision | s per sweep | peak RSS GiB | estimate GiB (beyond the labelling) | p_robust (x₀¹, x₀²) | p_upper (x₀¹, x₀²) |\n|---|---|---|---|---|---|"
+        "## f32 against f64 on the paper grid {PAPER} (`bench_large synth --precision`, lower bound to convergence, alternated twice)\n\n\
+         | precision | sweeps | s per sweep | peak RSS GiB | peak estimate GiB | peak / estimate | p_robust (x₀¹, x₀²) |\n|---|---|---|---|---|---|---|"
     );
-    for (p, per_sweep, rss, est, lo, up) in &rows {
+    for r in &paper {
         let _ = writeln!(
             md,
-            "| {p} | {per_sweep:.3} | {} | {} | {lo:?} | {up:?} |",
-            gib(Some(*rss)),
-            gib(Some(*est))
+            "| {} | {} | {:.2} | {} | {} | {:.3} | {:?} |",
+            r.precision,
+            r.sweeps,
+            r.per_sweep,
+            gib(Some(r.peak)),
+            gib(Some(r.peak_estimate)),
+            r.peak / r.peak_estimate,
+            r.lower
         );
     }
-    if let [a, b] = &rows[..] {
+    let best = |p: &str, f: &dyn Fn(&PrecisionRun) -> f64| {
+        paper.iter().filter(|r| r.precision == p).map(f).fold(f64::INFINITY, f64::min)
+    };
+    let (t64, t32) = (best("f64", &|r| r.per_sweep), best("f32", &|r| r.per_sweep));
+    let (m64, m32) = (best("f64", &|r| r.peak), best("f32", &|r| r.peak));
+    let gap = |i: usize| {
+        let (a, b) = (&paper[0].lower, &paper[1].lower);
+        a.get(i).zip(b.get(i)).map_or(f64::NAN, |(x, y)| x - y)
+    };
+    let _ = writeln!(
+        md,
+        "\nf64 / f32 time per sweep (best run of each): **{:.2}×**; peak RSS f32 / f64: **{:.3}**; lower bound f64 − f32 at x₀¹, x₀²: {:.2e}, {:.2e}.\n",
+        t64 / t32,
+        m32 / m64,
+        gap(0),
+        gap(1),
+    );
+    let _ = writeln!(
+        md,
+        "### Peak RSS against the estimate (`memory_peak_estimate_bytes`: the resident set when the synthesis is checked plus `memory_bytes`), two sweeps\n\n\
+         | cells | precision | estimate beyond the labelling MiB | peak estimate MiB | peak RSS MiB | peak / estimate |\n|---|---|---|---|---|---|"
+    );
+    let mib = |b: f64| b / (1u64 << 20) as f64;
+    for cells in MEMORY_SHAPES {
+        for precision in ["f64", "f32"] {
+            let r = precision_run(large, cells, precision, &["--sweeps", "2"], records)?;
+            let _ = writeln!(
+                md,
+                "| {} | {} | {:.1} | {:.1} | {:.1} | {:.3} |",
+                r.cells,
+                r.precision,
+                mib(r.estimate),
+                mib(r.peak_estimate),
+                mib(r.peak),
+                r.peak / r.peak_estimate
+            );
+        }
+    }
+    for r in paper.iter().take(2) {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.3} |",
+            r.cells,
+            r.precision,
+            mib(r.estimate),
+            mib(r.peak_estimate),
+            mib(r.peak),
+            r.peak / r.peak_estimate
+        );
+    }
+    let mut both = Vec::new();
+    for precision in ["f64", "f32"] {
+        both.push(precision_run(
+            large,
+            PRECISION_GRID,
+            precision,
+            &["--sweeps", PRECISION_SWEEPS, "--upper-bound"],
+            records,
+        )?);
+    }
+    let _ = writeln!(
+        md,
+        "\n### Both bounds on {PRECISION_GRID} ({PRECISION_SWEEPS} sweeps of each)\n\n\
+         | precision | s per sweep | p_robust (x₀¹, x₀²) | p_upper (x₀¹, x₀²) |\n|---|---|---|---|"
+    );
+    for r in &both {
+        let _ = writeln!(
+            md,
+            "| {} | {:.3} | {:?} | {:?} |",
+            r.precision, r.per_sweep, r.lower, r.upper
+        );
+    }
+    if let [a, b] = &both[..] {
         let diff = |x: &[f64], y: &[f64]| -> Vec<String> {
             x.iter().zip(y).map(|(u, v)| format!("{:.2e}", u - v)).collect()
         };
         let _ = writeln!(
             md,
-            "\nf64 / f32 time per sweep: **{:.2}×**; peak RSS f32 / f64: **{:.2}**; lower bound f64 − f32 at x₀: {:?}; upper bound f32 − f64: {:?}.\n",
-            a.1 / b.1,
-            b.2 / a.2,
-            diff(&a.4, &b.4),
-            diff(&b.5, &a.5),
+            "\nLower bound f64 − f32 at x₀: {:?}; upper bound f32 − f64: {:?} (f32 stays on the safe side when both are ≥ 0).\n",
+            diff(&a.lower, &b.lower),
+            diff(&b.upper, &a.upper),
         );
     }
     Ok(())

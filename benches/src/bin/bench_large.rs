@@ -120,6 +120,7 @@ fn roofline() -> Value {
         "threads": t,
         "peak_fma_gflops_1t": benches::roofline::peak_fma_gflops(1),
         "peak_fma_gflops": benches::roofline::peak_fma_gflops(t),
+        "peak_fma_gflops_f32": benches::roofline::peak_fma_gflops_f32(t),
         "gemm_gflops": benches::roofline::gemm_gflops(t, 2048),
         "stream_triad_gbs": benches::roofline::stream_triad_gbs(t, 512),
         "copy_gbs_1t": benches::roofline::copy_gbs(512),
@@ -132,6 +133,45 @@ fn stats(times: &mut [f64]) -> (f64, f64, f64) {
     let n = times.len();
     let med = if n % 2 == 1 { times[n / 2] } else { 0.5 * (times[n / 2 - 1] + times[n / 2]) };
     (med, times[0], times[n - 1])
+}
+
+/// The operator of a backup bench in its precision.
+enum Op {
+    F64(Box<dyn BellmanOperator<f64>>),
+    F32(Box<dyn BellmanOperator<f32>>),
+}
+
+/// `reps` timed in-place backups after one warm-up (W reset before each): the wall times and
+/// the CPU seconds of the timed ones.
+fn time_backups<R: gmdp_core::Real>(op: &dyn BellmanOperator<R>, reps: usize) -> (Vec<f64>, f64) {
+    let n = op.n_states();
+    let w0: Vec<R> =
+        (0..n).map(|i| R::from_f64_down(((i * 7919) % 1000) as f64 / 1000.0)).collect();
+    let mut w = w0.clone();
+    let mut argmax = vec![0u16; n];
+    let delta = ConstCellDelta(0.01);
+    let mut times = Vec::with_capacity(reps);
+    let mut cpu = 0.0;
+    for rep in 0..=reps {
+        w.copy_from_slice(&w0);
+        let c0 = cpu_seconds();
+        let t = Instant::now();
+        op.backup_in_place(&mut w, R::ZERO, &delta, Par::Rayon, Some(&mut argmax));
+        let s = t.elapsed().as_secs_f64();
+        if rep > 0 {
+            times.push(s);
+            cpu += cpu_seconds() - c0;
+        }
+    }
+    std::hint::black_box(&w);
+    (times, cpu)
+}
+
+/// Records the peak the fractions of a backup row are taken against.
+fn obj_peak(v: &mut Value, peak: f64) {
+    if let Some(obj) = v.as_object_mut() {
+        obj.insert("fma_peak_reference_gflops".into(), json!(peak));
+    }
 }
 
 fn backup(args: &[String]) -> anyhow::Result<Value> {
@@ -151,45 +191,56 @@ fn backup(args: &[String]) -> anyhow::Result<Value> {
         config.block_width = bw.parse().context("--block-width")?;
     }
     let d = counts.len() as f64;
-    let (op, flops, estimate, g): (Box<dyn BellmanOperator>, f64, u64, usize) = match mode {
-        "exact" => {
+    let f32_route = match opt(args, "--precision").unwrap_or("f64") {
+        "f64" => false,
+        "f32" => true,
+        other => bail!("--precision: expected f64 or f32, got '{other}'"),
+    };
+    let (op, flops, estimate, g): (Op, f64, u64, usize) = match (mode, f32_route) {
+        ("exact", false) => {
             let est = ExactOperator::memory_estimate(&model, &config)?.total();
             let op = ExactOperator::new(model, &config)?;
             let (f, g) = (op.flops_per_backup(), op.input_dependent_axes());
-            (Box::new(op), f, est, g)
+            (Op::F64(Box::new(op)), f, est, g)
         }
-        "compatible" => {
+        ("exact", true) => {
+            let est = ExactOperator::<f32>::memory_estimate_in(&model, &config)?.total();
+            let op = ExactOperator::<f32>::new_in(model, &config)?;
+            let (f, g) = (op.flops_per_backup(), op.input_dependent_axes());
+            (Op::F32(Box::new(op)), f, est, g)
+        }
+        ("compatible", false) => {
             let est = CompatibleOperator::memory_estimate(&model).total();
             let op = CompatibleOperator::new(model, 1e-6, &config)?;
             let f = op.flops_per_backup();
-            (Box::new(op), f, est, 0)
+            (Op::F64(Box::new(op)), f, est, 0)
         }
-        other => bail!("--gridding: expected exact or compatible, got '{other}'"),
+        ("compatible", true) => {
+            let est = CompatibleOperator::<f32>::memory_estimate_in(&model).total();
+            let op = CompatibleOperator::<f32>::new_in(model, 1e-6, &config)?;
+            let f = op.flops_per_backup();
+            (Op::F32(Box::new(op)), f, est, 0)
+        }
+        (other, _) => bail!("--gridding: expected exact or compatible, got '{other}'"),
     };
     let build_s = t_build.elapsed().as_secs_f64();
-    let n = op.n_states();
-    // Modelled main-memory traffic per backup (bytes): every pass over the tensor reads and
-    // writes 8 bytes per cell; the argmax writes 2.
-    let passes = if mode == "exact" { (d - g as f64) + 1.0 } else { d + 2.0 };
-    let bytes = n as f64 * (16.0 * passes + 2.0);
-    let w0: Vec<f64> = (0..n).map(|i| ((i * 7919) % 1000) as f64 / 1000.0).collect();
-    let mut w = w0.clone();
-    let mut argmax = vec![0u16; n];
-    let delta = ConstCellDelta(0.01);
-    let mut times = Vec::with_capacity(reps);
-    let mut cpu = 0.0;
-    for rep in 0..=reps {
-        w.copy_from_slice(&w0);
-        let c0 = cpu_seconds();
-        let t = Instant::now();
-        op.backup_in_place(&mut w, 0.0, &delta, Par::Rayon, Some(&mut argmax));
-        let s = t.elapsed().as_secs_f64();
-        if rep > 0 {
-            times.push(s);
-            cpu += cpu_seconds() - c0;
+    let (n, n_inputs, in_place, scratch, held) = match &op {
+        Op::F64(o) => {
+            (o.n_states(), o.n_inputs(), o.in_place_is_free(), o.scratch_bytes(), o.held_bytes())
         }
-    }
-    std::hint::black_box(&w);
+        Op::F32(o) => {
+            (o.n_states(), o.n_inputs(), o.in_place_is_free(), o.scratch_bytes(), o.held_bytes())
+        }
+    };
+    let elem = if f32_route { 4.0 } else { 8.0 };
+    // Modelled main-memory traffic per backup (bytes): every pass over the tensor reads and
+    // writes one value per cell; the argmax writes 2 bytes.
+    let passes = if mode == "exact" { (d - g as f64) + 1.0 } else { d + 2.0 };
+    let bytes = n as f64 * (2.0 * elem * passes + 2.0);
+    let (mut times, cpu) = match &op {
+        Op::F64(o) => time_backups(o.as_ref(), reps),
+        Op::F32(o) => time_backups(o.as_ref(), reps),
+    };
     let (med, min, max) = stats(&mut times);
     let gflops = flops / med / 1e9;
     let gbs = bytes / med / 1e9;
@@ -198,7 +249,8 @@ fn backup(args: &[String]) -> anyhow::Result<Value> {
         "gridding": mode,
         "cells": counts,
         "n_cells": n,
-        "n_inputs": op.n_inputs(),
+        "n_inputs": n_inputs,
+        "precision": if f32_route { "f32" } else { "f64" },
         "threads": threads(),
         "reps": reps,
         "build_s": build_s,
@@ -212,9 +264,9 @@ fn backup(args: &[String]) -> anyhow::Result<Value> {
         "gflops": gflops,
         "modelled_bytes_per_backup": bytes,
         "gbs": gbs,
-        "in_place": op.in_place_is_free(),
+        "in_place": in_place,
         "operator_estimate_bytes": estimate,
-        "synthesis_estimate_bytes": synth::memory_estimate_with(n, op.n_inputs(), 1, false, op.in_place_is_free()) + op.scratch_bytes() + op.held_bytes(),
+        "synthesis_estimate_bytes": synth::memory_estimate_for(n, n_inputs, 1, false, in_place, if f32_route { gmdp_core::Precision::F32 } else { gmdp_core::Precision::F64 }, in_place && mode == "exact" && n_inputs <= 256) + scratch + held,
         // The high-water mark includes the roofline's STREAM arrays (3 × 512 MiB) when
         // `--roofline` is given; the resident set after the backups is the backup's own
         // (W, its refill copy, the argmax, the operator).
@@ -225,12 +277,18 @@ fn backup(args: &[String]) -> anyhow::Result<Value> {
         // The FMA peak once more right after the backups (the resident-set figures above are
         // taken first): on a shared host the cores' throughput can change during a row, and
         // the larger of the two measurements is the reference.
-        let after = benches::roofline::peak_fma_gflops(threads());
-        let before = r["peak_fma_gflops"].as_f64().unwrap_or(f64::NAN);
+        // The peak of the backup's own precision (f32: twice the lanes).
+        let (key, after) = if f32_route {
+            ("peak_fma_gflops_f32", benches::roofline::peak_fma_gflops_f32(threads()))
+        } else {
+            ("peak_fma_gflops", benches::roofline::peak_fma_gflops(threads()))
+        };
+        let before = r[key].as_f64().unwrap_or(f64::NAN);
         r["peak_fma_gflops_before"] = json!(before);
         r["peak_fma_gflops_after"] = json!(after);
-        r["peak_fma_gflops"] = json!(before.max(after));
-        let peak = r["peak_fma_gflops"].as_f64().unwrap_or(f64::NAN);
+        r[key] = json!(before.max(after));
+        let peak = r[key].as_f64().unwrap_or(f64::NAN);
+        obj_peak(&mut v, peak);
         let bw = r["stream_triad_gbs"].as_f64().unwrap_or(f64::NAN);
         // Attainable throughput at this arithmetic intensity (flops per modelled byte).
         let attainable = peak.min(flops / bytes * bw);

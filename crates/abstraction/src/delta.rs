@@ -8,6 +8,7 @@
 //! supremum over the cell). [`CellDelta::fill`] walks a run of cells with an incremental
 //! multi-index, so a backup pays one virtual call per run.
 
+use gmdp_core::real::up_non_negative;
 use gmdp_core::{CellDelta, InputId, StateId};
 
 use crate::error::{Result, invalid};
@@ -174,8 +175,67 @@ impl CellDelta for GridCellDelta {
         }
     }
 
+    /// The run of [`CellDelta::fill`] rounded up to f32 in the same pass: every value is
+    /// `base + table_up[t]` with both parts in `[0, 1]` (checked in [`GridCellDelta::new`]),
+    /// so [`up_non_negative`] is exactly [`gmdp_core::Real::from_f64_up`] on it.
+    fn fill_f32_up(&self, input: InputId, first: StateId, out: &mut [f32]) -> bool {
+        let base = self.input_part(input);
+        if self.table.is_empty() {
+            out.fill(up_non_negative(base));
+            return true;
+        }
+        let d = self.counts.len();
+        let last = d - 1;
+        let last_stride = self.table_strides[last];
+        let mut k = 0;
+        while k < out.len() {
+            let mut rest = first.index() + k;
+            let mut t = 0usize;
+            let mut k_last = 0usize;
+            for a in (0..d).rev() {
+                let i = rest % self.counts[a];
+                rest /= self.counts[a];
+                t += i * self.table_strides[a];
+                if a == last {
+                    k_last = i;
+                }
+            }
+            let run = (self.counts[last] - k_last).min(out.len() - k);
+            let dst = &mut out[k..k + run];
+            if last_stride == 0 {
+                dst.fill(up_non_negative(base + self.table_up[t]));
+            } else if last_stride == 1 {
+                for (o, &v) in dst.iter_mut().zip(&self.table_up[t..t + run]) {
+                    *o = up_non_negative(base + v);
+                }
+            } else {
+                for (r, o) in dst.iter_mut().enumerate() {
+                    *o = up_non_negative(base + self.table_up[t + r * last_stride]);
+                }
+            }
+            k += run;
+        }
+        true
+    }
+
     fn is_state_independent(&self) -> bool {
         self.table.is_empty()
+    }
+
+    /// The axis with this stride (the one of more than one cell, if several share it) is
+    /// not one of the table's.
+    fn independent_of_stride(&self, stride: usize) -> bool {
+        if self.table.is_empty() {
+            return true;
+        }
+        let mut s = 1usize;
+        for a in (0..self.counts.len()).rev() {
+            if s == stride && self.counts[a] > 1 {
+                return self.table_strides[a] == 0;
+            }
+            s = s.saturating_mul(self.counts[a]);
+        }
+        false
     }
 
     fn max(&self) -> f64 {
@@ -201,12 +261,40 @@ mod tests {
             let table_axes: Vec<usize> = match axes_pick { 0 => vec![], 1 => vec![0, 2], 2 => vec![2], 3 => vec![1, 0], _ => vec![0, 1, 2] };
             let size: usize = table_axes.iter().map(|&a| grid.counts()[a]).product::<usize>() * (!table_axes.is_empty()) as usize;
             let table: Vec<f64> = (0..size).map(|i| (i % 13) as f64 / 100.0).collect();
-            let d = GridCellDelta::new(&grid, 0.01, vec![0.0, 0.1, 0.2], table_axes, table).unwrap();
+            let d = GridCellDelta::new(&grid, 0.01, vec![0.0, 0.1, 0.2], table_axes.clone(), table).unwrap();
             let len = len.min(120 - first);
             let mut out = vec![0.0; len];
             d.fill(InputId::new(u), StateId::new(first), &mut out);
             for (k, o) in out.iter().enumerate() {
                 prop_assert_eq!(*o, d.delta(StateId::new(first + k), InputId::new(u)));
+            }
+            // A stride the field reports independent: every cell and its neighbour along
+            // that axis have the same δ.
+            let counts = grid.counts();
+            for a in 0..3 {
+                let stride: usize = counts[a + 1..].iter().product();
+                if d.independent_of_stride(stride) {
+                    prop_assert!(!table_axes.contains(&a));
+                    for s in 0..120usize {
+                        let i = (s / stride) % counts[a];
+                        if i + 1 < counts[a] {
+                            prop_assert_eq!(
+                                d.delta(StateId::new(s), InputId::new(u)).to_bits(),
+                                d.delta(StateId::new(s + stride), InputId::new(u)).to_bits()
+                            );
+                        }
+                    }
+                } else {
+                    prop_assert!(table_axes.contains(&a));
+                }
+            }
+            // The fused f32 route: bit for bit `from_f64_up` of the f64 run.
+            let mut up = vec![f32::NAN; len];
+            prop_assert!(d.fill_f32_up(InputId::new(u), StateId::new(first), &mut up));
+            for (k, (o, u32v)) in out.iter().zip(&up).enumerate() {
+                let want = <f32 as gmdp_core::Real>::from_f64_up(*o);
+                prop_assert_eq!(u32v.to_bits(), want.to_bits(), "cell {}", first + k);
+                prop_assert!(f64::from(*u32v) >= *o);
             }
         }
     }

@@ -8,7 +8,7 @@
 
 use std::marker::PhantomData;
 
-use gmdp_core::{ArgmaxIndex, Par};
+use gmdp_core::{ArgmaxIndex, NarrowArgmax, Par};
 use rayon::prelude::*;
 
 /// A raw pointer into a buffer that parallel tasks share, each touching a set of elements
@@ -40,6 +40,20 @@ impl<T> Copy for SharedPtr<T> {}
 unsafe impl<T: Send> Send for SharedPtr<T> {}
 unsafe impl<T: Send> Sync for SharedPtr<T> {}
 
+/// Where a backup's argmax goes: one input index per cell, in 16 bits or in one byte (at
+/// most 256 inputs; the value is the same, narrowed).
+pub(crate) enum ArgOut<'a> {
+    Wide(&'a mut [ArgmaxIndex]),
+    Narrow(&'a mut [NarrowArgmax]),
+}
+
+/// The argmax destination of a [`ColumnBlocks`].
+#[derive(Clone, Copy)]
+enum ArgPtr {
+    Wide(SharedPtr<ArgmaxIndex>),
+    Narrow(SharedPtr<NarrowArgmax>),
+}
+
 /// Rows ahead that [`ColumnBlock::read`] prefetches (the rows are `cols` elements apart,
 /// too far for the hardware prefetchers).
 const PREFETCH_AHEAD: usize = 16;
@@ -55,7 +69,7 @@ const PREFETCH_AHEAD: usize = 16;
 pub(crate) struct ColumnBlocks<'a, T> {
     src: SharedPtr<T>,
     dst: SharedPtr<T>,
-    argmax: Option<SharedPtr<ArgmaxIndex>>,
+    argmax: Option<ArgPtr>,
     rows: usize,
     cols: usize,
     width: usize,
@@ -71,7 +85,7 @@ impl<'a, T: Copy + Send + Sync> ColumnBlocks<'a, T> {
     pub(crate) fn new(
         src: &'a mut [T],
         dst: Option<&'a mut [T]>,
-        argmax: Option<&'a mut [ArgmaxIndex]>,
+        argmax: Option<ArgOut<'a>>,
         rows: usize,
         cols: usize,
         width: usize,
@@ -87,9 +101,15 @@ impl<'a, T: Copy + Send + Sync> ColumnBlocks<'a, T> {
             }
             None => src_ptr,
         };
-        let argmax = argmax.map(|a| {
-            assert_eq!(a.len(), n, "argmax length");
-            SharedPtr::new(a)
+        let argmax = argmax.map(|a| match a {
+            ArgOut::Wide(a) => {
+                assert_eq!(a.len(), n, "argmax length");
+                ArgPtr::Wide(SharedPtr::new(a))
+            }
+            ArgOut::Narrow(a) => {
+                assert_eq!(a.len(), n, "argmax length");
+                ArgPtr::Narrow(SharedPtr::new(a))
+            }
         });
         Self { src: src_ptr, dst, argmax, rows, cols, width, _borrow: PhantomData }
     }
@@ -188,8 +208,19 @@ impl<T: Copy> ColumnBlock<'_, T> {
         unsafe {
             std::slice::from_raw_parts_mut(self.blocks.dst.get().add(first), self.wb)
                 .copy_from_slice(values);
-            if let Some(ap) = self.blocks.argmax {
-                std::slice::from_raw_parts_mut(ap.get().add(first), self.wb).copy_from_slice(args);
+            match self.blocks.argmax {
+                Some(ArgPtr::Wide(ap)) => {
+                    std::slice::from_raw_parts_mut(ap.get().add(first), self.wb)
+                        .copy_from_slice(args);
+                }
+                Some(ArgPtr::Narrow(ap)) => {
+                    // The indices are below 256 (the caller's contract for a byte argmax).
+                    let dst = std::slice::from_raw_parts_mut(ap.get().add(first), self.wb);
+                    for (d, &a) in dst.iter_mut().zip(args) {
+                        *d = a as NarrowArgmax;
+                    }
+                }
+                None => {}
             }
         }
     }
@@ -197,7 +228,8 @@ impl<T: Copy> ColumnBlock<'_, T> {
     /// The whole destination and argmax, when this block is the only one (it then owns
     /// every cell).
     pub(crate) fn whole(&mut self) -> Option<(&mut [T], Option<&mut [ArgmaxIndex]>)> {
-        if !self.whole {
+        // A byte argmax has no whole-tensor route (the callers fall back to row blocks).
+        if !self.whole || matches!(self.blocks.argmax, Some(ArgPtr::Narrow(_))) {
             return None;
         }
         let n = self.blocks.rows * self.blocks.cols;
@@ -206,7 +238,10 @@ impl<T: Copy> ColumnBlock<'_, T> {
         unsafe {
             Some((
                 std::slice::from_raw_parts_mut(self.blocks.dst.get(), n),
-                self.blocks.argmax.map(|ap| std::slice::from_raw_parts_mut(ap.get(), n)),
+                match self.blocks.argmax {
+                    Some(ArgPtr::Wide(ap)) => Some(std::slice::from_raw_parts_mut(ap.get(), n)),
+                    _ => None,
+                },
             ))
         }
     }
@@ -244,7 +279,14 @@ mod tests {
             for par in [Par::Seq, Par::Rayon] {
                 let mut w: Vec<f64> = (0..rows * cols).map(|i| i as f64).collect();
                 let mut arg = vec![0u16; rows * cols];
-                let blocks = ColumnBlocks::new(&mut w, None, Some(&mut arg), rows, cols, width);
+                let blocks = ColumnBlocks::new(
+                    &mut w,
+                    None,
+                    Some(ArgOut::Wide(&mut arg)),
+                    rows,
+                    cols,
+                    width,
+                );
                 blocks.for_each(par, |buf: &mut Vec<f64>, block| {
                     block.read(buf);
                     for r in 0..rows {

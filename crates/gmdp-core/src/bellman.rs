@@ -36,6 +36,10 @@ pub enum Par {
 /// The argmax of a backup: one input index per state (u16: up to 65 536 inputs).
 pub type ArgmaxIndex = u16;
 
+/// The argmax of a backup in one byte per state, for models with at most 256 inputs
+/// ([`BellmanOperator::backup_in_place_narrow`]): half the bytes of [`ArgmaxIndex`].
+pub type NarrowArgmax = u8;
+
 /// A finite model that can apply a robust Bellman backup, in precision `R` (f64 unless
 /// named: `BellmanOperator` is `BellmanOperator<f64>`; the tensor operators also come in
 /// f32, with every rounding taken the safe way, see [`crate::real`]).
@@ -108,6 +112,36 @@ pub trait BellmanOperator<R: Real = f64>: Sync {
     /// Whether [`BellmanOperator::backup_in_place`] needs no state-sized buffer of its own
     /// (then a caller saves one value array per backup by using it).
     fn in_place_is_free(&self) -> bool {
+        false
+    }
+
+    /// [`BellmanOperator::backup_in_place`] with the argmax in one byte per state
+    /// ([`NarrowArgmax`]; the model must have at most 256 inputs): the same values and the
+    /// same maximisers, bit for bit. An operator that writes the bytes directly overrides it
+    /// and returns `true` from [`BellmanOperator::narrow_argmax_is_free`]; the default runs
+    /// the wide backup into a temporary array and narrows it (correct, no memory saved).
+    ///
+    /// # Panics
+    /// If a buffer has the wrong length or the model has more than 256 inputs.
+    fn backup_in_place_narrow(
+        &self,
+        w: &mut [R],
+        w_outside: R,
+        delta: &dyn CellDelta,
+        par: Par,
+        argmax: &mut [NarrowArgmax],
+    ) {
+        assert!(self.n_inputs() <= 256, "a byte argmax needs at most 256 inputs");
+        let mut wide = vec![0; argmax.len()];
+        self.backup_in_place(w, w_outside, delta, par, Some(&mut wide));
+        for (n, &a) in argmax.iter_mut().zip(&wide) {
+            *n = a as NarrowArgmax;
+        }
+    }
+
+    /// Whether [`BellmanOperator::backup_in_place_narrow`] writes the bytes without a wide
+    /// argmax array of its own (then a caller saves a byte per state by using it).
+    fn narrow_argmax_is_free(&self) -> bool {
         false
     }
 }

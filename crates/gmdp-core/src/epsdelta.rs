@@ -131,9 +131,24 @@ pub trait CellDelta: Send + Sync {
         }
     }
 
+    /// `out[k]` = δ(first + k, input) of [`CellDelta::fill`] rounded up to f32 (the δ of a
+    /// single-precision lower bound, bit for bit [`crate::Real::from_f64_up`] of the f64
+    /// value), written in one pass without an f64 run; `false` (and `out` untouched) when
+    /// this field has no such route, and the caller converts the f64 run itself.
+    fn fill_f32_up(&self, _input: InputId, _first: StateId, _out: &mut [f32]) -> bool {
+        false
+    }
+
     /// Whether δ does not depend on the state (then `fill` is a constant per input).
     fn is_state_independent(&self) -> bool {
         false
+    }
+
+    /// Whether δ(s, u), for every input, is the same on all states of a row-major grid
+    /// that differ only in the index of the axis whose stride in the flat index is `stride`
+    /// (then a backup may fill δ once for a line of such cells). `false` when unknown.
+    fn independent_of_stride(&self, _stride: usize) -> bool {
+        self.is_state_independent()
     }
 
     /// The largest δ (for reports).

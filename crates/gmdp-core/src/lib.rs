@@ -93,7 +93,7 @@ pub mod simd;
 
 pub use adversary::{Adversary, AdversaryFamily, AmbiguitySet, FnAdversaryFamily};
 pub use ball::EpsBall;
-pub use bellman::{ArgmaxIndex, BellmanOperator, Par};
+pub use bellman::{ArgmaxIndex, BellmanOperator, NarrowArgmax, Par};
 pub use discrete::{CellLocator, LabelTable, Labelling, Letter, LetterSetId};
 pub use dynamics::{Dims, Dynamics, FnDynamics, LinearDynamics};
 pub use epsdelta::{CellDelta, ConstCellDelta, Delta, DeltaField, EpsDelta, TableCellDelta};

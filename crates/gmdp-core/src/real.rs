@@ -238,6 +238,9 @@ impl Real for f32 {
         scratch: &mut Vec<f64>,
         upper: bool,
     ) {
+        if !upper && delta.fill_f32_up(input, first, out) {
+            return;
+        }
         scratch.resize(out.len(), 0.0);
         delta.fill(input, first, scratch);
         if upper {
@@ -260,8 +263,9 @@ impl Real for f32 {
 
 /// [`Real::from_f64_up`] for f32 on `0 ≤ x ≤ f32::MAX` without branches: round to nearest,
 /// then one step up (the next bit pattern of a non-negative float) when that fell below.
+/// Outside that range the result is unspecified (use [`Real::from_f64_up`]).
 #[inline]
-fn up_non_negative(x: f64) -> f32 {
+pub fn up_non_negative(x: f64) -> f32 {
     let y = x as f32;
     f32::from_bits(y.to_bits() + u32::from(f64::from(y) < x))
 }

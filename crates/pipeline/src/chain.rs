@@ -212,6 +212,15 @@ impl Operator {
         }
     }
 
+    /// Whether a synthesis on it keeps its argmax in one byte per cell
+    /// ([`synth::uses_narrow_argmax`]).
+    pub fn narrow_argmax(&self) -> bool {
+        match self {
+            Operator::F64(op) => synth::uses_narrow_argmax(op.as_ref()),
+            Operator::F32(op) => synth::uses_narrow_argmax(op.as_ref()),
+        }
+    }
+
     /// [`BellmanOperator::scratch_bytes`].
     pub fn scratch_bytes(&self) -> u64 {
         match self {
@@ -353,13 +362,16 @@ pub fn build_abstraction(
             memory.add(
                 "synthesis: value arrays (twice with the upper bound), W, the output array \
                  unless in place, argmax, policy, letter cache",
-                synth::memory_estimate_in(
+                synth::memory_estimate_for(
                     grid.n_cells(),
                     inputs.len(),
                     n_active,
                     upper_bound,
                     in_place,
                     config.precision,
+                    // The exact operator writes a byte argmax itself up to 256 inputs.
+                    matches!((&route, config.kernel), (Route::Tensor(_), GriddingMode::Exact))
+                        && inputs.len() <= 256,
                 ),
             );
             memory.extend_from("operator: ", &operator_estimate);

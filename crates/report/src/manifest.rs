@@ -38,6 +38,22 @@ pub fn peak_rss_bytes() -> Option<u64> {
     Some(kib * 1024)
 }
 
+/// Resident set size of this process now in bytes (`VmRSS`), when the OS tells.
+pub fn resident_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// The peak a run will reach when it allocates `to_come` bytes more from now: the resident
+/// set now plus `to_come`, or the peak so far when that was higher (`None` when the OS does
+/// not tell).
+pub fn peak_estimate_bytes(to_come: u64) -> Option<u64> {
+    let now = resident_bytes()?.saturating_add(to_come);
+    Some(peak_rss_bytes().map_or(now, |hwm| hwm.max(now)))
+}
+
 /// The manifest written next to every result.
 #[derive(Debug, Serialize)]
 pub struct Manifest {

@@ -36,8 +36,8 @@ use std::borrow::Cow;
 use std::time::{Duration, Instant};
 
 use gmdp_core::{
-    ArgmaxIndex, BellmanOperator, CellDelta, DfaStateId, Labelling, LetterSetId, Par, Precision,
-    Real, StateId,
+    ArgmaxIndex, BellmanOperator, CellDelta, DfaStateId, Labelling, LetterSetId, NarrowArgmax, Par,
+    Precision, Real, StateId,
 };
 use rayon::prelude::*;
 
@@ -279,8 +279,7 @@ impl ValueReal for f64 {
 impl ValueReal for f32 {
     #[inline]
     fn finish_run(bound: Bound, out: &mut [f32], old: &[f32]) -> (u64, f64) {
-        let n = out.len().min(64);
-        finish_run_portable(bound, &mut out[..n], &old[..n], 0)
+        finish_run_f32_on(gmdp_core::simd::level(), bound, out, old)
     }
     fn into_values(v: Vec<f32>) -> ValuesOf {
         ValuesOf(Values::F32(v))
@@ -515,13 +514,35 @@ pub fn memory_estimate_in(
     in_place: bool,
     precision: Precision,
 ) -> u64 {
+    memory_estimate_for(n_cells, n_inputs, n_active, upper_bound, in_place, precision, false)
+}
+
+/// [`memory_estimate_in`] with the argmax in one byte per cell when `narrow_argmax` (the
+/// operator writes bytes itself: [`BellmanOperator::narrow_argmax_is_free`] and at most 256
+/// inputs, in place; [`uses_narrow_argmax`] says whether a synthesis with `op` does).
+pub fn memory_estimate_for(
+    n_cells: usize,
+    n_inputs: usize,
+    n_active: usize,
+    upper_bound: bool,
+    in_place: bool,
+    precision: Precision,
+    narrow_argmax: bool,
+) -> u64 {
     let n = n_cells as u64;
     let b = precision.bytes();
     let values = n_active as u64 * n * b * if upper_bound { 2 } else { 1 };
     let policy = n_active as u64 * (n * bits_per_input(n_inputs) as u64).div_ceil(64) * 8;
     let buffers = if in_place { 1 } else { 2 };
     let letter_cache = if n_cells <= LETTER_CACHE_CELLS { 2 * n } else { 0 };
-    values + buffers * n * b + 2 * n + policy + letter_cache
+    let argmax = if narrow_argmax { n } else { 2 * n };
+    values + buffers * n * b + argmax + policy + letter_cache
+}
+
+/// Whether a synthesis with `op` keeps its argmax in one byte per cell (see
+/// [`memory_estimate_for`]).
+pub fn uses_narrow_argmax<R: Real, O: BellmanOperator<R> + ?Sized>(op: &O) -> bool {
+    narrow_argmax(op)
 }
 
 /// Models up to this many cells keep every cell's letter set (2 bytes a cell) instead of
@@ -985,7 +1006,13 @@ impl<R: ValueReal, O: BellmanOperator<R> + ?Sized, L: Labelling + ?Sized> Ctx<'_
         let in_place = self.op.in_place_is_free();
         let mut w = vec![R::ZERO; n];
         let mut out = if in_place { Vec::new() } else { vec![R::ZERO; n] };
-        let mut argmax: Vec<ArgmaxIndex> = if updating { vec![0; n] } else { Vec::new() };
+        // The argmax in one byte per cell when the operator writes bytes itself (at most
+        // 256 inputs, in place): a byte per cell less than the u16 array.
+        let narrow = narrow_argmax(self.op);
+        let mut argmax: Vec<ArgmaxIndex> =
+            if updating && !narrow { vec![0; n] } else { Vec::new() };
+        let mut argmax8: Vec<NarrowArgmax> =
+            if updating && narrow { vec![0; n] } else { Vec::new() };
         // Sweeps of this bound so far (decides when checkpoints are taken).
         let mut total: usize = reports.iter().map(|r| r.sweeps).sum::<usize>() + first_sweep;
         let mut slot = 0;
@@ -1008,8 +1035,17 @@ impl<R: ValueReal, O: BellmanOperator<R> + ?Sized, L: Labelling + ?Sized> Ctx<'_
                 for (j, &q) in scc.states.iter().enumerate() {
                     let s = first_slot + j;
                     self.fill_w(&mut w, s, &values, init);
-                    let arg = updating.then_some(argmax.as_mut_slice());
-                    let result = if in_place {
+                    let arg = (updating && !narrow).then_some(argmax.as_mut_slice());
+                    let result = if updating && narrow {
+                        self.op.backup_in_place_narrow(
+                            &mut w,
+                            w_outside,
+                            self.delta,
+                            self.config.par,
+                            &mut argmax8,
+                        );
+                        &mut w
+                    } else if in_place {
                         self.op.backup_in_place(
                             &mut w,
                             w_outside,
@@ -1033,8 +1069,19 @@ impl<R: ValueReal, O: BellmanOperator<R> + ?Sized, L: Labelling + ?Sized> Ctx<'_
                         PolicyUse::Update(p) => p.table_mut(q),
                         PolicyUse::Fixed(_) => None,
                     };
-                    let pol = table.map(|t| (&argmax[..], t.bits(), t.words_mut()));
-                    let r = finish(bound, result, &values[s], pol, self.par());
+                    let r = match table {
+                        Some(t) if narrow => {
+                            let pol = Some((&argmax8[..], t.bits(), t.words_mut()));
+                            finish(bound, result, &values[s], pol, self.par())
+                        }
+                        Some(t) => {
+                            let pol = Some((&argmax[..], t.bits(), t.words_mut()));
+                            finish(bound, result, &values[s], pol, self.par())
+                        }
+                        None => {
+                            finish::<R, ArgmaxIndex>(bound, result, &values[s], None, self.par())
+                        }
+                    };
                     residual = residual.max(r);
                     // The old array becomes the next W (in place) or output buffer.
                     std::mem::swap(&mut values[s], result);
@@ -1146,6 +1193,12 @@ impl<R: ValueReal, O: BellmanOperator<R> + ?Sized, L: Labelling + ?Sized> Ctx<'_
             Par::Rayon => w.par_chunks_mut(CHUNK).enumerate().for_each(work),
         }
     }
+}
+
+/// Whether the value iteration keeps its argmax in bytes: the operator writes them itself
+/// in place, for at most 256 inputs.
+fn narrow_argmax<R: Real, O: BellmanOperator<R> + ?Sized>(op: &O) -> bool {
+    op.n_inputs() <= 256 && op.in_place_is_free() && op.narrow_argmax_is_free()
 }
 
 /// One run of at most 64 cells of [`finish`]: the clipped monotone values written over
@@ -1298,31 +1351,96 @@ unsafe fn finish_run_avx2(bound: Bound, out: &mut [f64], old: &[f64]) -> (u64, f
     (improved, lanes.iter().fold(0.0f64, |m, &x| m.max(x)), k)
 }
 
+/// [`finish_run`] in f32 on the route of `level`: eight cells at a time on AVX2 (also on an
+/// AVX-512 CPU), the portable twin otherwise and for the tail; the same operations as the
+/// portable route, so the same bits (the argument of [`finish_run_on`]; the residual's
+/// maximum is taken in f32 and widened once, which is exact because widening is monotone).
+fn finish_run_f32_on(
+    level: gmdp_core::simd::SimdLevel,
+    bound: Bound,
+    out: &mut [f32],
+    old: &[f32],
+) -> (u64, f64) {
+    use gmdp_core::simd::{SimdLevel, cpu_supports};
+    let n = out.len().min(64);
+    let (out, old) = (&mut out[..n], &old[..n]);
+    let done = match level {
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512 | SimdLevel::Avx2Fma if cpu_supports(SimdLevel::Avx2Fma) => {
+            // SAFETY: AVX2 detected; the two slices have the same length n ≤ 64.
+            Some(unsafe { finish_run_avx2_f32(bound, out, old) })
+        }
+        _ => None,
+    };
+    match done {
+        Some((m, r, done)) => {
+            let (m2, r2) = finish_run_portable(bound, out, old, done);
+            (m | m2, r.max(r2))
+        }
+        None => finish_run_portable(bound, out, old, 0),
+    }
+}
+
+/// The first `8 ⌊n/8⌋` cells of [`finish_run_f32_on`] on AVX2; returns the mask, the
+/// residual and how many cells it did.
+///
+/// # Safety
+/// AVX2 must be available; `out` and `old` of the same length ≤ 64.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn finish_run_avx2_f32(bound: Bound, out: &mut [f32], old: &[f32]) -> (u64, f64, usize) {
+    use std::arch::x86_64::*;
+    let n = out.len();
+    assert!(old.len() == n && n <= 64, "run lengths");
+    let zero = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
+    let mut res = zero;
+    let mut improved = 0u64;
+    let mut k = 0;
+    while k + 8 <= n {
+        // SAFETY: k + 8 ≤ n for both slices.
+        unsafe {
+            let raw = _mm256_loadu_ps(out.as_ptr().add(k));
+            let p = _mm256_loadu_ps(old.as_ptr().add(k));
+            let pos = _mm256_cmp_ps::<_CMP_GT_OQ>(raw, zero);
+            let clipped = _mm256_and_ps(pos, _mm256_min_ps(raw, one));
+            // The second operand on NaN: the clipped value, never NaN.
+            let v = match bound {
+                Bound::Lower => _mm256_max_ps(p, clipped),
+                Bound::Upper => _mm256_min_ps(p, clipped),
+            };
+            let up = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(v, p)) as u64;
+            improved |= up << k;
+            // A NaN change (NaN old value) leaves the running maximum alone.
+            res = _mm256_max_ps(_mm256_and_ps(_mm256_sub_ps(v, p), magnitude), res);
+            _mm256_storeu_ps(out.as_mut_ptr().add(k), v);
+        }
+        k += 8;
+    }
+    let mut lanes = [0.0f32; 8];
+    // SAFETY: eight f32 into an eight-element array.
+    unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), res) };
+    (improved, f64::from(lanes.iter().fold(0.0f32, |m, &x| m.max(x))), k)
+}
+
 /// Clips the backup output, keeps the iteration monotone, updates the policy where the value
 /// strictly increased (lower bound), and returns the sup-norm change.
-fn finish<R: ValueReal>(
+fn finish<R: ValueReal, A: Copy + Into<u64> + Sync>(
     bound: Bound,
     out: &mut [R],
     old: &[R],
-    policy: Option<(&[ArgmaxIndex], u32, &mut [u64])>,
+    policy: Option<(&[A], u32, &mut [u64])>,
     par: Par,
 ) -> f64 {
-    // One cell: the clipped, monotone value (NaN and negative values clip to 0, sound for a
-    // lower bound).
-    let step = |raw: R, old: R| {
-        let clipped = if raw > R::ZERO { raw.min(R::ONE) } else { R::ZERO };
-        match bound {
-            Bound::Lower => clipped.max(old),
-            Bound::Upper => clipped.min(old),
-        }
-    };
-    let work = |out_c: &mut [R], old_c: &[R], pol: Option<(&[ArgmaxIndex], u32, &mut [u64])>| {
+    // Per cell: the clipped, monotone value (NaN and negative values clip to 0, sound for a
+    // lower bound): `finish_run_portable` and its vector twins.
+    let work = |out_c: &mut [R], old_c: &[R], pol: Option<(&[A], u32, &mut [u64])>| {
         let mut residual: f64 = 0.0;
         let Some((arg, bits, words)) = pol else {
-            for (o, &p) in out_c.iter_mut().zip(old_c) {
-                let v = step(*o, p);
-                residual = residual.max((v - p).abs().to_f64());
-                *o = v;
+            // The same runs of 64 cells (on the vector routes), the mask unused.
+            for (out_r, old_r) in out_c.chunks_mut(64).zip(old_c.chunks(64)) {
+                residual = residual.max(R::finish_run(bound, out_r, old_r).1);
             }
             return residual;
         };
@@ -1344,7 +1462,7 @@ fn finish<R: ValueReal>(
                     for t in 0..per_word {
                         let k = w * per_word + t;
                         let shift = t as u32 * bits;
-                        value |= (u64::from(arg[first + k]) & low) << shift;
+                        value |= (arg[first + k].into() & low) << shift;
                         mask |= (((improved >> k) & 1) * low) << shift;
                     }
                     let word = &mut words[j * bits as usize + w];
@@ -1355,7 +1473,7 @@ fn finish<R: ValueReal>(
                 while m != 0 {
                     let k = m.trailing_zeros() as usize;
                     m &= m - 1;
-                    set_bits(words, bits, first + k, arg[first + k] as u32);
+                    set_bits(words, bits, first + k, arg[first + k].into() as u32);
                 }
             }
         }
@@ -1528,6 +1646,41 @@ mod tests {
             }
         }
         eprintln!("finish: {compared:?} runs compared bitwise (AVX2+FMA, AVX-512)");
+        // f32: the AVX2 route (also taken on AVX-512 CPUs) against its portable twin.
+        let mut compared32 = 0usize;
+        for case in 0..400 {
+            let n = case % 65;
+            let raw: Vec<f32> = (0..n)
+                .map(|_| {
+                    pick(&[f64::NAN, -0.0, 0.0, f64::INFINITY, f64::NEG_INFINITY, -0.25, 1.5, 1.0])
+                        as f32
+                })
+                .collect();
+            let old: Vec<f32> = (0..n)
+                .map(|_| pick(&[f64::NAN, 0.0, -0.0, 1.0, f64::INFINITY, 0.5]) as f32)
+                .collect();
+            for bound in [Bound::Lower, Bound::Upper] {
+                let mut want = raw.clone();
+                let (wm, wr) = finish_run_portable(bound, &mut want, &old, 0);
+                for level in [SimdLevel::Avx2Fma, SimdLevel::Avx512] {
+                    if !simd::cpu_supports(level) {
+                        continue;
+                    }
+                    let mut got = raw.clone();
+                    let (gm, gr) = finish_run_f32_on(level, bound, &mut got, &old);
+                    assert_eq!(gm, wm, "f32 {level:?} {bound:?} n={n}: improvement mask");
+                    assert_eq!(gr.to_bits(), wr.to_bits(), "f32 {level:?} {bound:?} n={n}");
+                    assert_eq!(
+                        got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        "f32 {level:?} {bound:?} n={n}: values"
+                    );
+                    compared32 += 1;
+                }
+            }
+        }
+        eprintln!("finish f32: {compared32} runs compared bitwise (the AVX2 route)");
+        assert_eq!(compared32 > 0, simd::cpu_supports(SimdLevel::Avx2Fma));
         for (li, level) in [SimdLevel::Avx2Fma, SimdLevel::Avx512].into_iter().enumerate() {
             assert_eq!(compared[li] > 0, simd::cpu_supports(level), "{level:?}");
         }
@@ -2093,6 +2246,42 @@ mod tests {
         }
     }
 
+    /// [`InPlace`] that also says it writes a byte argmax (through the trait's default
+    /// narrowing), so that synthesis keeps its argmax in bytes.
+    struct Narrow<'a>(&'a FiniteMdp);
+
+    impl BellmanOperator for Narrow<'_> {
+        fn n_states(&self) -> usize {
+            self.0.n_states()
+        }
+        fn n_inputs(&self) -> usize {
+            self.0.n_inputs()
+        }
+        fn backup(
+            &self,
+            w: &mut [f64],
+            w_outside: f64,
+            delta: &dyn CellDelta,
+            par: Par,
+            value: &mut [f64],
+            argmax: Option<&mut [ArgmaxIndex]>,
+        ) {
+            self.0.backup(w, w_outside, delta, par, value, argmax)
+        }
+        fn expectation(&self, w: &[f64], w_outside: f64, s: StateId, u: InputId) -> f64 {
+            self.0.expectation(w, w_outside, s, u)
+        }
+        fn scratch_bytes(&self) -> u64 {
+            0
+        }
+        fn in_place_is_free(&self) -> bool {
+            true
+        }
+        fn narrow_argmax_is_free(&self) -> bool {
+            true
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
 
@@ -2111,6 +2300,14 @@ mod tests {
             let plain = run(&mdp, &labels, &dfa, &delta, &cfg);
             let in_place = synthesize(&InPlace(&mdp), &labels, &dfa, &delta, &cfg, &mut NoObserver).unwrap();
             assert_same(&plain, &in_place);
+            // The byte argmax: the same values and policy.
+            prop_assert!(uses_narrow_argmax(&Narrow(&mdp)) && !uses_narrow_argmax(&InPlace(&mdp)));
+            let narrow = synthesize(&Narrow(&mdp), &labels, &dfa, &delta, &cfg, &mut NoObserver).unwrap();
+            assert_same(&plain, &narrow);
+            prop_assert!(
+                memory_estimate_for(100, 5, 2, true, true, Precision::F64, true) + 100
+                    == memory_estimate_with(100, 5, 2, true, true)
+            );
             prop_assert!(memory_estimate_with(100, 5, 2, true, true) + 800 == memory_estimate(100, 5, 2, true));
         }
     }

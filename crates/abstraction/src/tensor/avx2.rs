@@ -1,4 +1,5 @@
-//! The AVX2 routes of the tensor operators' folds and gathers (f64): four cells at a time,
+//! The AVX2 routes of the tensor operators' folds and gathers (f64 four cells at a time, f32
+//! eight):
 //! the same expression (`(e + w_outside) − δ`, no fused operation) and the same ordered
 //! comparison as the portable twins in `kernels.rs`, so the same bits. The argmax entries
 //! (u16) of the four cells are updated as one 64-bit word under a lane mask.
@@ -212,6 +213,85 @@ pub(super) unsafe fn fold_avx2_f32(
         if v > best[r] {
             best[r] = v;
             arg[r] = u;
+        }
+    }
+}
+
+/// The f32 twin of [`gather_avx2`]: eight cells at a time.
+///
+/// # Safety
+/// AVX2 must be available; `idx.len() == out.len()`, every index below
+/// `g.len() ≤ i32::MAX`.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn gather_avx2_f32(g: &[f32], idx: &[u32], out: &mut [f32]) {
+    let n = idx.len();
+    assert_eq!(out.len(), n, "gather lengths");
+    let mut i = 0;
+    while i + 8 <= n {
+        // SAFETY: i + 8 ≤ n for idx and out; the indices by the caller's contract (below
+        // g.len() ≤ i32::MAX, so non-negative as i32).
+        unsafe {
+            let ix = _mm256_loadu_si256(idx.as_ptr().add(i) as *const __m256i);
+            _mm256_storeu_ps(out.as_mut_ptr().add(i), _mm256_i32gather_ps::<4>(g.as_ptr(), ix));
+        }
+        i += 8;
+    }
+    for i in i..n {
+        // SAFETY: as above.
+        out[i] = unsafe { *g.get_unchecked(idx[i] as usize) };
+    }
+}
+
+/// The f32 twin of [`gather_fold_avx2`]: eight cells at a time, the same expression and
+/// ordered comparison as `kernels::gather_fold_portable`, so the same bits.
+///
+/// # Safety
+/// AVX2 and FMA must be available; lengths and indices as `kernels::gather_fold_max_const`
+/// checks them.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn gather_fold_avx2_f32(
+    g: &[f32],
+    idx: &[u32],
+    w_outside: f32,
+    delta: f32,
+    u: ArgmaxIndex,
+    best: &mut [f32],
+    mut arg: Option<&mut [ArgmaxIndex]>,
+) {
+    let n = idx.len();
+    assert_eq!(best.len(), n, "gather lengths");
+    if let Some(a) = &arg {
+        assert_eq!(a.len(), n, "argmax length");
+    }
+    let vw = _mm256_set1_ps(w_outside);
+    let vd = _mm256_set1_ps(delta);
+    let mut i = 0;
+    // SAFETY (whole loop): i + 8 ≤ n = the length of idx, best and arg; every gathered
+    // index is < g.len() ≤ i32::MAX (the caller's contract).
+    while i + 8 <= n {
+        unsafe {
+            let ix = _mm256_loadu_si256(idx.as_ptr().add(i) as *const __m256i);
+            let e = _mm256_i32gather_ps::<4>(g.as_ptr(), ix);
+            let v = _mm256_sub_ps(_mm256_add_ps(e, vw), vd);
+            let b = _mm256_loadu_ps(best.as_ptr().add(i));
+            let m = _mm256_cmp_ps::<_CMP_GT_OQ>(v, b);
+            _mm256_storeu_ps(best.as_mut_ptr().add(i), _mm256_blendv_ps(b, v, m));
+            if let Some(a) = arg.as_deref_mut() {
+                let bits = _mm256_movemask_ps(m);
+                select_args(a.as_mut_ptr().add(i), bits & 15, u);
+                select_args(a.as_mut_ptr().add(i + 4), bits >> 4, u);
+            }
+        }
+        i += 8;
+    }
+    for i in i..n {
+        // SAFETY: as above.
+        let v = unsafe { *g.get_unchecked(idx[i] as usize) } + w_outside - delta;
+        if v > best[i] {
+            best[i] = v;
+            if let Some(a) = arg.as_deref_mut() {
+                a[i] = u;
+            }
         }
     }
 }

@@ -16,7 +16,7 @@ use crate::error::Result;
 use crate::kernel::{GriddingMode, toeplitz_coefficients};
 use crate::memory::{MemoryEstimate, bytes_of};
 use crate::model::FactoredModel;
-use crate::shared::{ColumnBlock, ColumnBlocks};
+use crate::shared::{ArgOut, ColumnBlock, ColumnBlocks};
 use crate::sparse::brute_force_expectation;
 
 /// The reference toolbox's operator (snapped mean, truncated Toeplitz) in precision `T`
@@ -310,7 +310,8 @@ impl<T: Lane> CompatibleOperator<T> {
             upper,
         };
         let bw = gather_block_width(plan.m_size);
-        let blocks = ColumnBlocks::new(w, None, argmax, plan.a_size, plan.m_size, bw);
+        let blocks =
+            ColumnBlocks::new(w, None, argmax.map(ArgOut::Wide), plan.a_size, plan.m_size, bw);
         blocks.for_each(par, |bufs: &mut BlockBuffers<T>, block| {
             Self::gather_rows(&ctx, bufs, block)
         });

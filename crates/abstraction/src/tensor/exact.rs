@@ -6,7 +6,7 @@
 //! [`ExactOperator::fold_slabs`] with at most two input-dependent axes or
 //! [`ExactOperator::fold_general`] with more).
 
-use gmdp_core::{ArgmaxIndex, BellmanOperator, CellDelta, InputId, Par, StateId};
+use gmdp_core::{ArgmaxIndex, BellmanOperator, CellDelta, InputId, NarrowArgmax, Par, StateId};
 
 use super::kernels::{BlockBuffers, Lane, contract_block, fold_max, fold_max_const};
 use super::{OperatorConfig, PAR_MIN_CELLS, input_group, subtract_outside, workers};
@@ -15,7 +15,7 @@ use crate::error::Result;
 use crate::kernel::{GriddingMode, round_down_factor};
 use crate::memory::{MemoryEstimate, bytes_of};
 use crate::model::FactoredModel;
-use crate::shared::{ColumnBlock, ColumnBlocks};
+use crate::shared::{ArgOut, ColumnBlock, ColumnBlocks};
 use crate::sparse::brute_force_expectation;
 
 fn exact_kernel<T: Elem>(model: &FactoredModel, axis: usize, input: usize) -> AxisKernel<T> {
@@ -250,7 +250,7 @@ impl<T: Lane> ExactOperator<T> {
         delta: &dyn CellDelta,
         par: Par,
         value: Option<&mut [T]>,
-        argmax: Option<&mut [ArgmaxIndex]>,
+        argmax: Option<ArgOut<'_>>,
     ) {
         let grid = self.model.grid();
         let n_cells = grid.n_cells();
@@ -426,6 +426,8 @@ impl<T: Lane> ExactOperator<T> {
                 (Some(&self.pool[self.agent[u][g - 1]]), between)
             };
             bufs.slab.resize(n_last * wb, T::ZERO);
+            // δ does not change along the last input-dependent axis: one fill per slab.
+            let reuse = g >= 1 && ctx.delta.independent_of_stride(m_size);
             for o in 0..outer {
                 let slab: &[T] = match last_k {
                     None => &cur[o * wb..(o + 1) * wb],
@@ -451,14 +453,16 @@ impl<T: Lane> ExactOperator<T> {
                             arg,
                         );
                     } else {
-                        T::fill_backup_delta(
-                            ctx.delta,
-                            InputId::new(u),
-                            StateId::new(ia * m_size + r0),
-                            &mut bufs.delta,
-                            &mut bufs.delta64,
-                            ctx.upper,
-                        );
+                        if !(reuse && i > 0) {
+                            T::fill_backup_delta(
+                                ctx.delta,
+                                InputId::new(u),
+                                StateId::new(ia * m_size + r0),
+                                &mut bufs.delta,
+                                &mut bufs.delta64,
+                                ctx.upper,
+                            );
+                        }
                         fold_max(row, ctx.w_outside, &bufs.delta, u as ArgmaxIndex, best, arg);
                     }
                 }
@@ -504,6 +508,8 @@ impl<T: Lane> ExactOperator<T> {
         bufs.arg.clear();
         bufs.arg.resize(slab_len, 0);
         let BlockBuffers { gathered, y, slab, best, arg, delta: dbuf, delta64, .. } = bufs;
+        // δ does not change along the last input-dependent axis: one fill per slab and input.
+        let reuse = g >= 1 && ctx.delta.independent_of_stride(m_size);
         for o in 0..outer {
             best.fill(T::NEG_INFINITY);
             arg.fill(0);
@@ -536,15 +542,17 @@ impl<T: Lane> ExactOperator<T> {
                     let b = &mut best[i * wb..(i + 1) * wb];
                     let a = &mut arg[i * wb..(i + 1) * wb];
                     let ia = o * n_last + i;
-                    dbuf.resize(wb, T::ZERO);
-                    T::fill_backup_delta(
-                        ctx.delta,
-                        InputId::new(u),
-                        StateId::new(ia * m_size + r0),
-                        dbuf,
-                        delta64,
-                        ctx.upper,
-                    );
+                    if !(reuse && i > 0) {
+                        dbuf.resize(wb, T::ZERO);
+                        T::fill_backup_delta(
+                            ctx.delta,
+                            InputId::new(u),
+                            StateId::new(ia * m_size + r0),
+                            dbuf,
+                            delta64,
+                            ctx.upper,
+                        );
+                    }
                     fold_max(row, ctx.w_outside, dbuf, u as ArgmaxIndex, b, a);
                 }
             }
@@ -579,7 +587,7 @@ impl<T: Lane> BellmanOperator<T> for ExactOperator<T> {
         value: &mut [T],
         argmax: Option<&mut [ArgmaxIndex]>,
     ) {
-        self.run(w, w_outside, delta, par, Some(value), argmax);
+        self.run(w, w_outside, delta, par, Some(value), argmax.map(ArgOut::Wide));
     }
 
     fn backup_in_place(
@@ -590,11 +598,27 @@ impl<T: Lane> BellmanOperator<T> for ExactOperator<T> {
         par: Par,
         argmax: Option<&mut [ArgmaxIndex]>,
     ) {
-        self.run(w, w_outside, delta, par, None, argmax);
+        self.run(w, w_outside, delta, par, None, argmax.map(ArgOut::Wide));
     }
 
     fn in_place_is_free(&self) -> bool {
         true
+    }
+
+    fn backup_in_place_narrow(
+        &self,
+        w: &mut [T],
+        w_outside: T,
+        delta: &dyn CellDelta,
+        par: Par,
+        argmax: &mut [NarrowArgmax],
+    ) {
+        assert!(self.model.n_inputs() <= 256, "a byte argmax needs at most 256 inputs");
+        self.run(w, w_outside, delta, par, None, Some(ArgOut::Narrow(argmax)));
+    }
+
+    fn narrow_argmax_is_free(&self) -> bool {
+        self.model.n_inputs() <= 256
     }
 
     fn expectation(&self, w: &[T], w_outside: T, state: StateId, input: InputId) -> f64 {

@@ -3,7 +3,8 @@
 //! block, and the per-worker buffers of a block task.
 //!
 //! Each fold and gather has a portable route here and vector routes (`avx512.rs` and
-//! `avx2.rs`, f64; the folds also in f32 on AVX2) picked per call by [`Lane`]; every vector route does the same
+//! `avx2.rs`, f64; the folds and gathers also in f32 on AVX2, which AVX-512 CPUs take too)
+//! picked per call by [`Lane`]; every vector route does the same
 //! operations in the same order as its portable twin (an ordered `>` for the maximum, so
 //! NaN never wins), so all give the same bits.
 
@@ -174,8 +175,18 @@ impl Lane for f32 {
 
     #[inline]
     fn gather_on(level: SimdLevel, g: &[f32], idx: &[u32], out: &mut [f32]) -> bool {
-        let _ = (level, g, idx, out);
-        false
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx2Fma | SimdLevel::Avx512 if simd::cpu_has_avx2_fma() => {
+                // SAFETY: AVX2 detected; lengths and indices by the caller's checks.
+                unsafe { super::avx2::gather_avx2_f32(g, idx, out) };
+                true
+            }
+            _ => {
+                let _ = (g, idx, out);
+                false
+            }
+        }
     }
 
     #[inline]
@@ -189,8 +200,20 @@ impl Lane for f32 {
         best: &mut [f32],
         arg: Option<&mut [ArgmaxIndex]>,
     ) -> bool {
-        let _ = (level, g, idx, w_outside, delta, u, best, arg);
-        false
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx2Fma | SimdLevel::Avx512 if simd::cpu_has_avx2_fma() => {
+                // SAFETY: AVX2 detected; lengths and indices by the caller's checks.
+                unsafe {
+                    super::avx2::gather_fold_avx2_f32(g, idx, w_outside, delta, u, best, arg)
+                };
+                true
+            }
+            _ => {
+                let _ = (g, idx, w_outside, delta, u, best, arg);
+                false
+            }
+        }
     }
 }
 

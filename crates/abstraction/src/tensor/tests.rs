@@ -140,6 +140,13 @@ fn compare_in_place(op: &dyn BellmanOperator, salt: u64) {
             op.backup_in_place(&mut wi, w_out, &delta, par, Some(&mut ai));
             assert_eq!(wi, v, "in place equals backup bitwise ({par:?})");
             assert_eq!(ai, a);
+            // The byte argmax (the operator's own route or the default's narrowing): the
+            // same values and the same maximisers.
+            let mut wn = w.clone();
+            let mut an = vec![0u8; n];
+            op.backup_in_place_narrow(&mut wn, w_out, &delta, par, &mut an);
+            assert_eq!(wn, v, "byte-argmax backup equals backup bitwise ({par:?})");
+            assert_eq!(an.iter().map(|&x| u16::from(x)).collect::<Vec<_>>(), a);
         }
     }
 }
@@ -157,6 +164,7 @@ proptest! {
         compare_in_place(&compat, salt);
         let exact = ExactOperator::new(model, &cfg).unwrap();
         prop_assert!(exact.in_place_is_free());
+        prop_assert!(exact.narrow_argmax_is_free());
         compare_in_place(&exact, salt);
     }
 
@@ -637,7 +645,7 @@ fn f32_backups_stay_below_f64_on_larger_grids() {
 #[allow(clippy::print_stderr)]
 #[test]
 fn f32_fold_routes_equal_the_portable_twin_bitwise() {
-    use super::kernels::{Delta, Lane, fold_portable};
+    use super::kernels::{Delta, Lane, fold_portable, gather_fold_portable, gather_portable};
     use gmdp_core::simd::SimdLevel;
     let to32 = |v: Vec<f64>| -> Vec<f32> { v.into_iter().map(|x| x as f32).collect() };
     let (mut ran, mut skipped) = (Vec::new(), Vec::new());
@@ -674,9 +682,48 @@ fn f32_fold_routes_equal_the_portable_twin_bitwise() {
             }
         }
     }
+    // The f32 gathers (the compatible operator's) on the same route.
+    let mut gathers = 0;
+    for n in 0..37usize {
+        let seed = 2000 + n as u64 * 5;
+        let g = to32(route_values(2 * n + 1, seed));
+        let best0 = to32(route_values(n, seed + 1));
+        let idx: Vec<u32> = (0..n).map(|i| ((i * 7919 + n) % (2 * n + 1)) as u32).collect();
+        let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let mut want = vec![0.0f32; n];
+        gather_portable(&g, &idx, &mut want);
+        let mut got = vec![0.0f32; n];
+        if !f32::gather_on(SimdLevel::Avx2Fma, &g, &idx, &mut got) {
+            continue;
+        }
+        assert_eq!(bits(&got), bits(&want), "f32 gather n = {n}");
+        for (w_out, dc) in [(0.0f32, 0.01f32), (1.0, 0.25), (0.5, f32::NAN)] {
+            let (mut b1, mut a1) = (best0.clone(), vec![3u16; n]);
+            gather_fold_portable(&g, &idx, w_out, dc, 7, &mut b1, Some(&mut a1));
+            let (mut b2, mut a2) = (best0.clone(), vec![3u16; n]);
+            assert!(f32::gather_fold_on(
+                SimdLevel::Avx2Fma,
+                &g,
+                &idx,
+                w_out,
+                dc,
+                7,
+                &mut b2,
+                Some(&mut a2)
+            ));
+            assert_eq!((bits(&b2), &a2), (bits(&b1), &a1), "f32 gather fold n = {n}");
+            let mut b3 = best0.clone();
+            assert!(f32::gather_fold_on(SimdLevel::Avx2Fma, &g, &idx, w_out, dc, 7, &mut b3, None));
+            assert_eq!(bits(&b3), bits(&b1), "f32 gather fold, no argmax, n = {n}");
+        }
+        gathers += 1;
+    }
     eprintln!(
-        "f32 fold: {compared} cases compared bitwise; ran {ran:?}, skipped (CPU lacks them) {skipped:?}"
+        "f32 fold: {compared} cases compared bitwise, f32 gathers {gathers}; ran {ran:?}, skipped (CPU lacks them) {skipped:?}"
     );
+    if gmdp_core::simd::cpu_supports(SimdLevel::Avx2Fma) {
+        assert_eq!(gathers, 37, "the AVX2 f32 gathers must run on this CPU");
+    }
     if gmdp_core::simd::cpu_supports(SimdLevel::Avx2Fma) {
         assert!(ran.contains(&SimdLevel::Avx2Fma), "the AVX2 f32 fold must run on this CPU");
     }

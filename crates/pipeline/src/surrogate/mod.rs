@@ -466,13 +466,14 @@ impl Prepared {
     /// The memory of a synthesis on this abstraction beyond the labelling, in bytes.
     pub fn synthesis_memory_bytes(&self, dfa: &Dfa, upper_bound: bool) -> u64 {
         let abs = &self.abstraction;
-        synth::memory_estimate_in(
+        synth::memory_estimate_for(
             abs.grid.n_cells(),
             abs.inputs.len(),
             chain::n_active(dfa),
             upper_bound,
             abs.operator.in_place_is_free(),
             abs.operator.precision(),
+            abs.operator.narrow_argmax(),
         ) + abs.operator.scratch_bytes()
             + abs.operator.held_bytes()
     }

@@ -156,6 +156,10 @@ pub fn run_chain(args: &synth_cmd::Args, file: &ContractFile) -> anyhow::Result<
     let abs = &prepared.abstraction;
     let build_s = start.elapsed().as_secs_f64();
     let memory_bytes = prepared.synthesis_memory_bytes(&dfa, args.upper_bound);
+    // What the process holds already (the labelling, δ's tables, the relation's solver, the
+    // binary itself) plus what the synthesis will allocate: the peak to expect.
+    let resident_bytes = report::manifest::resident_bytes();
+    let peak_estimate_bytes = report::manifest::peak_estimate_bytes(memory_bytes);
     let limit_bytes = (args.memory_limit_gib * (1u64 << 30) as f64) as u64;
     if memory_bytes > limit_bytes {
         return Err(bad_input(format!(
@@ -320,6 +324,8 @@ pub fn run_chain(args: &synth_cmd::Args, file: &ContractFile) -> anyhow::Result<
         "propositions": dfa.propositions(),
         "initial_states": initial_states,
         "memory_bytes": memory_bytes,
+        "memory_resident_bytes": resident_bytes,
+        "memory_peak_estimate_bytes": peak_estimate_bytes,
         "build_s": build_s,
         "relation_s": prepared.relation_s,
         "synth_s": synth_s,

@@ -26,7 +26,10 @@
 //! arithmetic). For the intersection `delta` is
 //! the δ choice (`none`, `computed`, `const:X`) and the field's range is `delta_range`, with
 //! `first_input`, `scenario, reading, gridding, labels, eps, initial, cells, n_cells,
-//! n_inputs, formula, initial_states, p_upper, memory_bytes, build_s, synth_s, sccs`. For
+//! n_inputs, formula, initial_states, p_upper, memory_bytes, build_s, synth_s, sccs`, and
+//! `memory_resident_bytes` (the process's resident set when the estimate is checked) with
+//! `memory_peak_estimate_bytes` (that plus `memory_bytes`, or the peak so far if higher:
+//! the peak RSS to expect; also for contract files). For
 //! model files `delta` is the number subtracted in every backup (δ of the gridding relation
 //! when computed), with `delta_source`, `relation` (`r`, `route`, `verified`, …),
 //! `guarantee`, `notes`, `quirk_grid_std_devs`, `scenario, model_file, gridding, cells,
@@ -772,6 +775,10 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let abs = &prepared.abstraction;
     let build_s = start.elapsed().as_secs_f64();
     let memory_bytes = prepared.synthesis_memory_bytes(&dfa, args.upper_bound);
+    // What the process holds already (the labelling, δ's tables, the relation's solver, the
+    // binary itself) plus what the synthesis will allocate: the peak to expect.
+    let resident_bytes = report::manifest::resident_bytes();
+    let peak_estimate_bytes = report::manifest::peak_estimate_bytes(memory_bytes);
     let limit_bytes = (args.memory_limit_gib * (1u64 << 30) as f64) as u64;
     if memory_bytes > limit_bytes {
         return Err(bad_input(format!(
@@ -938,6 +945,8 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "checkpoint": args.checkpoint.as_ref().map(|d| d.display().to_string()),
             "saved": args.save.as_ref().map(|d| d.display().to_string()),
         });
+        v["memory_resident_bytes"] = json!(resident_bytes);
+        v["memory_peak_estimate_bytes"] = json!(peak_estimate_bytes);
         let notes = abs.labels.region_notes();
         if !notes.is_empty() {
             v["region_notes"] = json!(notes);
