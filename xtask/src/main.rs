@@ -12,6 +12,7 @@ use std::process::{Command, ExitCode};
 
 mod bench;
 mod fuzz;
+mod python;
 mod storm;
 mod tidy;
 
@@ -23,6 +24,9 @@ commands:
   reproduce [--full] [--name NAME] [--force] [--quiet] [--threads N]
                           the paper's case study end to end into results/<name>/
   storm-check [--quick]   compare our maximal reachability with Storm's (creates a Python venv)
+  python-test [--python PYTHON] [-- PYTEST_ARGS...]
+                          build the Python package into target/python-venv and run its pytest
+                          suite (numbers compared with the CLI's --json bit for bit)
   bench [--vs-storm] [--full] [--no-criterion] [--storm-only] [--scaling-max N] [--out DIR]
                           criterion suites and large runs into bench/results.{json,md}
   fuzz [--seconds N] [TARGET...]
@@ -49,6 +53,7 @@ fn main() -> ExitCode {
         "ci" => ci(rest),
         "reproduce" => reproduce(rest),
         "storm-check" => storm::run(rest),
+        "python-test" => python::run(rest),
         "bench" => bench::run(rest),
         "fuzz" => fuzz::run(rest),
         "help" | "--help" | "-h" => {

@@ -145,7 +145,8 @@ fn label_census(labels: &dyn Labelling, n_cells: usize) -> Vec<Value> {
 /// Grids beyond this many cells are not scanned for the label census.
 const CENSUS_LIMIT: usize = 50_000_000;
 
-fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<String>)> {
+/// The report of `check` on a linear model file and its problems (what `--json` prints).
+pub fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<String>)> {
     super::common::refuse_reading_for_model_file(args.reading.as_ref())?;
     let gridding = super::common::parse_gridding_arg(args.gridding.as_deref())?;
     let overrides = Overrides {
@@ -302,7 +303,8 @@ fn check_linear(args: &Args, file: &ModelFile) -> anyhow::Result<(Value, Vec<Str
     Ok((report, problems))
 }
 
-fn check_intersection(
+/// The report of `check` on the intersection and its problems (what `--json` prints).
+pub fn check_intersection(
     args: &Args,
     file: Option<&IntersectionFile>,
 ) -> anyhow::Result<(Value, Vec<String>)> {

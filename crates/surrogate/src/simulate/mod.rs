@@ -478,6 +478,15 @@ fn load_folder(
 }
 
 fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<()> {
+    let results = model_results(args, given)?;
+    print_model_results(args, &results)
+}
+
+/// The JSON objects of `simulate` on a model file, one per initial state (`--x0 all`) or one.
+pub fn model_results(
+    args: &Args,
+    given: Option<(&ModelFile, &str)>,
+) -> anyhow::Result<Vec<Value>> {
     super::common::refuse_reading_for_model_file(args.reading.as_ref())?;
     let text = args.controller.clone().unwrap_or_else(|| "synth".into());
     let dir = text.strip_prefix("policy:").map(PathBuf::from);
@@ -675,6 +684,11 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
         }
         results.push(v);
     }
+    Ok(results)
+}
+
+fn print_model_results(args: &Args, results: &[Value]) -> anyhow::Result<()> {
+    let text = args.controller.clone().unwrap_or_else(|| "synth".into());
     if args.json {
         if args.x0.as_deref() == Some("all") {
             out(serde_json::to_string(&json!({ "results": results }))?);
@@ -683,7 +697,7 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
         }
         return Ok(());
     }
-    for v in &results {
+    for v in results {
         out(format!(
             "scenario {} | x0 {} {} | controller {} | {} runs (seed {}, horizon {})",
             v["scenario"].as_str().unwrap_or("?"),

@@ -698,7 +698,70 @@ fn intersection_opts(
 }
 
 fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Result<()> {
+    intersection_chain(args, file, None).map(|_| ())
+}
+
+/// What [`intersection_run`] returns: the `--json` object and the run's pieces.
+pub struct IntersectionRun {
+    /// The JSON object `synth --json` prints.
+    pub summary: Value,
+    /// The case study with its parameters and noise reading.
+    pub case: Intersection,
+    /// The abstraction, δ and the relation.
+    pub prepared: case_chain::Prepared,
+    /// The specification automaton.
+    pub dfa: synth::Dfa,
+    /// The value iteration's outcome.
+    pub result: Synthesis,
+}
+
+/// `surrogate synth` on the intersection without printing (for the Python package): the
+/// summary that `--json` prints and the run; `hook` sees every sweep (and may stop the run
+/// from its checkpoint hook; `--checkpoint` takes precedence over its cadence).
+pub fn intersection_run(
+    args: &Args,
+    file: Option<&IntersectionFile>,
+    hook: &mut dyn Observer,
+) -> anyhow::Result<IntersectionRun> {
+    intersection_chain(args, file, Some(hook))?
+        .ok_or_else(|| anyhow::anyhow!("internal: the intersection run returned nothing"))
+}
+
+/// The command line's observer followed by an optional hook.
+struct Hooked<'a> {
+    progress: &'a mut Progress,
+    hook: Option<&'a mut dyn Observer>,
+}
+
+impl Observer for Hooked<'_> {
+    fn on_sweep(&mut self, event: &synth::SweepEvent) {
+        self.progress.on_sweep(event);
+        if let Some(h) = &mut self.hook {
+            h.on_sweep(event);
+        }
+    }
+
+    fn checkpoint_every(&self) -> Option<usize> {
+        self.progress
+            .checkpoint_every()
+            .or_else(|| self.hook.as_ref().and_then(|h| h.checkpoint_every()))
+    }
+
+    fn on_checkpoint(&mut self, checkpoint: &synth::Checkpoint<'_>) -> Result<(), String> {
+        if let Some(h) = &mut self.hook {
+            h.on_checkpoint(checkpoint)?;
+        }
+        self.progress.on_checkpoint(checkpoint)
+    }
+}
+
+fn intersection_chain(
+    args: &Args,
+    file: Option<&IntersectionFile>,
+    hook: Option<&mut dyn Observer>,
+) -> anyhow::Result<Option<IntersectionRun>> {
     let start = Instant::now();
+    let want_run = hook.is_some();
     let o = intersection_opts(args, file)?;
     let case = &o.case;
     let choice = o.initial;
@@ -787,7 +850,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         &dfa,
         prepared.delta.as_ref(),
         &config,
-        &mut obs,
+        &mut Hooked { progress: &mut obs, hook },
         resume,
     )
     .map_err(|e| resume_error(args, e))?;
@@ -895,7 +958,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             .with_context(|| format!("--save {}", dir.display()))?;
     }
     let wall_s = start.elapsed().as_secs_f64();
-    if args.json {
+    if args.json || want_run {
         let mut v = json!({
             "p_robust": p_robust,
             "first_input": first_input,
@@ -941,6 +1004,10 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         let notes = abs.labels.region_notes();
         if !notes.is_empty() {
             v["region_notes"] = json!(notes);
+        }
+        if want_run {
+            let case = case.clone();
+            return Ok(Some(IntersectionRun { summary: v, case, prepared, dfa, result }));
         }
         out(serde_json::to_string(&v)?);
     } else {
@@ -1007,7 +1074,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             out(format!("saved to {}", dir.display()));
         }
     }
-    Ok(())
+    Ok(None)
 }
 
 /// The `regions` JSON key: per proposition whether it vanishes (no cell is surely inside)
