@@ -513,7 +513,7 @@ struct Shared {
     grid: abstraction::Grid,
     labels: abstraction::EpsLabelling,
     dfa: synth::Dfa,
-    relation: Option<relations::GriddingRelation>,
+    relation: Option<abstraction::GriddingRelation>,
     synthesis: synth::Synthesis,
     ball: synth::EpsBall,
     inputs: Vec<Vec<f64>>,

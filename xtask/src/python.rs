@@ -94,7 +94,15 @@ pub(crate) fn run(args: &[String]) -> Result {
     run_step(
         "python-test: pip install ./python (maturin, release)",
         Command::new(&py)
-            .args(["-m", "pip", "install", "--quiet", "--no-build-isolation", "--force-reinstall", "--no-deps"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--no-build-isolation",
+                "--force-reinstall",
+                "--no-deps",
+            ])
             .arg(root.join("python"))
             .env("CARGO_TARGET_DIR", target_dir()),
     )?;

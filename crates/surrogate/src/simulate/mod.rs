@@ -483,10 +483,7 @@ fn run_model(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<(
 }
 
 /// The JSON objects of `simulate` on a model file, one per initial state (`--x0 all`) or one.
-pub fn model_results(
-    args: &Args,
-    given: Option<(&ModelFile, &str)>,
-) -> anyhow::Result<Vec<Value>> {
+pub fn model_results(args: &Args, given: Option<(&ModelFile, &str)>) -> anyhow::Result<Vec<Value>> {
     super::common::refuse_reading_for_model_file(args.reading.as_ref())?;
     let text = args.controller.clone().unwrap_or_else(|| "synth".into());
     let dir = text.strip_prefix("policy:").map(PathBuf::from);

@@ -728,12 +728,12 @@ pub fn intersection_run(
 }
 
 /// The command line's observer followed by an optional hook.
-struct Hooked<'a> {
+struct Hooked<'a, 'h> {
     progress: &'a mut Progress,
-    hook: Option<&'a mut dyn Observer>,
+    hook: Option<&'a mut (dyn Observer + 'h)>,
 }
 
-impl Observer for Hooked<'_> {
+impl Observer for Hooked<'_, '_> {
     fn on_sweep(&mut self, event: &synth::SweepEvent) {
         self.progress.on_sweep(event);
         if let Some(h) = &mut self.hook {
