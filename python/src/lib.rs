@@ -22,7 +22,7 @@ use std::time::Instant;
 
 use abstraction::MemoryLimit;
 use numpy::ndarray::{ArrayD, IxDyn};
-use numpy::{PyArray, PyArrayMethods};
+use numpy::PyArray;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};

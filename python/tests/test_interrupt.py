@@ -42,7 +42,7 @@ def test_sigint_interrupts_a_long_synthesis_within_a_second():
     assert stopped - sent[0] < 1.0, f"stopped {stopped - sent[0]:.3f} s after SIGINT"
     assert 0 < seen[-1] < LONG["sweeps"]
     # The interpreter is usable afterwards and a new run works.
-    r = model.synthesize(cells=[10, 10], sweeps=3)
+    r = model.synthesize(cells=[60, 60], sweeps=3)
     assert r.sweeps == 3
 
 

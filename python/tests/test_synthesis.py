@@ -77,14 +77,14 @@ def test_carpark1d_defaults_match_the_cli_to_the_bit(carpark1d):
 
 def test_carpark2d_overrides_and_upper_bound_match_the_cli():
     model = ss.load("carpark2d")
-    r = model.synthesize(cells=[24, 20], gridding="compatible", eps=0.3, threshold=1e-4,
+    r = model.synthesize(cells=[40, 36], gridding="compatible", eps=1.5, threshold=1e-4,
                          upper_bound=True, initial="containing")
-    cli = cli_json(["synth", "--scenario", "carpark2d", "--cells", "24,20", "--gridding",
-                    "compatible", "--eps", "0.3", "--threshold", "0.0001", "--upper-bound",
+    cli = cli_json(["synth", "--scenario", "carpark2d", "--cells", "40,36", "--gridding",
+                    "compatible", "--eps", "1.5", "--threshold", "0.0001", "--upper-bound",
                     "--initial", "containing"])
     same_bits(r.summary, cli)
-    assert r.cells == [24, 20]
-    assert r.upper is not None and r.upper.shape == r.lower.shape == (r.n_dfa_states, 24, 20)
+    assert r.cells == [40, 36]
+    assert r.upper is not None and r.upper.shape == r.lower.shape == (r.n_dfa_states, 40, 36)
     assert np.all(r.lower <= r.upper)
     assert r.summary["p_upper"] == cli["p_upper"]
 

@@ -57,6 +57,14 @@ fn ensure_venv(root: &Path, python: Option<&str>) -> Result<PathBuf> {
     Ok(py)
 }
 
+/// `PATH` with the virtual environment's `bin` first (pip runs the `maturin` binary of the
+/// build backend without activating the environment).
+fn venv_path(py: &Path) -> std::ffi::OsString {
+    let bin = py.parent().map(Path::to_path_buf).unwrap_or_default();
+    let rest = std::env::var_os("PATH").unwrap_or_default();
+    std::env::join_paths(std::iter::once(bin).chain(std::env::split_paths(&rest))).unwrap_or(rest)
+}
+
 /// Runs the check; `args` are the arguments after `python-test`.
 pub(crate) fn run(args: &[String]) -> Result {
     let mut python = None;
@@ -104,7 +112,8 @@ pub(crate) fn run(args: &[String]) -> Result {
                 "--no-deps",
             ])
             .arg(root.join("python"))
-            .env("CARGO_TARGET_DIR", target_dir()),
+            .env("CARGO_TARGET_DIR", target_dir())
+            .env("PATH", venv_path(&py)),
     )?;
     run_step(
         "python-test: pytest python/tests",
