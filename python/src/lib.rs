@@ -16,13 +16,17 @@
 //! `Python::check_signals`, so that Ctrl-C (or any signal whose handler raises) stops a long
 //! synthesis at the next sweep with `KeyboardInterrupt`.
 
+// The Python methods take the command line's options as keyword arguments.
+#![allow(clippy::too_many_arguments)]
+#![warn(rust_2018_idioms, unsafe_op_in_unsafe_fn)]
+
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
 use abstraction::MemoryLimit;
-use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::PyArray;
+use numpy::ndarray::{ArrayD, IxDyn};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -185,10 +189,8 @@ fn load(
     origin: Option<String>,
 ) -> PyResult<Model> {
     let source = match (&scenario, &path, &text) {
-        (_, _, Some(t)) if scenario.is_some() || path.is_some() => {
-            return Err(PyValueError::new_err(
-                "give one of scenario, path or text, not several",
-            ));
+        (_, _, Some(_)) if scenario.is_some() || path.is_some() => {
+            return Err(PyValueError::new_err("give one of scenario, path or text, not several"));
         }
         (_, _, Some(t)) => {
             let origin = origin.unwrap_or_else(|| "<text>".into());
@@ -198,8 +200,9 @@ fn load(
                 AnyModelFile::Contract(f) => Source::Contract(f),
             }
         }
-        _ => registry::resolve(scenario.as_deref(), path.as_deref())
-            .map_err(|e| py_err(e.into()))?,
+        _ => {
+            registry::resolve(scenario.as_deref(), path.as_deref()).map_err(|e| py_err(e.into()))?
+        }
     };
     Ok(Model { source, scenario, path })
 }
@@ -254,12 +257,7 @@ impl Model {
     }
 
     fn __repr__(&self) -> String {
-        format!(
-            "Model(kind={:?}, name={:?}, origin={:?})",
-            self.kind(),
-            self.name(),
-            self.origin()
-        )
+        format!("Model(kind={:?}, name={:?}, origin={:?})", self.kind(), self.name(), self.origin())
     }
 
     /// `surrogate check`: grid, memory estimate, DFA, labels, relation, problems (a dict;
@@ -332,8 +330,7 @@ impl Model {
         args.label_reach = label_reach;
         args.first_letter = first_letter;
         args.sweeps = parsed("sweeps", sweeps.map(|s| s.to_string()), common::parse_sweeps)?;
-        args.threshold =
-            parsed("threshold", threshold.map(float_text), common::parse_nonnegative)?;
+        args.threshold = parsed("threshold", threshold.map(float_text), common::parse_nonnegative)?;
         args.max_sweeps =
             parsed("max-sweeps", max_sweeps.map(|s| s.to_string()), common::parse_sweeps)?;
         args.upper_bound = upper_bound;
@@ -425,8 +422,7 @@ impl Model {
         args.label_reach = label_reach;
         args.first_letter = first_letter;
         args.sweeps = parsed("sweeps", sweeps.map(|s| s.to_string()), common::parse_sweeps)?;
-        args.threshold =
-            parsed("threshold", threshold.map(float_text), common::parse_nonnegative)?;
+        args.threshold = parsed("threshold", threshold.map(float_text), common::parse_nonnegative)?;
         args.max_sweeps =
             parsed("max-sweeps", max_sweeps.map(|s| s.to_string()), common::parse_sweeps)?;
         args.upper_bound = upper_bound;
@@ -447,8 +443,7 @@ impl Model {
             return Err(e);
         }
         let (summary, parts, result) = outcome.map_err(py_err)?;
-        let arrays =
-            Arrays::new(py, &parts, &result.lower, result.upper.as_ref(), &result.policy)?;
+        let arrays = Arrays::new(py, &parts, &result.lower, result.upper.as_ref(), &result.policy)?;
         drop(result);
         Synthesis::new(py, summary, parts, arrays, None)
     }
@@ -524,7 +519,17 @@ impl Shared {
         let Run { settings, abstraction, dfa, delta, synthesis, ball, .. } = run;
         let inputs = abstraction.inputs.points().to_vec();
         let pipeline::Abstraction { grid, labels, .. } = abstraction;
-        Self { file, settings, grid, labels, dfa, relation: delta.relation, synthesis, ball, inputs }
+        Self {
+            file,
+            settings,
+            grid,
+            labels,
+            dfa,
+            relation: delta.relation,
+            synthesis,
+            ball,
+            inputs,
+        }
     }
 }
 
@@ -602,8 +607,7 @@ impl Arrays {
         }
         let policy = owned_array(py, &[&[n_q], counts].concat(), flat)?.unbind();
         let m = parts.inputs.first().map_or(0, Vec::len);
-        let inputs =
-            owned_array(py, &[parts.inputs.len(), m], parts.inputs.concat())?.unbind();
+        let inputs = owned_array(py, &[parts.inputs.len(), m], parts.inputs.concat())?.unbind();
         Ok(Self { lower, upper, policy, inputs })
     }
 }

@@ -192,3 +192,17 @@ def test_carpark_example_runs():
     ns = runpy.run_path(str(ROOT / "python" / "examples" / "carpark.py"), run_name="example")
     cli = cli_json(["synth", "--scenario", "carpark1d", "--sweeps", "60"])
     assert ns["result"].p_robust == cli["p_robust"]
+
+
+def test_contract_check_matches_the_cli():
+    path = ROOT / "crates" / "scenarios" / "data" / "car-following.toml"
+    model = ss.load(path=str(path))
+    assert model.kind == "contract"
+    report = model.check()
+    cli = cli_json(["check", "--model", str(path)], allow_exit_2=True)
+    same_bits(report, cli)
+    # The relation checks of the contract: the behavioural inclusion, δ₁, δ₂ and δ₃.
+    for key in ("bi_holds", "delta1_max", "delta2_max", "delta3"):
+        assert key in report
+    with pytest.raises(ValueError, match="contract files run with"):
+        model.synthesize()
