@@ -39,6 +39,7 @@ def test_sigint_interrupts_a_long_synthesis_within_a_second():
     stopped = time.monotonic()
     t.join(5)
     assert sent, "the signal was not sent"
+    print(f"stopped {stopped - sent[0]:.4f} s after SIGINT, after {seen[-1]} sweeps")
     assert stopped - sent[0] < 1.0, f"stopped {stopped - sent[0]:.3f} s after SIGINT"
     assert 0 < seen[-1] < LONG["sweeps"]
     # The interpreter is usable afterwards and a new run works.
