@@ -10,8 +10,16 @@ import pytest
 import surrogate_synthesis as ss
 from conftest import ROOT, cli_json
 
-# Keys that measure time, not results.
-TIMES = {"wall_s", "build_s", "relation_s", "synth_s"}
+# Keys that measure the process, not results: times, and the resident set the memory check
+# reads (the CLI's process and the interpreter's differ).
+TIMES = {
+    "wall_s",
+    "build_s",
+    "relation_s",
+    "synth_s",
+    "memory_resident_bytes",
+    "memory_peak_estimate_bytes",
+}
 
 RAIL = """
 format = 1
