@@ -47,6 +47,13 @@ const SCALING: &[[usize; 4]] = &[
     [125, 105, 125, 200],
 ];
 
+/// The grid of `--mpi` (10⁸ cells, the figure: 80 × 50 × 100 × 250, divisible by
+/// 2 along the split axes 0 and 2).
+const MPI_CELLS: &str = "80,50,100,250";
+
+/// Sweeps of each run of `--mpi`.
+const MPI_SWEEPS: usize = 3;
+
 /// The paper-size grid.
 const PAPER: &str = "125,105,125,200";
 
@@ -290,9 +297,26 @@ pub(crate) fn run(args: &[String]) -> Result {
     let mut precision_only = false;
     let mut scaling_max = u64::MAX;
     let mut out_dir = root().join("bench");
+    let mut mpi = false;
+    let mut mpi_cells = MPI_CELLS.to_string();
+    let mut mpi_sweeps = MPI_SWEEPS;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
+            "--mpi" => mpi = true,
+            "--mpi-cells" => {
+                mpi_cells = it
+                    .next()
+                    .ok_or_else(|| XtaskError::Usage("--mpi-cells needs a,b,c,d".into()))?
+                    .clone();
+            }
+            "--mpi-sweeps" => {
+                let v =
+                    it.next().ok_or_else(|| XtaskError::Usage("--mpi-sweeps needs N".into()))?;
+                mpi_sweeps = v.parse().map_err(|_| {
+                    XtaskError::Usage(format!("--mpi-sweeps: '{v}' is not a count"))
+                })?;
+            }
             "--vs-storm" => vs_storm = true,
             "--full" => full = true,
             "--no-criterion" => criterion = false,
@@ -320,6 +344,18 @@ pub(crate) fn run(args: &[String]) -> Result {
                 )));
             }
         }
+    }
+    if mpi {
+        // Only the distributed comparison (its own release build with the feature `mpi`).
+        let lines = crate::mpi::bench(&mpi_cells, mpi_sweeps)?;
+        let md = format!(
+            "# `cargo xtask bench --mpi --mpi-cells {mpi_cells} --mpi-sweeps {mpi_sweeps}`\n\n{}\n",
+            lines.iter().map(|l| format!("- {l}")).collect::<Vec<_>>().join("\n")
+        );
+        std::fs::create_dir_all(&out_dir)
+            .and_then(|()| std::fs::write(out_dir.join("mpi.md"), md))
+            .map_err(|e| XtaskError::Failed(format!("{}: {e}", out_dir.display())))?;
+        return Ok(());
     }
     let start = Instant::now();
     let load_before = load_average();

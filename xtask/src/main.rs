@@ -12,6 +12,7 @@ use std::process::{Command, ExitCode};
 
 mod bench;
 mod fuzz;
+mod mpi;
 mod storm;
 mod tidy;
 
@@ -23,7 +24,11 @@ commands:
   reproduce [--full] [--name NAME] [--force] [--quiet] [--threads N]
                           the paper's case study end to end into results/<name>/
   storm-check [--quick]   compare our maximal reachability with Storm's (creates a Python venv)
+  mpi-check [--cells a,b,c,d]
+                          `synth --distributed` under mpirun -np 2 and 4 against one process,
+                          byte for byte, and the kill test (installs OpenMPI when missing)
   bench [--vs-storm] [--full] [--no-criterion] [--storm-only] [--scaling-max N] [--out DIR]
+        [--mpi [--mpi-cells a,b,c,d] [--mpi-sweeps N]]
                           criterion suites and large runs into bench/results.{json,md}
   fuzz [--seconds N] [TARGET...]
                           run the cargo-fuzz targets (scltl, modelfile, saved, checkpoint,
@@ -49,6 +54,7 @@ fn main() -> ExitCode {
         "ci" => ci(rest),
         "reproduce" => reproduce(rest),
         "storm-check" => storm::run(rest),
+        "mpi-check" => mpi::check(rest),
         "bench" => bench::run(rest),
         "fuzz" => fuzz::run(rest),
         "help" | "--help" | "-h" => {

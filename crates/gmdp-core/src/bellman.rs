@@ -110,6 +110,20 @@ pub trait BellmanOperator<R: Real = f64>: Sync {
     fn in_place_is_free(&self) -> bool {
         false
     }
+
+    /// The residual of one sweep over every part of a distributed operator: an operator
+    /// whose states are one rank's share of a larger abstraction returns the maximum of
+    /// `local` over all ranks (so that every rank takes the same stopping decision); the
+    /// default returns `local`. A maximum is exact, so the result is the single-process one.
+    fn reduce_residual(&self, local: f64) -> f64 {
+        local
+    }
+
+    /// The operator as [`std::any::Any`], for callers that need its concrete type (e.g. to
+    /// distribute the stages of a tensor operator); `None` unless overridden.
+    fn as_any(&self) -> Option<&dyn std::any::Any> {
+        None
+    }
 }
 
 /// Picks `max_u (e_u − δ_u)` with the first maximiser, from an iterator of `(e_u − δ_u)`.

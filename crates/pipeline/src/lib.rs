@@ -78,6 +78,7 @@
 pub mod chain;
 pub mod checkpoint;
 pub mod contract;
+pub mod distributed;
 pub mod error;
 pub mod folder;
 pub mod limits;

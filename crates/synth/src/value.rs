@@ -1039,6 +1039,8 @@ impl<R: ValueReal, O: BellmanOperator<R> + ?Sized, L: Labelling + ?Sized> Ctx<'_
                     // The old array becomes the next W (in place) or output buffer.
                     std::mem::swap(&mut values[s], result);
                 }
+                // One rank's share of a distributed operator: the maximum over all ranks.
+                let residual = self.op.reduce_residual(residual);
                 observer.on_sweep(&SweepEvent {
                     bound,
                     scc: k,

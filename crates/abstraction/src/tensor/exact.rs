@@ -215,6 +215,75 @@ impl<T: Lane> ExactOperator<T> {
         let agent: f64 = c[..self.g].iter().map(|&k| k as f64).sum();
         2.0 * n * (fixed + self.model.n_inputs() as f64 * agent)
     }
+
+    /// Cells of the input-dependent axes `0..g` (the rows of the backup's row-major
+    /// `rows × columns` view of a value array).
+    pub fn row_cells(&self) -> usize {
+        self.model.grid().counts()[..self.g].iter().product()
+    }
+
+    /// Cells of the input-independent axes `g..d` (the columns).
+    pub fn column_cells(&self) -> usize {
+        self.model.grid().counts()[self.g..].iter().product()
+    }
+
+    /// The columns per block of the input-dependent stage.
+    pub fn block_width(&self) -> usize {
+        self.block_width
+    }
+
+    /// The input-independent stage on a slab of whole rows: `rows` holds rows
+    /// `r..r + rows.len() / column_cells()` of W (each row all of its columns, row-major),
+    /// which become `W − w_outside` contracted along the axes `g..d`, in place. Every
+    /// element is the same sequential sum as in [`BellmanOperator::backup`] on the whole
+    /// W, whatever the slab (the contractions never mix rows).
+    ///
+    /// # Panics
+    /// If `rows.len()` is not a multiple of [`ExactOperator::column_cells`].
+    pub fn fixed_stage(&self, rows: &mut [T], w_outside: T, par: Par) {
+        let grid = self.model.grid();
+        let m = self.column_cells();
+        assert!(m > 0 && rows.len().is_multiple_of(m), "a slab of whole rows");
+        let mut shape = vec![rows.len() / m];
+        shape.extend_from_slice(&grid.counts()[self.g..]);
+        let par = if rows.len() < PAR_MIN_CELLS { Par::Seq } else { par };
+        subtract_outside(rows, w_outside, par);
+        for a in self.g..grid.dim() {
+            let parent = self.model.axes()[a].parent.map(|(p, _)| p + 1 - self.g);
+            contract_axis(rows, &shape, a + 1 - self.g, &self.fixed[a - self.g], parent, par);
+        }
+    }
+
+    /// The input-dependent stage on a slab of whole columns: `cols` holds columns
+    /// `col0..col0 + width` of every row of the output of [`ExactOperator::fixed_stage`]
+    /// (row-major, `row_cells() × width`); it is replaced by `max_u (E − δ)` (before
+    /// clipping), and `argmax` (same layout) by the maximising inputs. δ is read at the
+    /// global cells `row · column_cells() + col0 + column`. Every element is the same
+    /// sequential sum as in [`BellmanOperator::backup`] on the whole W.
+    ///
+    /// # Panics
+    /// On sizes that do not fit (`width` 0, columns past the last, lengths).
+    pub fn dependent_stage(
+        &self,
+        cols: &mut [T],
+        col0: usize,
+        width: usize,
+        w_outside: T,
+        delta: &dyn CellDelta,
+        par: Par,
+        argmax: Option<&mut [ArgmaxIndex]>,
+    ) {
+        let mut ctx = self.block_ctx(delta, w_outside);
+        assert!(width > 0 && col0 + width <= ctx.m_size, "columns of the grid");
+        assert_eq!(cols.len(), ctx.a_size * width, "a slab of whole columns");
+        ctx.col0 = col0;
+        let par = if cols.len() < PAR_MIN_CELLS { Par::Seq } else { par };
+        let bw = self.block_width.min(width).max(1);
+        let blocks = ColumnBlocks::new(cols, None, argmax, ctx.a_size, width, bw);
+        blocks.for_each(par, |bufs: &mut BlockBuffers<T>, block| {
+            self.block_backup(&ctx, bufs, block)
+        });
+    }
 }
 
 /// What every block task of one backup shares: the sizes, δ and the value of lost mass.
@@ -233,6 +302,9 @@ struct BlockCtx<'a, T> {
     w_outside: T,
     /// An upper bound is computed (`w_outside ≠ 0`): δ is rounded down in f32.
     upper: bool,
+    /// The global index of the first column the blocks hold (0 unless the columns are one
+    /// rank's slab, [`ExactOperator::dependent_stage`]): δ is read at global cells.
+    col0: usize,
     /// The parent of each input-dependent axis.
     agent_parents: Vec<Option<usize>>,
 }
@@ -293,6 +365,7 @@ impl<T: Lane> ExactOperator<T> {
             delta,
             w_outside,
             upper,
+            col0: 0,
             agent_parents: (0..g).map(|a| self.model.axes()[a].parent.map(|(p, _)| p)).collect(),
         }
     }
@@ -380,7 +453,7 @@ impl<T: Lane> ExactOperator<T> {
     ) {
         let g = self.g;
         let (a_size, m_size, wb) = (ctx.a_size, ctx.m_size, block.width());
-        let r0 = block.first();
+        let r0 = ctx.col0 + block.first();
         let len = a_size * wb;
         let stacked = g >= 2;
         let agent_parents = &ctx.agent_parents;
@@ -488,7 +561,7 @@ impl<T: Lane> ExactOperator<T> {
     ) {
         let g = self.g;
         debug_assert!(g <= 2 && shape.len() == g + 1);
-        let (m_size, wb, r0) = (ctx.m_size, block.width(), block.first());
+        let (m_size, wb, r0) = (ctx.m_size, block.width(), ctx.col0 + block.first());
         let a_size: usize = shape[..g].iter().product();
         let len = a_size * wb;
         let n_inputs = ctx.n_inputs;
@@ -595,6 +668,10 @@ impl<T: Lane> BellmanOperator<T> for ExactOperator<T> {
 
     fn in_place_is_free(&self) -> bool {
         true
+    }
+
+    fn as_any(&self) -> Option<&dyn std::any::Any> {
+        Some(self)
     }
 
     fn expectation(&self, w: &[T], w_outside: T, state: StateId, input: InputId) -> f64 {

@@ -44,12 +44,16 @@ mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 mod compatible;
+pub mod distributed;
 mod exact;
 mod kernels;
 #[cfg(test)]
 pub(crate) mod tests;
 
 pub use compatible::CompatibleOperator;
+pub use distributed::{
+    DistStats, DistributedExact, SlabLabelling, SlabPlan, ThreadTransport, Transport,
+};
 pub use exact::ExactOperator;
 
 use gmdp_core::{Par, Real};

@@ -67,7 +67,7 @@ pub(crate) fn arb_model() -> impl Strategy<Value = FactoredModel> {
         })
 }
 
-fn pseudo(i: usize, salt: u64) -> f64 {
+pub(crate) fn pseudo(i: usize, salt: u64) -> f64 {
     let mut x = (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt;
     x ^= x >> 31;
     x = x.wrapping_mul(0xBF58_476D_1CE4_E5B9);

@@ -428,6 +428,96 @@ mod tests {
         (case, prepared, dfa)
     }
 
+    /// The value iteration distributed over 2 and 4 ranks (threads standing in for MPI
+    /// ranks) gives bitwise the single-process values, upper bounds, policy and SCC reports,
+    /// with the computed (per-cell) δ, at 1 and several threads per rank.
+    #[test]
+    fn distributed_synthesis_is_bitwise_the_single_process_one() {
+        use abstraction::tensor::ThreadTransport;
+        let case = Intersection::builtin(NoiseReading::Variance);
+        let settings = CaseSettings {
+            counts: vec![8, 6, 4, 10],
+            margin: 0,
+            gridding: Gridding::Exact,
+            epsilon: 0.2,
+            relation_epsilon: 0.2,
+            delta: DeltaSource::Computed,
+            delta2_norm: DeltaNorm::Mahalanobis,
+            conventions: Conventions::PAPER_LIKE,
+            memory_limit_gib: 1.0,
+            precision: gmdp_core::Precision::F64,
+        };
+        let prepared = prepare(&case, &settings).unwrap();
+        let dfa = automaton(&case).unwrap();
+        let abs = &prepared.abstraction;
+        let op = abs
+            .operator
+            .as_f64()
+            .and_then(|o| o.as_any())
+            .and_then(|a| a.downcast_ref::<abstraction::ExactOperator>())
+            .expect("the exact operator");
+        assert!(prepared.delta.max() > prepared.delta.min(), "a per-cell δ");
+        for par in [Par::Seq, Par::Rayon] {
+            let cfg = SynthConfig {
+                stopping: Stopping::Converge { threshold: 1e-9, max_sweeps: 400 },
+                upper_bound: true,
+                par,
+            };
+            let single = synthesize(
+                &prepared,
+                &abs.labels,
+                &dfa,
+                prepared.delta.as_ref(),
+                &cfg,
+                &mut NoObserver,
+                None,
+            )
+            .unwrap();
+            assert!(single.sweeps > 2);
+            for ranks in [2usize, 4] {
+                let group = ThreadTransport::group(ranks);
+                let results: Vec<_> = std::thread::scope(|s| {
+                    let hs: Vec<_> = group
+                        .iter()
+                        .map(|comm| {
+                            let (labels, dfa, delta) = (&abs.labels, &dfa, prepared.delta.as_ref());
+                            s.spawn(move || {
+                                pipeline::distributed::synthesize(
+                                    op,
+                                    labels,
+                                    dfa,
+                                    delta,
+                                    &cfg,
+                                    &mut NoObserver,
+                                    None,
+                                    comm,
+                                )
+                                .unwrap()
+                            })
+                        })
+                        .collect();
+                    hs.into_iter().map(|h| h.join().unwrap()).collect()
+                });
+                let n = abs.grid.n_cells();
+                assert!(results[1..].iter().all(|r| r.synthesis.is_none()));
+                assert!(results.iter().all(|r| r.local_cells == n / ranks && r.stats.backups > 0));
+                let got = results[0].synthesis.as_ref().unwrap();
+                let bits = |f: &ValueField| -> Vec<Vec<u64>> {
+                    (0..dfa.n_states())
+                        .filter_map(|q| f.array(gmdp_core::DfaStateId::new(q)))
+                        .map(|a| a.iter().map(|v| v.to_bits()).collect())
+                        .collect()
+                };
+                assert_eq!(bits(&got.lower), bits(&single.lower), "{ranks} ranks, {par:?}");
+                assert_eq!(bits(got.upper.as_ref().unwrap()), bits(single.upper.as_ref().unwrap()));
+                assert_eq!(got.policy, single.policy);
+                assert_eq!(got.lower_sccs, single.lower_sccs);
+                assert_eq!(got.upper_sccs, single.upper_sccs);
+                assert_eq!(got.sweeps, single.sweeps);
+            }
+        }
+    }
+
     #[test]
     fn save_and_load_round_trip() {
         let (case, prepared, dfa) = small();

@@ -42,6 +42,7 @@
 //! mix; `--force` replaces only a folder that holds nothing but a saved controller.
 
 pub mod contract;
+mod distributed;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -166,6 +167,12 @@ pub struct Args {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Run the value iteration over MPI ranks (`mpirun -np P surrogate synth …
+    /// --distributed`, the intersection with exact gridding; a binary built with the
+    /// feature `mpi`): rank 0 writes the output, bitwise that of one process
+    /// (docs/scaling.md).
+    #[arg(long)]
+    pub distributed: bool,
 }
 
 impl Args {
@@ -199,6 +206,7 @@ impl Args {
             resume: false,
             ignore_quirks: false,
             json: true,
+            distributed: false,
         }
     }
 }
@@ -320,7 +328,11 @@ fn sweeps_done(state: &SynthState) -> usize {
 
 /// Runs `surrogate synth`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    match registry::resolve(args.scenario.as_deref(), args.model.as_deref())? {
+    let source = registry::resolve(args.scenario.as_deref(), args.model.as_deref())?;
+    if args.distributed && !matches!(source, Source::Intersection(_)) {
+        return Err(bad_input("--distributed: the intersection (--scenario intersection) only"));
+    }
+    match source {
         Source::Intersection(file) => run_intersection(&args, file.as_deref()),
         Source::Contract(file) => contract::synth(&args, &file),
         Source::Linear { file, text } => {
@@ -699,7 +711,18 @@ fn intersection_opts(
 
 fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Result<()> {
     let start = Instant::now();
+    // MPI first (every rank runs this function); the other ranks write nothing.
+    let session = if args.distributed {
+        distributed::check_args(args)?;
+        Some(distributed::Session::start()?)
+    } else {
+        None
+    };
+    let root = session.as_ref().is_none_or(|s| s.rank() == 0);
     let o = intersection_opts(args, file)?;
+    if session.is_some() && !matches!(o.gridding, Gridding::Exact) {
+        return Err(bad_input("--distributed: exact gridding only (drop --gridding compatible)"));
+    }
     let case = &o.case;
     let choice = o.initial;
     let delta_choice = o.delta;
@@ -753,7 +776,11 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         gmdp_core::Precision::F64 => fingerprint,
         p => format!("{fingerprint} | precision {}", p.as_str()),
     };
-    let Outputs { stage, resume } = prepare_outputs(args, &fingerprint, o.stopping)?;
+    let Outputs { stage, resume } = if root {
+        prepare_outputs(args, &fingerprint, o.stopping)?
+    } else {
+        Outputs { stage: None, resume: None }
+    };
     let resumed = resume.is_some();
     let resumed_at = resume.as_ref().map(sweeps_done);
     let mut obs = observer(args, &fingerprint)?;
@@ -781,16 +808,46 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
         )));
     }
     let t_synth = Instant::now();
-    let result: Synthesis = case_chain::synthesize(
-        &prepared,
-        &abs.labels,
-        &dfa,
-        prepared.delta.as_ref(),
-        &config,
-        &mut obs,
-        resume,
-    )
-    .map_err(|e| resume_error(args, e))?;
+    let mut dist_json = Value::Null;
+    let result: Synthesis = match &session {
+        None => case_chain::synthesize(
+            &prepared,
+            &abs.labels,
+            &dfa,
+            prepared.delta.as_ref(),
+            &config,
+            &mut obs,
+            resume,
+        )
+        .map_err(|e| resume_error(args, e))?,
+        Some(session) => {
+            let Some(op) = abs
+                .operator
+                .as_f64()
+                .and_then(|o| o.as_any())
+                .and_then(|a| a.downcast_ref::<abstraction::ExactOperator>())
+            else {
+                return Err(bad_input(
+                    "--distributed: needs the exact tensor operator (exact gridding, f64)",
+                ));
+            };
+            let (synthesis, json) = distributed::synthesize(
+                session,
+                op,
+                &abs.labels,
+                &dfa,
+                prepared.delta.as_ref(),
+                &config,
+                &mut obs,
+            )?;
+            dist_json = json;
+            match synthesis {
+                Some(s) => s,
+                // Not rank 0: its part is done.
+                None => return Ok(()),
+            }
+        }
+    };
     let synth_s = t_synth.elapsed().as_secs_f64();
 
     // Best-in-ε looks only at related cells: the relation's D-ellipsoid when δ is computed.
@@ -938,6 +995,9 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "checkpoint": args.checkpoint.as_ref().map(|d| d.display().to_string()),
             "saved": args.save.as_ref().map(|d| d.display().to_string()),
         });
+        if !dist_json.is_null() {
+            v["distributed"] = dist_json;
+        }
         let notes = abs.labels.region_notes();
         if !notes.is_empty() {
             v["region_notes"] = json!(notes);
