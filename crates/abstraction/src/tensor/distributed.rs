@@ -154,14 +154,12 @@ pub struct DistStats {
 
 /// One rank's share of an [`ExactOperator`] (f64) distributed by a [`SlabPlan`]: a
 /// [`BellmanOperator`] on the rank's cells in the column layout (local cell `k` is global
-/// cell [`SlabPlan::global_cell`]), so that [`synth`-style value iteration] runs on it
-/// unchanged, each rank on its own share, with the residual reduced over the ranks
+/// cell [`SlabPlan::global_cell`]), so that value iteration runs on it unchanged, each rank
+/// on its own share, with the residual reduced over the ranks
 /// ([`BellmanOperator::reduce_residual`]).
 ///
 /// The δ given to a backup is indexed by **global** cells (give every rank the whole δ).
 /// [`BellmanOperator::expectation`] is not available on a share (it panics).
-///
-/// [`synth`-style value iteration]: BellmanOperator
 pub struct DistributedExact<'a, C: Transport + ?Sized> {
     op: &'a ExactOperator,
     plan: SlabPlan,
