@@ -99,7 +99,7 @@ fn synth_args(cells: &str, extra: &[&str]) -> Vec<String> {
         "--cells",
         cells,
         "--delta",
-        "computed",
+        "const:0.001",
         "--upper-bound",
         "--json",
     ]
@@ -387,8 +387,15 @@ fn kill_test(bin: &Path, cells: &str) -> Result {
         use std::io::Read;
         let _ = e.read_to_string(&mut stderr);
     }
-    let survivors_alive: Vec<u32> =
-        ranks.iter().copied().filter(|p| Path::new(&format!("/proc/{p}")).exists()).collect();
+    // The ranks may still be exiting when mpirun returns: give them until the limit.
+    let alive = || -> Vec<u32> {
+        ranks.iter().copied().filter(|p| Path::new(&format!("/proc/{p}")).exists()).collect()
+    };
+    while !alive().is_empty() && killed.elapsed() < Duration::from_secs_f64(KILL_LIMIT_S) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let secs_all = killed.elapsed().as_secs_f64();
+    let survivors_alive = alive();
     if !survivors_alive.is_empty() {
         return Err(failed(format!("kill test: ranks {survivors_alive:?} still alive")));
     }
@@ -399,7 +406,7 @@ fn kill_test(bin: &Path, cells: &str) -> Result {
         )));
     }
     eprintln!(
-        "xtask: kill test: every rank stopped {secs:.2} s after the kill; mpirun {status}; survivor: {}",
+        "xtask: kill test: mpirun ended {secs:.2} s and every rank {secs_all:.2} s after the kill; mpirun {status}; survivor: {}",
         line.unwrap_or("")
     );
     Ok(())
