@@ -436,11 +436,11 @@ mod tests {
         use abstraction::tensor::ThreadTransport;
         let case = Intersection::builtin(NoiseReading::Variance);
         let settings = CaseSettings {
-            counts: vec![8, 6, 4, 10],
+            counts: vec![8, 12, 8, 12],
             margin: 0,
             gridding: Gridding::Exact,
-            epsilon: 0.2,
-            relation_epsilon: 0.2,
+            epsilon: 1.0,
+            relation_epsilon: 1.0,
             delta: DeltaSource::Computed,
             delta2_norm: DeltaNorm::Mahalanobis,
             conventions: Conventions::PAPER_LIKE,
