@@ -12,6 +12,7 @@ use std::process::{Command, ExitCode};
 
 mod bench;
 mod fuzz;
+mod mpi;
 mod python;
 mod storm;
 mod tidy;
@@ -27,7 +28,11 @@ commands:
   python-test [--python PYTHON] [-- PYTEST_ARGS...]
                           build the Python package into target/python-venv and run its pytest
                           suite (numbers compared with the CLI's --json bit for bit)
+  mpi-check [--cells a,b,c,d]
+                          `synth --distributed` under mpirun -np 2 and 4 against one process,
+                          byte for byte, and the kill test (installs OpenMPI when missing)
   bench [--vs-storm] [--full] [--no-criterion] [--storm-only] [--scaling-max N] [--out DIR]
+        [--mpi [--mpi-cells a,b,c,d] [--mpi-sweeps N]]
                           criterion suites and large runs into bench/results.{json,md}
   fuzz [--seconds N] [TARGET...]
                           run the cargo-fuzz targets (scltl, modelfile, saved, checkpoint,
@@ -54,6 +59,7 @@ fn main() -> ExitCode {
         "reproduce" => reproduce(rest),
         "storm-check" => storm::run(rest),
         "python-test" => python::run(rest),
+        "mpi-check" => mpi::check(rest),
         "bench" => bench::run(rest),
         "fuzz" => fuzz::run(rest),
         "help" | "--help" | "-h" => {
