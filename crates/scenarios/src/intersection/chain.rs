@@ -458,11 +458,9 @@ mod tests {
             .expect("the exact operator");
         assert!(prepared.delta.max() > prepared.delta.min(), "a per-cell δ");
         for par in [Par::Seq, Par::Rayon] {
-            let cfg = SynthConfig {
-                stopping: Stopping::Converge { threshold: 1e-9, max_sweeps: 400 },
-                upper_bound: true,
-                par,
-            };
+            // A fixed sweep count: on this coarse grid the lower bound converges at once, the
+            // upper bound keeps moving, so the comparison covers several sweeps of real work.
+            let cfg = SynthConfig { stopping: Stopping::Sweeps(6), upper_bound: true, par };
             let single = synthesize(
                 &prepared,
                 &abs.labels,
@@ -473,7 +471,11 @@ mod tests {
                 None,
             )
             .unwrap();
-            assert!(single.sweeps > 2);
+            let upper0 = single.upper.as_ref().and_then(|u| u.array(dfa.initial())).unwrap();
+            assert!(
+                upper0.iter().any(|&v| v > 0.0 && v < 1.0),
+                "the upper bound must be non-trivial somewhere for the comparison to mean anything"
+            );
             for ranks in [2usize, 4] {
                 let group = ThreadTransport::group(ranks);
                 let results: Vec<_> = std::thread::scope(|s| {
