@@ -122,28 +122,19 @@ impl GridCellDelta {
         if self.per_input.is_empty() { self.base_up[0] } else { self.base_up[input.index()] }
     }
 
-    /// The axes of the table.
-    pub fn table_axes(&self) -> &[usize] {
-        &self.table_axes
-    }
-}
-
-impl CellDelta for GridCellDelta {
-    fn delta(&self, state: StateId, input: InputId) -> f64 {
-        let mut rest = state.index();
-        let mut t = 0usize;
-        for a in (0..self.counts.len()).rev() {
-            let k = rest % self.counts[a];
-            rest /= self.counts[a];
-            t += k * self.table_strides[a];
-        }
-        self.input_part(input) + if self.table.is_empty() { 0.0 } else { self.table_up[t] }
-    }
-
-    fn fill(&self, input: InputId, first: StateId, out: &mut [f64]) {
+    /// `out[k] = conv(δ(first + k, input))`: the multi-index decoded once per run along the
+    /// last axis, the run filled from the table (the one loop of `fill` and `fill_f32_up`).
+    #[inline(always)]
+    fn fill_as<T: Copy>(
+        &self,
+        input: InputId,
+        first: StateId,
+        out: &mut [T],
+        conv: impl Fn(f64) -> T,
+    ) {
         let base = self.input_part(input);
         if self.table.is_empty() {
-            out.fill(base);
+            out.fill(conv(base));
             return;
         }
         let d = self.counts.len();
@@ -164,57 +155,49 @@ impl CellDelta for GridCellDelta {
                 }
             }
             let run = (self.counts[last] - k_last).min(out.len() - k);
+            let dst = &mut out[k..k + run];
             if last_stride == 0 {
-                out[k..k + run].fill(base + self.table_up[t]);
+                dst.fill(conv(base + self.table_up[t]));
+            } else if last_stride == 1 {
+                for (o, &v) in dst.iter_mut().zip(&self.table_up[t..t + run]) {
+                    *o = conv(base + v);
+                }
             } else {
-                for (r, o) in out[k..k + run].iter_mut().enumerate() {
-                    *o = base + self.table_up[t + r * last_stride];
+                for (r, o) in dst.iter_mut().enumerate() {
+                    *o = conv(base + self.table_up[t + r * last_stride]);
                 }
             }
             k += run;
         }
     }
 
+    /// The axes of the table.
+    pub fn table_axes(&self) -> &[usize] {
+        &self.table_axes
+    }
+}
+
+impl CellDelta for GridCellDelta {
+    fn delta(&self, state: StateId, input: InputId) -> f64 {
+        let mut rest = state.index();
+        let mut t = 0usize;
+        for a in (0..self.counts.len()).rev() {
+            let k = rest % self.counts[a];
+            rest /= self.counts[a];
+            t += k * self.table_strides[a];
+        }
+        self.input_part(input) + if self.table.is_empty() { 0.0 } else { self.table_up[t] }
+    }
+
+    fn fill(&self, input: InputId, first: StateId, out: &mut [f64]) {
+        self.fill_as(input, first, out, |x| x);
+    }
+
     /// The run of [`CellDelta::fill`] rounded up to f32 in the same pass: every value is
     /// `base + table_up[t]` with both parts in `[0, 1]` (checked in [`GridCellDelta::new`]),
     /// so [`up_non_negative`] is exactly [`gmdp_core::Real::from_f64_up`] on it.
     fn fill_f32_up(&self, input: InputId, first: StateId, out: &mut [f32]) -> bool {
-        let base = self.input_part(input);
-        if self.table.is_empty() {
-            out.fill(up_non_negative(base));
-            return true;
-        }
-        let d = self.counts.len();
-        let last = d - 1;
-        let last_stride = self.table_strides[last];
-        let mut k = 0;
-        while k < out.len() {
-            let mut rest = first.index() + k;
-            let mut t = 0usize;
-            let mut k_last = 0usize;
-            for a in (0..d).rev() {
-                let i = rest % self.counts[a];
-                rest /= self.counts[a];
-                t += i * self.table_strides[a];
-                if a == last {
-                    k_last = i;
-                }
-            }
-            let run = (self.counts[last] - k_last).min(out.len() - k);
-            let dst = &mut out[k..k + run];
-            if last_stride == 0 {
-                dst.fill(up_non_negative(base + self.table_up[t]));
-            } else if last_stride == 1 {
-                for (o, &v) in dst.iter_mut().zip(&self.table_up[t..t + run]) {
-                    *o = up_non_negative(base + v);
-                }
-            } else {
-                for (r, o) in dst.iter_mut().enumerate() {
-                    *o = up_non_negative(base + self.table_up[t + r * last_stride]);
-                }
-            }
-            k += run;
-        }
+        self.fill_as(input, first, out, up_non_negative);
         true
     }
 
