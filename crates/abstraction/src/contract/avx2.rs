@@ -12,7 +12,7 @@ use super::{MR, NR};
 /// Column tiles packed at once.
 const TILES_PER_CHUNK: usize = 8;
 /// Rows and columns of a register tile.
-const RR: usize = 4;
+const RR: usize = 3;
 const RC: usize = 12;
 
 /// The store masks of a 12-column register tile whose first `lanes` columns are real.
@@ -130,14 +130,13 @@ pub(super) unsafe fn gemm(
                         let mk = masks(lanes);
                         let full = lanes == RC;
                         let bh = bt.add(h * RC);
-                        for r0 in [0, RR] {
+                        for r0 in [0, RR, 2 * RR] {
                             if r0 >= rows {
                                 break;
                             }
                             let ct = c.add((rt * MR + r0) * c_stride + c0 + t * NR + h * RC);
                             let ah = at.add(r0);
                             match (rows - r0).min(RR) {
-                                4 => tile::<4>((lo, hi), ah, bh, ct, c_stride, mk, full),
                                 3 => tile::<3>((lo, hi), ah, bh, ct, c_stride, mk, full),
                                 2 => tile::<2>((lo, hi), ah, bh, ct, c_stride, mk, full),
                                 _ => tile::<1>((lo, hi), ah, bh, ct, c_stride, mk, full),
@@ -290,14 +289,13 @@ pub(super) unsafe fn gemm_f32(
                         hi -= 1;
                     }
                     let rows = (m - rt * MR).min(MR);
-                    for r0 in [0, RR] {
+                    for r0 in [0, RR, 2 * RR] {
                         if r0 >= rows {
                             break;
                         }
                         let ct = c.add((rt * MR + r0) * c_stride + c0 + t * NR);
                         let ah = at.add(r0);
                         match (rows - r0).min(RR) {
-                            4 => tile_f32::<4>((lo, hi), ah, bt, ct, c_stride, mk, full),
                             3 => tile_f32::<3>((lo, hi), ah, bt, ct, c_stride, mk, full),
                             2 => tile_f32::<2>((lo, hi), ah, bt, ct, c_stride, mk, full),
                             _ => tile_f32::<1>((lo, hi), ah, bt, ct, c_stride, mk, full),
