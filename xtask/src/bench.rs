@@ -9,7 +9,9 @@
 //! - always (and alone with `--precision-only`): f32 against f64, each run in its own
 //!   process: on the paper grid to convergence, alternated twice (seconds per sweep and their
 //!   ratio, peak RSS and its ratio, the bounds at both x₀), the peak RSS against the estimate
-//!   on [`MEMORY_SHAPES`], and both bounds on [`PRECISION_GRID`] ([`PRECISION_SWEEPS`] sweeps);
+//!   on [`MEMORY_SHAPES`], both bounds on [`PRECISION_GRID`] ([`PRECISION_SWEEPS`] sweeps),
+//!   and one backup per route (both operators, f64 and f32) on [`ROUTE_GRID`] against the FMA
+//!   peak of its precision measured in the same processes;
 //! - always: the criterion suite of one backup (`cargo bench -p abstraction --bench backup`;
 //!   medians and 95 % intervals from criterion's `estimates.json`), the machine roofline, the
 //!   backup-scaling table (both operators, 10⁶ … 3.3·10⁸ cells with the paper grid's agent
@@ -67,6 +69,10 @@ const PRECISION_SWEEPS: &str = "20";
 /// The grids on which the f32-against-f64 comparison checks the peak RSS against the
 /// estimate (8.4·10⁶, 2·10⁷ and 8.6·10⁷ cells; the paper grid's runs add 3.3·10⁸).
 const MEMORY_SHAPES: [&str; 3] = ["50,42,50,80", "62,52,62,100", "90,76,90,140"];
+
+/// The grid of one backup per route against the FMA peak (4.2·10⁷ cells: the paper grid's
+/// agent axes, two smaller environment axes).
+const ROUTE_GRID: &str = "125,105,50,64";
 
 /// A model exported for Storm.
 struct StormCase {
@@ -206,6 +212,17 @@ fn machine() -> String {
         .and_then(|l| l.split(':').nth(1))
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|| "unknown".into());
+    // The family and model tell CPU generations apart that share a marketing name (an
+    // "AMD EPYC" of family 23 is Zen 1 or 2, of family 25 Zen 3 or 4).
+    let field = |name: &str| {
+        cpuinfo
+            .lines()
+            .find(|l| l.split(':').next().is_some_and(|k| k.trim() == name))
+            .and_then(|l| l.split(':').nth(1))
+            .map(|s| s.trim().to_string())
+            .unwrap_or_else(|| "?".into())
+    };
+    let (family, cpu_model) = (field("cpu family"), field("model"));
     let flags = cpuinfo.lines().find(|l| l.starts_with("flags")).unwrap_or("");
     let simd = if flags.contains(" avx512f") {
         "AVX-512"
@@ -224,8 +241,10 @@ fn machine() -> String {
         })
         .unwrap_or(0);
     format!(
-        "{{\"cpu\":{},\"simd\":\"{simd}\",\"cores\":{cores},\"memory_gib\":{:.1}}}",
+        "{{\"cpu\":{},\"cpu_family\":{},\"cpu_model\":{},\"simd\":\"{simd}\",\"cores\":{cores},\"memory_gib\":{:.1}}}",
         json_escape(&model),
+        json_escape(&family),
+        json_escape(&cpu_model),
         mem_kb as f64 / 1024.0 / 1024.0
     )
 }
@@ -940,6 +959,58 @@ fn precision_section(large: &Path, md: &mut String, records: &mut Vec<Record>) -
             diff(&b.upper, &a.upper),
         );
     }
+    route_section(large, md, records)
+}
+
+/// One backup per route (both operators, f64 and f32) on [`ROUTE_GRID`], each in its own
+/// process with the FMA peak of both precisions measured in it (`--roofline`). The reference
+/// peak of a precision is the best of every measurement of this section: on a shared host one
+/// measurement can read low, which would flatter the fraction.
+fn route_section(large: &Path, md: &mut String, records: &mut Vec<Record>) -> Result {
+    let mut rows = Vec::new();
+    for gridding in ["exact", "compatible"] {
+        for precision in ["f64", "f32"] {
+            let rec = capture(
+                "bench_large backup --precision",
+                Command::new(large).args([
+                    "backup",
+                    "--cells",
+                    ROUTE_GRID,
+                    "--gridding",
+                    gridding,
+                    "--reps",
+                    "3",
+                    "--roofline",
+                    "--precision",
+                    precision,
+                ]),
+            )?;
+            let line = rec.lines.last().cloned().unwrap_or_default();
+            records.push(rec);
+            rows.push((gridding, precision, line));
+        }
+    }
+    let best = |key: &str| rows.iter().filter_map(|(_, _, l)| num(l, key)).fold(f64::NAN, f64::max);
+    let (peak64, peak32) = (best("peak_fma_gflops"), best("peak_fma_gflops_f32"));
+    let _ = writeln!(
+        md,
+        "### One backup per route on {ROUTE_GRID} (`bench_large backup --roofline --precision`, median of 3)\n\n\
+         FMA peak of this machine, best of the section's measurements: {peak64:.1} GFlop/s in f64, \
+         {peak32:.1} in f32. GFlop/s count the dense contractions (2·n·Σ axis lengths per input), \
+         as the scaling table does.\n\n\
+         | operator | precision | ns per cell | GFlop/s | fraction of its precision's FMA peak |\n|---|---|---|---|---|"
+    );
+    for (gridding, precision, line) in &rows {
+        let gflops = num(line, "gflops").unwrap_or(f64::NAN);
+        let peak = if *precision == "f32" { peak32 } else { peak64 };
+        let _ = writeln!(
+            md,
+            "| {gridding} | {precision} | {:.1} | {gflops:.1} | {:.1} % |",
+            num(line, "ns_per_cell").unwrap_or(f64::NAN),
+            100.0 * gflops / peak
+        );
+    }
+    md.push('\n');
     Ok(())
 }
 

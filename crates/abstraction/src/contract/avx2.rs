@@ -1,7 +1,10 @@
 //! The AVX2+FMA register kernel of [`super::gemm`] (f64). It keeps the AVX-512 kernel's
 //! layout (A in 8-row panels, B packed into 24-column panels, the same zero-step spans) and
-//! splits each 8 × 24 tile into four 4 × 12 register tiles (twelve 4-lane accumulators, the
-//! most sixteen ymm registers allow). Every output element is still one sequential fused
+//! splits each 8 × 24 tile into 3 × 12 register tiles (rows 0–2, 3–5 and 6–7; nine 4-lane
+//! accumulators, three B vectors and one broadcast: thirteen of the sixteen ymm registers).
+//! Four-row tiles (twelve accumulators) needed all sixteen, and LLVM then spilled one
+//! accumulator to the stack on every step: a store-to-load forward inside the FMA chain that
+//! halved the kernel's rate on Zen 3. Every output element is still one sequential fused
 //! multiply-add chain over the contracted index, over the same steps as the AVX-512 kernel
 //! skips, so the two kernels and the scalar chain [`super::gemm_reference`] give the same
 //! bits.
@@ -197,8 +200,9 @@ unsafe fn tile<const R: usize>(
 }
 
 /// The f32 twin of [`gemm`]: the same layout (A in 8-row panels, B packed into 24-column
-/// panels, the same zero-step spans), each 8 × 24 tile split into two 4 × 24 register tiles
-/// of eight-lane f32 accumulators (twelve, as in f64). Every output element is one
+/// panels, the same zero-step spans), each 8 × 24 tile split into 3 × 24 register tiles
+/// (rows 0–2, 3–5, 6–7) of eight-lane f32 accumulators (nine, as in f64: four-row tiles
+/// spilled an accumulator). Every output element is one
 /// sequential fused multiply-add chain over the contracted index, so it equals
 /// [`super::gemm_reference`] bit for bit.
 ///

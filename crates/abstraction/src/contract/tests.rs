@@ -231,7 +231,7 @@ fn gemm_route<T: Elem>(
 
 /// Every register kernel the CPU runs (AVX2+FMA, AVX-512) gives the bits of the portable
 /// sequential FMA chain on random operands, on every remainder of the tiles (8 × 24 panels,
-/// 4 × 12 AVX2 register tiles), for strided left-hand sides in both orientations, with and
+/// 3 × 12 AVX2 register tiles), for strided left-hand sides in both orientations, with and
 /// without a pre-packed A, and with B in one aligned 24-column panel (the direct read).
 // The routes run and skipped are part of the report.
 #[allow(clippy::print_stderr)]
@@ -389,7 +389,7 @@ fn matches_naive_on_every_layout() {
 }
 
 /// The f32 register kernel (AVX2+FMA; there is no AVX-512 f32 kernel) gives the bits of the
-/// portable sequential f32 FMA chain on the shapes of the f64 test (8 × 24 panels, 4 × 24
+/// portable sequential f32 FMA chain on the shapes of the f64 test (8 × 24 panels, 3 × 24
 /// register tiles and their remainders, both orientations, pre-packed or not, the direct
 /// read); the routes run and skipped are reported.
 // The routes run and skipped are part of the report.
