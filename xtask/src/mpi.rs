@@ -13,7 +13,10 @@
 //! `mpirun -np 2` and `-np 4` (oversubscribed, one thread per rank), and requires every file
 //! of the saved folders and the JSON's bound fields to be byte-identical. Then it starts a
 //! long 2-rank run, kills one rank with SIGKILL and requires every rank to stop within
-//! [`KILL_LIMIT_S`] seconds with the one-line message of the surviving rank.
+//! [`KILL_LIMIT_S`] seconds with the one-line message of the surviving rank. Last the
+//! per-rank checkpoints ([`checkpoint_test`]): a 2-rank run killed after its first
+//! checkpoint and resumed must give the uninterrupted run's bytes, and a resume with 4 ranks
+//! from it must be refused by every rank with exit code 2.
 
 // xtask reports progress on stderr.
 
@@ -315,7 +318,125 @@ pub(crate) fn check(args: &[String]) -> Result {
             BOUND_FIELDS.len()
         );
     }
-    kill_test(&bin, &cells)
+    kill_test(&bin, &cells)?;
+    checkpoint_test(&bin, &cells, &work)
+}
+
+/// Sweeps of the checkpoint test's runs (per SCC and bound) and the sweeps between
+/// checkpoints: long enough that the interrupted run is killed after its first checkpoint
+/// and well before its end, short enough for CI.
+const CKPT_SWEEPS: &str = "600";
+const CKPT_EVERY: &str = "40";
+
+/// Checkpoint and resume over 2 ranks: an uninterrupted run with checkpoints; the same run
+/// killed (SIGKILL of one rank) once its first manifest is written, then resumed; the JSON's
+/// bound fields and every saved file byte-identical. Then a resume of that 2-rank
+/// checkpoint with 4 ranks, refused by every rank with exit code 2.
+fn checkpoint_test(bin: &Path, cells: &str, work: &Path) -> Result {
+    let t0 = Instant::now();
+    let d = |name: &str| work.join(name).display().to_string();
+    let (ref_ckpt, ref_save, ckpt, save) =
+        (d("ckpt-ref"), d("ckpt-ref-save"), d("ckpt"), d("ckpt-resumed-save"));
+    let args = |ckpt: &str, save: &str, extra: &[&str]| {
+        let mut a = vec!["--sweeps", CKPT_SWEEPS, "--checkpoint", ckpt, "--checkpoint-every", CKPT_EVERY];
+        a.extend_from_slice(&["--save", save, "--distributed"]);
+        a.extend_from_slice(extra);
+        synth_args(cells, &a)
+    };
+    let reference = run_json(
+        "checkpoint test: mpirun -np 2 with checkpoints, uninterrupted",
+        mpirun(2).arg(bin).args(["--threads", "1"]).args(args(&ref_ckpt, &ref_save, &[])),
+    )?;
+    let t_ref = t0.elapsed().as_secs_f64();
+    eprintln!("xtask: checkpoint test: mpirun -np 2 with checkpoints, killed after its first");
+    let mut child = mpirun(2)
+        .arg(bin)
+        .args(["--threads", "1"])
+        .args(args(&ckpt, &d("ckpt-killed-save"), &[]))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .map_err(|e| failed(format!("mpirun: {e}")))?;
+    let manifest = Path::new(&ckpt).join("ranks.manifest");
+    let start = Instant::now();
+    while !manifest.exists() {
+        if let Ok(Some(status)) = child.try_wait() {
+            return Err(failed(format!(
+                "checkpoint test: the run ended ({status}) before its first checkpoint"
+            )));
+        }
+        if start.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            return Err(failed("checkpoint test: no manifest within 120 s"));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let ranks = surrogate_children(child.id());
+    let Some(victim) = ranks.last() else {
+        let _ = child.kill();
+        return Err(failed("checkpoint test: the ranks are gone before the kill"));
+    };
+    let _ = Command::new("kill").args(["-9", &victim.to_string()]).status();
+    let status = child.wait().map_err(|e| failed(format!("mpirun: {e}")))?;
+    if status.success() {
+        return Err(failed(
+            "checkpoint test: the run finished before the kill (raise CKPT_SWEEPS)",
+        ));
+    }
+    let generation = std::fs::read_to_string(&manifest)
+        .ok()
+        .and_then(|t| t.lines().find_map(|l| l.strip_prefix("generation ").map(str::to_string)))
+        .unwrap_or_default();
+    let t_kill = t0.elapsed().as_secs_f64() - t_ref;
+    let resumed = run_json(
+        "checkpoint test: mpirun -np 2 --resume",
+        mpirun(2).arg(bin).args(["--threads", "1"]).args(args(&ckpt, &save, &["--resume"])),
+    )?;
+    let t_resume = t0.elapsed().as_secs_f64() - t_ref - t_kill;
+    if resumed.raw("resumed") != Some("true") {
+        return Err(failed(format!(
+            "checkpoint test: the resumed run says resumed = {:?}",
+            resumed.raw("resumed")
+        )));
+    }
+    for key in BOUND_FIELDS {
+        let (a, b) = (reference.raw(key), resumed.raw(key));
+        if a.is_none() || a != b {
+            return Err(failed(format!(
+                "checkpoint test: JSON field {key}: resumed {b:?}, uninterrupted {a:?}"
+            )));
+        }
+    }
+    let (files, bytes) = same_folders(Path::new(&ref_save), Path::new(&save))?;
+    eprintln!(
+        "xtask: checkpoint test: killed after checkpoint generation {generation}, resumed at sweep {}: the {} JSON bound fields and the {files} saved files ({bytes} bytes) are byte-identical to the uninterrupted run (uninterrupted {t_ref:.1} s, killed run {t_kill:.1} s, resume {t_resume:.1} s)",
+        resumed.raw("resumed_at_sweep").unwrap_or("?"),
+        BOUND_FIELDS.len()
+    );
+    // Another P: refused by every rank.
+    let t1 = Instant::now();
+    let out = mpirun(4)
+        .arg(bin)
+        .args(["--threads", "1"])
+        .args(args(&ckpt, &d("ckpt-refused-save"), &["--resume"]))
+        .output()
+        .map_err(|e| failed(format!("mpirun: {e}")))?;
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> =
+        stderr.lines().filter(|l| l.contains("written by 2 ranks, this run has 4")).collect();
+    if out.status.code() != Some(2) || lines.len() != 4 {
+        return Err(failed(format!(
+            "checkpoint test: resume with 4 ranks from 2: mpirun {} and {} refusal lines (want exit 2 and 4); stderr:\n{stderr}",
+            out.status,
+            lines.len()
+        )));
+    }
+    eprintln!(
+        "xtask: checkpoint test: resume of the 2-rank checkpoint with 4 ranks refused by all 4 ranks, mpirun exit 2, {:.1} s: {}",
+        t1.elapsed().as_secs_f64(),
+        lines[0]
+    );
+    Ok(())
 }
 
 /// The children of `pid` named `surrogate` (from /proc).

@@ -48,7 +48,7 @@ pub fn state_path(dir: &Path) -> PathBuf {
     dir.join("state.bin")
 }
 
-fn checksum(bytes: &[u8]) -> u64 {
+pub(crate) fn checksum(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in bytes {
         h ^= *b as u64;

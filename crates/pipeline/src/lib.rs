@@ -17,7 +17,8 @@
 //!   (`guarantee` / `not_a_guarantee`, docs/soundness.md);
 //! - [`saved`] and [`folder`]: the saved-controller format (one for every model kind, written
 //!   as a unit and verified whole on loading), [`checkpoint`]: checkpoints of long value
-//!   iterations.
+//!   iterations, and [`rank_checkpoint`]: those of the distributed one (a file per rank and a
+//!   manifest).
 //!
 //! The paper's case study (`scenarios`) is assembled from the same [`chain`] functions. Every
 //! error is a [`PipelineError`]: input errors ([`InputError`]: a model file's field, a setting,
@@ -84,6 +85,7 @@ pub mod folder;
 pub mod limits;
 pub mod linear;
 pub mod modelfile;
+pub mod rank_checkpoint;
 pub mod saved;
 pub mod soundness;
 pub mod surrogate;

@@ -50,6 +50,10 @@ pub trait Transport: Sync {
     fn max(&self, local: f64) -> f64;
     /// The `local` arrays of all ranks on rank 0 (in rank order); `None` on the others.
     fn gather(&self, local: &[u64]) -> Option<Vec<Vec<u64>>>;
+    /// The `local` arrays of all ranks on every rank (in rank order): how the ranks agree on
+    /// a decision (a checkpoint's status, a refusal) so that none waits for a rank that
+    /// stopped.
+    fn all_gather(&self, local: &[u64]) -> Vec<Vec<u64>>;
 }
 
 /// How the rows and the columns of the backup's matrix are split over the ranks: equal
@@ -476,6 +480,14 @@ impl Transport for ThreadTransport {
         self.shared.barrier.wait();
         let out = (self.rank == 0)
             .then(|| self.shared.shares.lock().unwrap_or_else(|e| e.into_inner()).clone());
+        self.shared.barrier.wait();
+        out
+    }
+
+    fn all_gather(&self, local: &[u64]) -> Vec<Vec<u64>> {
+        self.shared.shares.lock().unwrap_or_else(|e| e.into_inner())[self.rank] = local.to_vec();
+        self.shared.barrier.wait();
+        let out = self.shared.shares.lock().unwrap_or_else(|e| e.into_inner()).clone();
         self.shared.barrier.wait();
         out
     }

@@ -6,6 +6,11 @@
 //! gathers the result and writes the JSON, the text and `--save`; the other ranks print
 //! nothing. Built without the feature `mpi`, `--distributed` is refused (exit 2).
 //!
+//! `--checkpoint DIR` (with `--checkpoint-every`, `--resume`, `--force`) writes one file per
+//! rank and a manifest ([`pipeline::rank_checkpoint`]); the folder is checked, and on
+//! `--resume` every rank's file read, by all ranks together before any work, so that a
+//! refusal ends every rank with the same line and exit code 2.
+//!
 //! A rank that dies never leaves the others hanging: OpenMPI's launcher stops the other
 //! ranks with SIGTERM, which every rank maps to one line on stderr and exit code 2; a
 //! collective that waits longer than `SURROGATE_MPI_TIMEOUT_S` seconds (default 300) ends
@@ -86,19 +91,48 @@ pub(crate) fn synthesize(
     delta: &dyn gmdp_core::CellDelta,
     config: &synth::SynthConfig,
     observer: &mut dyn synth::Observer,
+    args: &super::Args,
+    fingerprint: &str,
+    checkpoints: Option<pipeline::rank_checkpoint::Prepared>,
 ) -> anyhow::Result<(Option<synth::Synthesis>, serde_json::Value)> {
     #[cfg(feature = "mpi")]
     {
+        use pipeline::rank_checkpoint::{self, RankCheckpointWriter};
+        let comm = session.transport();
+        let mut resume = None;
+        let mut writer = None;
+        if let (Some(dir), Some(prepared)) = (&args.checkpoint, checkpoints) {
+            let plan = pipeline::distributed::plan(op, session.size())?;
+            rank_checkpoint::check_slab(comm, prepared.resume.as_ref(), &plan)?;
+            resume = prepared.resume.map(|r| r.state);
+            writer = Some(RankCheckpointWriter::new(
+                comm,
+                dir,
+                args.checkpoint_every,
+                fingerprint.to_string(),
+                &plan,
+                prepared.next_generation,
+            )?);
+        }
+        let mut obs = WithCheckpoints { progress: observer, writer };
         let r = pipeline::distributed::synthesize(
-            op,
-            labels,
-            dfa,
-            delta,
-            config,
-            observer,
-            None,
-            session.transport(),
-        )?;
+            op, labels, dfa, delta, config, &mut obs, resume, comm,
+        )
+        .map_err(|e| match (&e, &args.checkpoint) {
+            (
+                pipeline::PipelineError::Synth {
+                    source: source @ synth::SynthError::BadResume { .. },
+                    ..
+                },
+                Some(dir),
+            ) => bad_input(format!(
+                "--resume: rank {}: {}: {source}",
+                session.rank(),
+                dir.display()
+            )),
+            _ => e.into(),
+        })?;
+        let written = obs.writer.as_ref().map(|w| w.written);
         let p = session.size() as f64;
         let n = op.model().grid().n_cells() as f64;
         let s = r.stats;
@@ -112,12 +146,13 @@ pub(crate) fn synthesize(
             "transpose_s_rank0": s.transpose_s,
             "stages_s_rank0": s.stage_s,
             "transpose_share_rank0": if s.transpose_s + s.stage_s > 0.0 { s.transpose_s / (s.transpose_s + s.stage_s) } else { 0.0 },
+            "checkpoints_written": written,
         });
         Ok((r.synthesis, json))
     }
     #[cfg(not(feature = "mpi"))]
     {
-        let _ = (session, op, labels, dfa, delta, config, observer);
+        let _ = (session, op, labels, dfa, delta, config, observer, args, fingerprint, checkpoints);
         Err(bad_input("--distributed: this binary was built without the feature `mpi`"))
     }
 }
@@ -127,12 +162,71 @@ pub(crate) fn check_args(args: &super::Args) -> anyhow::Result<()> {
     if args.precision != gmdp_core::Precision::F64 {
         return Err(bad_input("--distributed: runs in f64 only (drop --precision)"));
     }
-    if args.checkpoint.is_some() {
-        return Err(bad_input(
-            "--distributed: checkpoints per rank are not built yet (drop --checkpoint)",
-        ));
-    }
     Ok(())
+}
+
+/// With `--checkpoint DIR`: the per-rank checkpoint folder checked by every rank together
+/// ([`pipeline::rank_checkpoint::prepare`]; on `--resume` each rank's state read and
+/// checked), before any work. `None` without `--checkpoint`.
+///
+/// # Errors
+/// An input error (exit 2), the same on every rank.
+pub(crate) fn prepare_checkpoints(
+    session: &Session,
+    args: &super::Args,
+    fingerprint: &str,
+    stopping: synth::Stopping,
+) -> anyhow::Result<Option<pipeline::rank_checkpoint::Prepared>> {
+    let Some(dir) = &args.checkpoint else { return Ok(None) };
+    // Every rank sees the same arguments: a refusal here is every rank's.
+    if args.save.as_deref() == Some(dir.as_path()) {
+        return Err(bad_input("--save and --checkpoint must name different folders"));
+    }
+    let cap = match stopping {
+        synth::Stopping::Sweeps(n) => n,
+        synth::Stopping::Converge { max_sweeps, .. } => max_sweeps,
+    };
+    #[cfg(feature = "mpi")]
+    {
+        Ok(Some(pipeline::rank_checkpoint::prepare(
+            session.transport(),
+            dir,
+            args.resume,
+            args.force,
+            fingerprint,
+            cap,
+        )?))
+    }
+    #[cfg(not(feature = "mpi"))]
+    {
+        let _ = (session, fingerprint, cap);
+        Err(bad_input("--distributed: this binary was built without the feature `mpi`"))
+    }
+}
+
+/// The command line's observer and this rank's checkpoint writer.
+#[cfg(feature = "mpi")]
+struct WithCheckpoints<'a, W: synth::Observer> {
+    progress: &'a mut dyn synth::Observer,
+    writer: Option<W>,
+}
+
+#[cfg(feature = "mpi")]
+impl<W: synth::Observer> synth::Observer for WithCheckpoints<'_, W> {
+    fn on_sweep(&mut self, event: &synth::SweepEvent) {
+        self.progress.on_sweep(event);
+    }
+
+    fn checkpoint_every(&self) -> Option<usize> {
+        self.writer.as_ref().and_then(|w| w.checkpoint_every())
+    }
+
+    fn on_checkpoint(&mut self, checkpoint: &synth::Checkpoint<'_>) -> Result<(), String> {
+        match &mut self.writer {
+            Some(w) => w.on_checkpoint(checkpoint),
+            None => Ok(()),
+        }
+    }
 }
 
 #[cfg(feature = "mpi")]
@@ -321,6 +415,28 @@ pub(crate) mod imp {
                     root.gather_varcount_into(local);
                     None
                 }
+            })
+        }
+
+        fn all_gather(&self, local: &[u64]) -> Vec<Vec<u64>> {
+            let n = local.len() as u64;
+            self.guarded(|| {
+                let mut lens = vec![0u64; self.size];
+                self.world.all_gather_into(&n, &mut lens[..]);
+                let lens: Vec<usize> = lens.iter().map(|&l| l as usize).collect();
+                let (c, d) = counts_displs(&lens);
+                let mut all = vec![0u64; lens.iter().sum()];
+                {
+                    let mut part = PartitionMut::new(&mut all[..], c, d);
+                    self.world.all_gather_varcount_into(local, &mut part);
+                }
+                let mut out = Vec::with_capacity(self.size);
+                let mut at = 0;
+                for l in lens {
+                    out.push(all[at..at + l].to_vec());
+                    at += l;
+                }
+                out
             })
         }
     }

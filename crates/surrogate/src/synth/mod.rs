@@ -249,7 +249,8 @@ pub(crate) fn prepare_outputs(
     {
         return Err(bad_input("--save and --checkpoint must name different folders"));
     }
-    let resume = match &args.checkpoint {
+    // A distributed run's checkpoints are per rank (`distributed::prepare_checkpoints`).
+    let resume = match args.checkpoint.as_ref().filter(|_| !args.distributed) {
         Some(dir) => {
             let cap = match stopping {
                 Stopping::Sweeps(n) => n,
@@ -314,7 +315,8 @@ impl Observer for Progress {
 }
 
 pub(crate) fn observer(args: &Args, fingerprint: &str) -> anyhow::Result<Progress> {
-    let writer = match &args.checkpoint {
+    // A distributed run's checkpoints are written by each rank (`distributed::synthesize`).
+    let writer = match args.checkpoint.as_ref().filter(|_| !args.distributed) {
         Some(dir) => {
             Some(CheckpointWriter::new(dir, args.checkpoint_every, fingerprint.to_string())?)
         }
@@ -842,13 +844,21 @@ fn intersection_chain(
         gmdp_core::Precision::F64 => fingerprint,
         p => format!("{fingerprint} | precision {}", p.as_str()),
     };
+    // Per-rank checkpoints: every rank checks the folder (and reads its file on --resume)
+    // together with the others, so that a refusal reaches every rank.
+    let rank_checkpoints = match &session {
+        Some(session) => distributed::prepare_checkpoints(session, args, &fingerprint, o.stopping)?,
+        None => None,
+    };
     let Outputs { stage, resume } = if root {
         prepare_outputs(args, &fingerprint, o.stopping)?
     } else {
         Outputs { stage: None, resume: None }
     };
-    let resumed = resume.is_some();
-    let resumed_at = resume.as_ref().map(sweeps_done);
+    let rank_resume = rank_checkpoints.as_ref().and_then(|p| p.resume.as_ref());
+    let resumed = resume.is_some() || rank_resume.is_some();
+    let resumed_at =
+        resume.as_ref().or(rank_resume.map(|r| &r.state)).map(sweeps_done);
     let mut obs = observer(args, &fingerprint)?;
     // The automaton first: a formula whose automaton is too large is refused before the
     // abstraction is built.
@@ -909,6 +919,9 @@ fn intersection_chain(
                 prepared.delta.as_ref(),
                 &config,
                 &mut obs,
+                args,
+                &fingerprint,
+                rank_checkpoints,
             )?;
             dist_json = json;
             match synthesis {
