@@ -325,8 +325,8 @@ pub(crate) fn check(args: &[String]) -> Result {
 /// Sweeps of the checkpoint test's runs (per SCC and bound) and the sweeps between
 /// checkpoints: long enough that the interrupted run is killed after its first checkpoint
 /// and well before its end, short enough for CI.
-const CKPT_SWEEPS: &str = "600";
-const CKPT_EVERY: &str = "40";
+const CKPT_SWEEPS: &str = "1500";
+const CKPT_EVERY: &str = "100";
 
 /// Checkpoint and resume over 2 ranks: an uninterrupted run with checkpoints; the same run
 /// killed (SIGKILL of one rank) once its first manifest is written, then resumed; the JSON's
@@ -338,7 +338,8 @@ fn checkpoint_test(bin: &Path, cells: &str, work: &Path) -> Result {
     let (ref_ckpt, ref_save, ckpt, save) =
         (d("ckpt-ref"), d("ckpt-ref-save"), d("ckpt"), d("ckpt-resumed-save"));
     let args = |ckpt: &str, save: &str, extra: &[&str]| {
-        let mut a = vec!["--sweeps", CKPT_SWEEPS, "--checkpoint", ckpt, "--checkpoint-every", CKPT_EVERY];
+        let mut a =
+            vec!["--sweeps", CKPT_SWEEPS, "--checkpoint", ckpt, "--checkpoint-every", CKPT_EVERY];
         a.extend_from_slice(&["--save", save, "--distributed"]);
         a.extend_from_slice(extra);
         synth_args(cells, &a)
@@ -422,19 +423,21 @@ fn checkpoint_test(bin: &Path, cells: &str, work: &Path) -> Result {
         .output()
         .map_err(|e| failed(format!("mpirun: {e}")))?;
     let stderr = String::from_utf8_lossy(&out.stderr);
-    let lines: Vec<&str> =
-        stderr.lines().filter(|l| l.contains("written by 2 ranks, this run has 4")).collect();
-    if out.status.code() != Some(2) || lines.len() != 4 {
+    // The ranks' lines may interleave on the shared stderr: count the messages.
+    let refusal = "rank 0: the checkpoint in";
+    let want = "was written by 2 ranks, this run has 4";
+    let count = stderr.matches(want).count();
+    let line = stderr.lines().find(|l| l.contains(refusal) && l.contains(want)).unwrap_or("");
+    if out.status.code() != Some(2) || count != 4 {
         return Err(failed(format!(
             "checkpoint test: resume with 4 ranks from 2: mpirun {} and {} refusal lines (want exit 2 and 4); stderr:\n{stderr}",
-            out.status,
-            lines.len()
+            out.status, count
         )));
     }
     eprintln!(
         "xtask: checkpoint test: resume of the 2-rank checkpoint with 4 ranks refused by all 4 ranks, mpirun exit 2, {:.1} s: {}",
         t1.elapsed().as_secs_f64(),
-        lines[0]
+        line.trim()
     );
     Ok(())
 }

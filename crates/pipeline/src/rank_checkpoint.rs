@@ -410,7 +410,11 @@ fn probe(dir: &Path, rank: usize) -> std::result::Result<(), String> {
 }
 
 /// Rank 0's reading of the manifest on `--resume` (its text when it fits the run).
-fn read_manifest(dir: &Path, ranks: usize, fingerprint: &str) -> std::result::Result<String, String> {
+fn read_manifest(
+    dir: &Path,
+    ranks: usize,
+    fingerprint: &str,
+) -> std::result::Result<String, String> {
     let path = manifest_path(dir);
     match std::fs::metadata(&path) {
         Ok(m) if !m.is_file() => return Err(format!("{}: not a regular file", path.display())),
@@ -526,7 +530,8 @@ pub fn prepare<C: Transport + ?Sized>(
 ) -> Result<Prepared> {
     let rank = comm.rank();
     let ranks = comm.size();
-    let flag = if resume { "--resume".to_string() } else { format!("--checkpoint {}", dir.display()) };
+    let flag =
+        if resume { "--resume".to_string() } else { format!("--checkpoint {}", dir.display()) };
     let refuse = |msg: String| PipelineError::setting(flag.clone(), msg);
     // Rank 0 first (nothing written yet): the manifest, or the --force rule.
     let first: std::result::Result<Vec<u64>, String> = if rank != 0 {
@@ -534,18 +539,21 @@ pub fn prepare<C: Transport + ?Sized>(
     } else if resume {
         read_manifest(dir, ranks, fingerprint).map(|t| pack_status(&Err(t)))
     } else if !force {
-        checkpoint::check_output_dir(dir, "--checkpoint").map(|()| vec![0]).map_err(|e| {
-            use std::error::Error;
-            match e.source() {
-                Some(s) => format!("{e}: {s}"),
-                None => e.to_string(),
+        match std::fs::read_dir(dir) {
+            Ok(mut entries) if entries.next().is_some() => {
+                Err("the folder exists and is not empty; pass --force to overwrite it".into())
             }
-        })
+            Ok(_) => Ok(vec![0]),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(vec![0]),
+            Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+                Err("exists and is not a folder".into())
+            }
+            Err(e) => Err(io_msg(dir, &e)),
+        }
     } else {
         // --force over an old checkpoint: write into the slot its manifest does not name.
-        let old = std::fs::read_to_string(manifest_path(dir))
-            .ok()
-            .and_then(|t| Manifest::parse(&t).ok());
+        let old =
+            std::fs::read_to_string(manifest_path(dir)).ok().and_then(|t| Manifest::parse(&t).ok());
         Ok(vec![old.map_or(0, |m| m.generation + 1)])
     };
     let all = agree(comm, first).map_err(refuse)?;
@@ -715,8 +723,11 @@ mod tests {
     /// along the split axes 0 and 2.
     fn setup() -> (ExactOperator, LabelTable, Dfa) {
         let counts = [12usize, 4, 12, 4];
-        let grid = Grid::new(AxisBox::new(vec![-1.0; 4], vec![1.0, 2.0, 3.0, 4.0]).unwrap(), counts.to_vec())
-            .unwrap();
+        let grid = Grid::new(
+            AxisBox::new(vec![-1.0; 4], vec![1.0, 2.0, 3.0, 4.0]).unwrap(),
+            counts.to_vec(),
+        )
+        .unwrap();
         let inputs = InputGrid::from_points(1, vec![vec![-0.6], vec![0.0], vec![0.7]]).unwrap();
         let axes = (0..4)
             .map(|a| AxisDynamics {
@@ -732,12 +743,12 @@ mod tests {
             })
             .collect();
         let model = FactoredModel::new(grid, inputs, axes).unwrap();
-        let op = ExactOperator::new(model, &OperatorConfig::with_limit(MemoryLimit::gib(1.0)))
-            .unwrap();
+        let op =
+            ExactOperator::new(model, &OperatorConfig::with_limit(MemoryLimit::gib(1.0))).unwrap();
         let n: usize = counts.iter().product();
         let props = vec!["a".to_string(), "b".to_string()];
         // Letters: 0 = {}, 1 = {a}, 2 = {b}; some cells ambiguous.
-        let cells: Vec<Vec<u32>> = (0..n)
+        let cells: Vec<Vec<gmdp_core::Letter>> = (0..n)
             .map(|i| match i % 11 {
                 0 => vec![2],
                 3 | 7 => vec![1],
@@ -927,8 +938,7 @@ mod tests {
     }
 
     fn rewrite_manifest(dir: &Path, f: impl FnOnce(&mut Manifest)) {
-        let mut m =
-            Manifest::parse(&std::fs::read_to_string(manifest_path(dir)).unwrap()).unwrap();
+        let mut m = Manifest::parse(&std::fs::read_to_string(manifest_path(dir)).unwrap()).unwrap();
         f(&mut m);
         std::fs::write(manifest_path(dir), m.to_text()).unwrap();
     }
@@ -1021,14 +1031,16 @@ mod tests {
         assert!(out[0].contains("rank 1: the checkpoint holds columns"), "{}", out[0]);
         // A sweep cap below the checkpoint's sweeps (the content check).
         let d = fresh(2);
-        let out = on_ranks(2, |comm| prepare(comm, &d, true, false, FP, 1).unwrap_err().to_string());
+        let out =
+            on_ranks(2, |comm| prepare(comm, &d, true, false, FP, 1).unwrap_err().to_string());
         assert_eq!(out[0], out[1]);
         assert!(out[0].contains("more than the run's cap"), "{}", out[0]);
         // A fresh run into a non-empty folder without --force, and with it.
         let d = fresh(2);
         let e = run(&s, 2, &d, false, None).unwrap_err();
         assert!(e.contains("not empty") && e.contains("--force"), "{e}");
-        let gens = on_ranks(2, |comm| prepare(comm, &d, false, true, FP, CAP).unwrap().next_generation);
+        let gens =
+            on_ranks(2, |comm| prepare(comm, &d, false, true, FP, CAP).unwrap().next_generation);
         assert_eq!(gens, vec![2, 2], "--force writes into the slot the manifest does not name");
         let _ = std::fs::remove_dir_all(&case);
         let _ = std::fs::remove_dir_all(&dir);
@@ -1047,7 +1059,11 @@ mod tests {
             key: SweepKey { bound: Bound::Upper, scc: 1, sweep: 3, done: 12 },
             fingerprint: "intersection | cells [8, 12, 8, 12]".into(),
             files: (0..2)
-                .map(|r| ManifestEntry { name: rank_file_name(r, 2, 5), bytes: 100 + r as u64, checksum: 7 })
+                .map(|r| ManifestEntry {
+                    name: rank_file_name(r, 2, 5),
+                    bytes: 100 + r as u64,
+                    checksum: 7,
+                })
                 .collect(),
         };
         let t = m.to_text();
@@ -1055,6 +1071,8 @@ mod tests {
         assert!(t.contains("rank1-of-2.b.bin"));
         assert!(Manifest::parse(&t[..t.len() - 5]).is_err());
         assert!(Manifest::parse("").is_err());
-        assert!(Manifest::parse(&t.replace("ranks 2", "ranks 3")).unwrap_err().contains("checksum"));
+        assert!(
+            Manifest::parse(&t.replace("ranks 2", "ranks 3")).unwrap_err().contains("checksum")
+        );
     }
 }

@@ -125,11 +125,9 @@ pub(crate) fn synthesize(
                     ..
                 },
                 Some(dir),
-            ) => bad_input(format!(
-                "--resume: rank {}: {}: {source}",
-                session.rank(),
-                dir.display()
-            )),
+            ) => {
+                bad_input(format!("--resume: rank {}: {}: {source}", session.rank(), dir.display()))
+            }
             _ => e.into(),
         })?;
         let written = obs.writer.as_ref().map(|w| w.written);

@@ -857,8 +857,7 @@ fn intersection_chain(
     };
     let rank_resume = rank_checkpoints.as_ref().and_then(|p| p.resume.as_ref());
     let resumed = resume.is_some() || rank_resume.is_some();
-    let resumed_at =
-        resume.as_ref().or(rank_resume.map(|r| &r.state)).map(sweeps_done);
+    let resumed_at = resume.as_ref().or(rank_resume.map(|r| &r.state)).map(sweeps_done);
     let mut obs = observer(args, &fingerprint)?;
     // The automaton first: a formula whose automaton is too large is refused before the
     // abstraction is built.
