@@ -539,11 +539,11 @@ pub fn prepare<C: Transport + ?Sized>(
     } else if resume {
         read_manifest(dir, ranks, fingerprint).map(|t| pack_status(&Err(t)))
     } else if !force {
-        match std::fs::read_dir(dir) {
-            Ok(mut entries) if entries.next().is_some() => {
+        match std::fs::read_dir(dir).map(|mut entries| entries.next().is_some()) {
+            Ok(true) => {
                 Err("the folder exists and is not empty; pass --force to overwrite it".into())
             }
-            Ok(_) => Ok(vec![0]),
+            Ok(false) => Ok(vec![0]),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(vec![0]),
             Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
                 Err("exists and is not a folder".into())
