@@ -295,9 +295,14 @@ pub fn prepare(
             _ => {}
         }
         let bytes = std::fs::read(&path).map_err(|e| {
+            let hint = if crate::rank_checkpoint::manifest_path(dir).is_file() {
+                " (the folder holds a distributed checkpoint: resume it with --distributed under mpirun)"
+            } else {
+                ""
+            };
             PipelineError::setting(
                 "--resume",
-                format!("no checkpoint to resume in {} ({e})", dir.display()),
+                format!("no checkpoint to resume in {} ({e}){hint}", dir.display()),
             )
         })?;
         let (state, found) = decode(&bytes)
