@@ -437,7 +437,7 @@ fn checkpoint_test(bin: &Path, cells: &str, work: &Path) -> Result {
     eprintln!(
         "xtask: checkpoint test: resume of the 2-rank checkpoint with 4 ranks refused by all 4 ranks, mpirun exit 2, {:.1} s: {}",
         t1.elapsed().as_secs_f64(),
-        line.trim()
+        line.find("--resume:").map_or(line, |i| &line[i..]).trim()
     );
     Ok(())
 }
