@@ -43,6 +43,10 @@ pub type CheckResult<T> = std::result::Result<T, String>;
 
 const MAGIC: &[u8] = b"SURROGATE-CHECKPOINT-1\n";
 
+/// The manifest of a distributed run's checkpoint folder (`crate::rank_checkpoint`; named
+/// here so that a single-process `--resume` can say what the folder holds).
+pub const RANK_MANIFEST: &str = "ranks.manifest";
+
 /// The checkpoint file inside a checkpoint folder.
 pub fn state_path(dir: &Path) -> PathBuf {
     dir.join("state.bin")
@@ -295,7 +299,7 @@ pub fn prepare(
             _ => {}
         }
         let bytes = std::fs::read(&path).map_err(|e| {
-            let hint = if crate::rank_checkpoint::manifest_path(dir).is_file() {
+            let hint = if dir.join(RANK_MANIFEST).is_file() {
                 " (the folder holds a distributed checkpoint: resume it with --distributed under mpirun)"
             } else {
                 ""

@@ -36,7 +36,7 @@ use crate::checkpoint::{self, CheckResult, checksum, write_atomic};
 use crate::error::{PipelineError, Result};
 
 /// The manifest's file name inside the checkpoint folder.
-pub const MANIFEST: &str = "ranks.manifest";
+pub const MANIFEST: &str = checkpoint::RANK_MANIFEST;
 
 const RANK_MAGIC: &[u8] = b"SURROGATE-RANK-CHECKPOINT-1\n";
 const MANIFEST_MAGIC: &str = "SURROGATE-RANK-MANIFEST-1";
