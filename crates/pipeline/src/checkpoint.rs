@@ -43,12 +43,16 @@ pub type CheckResult<T> = std::result::Result<T, String>;
 
 const MAGIC: &[u8] = b"SURROGATE-CHECKPOINT-1\n";
 
+/// The manifest of a distributed run's checkpoint folder (`crate::rank_checkpoint`; named
+/// here so that a single-process `--resume` can say what the folder holds).
+pub const RANK_MANIFEST: &str = "ranks.manifest";
+
 /// The checkpoint file inside a checkpoint folder.
 pub fn state_path(dir: &Path) -> PathBuf {
     dir.join("state.bin")
 }
 
-fn checksum(bytes: &[u8]) -> u64 {
+pub(crate) fn checksum(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in bytes {
         h ^= *b as u64;
@@ -295,9 +299,14 @@ pub fn prepare(
             _ => {}
         }
         let bytes = std::fs::read(&path).map_err(|e| {
+            let hint = if dir.join(RANK_MANIFEST).is_file() {
+                " (the folder holds a distributed checkpoint: resume it with --distributed under mpirun)"
+            } else {
+                ""
+            };
             PipelineError::setting(
                 "--resume",
-                format!("no checkpoint to resume in {} ({e})", dir.display()),
+                format!("no checkpoint to resume in {} ({e}){hint}", dir.display()),
             )
         })?;
         let (state, found) = decode(&bytes)
