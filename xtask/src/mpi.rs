@@ -384,10 +384,13 @@ fn checkpoint_test(bin: &Path, cells: &str, work: &Path) -> Result {
             "checkpoint test: the run finished before the kill (raise CKPT_SWEEPS)",
         ));
     }
-    let generation = std::fs::read_to_string(&manifest)
-        .ok()
-        .and_then(|t| t.lines().find_map(|l| l.strip_prefix("generation ").map(str::to_string)))
-        .unwrap_or_default();
+    let manifest_text = std::fs::read_to_string(&manifest).unwrap_or_default();
+    let manifest_line =
+        |name: &str| manifest_text.lines().find_map(|l| l.strip_prefix(name).map(str::to_string));
+    let generation = manifest_line("generation ").unwrap_or_default();
+    // The sweeps the killed run's last manifest records ("sweep <bound> scc S sweep K done N").
+    let done: Option<u64> =
+        manifest_line("sweep ").and_then(|l| l.rsplit(' ').next().and_then(|n| n.parse().ok()));
     let t_kill = t0.elapsed().as_secs_f64() - t_ref;
     let resumed = run_json(
         "checkpoint test: mpirun -np 2 --resume",
@@ -405,6 +408,23 @@ fn checkpoint_test(bin: &Path, cells: &str, work: &Path) -> Result {
         if a.is_none() || a != b {
             return Err(failed(format!(
                 "checkpoint test: JSON field {key}: resumed {b:?}, uninterrupted {a:?}"
+            )));
+        }
+    }
+    // A real resume: it starts at the manifest's sweep and runs only the rest (a run from
+    // scratch would give the same bits, so the bytes alone cannot tell).
+    let count = |j: &Json, key: &str| j.raw(key).and_then(|v| v.parse::<u64>().ok());
+    let (at, rest, all) = (
+        count(&resumed, "resumed_at_sweep"),
+        count(&resumed, "sweeps_this_run"),
+        count(&reference, "sweeps_this_run"),
+    );
+    match (done, at, rest, all) {
+        (Some(d), Some(a), Some(r), Some(t)) if d > 0 && a == d && a + r == t => {}
+        _ => {
+            return Err(failed(format!(
+                "checkpoint test: the manifest records {done:?} sweeps done; the resumed run \
+                 says it resumed at {at:?} and ran {rest:?} sweeps of the uninterrupted {all:?}"
             )));
         }
     }

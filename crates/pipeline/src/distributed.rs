@@ -9,7 +9,7 @@
 
 use abstraction::ExactOperator;
 use abstraction::tensor::{DistStats, DistributedExact, SlabPlan, Transport};
-use gmdp_core::{CellDelta, DfaStateId, Labelling};
+use gmdp_core::{BellmanOperator, CellDelta, DfaStateId, Labelling};
 use synth::{
     Dfa, Observer, PackedInputs, Policy, StateKind, SynthConfig, SynthState, Synthesis, ValueField,
 };
@@ -55,6 +55,17 @@ pub fn synthesize<C: Transport + ?Sized>(
     let share = DistributedExact::new(op, plan.clone(), comm)
         .map_err(|m| PipelineError::setting("--distributed", m))?;
     let local_labels = share.local_labels(labels);
+    // A resume state that does not fit is refused on every rank before the first backup (a
+    // collective): a rank that returned alone would leave the others waiting in it.
+    let fits = match &resume {
+        Some(state) => {
+            synth::check_resume_state(dfa, share.n_states(), op.model().n_inputs(), config, state)
+                .map(|()| Vec::new())
+                .map_err(|e| e.to_string())
+        }
+        None => Ok(Vec::new()),
+    };
+    crate::rank_checkpoint::agree(comm, fits).map_err(|m| PipelineError::setting("--resume", m))?;
     let local = synth::synthesize_from(&share, &local_labels, dfa, delta, config, observer, resume)
         .map_err(|e| PipelineError::synth("distributed synthesis", e))?;
     let stats = share.stats();

@@ -234,6 +234,10 @@ impl Manifest {
         };
         let ranks: usize = field("ranks")?.parse().map_err(|_| "a bad rank count")?;
         let generation: u64 = field("generation")?.parse().map_err(|_| "a bad generation")?;
+        // The next checkpoint is generation + 1: far below u64's end, on every rank alike.
+        if generation > 1 << 62 {
+            return Err("a bad generation".into());
+        }
         let key = SweepKey::parse(&field("sweep")?).ok_or("a bad sweep line")?;
         let fingerprint = field("fingerprint")?;
         if ranks == 0 || ranks > 1 << 20 {

@@ -93,7 +93,7 @@ pub use refine::{
 pub use scltl::{Formula, ParseError};
 pub use value::{
     Bound, Checkpoint, NoObserver, Observer, SccReport, StopReason, Stopping, SweepEvent,
-    SynthConfig, SynthState, Synthesis, ValueField, ValueReal, memory_estimate,
+    SynthConfig, SynthState, Synthesis, ValueField, ValueReal, check_resume_state, memory_estimate,
     memory_estimate_for, memory_estimate_in, memory_estimate_with, synthesize, synthesize_from,
     synthesize_in, uses_narrow_argmax,
 };

@@ -901,6 +901,29 @@ enum PolicyUse<'p> {
     Fixed(&'p Policy),
 }
 
+/// Whether `state` fits a synthesis of `dfa` on an operator of `n` cells and `n_inputs`
+/// inputs under `config`: the check [`synthesize_from`] makes before its first sweep, for
+/// callers that must agree on it before any of them starts (the ranks of a distributed run,
+/// whose first backup is a collective).
+///
+/// # Errors
+/// [`SynthError::BadResume`] naming what does not fit.
+pub fn check_resume_state(
+    dfa: &Dfa,
+    n: usize,
+    n_inputs: usize,
+    config: &SynthConfig,
+    state: &SynthState,
+) -> Result<(), SynthError> {
+    let sccs = dfa.sweep_order();
+    let slots: Vec<DfaStateId> = sccs.iter().flat_map(|s| s.states.iter().copied()).collect();
+    let mut has_table = vec![false; dfa.n_states()];
+    for q in &slots {
+        has_table[q.index()] = true;
+    }
+    check_resume(state, &slots, &sccs, &has_table, n, n_inputs, config)
+}
+
 /// Checks that a resume state fits the synthesis it is given to.
 fn check_resume(
     state: &SynthState,

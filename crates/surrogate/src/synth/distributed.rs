@@ -202,6 +202,35 @@ pub(crate) fn prepare_checkpoints(
     }
 }
 
+/// Rank 0's verdict on what it alone checks (`--save`) made every rank's: on a refusal rank 0
+/// returns its own error and every other rank an input error (exit 2) with its message, so
+/// that none waits in a collective for a rank that stopped.
+///
+/// # Errors
+/// Rank 0's error, on every rank.
+pub(crate) fn share_root_verdict<T>(
+    session: &Session,
+    verdict: anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    #[cfg(feature = "mpi")]
+    {
+        let local = match &verdict {
+            Ok(_) => Ok(Vec::new()),
+            Err(e) => Err(format!("{e:#}").replace('\n', " ")),
+        };
+        match (pipeline::rank_checkpoint::agree(session.transport(), local), verdict) {
+            (_, Err(e)) => Err(e),
+            (Err(m), Ok(_)) => Err(bad_input(m)),
+            (Ok(_), ok) => ok,
+        }
+    }
+    #[cfg(not(feature = "mpi"))]
+    {
+        let _ = session;
+        verdict
+    }
+}
+
 /// The command line's observer and this rank's checkpoint writer.
 #[cfg(feature = "mpi")]
 struct WithCheckpoints<'a, W: synth::Observer> {

@@ -850,10 +850,15 @@ fn intersection_chain(
         Some(session) => distributed::prepare_checkpoints(session, args, &fingerprint, o.stopping)?,
         None => None,
     };
-    let Outputs { stage, resume } = if root {
-        prepare_outputs(args, &fingerprint, o.stopping)?
+    let outputs = if root {
+        prepare_outputs(args, &fingerprint, o.stopping)
     } else {
-        Outputs { stage: None, resume: None }
+        Ok(Outputs { stage: None, resume: None })
+    };
+    // Rank 0 alone checks `--save`: its refusal is shared so no rank waits for it.
+    let Outputs { stage, resume } = match &session {
+        Some(session) => distributed::share_root_verdict(session, outputs)?,
+        None => outputs?,
     };
     let rank_resume = rank_checkpoints.as_ref().and_then(|p| p.resume.as_ref());
     let resumed = resume.is_some() || rank_resume.is_some();
