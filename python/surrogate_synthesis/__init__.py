@@ -31,7 +31,9 @@ def tqdm_progress(**tqdm_kwargs: Any) -> Optional[Callable[[Dict[str, Any]], Non
     when tqdm is not installed.
 
     The bar counts sweeps (of every SCC of the automaton and both bounds) and shows the
-    residual of the last sweep. Close it with ``callback.close()`` when done.
+    residual of the last sweep; ``callback.bar`` is the bar. Close it with
+    ``callback.close()`` when done. A synthesis given no ``progress`` uses such a bar by
+    itself when tqdm is installed (and closes it); ``progress=False`` turns it off.
     """
     try:
         from tqdm.auto import tqdm
@@ -44,4 +46,5 @@ def tqdm_progress(**tqdm_kwargs: Any) -> Optional[Callable[[Dict[str, Any]], Non
         bar.set_postfix(residual=f"{event['residual']:.2e}", bound=event["bound"], refresh=False)
 
     callback.close = bar.close  # type: ignore[attr-defined]
+    callback.bar = bar  # type: ignore[attr-defined]
     return callback

@@ -1,6 +1,6 @@
 """Type stubs of the native module (PyO3)."""
 
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -55,12 +55,14 @@ class Model:
         upper_bound: bool = False,
         memory_limit_gib: float = 8.0,
         ignore_quirks: bool = False,
-        progress: Optional[Callable[[Dict[str, Any]], Any]] = None,
+        progress: Union[None, bool, Callable[[Dict[str, Any]], Any]] = None,
     ) -> Synthesis:
-        """``surrogate synth`` on a linear model file, with its overrides. ``progress`` is
-        called after every sweep with ``{bound, scc, n_sccs, sweep, residual,
-        sweeps_total}``; an exception it raises (or a signal such as Ctrl-C) stops the run
-        at the next sweep and is re-raised. The GIL is released during the work."""
+        """``surrogate synth`` on a linear model file or a contract file, with its
+        overrides. ``progress`` is called after every sweep with ``{bound, scc, n_sccs,
+        sweep, residual, sweeps_total}``; an exception it raises (or a signal such as
+        Ctrl-C) stops the run at the next sweep and is re-raised. Without ``progress`` a
+        tqdm bar shows the sweeps when tqdm is installed; ``progress=False`` shows nothing.
+        The GIL is released during the work."""
     def synthesize_intersection(
         self,
         *,
@@ -79,11 +81,12 @@ class Model:
         max_sweeps: Optional[int] = None,
         upper_bound: bool = False,
         memory_limit_gib: float = 8.0,
-        progress: Optional[Callable[[Dict[str, Any]], Any]] = None,
+        progress: Union[None, bool, Callable[[Dict[str, Any]], Any]] = None,
     ) -> Synthesis:
         """``surrogate synth --scenario intersection`` (or a file of its template): the
-        summary and the arrays over (v_A, s_A, v_S, s_S); no controller object (use the
-        command line's ``--save`` and ``simulate --controller policy:DIR``)."""
+        summary, the arrays over (v_A, s_A, v_S, s_S), the refined controller of the 9-D
+        closed loop (``controller()``) and its Monte Carlo (``simulate()``, the command
+        line's ``simulate --controller policy:DIR`` on the folder ``--save`` writes)."""
     def simulate(
         self,
         *,
@@ -98,14 +101,62 @@ class Model:
         sweeps: Optional[int] = None,
         memory_limit_gib: float = 8.0,
         refinement: Optional[str] = None,
+        reading: Optional[str] = None,
+        discard: Optional[str] = None,
     ) -> Dict[str, Any]:
-        """``surrogate simulate --json`` on a linear model file (``controller``: ``synth``,
-        ``const:u1,…`` or ``policy:DIR``; ``x0``: index, name, coordinates ``x1,x2,…`` or
-        ``all``)."""
+        """``surrogate simulate --json``. A linear model file: ``controller`` ``synth``,
+        ``const:u1,…`` or ``policy:DIR``; ``x0`` an index, a name, coordinates
+        ``x1,x2,…`` or ``all``. A contract file: the object with ``initial_states`` (one
+        entry per selected initial state, default all). The intersection: ``const:U`` (the
+        default ``const:0``) or ``policy:DIR``, with ``reading`` and ``discard``."""
+    def inclusion(
+        self, *, hidden: Optional[Sequence[float]] = None, reading: Optional[str] = None
+    ) -> Dict[str, Any]:
+        """The behavioural inclusion ``S(N) ⊒ E`` (Definition 3): ``holds``, with
+        ``witness``, ``witness_enclosure``, ``hidden`` and ``proved`` when it holds, else
+        ``counterexample`` (condition, state, observation, θ, detail, ``refuted``). A
+        contract file gives ``check --json``'s ``inclusion``; the intersection the ``bi_*``
+        keys of ``surrogate deltas --json`` (``hidden``: ``[βlo, βhi, Ψlo, Ψhi]``)."""
+    def delta1(self, *, reading: Optional[str] = None) -> List[Dict[str, Any]]:
+        """δ₁ (Proposition 1) per gridded input: ``{u, delta1}`` (the intersection adds
+        ``xi_mean``)."""
+    def deltas(
+        self,
+        *,
+        reading: Optional[str] = None,
+        delta2_norm: Optional[str] = None,
+        grid: Optional[int] = None,
+        hidden: Optional[Sequence[float]] = None,
+    ) -> Dict[str, Any]:
+        """``surrogate deltas --json`` of the intersection (no CSV written)."""
+    def delta2(
+        self,
+        states: npt.ArrayLike,
+        *,
+        u: Optional[Sequence[float]] = None,
+        delta2_norm: Optional[str] = None,
+        hidden: Optional[Sequence[float]] = None,
+        reading: Optional[str] = None,
+    ) -> npt.NDArray[np.float64]:
+        """Theorem 2's δ₂ at every proxy state of ``states`` (shape ``(..., n)``), under
+        the input ``u`` (default 0): an array of shape ``(...)``."""
+    def delta3(
+        self,
+        *,
+        cells: Optional[Sequence[int]] = None,
+        gridding: Optional[str] = None,
+        eps: Optional[float] = None,
+        route: Optional[str] = None,
+        reading: Optional[str] = None,
+    ) -> Dict[str, Any]:
+        """The gridding relation's (ε, δ₃): ``surrogate delta3 --json`` of the
+        intersection, or a contract file's relation on its grid (``delta3``, ``r``,
+        ``lambda``, ``D``, ``G``, ``verified``, ``route``, …)."""
 
 class Synthesis:
-    """The outcome of a synthesis. ``policy_at``, ``value_at``, ``controller`` and
-    ``simulate`` exist for linear model files (``ValueError`` for the intersection)."""
+    """The outcome of a synthesis. ``value_at`` exists for linear model files only
+    (``ValueError`` otherwise); ``policy_at``, ``controller`` and ``simulate`` for every
+    kind."""
 
     @property
     def summary(self) -> Dict[str, Any]:
@@ -157,7 +208,8 @@ class Synthesis:
     def value_at(self, x0: Sequence[float], rule: Optional[str] = None) -> Optional[float]:
         """The lower bound at a concrete state (``containing`` or ``best-in-eps``)."""
     def controller(self) -> Controller:
-        """The refined controller of the run."""
+        """The refined controller of the run (of ``A × E`` for a contract file or the
+        intersection)."""
     def simulate(
         self,
         *,
@@ -167,10 +219,13 @@ class Synthesis:
         horizon: Optional[int] = None,
         theta: str = "nominal",
         trajectories: int = 0,
+        discard: Optional[str] = None,
     ) -> Dict[str, Any]:
         """The closed-loop Monte Carlo of this controller (``simulate --controller
-        synth``), with ``trajectories`` recorded episodes: dicts of ``states`` and
-        ``outputs`` (arrays ``(steps + 1, dim)``) and ``outcome``."""
+        synth``; the intersection: ``simulate --controller policy:DIR`` on the saved
+        run), with ``trajectories`` recorded episodes: dicts of ``states`` and
+        ``outputs`` (arrays ``(steps + 1, dim)``) and ``outcome`` (a contract file: in
+        each entry of ``initial_states``)."""
 
 class Controller:
     """The refined controller."""
@@ -178,8 +233,10 @@ class Controller:
     @property
     def coupled(self) -> bool: ...
     def input(self, x: Sequence[float], q: int) -> Optional[List[float]]:
-        """The policy's input at the cell containing ``x`` in DFA state ``q``."""
+        """The policy's input at the cell containing ``x`` (a point of the grid: the proxy
+        state for a contract file or the intersection) in DFA state ``q``."""
     def reset(self, x: Sequence[float], y: Optional[Sequence[float]] = None) -> None:
-        """Starts an episode at ``x``."""
+        """Starts an episode at ``x`` (the concrete state of ``A × E`` for a contract file
+        or the intersection; ``y`` defaults to its output)."""
     def step(self, x: Sequence[float], y: Optional[Sequence[float]] = None) -> List[float]:
         """The input at ``x`` in the running episode (updates the memory)."""

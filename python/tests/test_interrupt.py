@@ -90,3 +90,30 @@ def test_the_gil_is_released_during_the_work():
     # With the GIL held for the whole run this loop would not run at all meanwhile.
     assert box["s"] > 0.2, f"the run took only {box['s']:.3f} s: make it longer"
     assert ticks > 0.2 * box["s"] / 0.001 * 0.1, (ticks, box["s"])
+
+
+def test_tqdm_bar_by_default_when_installed(capfd):
+    """Without a callback the run drives a tqdm bar (tqdm is installed in the test venv by
+    `cargo xtask python-test`); `progress=False` turns it off."""
+    pytest.importorskip("tqdm")
+    capfd.readouterr()
+    r = ss.load("carpark1d").synthesize(sweeps=7)
+    err = capfd.readouterr().err
+    assert "sweep" in err, err
+    assert r.sweeps == 7
+    ss.load("carpark1d").synthesize(sweeps=7, progress=False)
+    assert "sweep" not in capfd.readouterr().err
+
+
+def test_tqdm_progress_callback_counts_sweeps():
+    pytest.importorskip("tqdm")
+    import io
+
+    out = io.StringIO()
+    cb = ss.tqdm_progress(file=out)
+    assert cb is not None
+    r = ss.load("carpark1d").synthesize(sweeps=9, progress=cb)
+    cb.close()
+    # The bar counted every sweep of the run.
+    assert cb.bar.n == r.summary["sweeps_this_run"] >= 9
+    assert "sweep" in out.getvalue()

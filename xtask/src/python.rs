@@ -18,8 +18,9 @@ use std::time::Instant;
 
 use crate::{Result, XtaskError, cargo, root, run_step, scenario_features, target_dir};
 
-/// The build backend and the test tools, pinned to the major versions the package supports.
-const TOOLS: &[&str] = &["maturin>=1.16,<2", "numpy", "pytest"];
+/// The build backend and the test tools (maturin pinned to the major version the package
+/// supports; tqdm for the test of the default progress bar).
+const TOOLS: &[&str] = &["maturin>=1.16,<2", "numpy", "pytest", "tqdm"];
 
 fn ensure_venv(root: &Path, python: Option<&str>) -> Result<PathBuf> {
     let venv = root.join("target/python-venv");
@@ -45,7 +46,7 @@ fn ensure_venv(root: &Path, python: Option<&str>) -> Result<PathBuf> {
         )?;
     }
     let has_tools = Command::new(&py)
-        .args(["-c", "import maturin, numpy, pytest"])
+        .args(["-c", "import maturin, numpy, pytest, tqdm"])
         .output()
         .is_ok_and(|o| o.status.success());
     if !has_tools {

@@ -92,7 +92,7 @@ pub fn describe_counterexample(case: &SurrogateCase, cx: &Counterexample) -> Str
     )
 }
 
-pub(crate) fn counterexample_json(case: &SurrogateCase, cx: &Counterexample) -> Value {
+pub fn counterexample_json(case: &SurrogateCase, cx: &Counterexample) -> Value {
     json!({
         "condition": cx.condition.to_string(),
         "state": cx.state,
@@ -106,7 +106,7 @@ pub(crate) fn counterexample_json(case: &SurrogateCase, cx: &Counterexample) -> 
 }
 
 /// The `inclusion` JSON of a proved inclusion.
-pub(crate) fn inclusion_json(case: &SurrogateCase, verdict: &Inclusion) -> Value {
+pub fn inclusion_json(case: &SurrogateCase, verdict: &Inclusion) -> Value {
     match verdict.certificate() {
         Some(c) => json!({
             "holds": true,
@@ -146,7 +146,7 @@ pub(crate) fn theorem1(
 }
 
 /// The initial states `--x0` selects: `all`, a 1-based index or a name.
-pub(crate) fn select_x0(file: &ContractFile, text: Option<&str>) -> anyhow::Result<Vec<usize>> {
+pub fn select_x0(file: &ContractFile, text: Option<&str>) -> anyhow::Result<Vec<usize>> {
     let n = file.initial_states.len();
     match text {
         None | Some("all") => Ok((0..n).collect()),

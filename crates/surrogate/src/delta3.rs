@@ -82,6 +82,32 @@ pub fn relation_json(rel: &GriddingRelation) -> serde_json::Value {
 
 /// Runs `surrogate delta3`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let v = compute_json(&args)?;
+    if args.json {
+        out(serde_json::to_string(&v)?);
+    } else {
+        out(format!(
+            "{} | cells {} ({} total) | {} gridding | reading {} | ε₃ {} → δ₃ {:.4} % (paper {:.2} %) | r {:.6} | λ {} | route {} | verified {} | {:.2} s",
+            v["scenario"].as_str().unwrap_or("?"),
+            v["cells"],
+            v["n_cells"],
+            v["gridding"].as_str().unwrap_or("?"),
+            v["reading"].as_str().unwrap_or("?"),
+            args.eps,
+            100.0 * v["delta3"].as_f64().unwrap_or(f64::NAN),
+            100.0 * v["paper_delta3"].as_f64().unwrap_or(f64::NAN),
+            v["r"].as_f64().unwrap_or(f64::NAN),
+            v["lambda"].as_f64().map_or("-".to_string(), |l| format!("{l:.4}")),
+            v["route"].as_str().unwrap_or("?"),
+            v["verified"],
+            v["wall_s"].as_f64().unwrap_or(0.0)
+        ));
+    }
+    Ok(())
+}
+
+/// The `--json` object of `surrogate delta3` (no output).
+pub fn compute_json(args: &Args) -> anyhow::Result<serde_json::Value> {
     let scenario = ScenarioName::parse(&args.scenario)?;
     let case = match scenario {
         ScenarioName::Intersection => Intersection::builtin(args.reading),
@@ -108,39 +134,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let wall = start.elapsed().as_secs_f64();
     let paper = case.params().paper.delta3;
-    if args.json {
-        let mut v = relation_json(&rel);
-        let o = v.as_object_mut().expect("object");
-        o.insert("scenario".into(), json!(scenario.as_str()));
-        o.insert("cells".into(), json!(counts));
-        o.insert("n_cells".into(), json!(grid.n_cells()));
-        o.insert("widths".into(), json!(grid.widths()));
-        o.insert("error_half_widths".into(), json!(mode.error_half_widths(&grid)));
-        o.insert("eps".into(), json!(args.eps));
-        o.insert("reading".into(), json!(args.reading.as_str()));
-        o.insert("gridding".into(), json!(mode.name()));
-        o.insert("paper_delta3".into(), json!(paper));
-        o.insert("wall_s".into(), json!(wall));
-        out(serde_json::to_string(&v)?);
-    } else {
-        out(format!(
-            "{} | cells {:?} ({} total) | {} gridding | reading {} | ε₃ {} → δ₃ {:.4} % (paper {:.2} %) | r {:.6} | λ {} | route {} | verified {} | {:.2} s",
-            scenario,
-            counts,
-            grid.n_cells(),
-            mode.name(),
-            args.reading,
-            args.eps,
-            100.0 * rel.delta,
-            100.0 * paper,
-            rel.r,
-            rel.lambda.map_or("-".to_string(), |l| format!("{l:.4}")),
-            rel.route.name(),
-            rel.verification.verified,
-            wall
-        ));
-    }
-    Ok(())
+    let mut v = relation_json(&rel);
+    let o = v.as_object_mut().expect("object");
+    o.insert("scenario".into(), json!(scenario.as_str()));
+    o.insert("cells".into(), json!(counts));
+    o.insert("n_cells".into(), json!(grid.n_cells()));
+    o.insert("widths".into(), json!(grid.widths()));
+    o.insert("error_half_widths".into(), json!(mode.error_half_widths(&grid)));
+    o.insert("eps".into(), json!(args.eps));
+    o.insert("reading".into(), json!(args.reading.as_str()));
+    o.insert("gridding".into(), json!(mode.name()));
+    o.insert("paper_delta3".into(), json!(paper));
+    o.insert("wall_s".into(), json!(wall));
+    Ok(v)
 }
 
 #[cfg(test)]

@@ -69,7 +69,8 @@ pub struct Args {
     pub hidden: Option<String>,
 }
 
-fn parse_grid(s: &str) -> Result<usize, String> {
+/// Parses `--grid` (points per axis of the δ₂ grid).
+pub fn parse_grid(s: &str) -> Result<usize, String> {
     let n = common::parse_positive_usize(s)?;
     if n > common::MAX_DELTA2_GRID {
         return Err(format!(
@@ -81,11 +82,13 @@ fn parse_grid(s: &str) -> Result<usize, String> {
     Ok(n)
 }
 
-fn parse_norm(s: &str) -> Result<DeltaNorm, String> {
+/// Parses `--delta2-norm`.
+pub fn parse_norm(s: &str) -> Result<DeltaNorm, String> {
     s.parse()
 }
 
-fn parse_hidden(text: &str) -> anyhow::Result<AxisBox> {
+/// Parses `--hidden` (`βlo,βhi,Ψlo,Ψhi`).
+pub fn parse_hidden(text: &str) -> anyhow::Result<AxisBox> {
     let v = common::parse_number_list(text).map_err(|e| bad_input(format!("--hidden: {e}")))?;
     if v.len() != 4 {
         return Err(bad_input(format!(

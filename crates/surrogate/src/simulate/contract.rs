@@ -17,6 +17,85 @@ use crate::synth as synth_cmd;
 /// refined controller (`synth`, the default, or `policy:DIR`) or a constant input, from
 /// each selected initial state, with the bound beside the statistics.
 pub fn simulate(args: &super::Args, file: &ContractFile) -> anyhow::Result<()> {
+    let v = results(args, file, None)?;
+    if args.json {
+        out(serde_json::to_string(&v)?);
+        return Ok(());
+    }
+    let controller_text = v["controller"].as_str().unwrap_or("?");
+    out(format!(
+        "contract {} | controller {} | {} runs (seed {}, horizon {})",
+        file.name, controller_text, v["runs"], v["seed"], v["horizon"]
+    ));
+    for r in v["initial_states"].as_array().into_iter().flatten() {
+        out(format!(
+            "{}: success {} failure {} discarded {} (undecided {}) | p_bounded {:.4} [{:.4}, {:.4}] | bound {}",
+            r["name"].as_str().unwrap_or("?"),
+            r["success"],
+            r["failure"],
+            r["discarded"],
+            r["discarded_undecided"],
+            r["p_bounded"].as_f64().unwrap_or(f64::NAN),
+            r["ci95_bounded"][0].as_f64().unwrap_or(f64::NAN),
+            r["ci95_bounded"][1].as_f64().unwrap_or(f64::NAN),
+            r["p_robust"].as_f64().map_or("-".into(), |p| format!("{p:.4}"))
+        ));
+    }
+    if v["guarantee"] != json!(true) && controller_text == "synth" {
+        out(
+            "NOT A GUARANTEE: the synthesis behind the controller does not give one (see `surrogate synth`)",
+        );
+    }
+    Ok(())
+}
+
+/// The refined controller of a synthesis already run (the Python package's result object):
+/// what `--controller synth` would synthesise, with its bounds at the file's initial states.
+pub struct Synthesised {
+    /// The refined controller.
+    pub controller: synth::RefinedController,
+    /// The lower bound at each of the file's initial states.
+    pub bounds: Vec<Option<f64>>,
+    /// Whether the synthesis gives a guarantee.
+    pub guarantee: bool,
+}
+
+/// The refined controller of a contract-file run ([`synth_cmd::contract::run_chain`]),
+/// built as `--controller synth` builds it.
+pub fn synthesised(
+    file: &ContractFile,
+    run: &synth_cmd::contract::ChainRun,
+) -> anyhow::Result<Synthesised> {
+    let mut bounds: Vec<Option<f64>> = vec![None; file.initial_states.len()];
+    for (i, s) in run.summary["initial_states"].as_array().into_iter().flatten().enumerate() {
+        bounds[i] = s["p_robust"].as_f64();
+    }
+    let abs = &run.prepared.abstraction;
+    let coupling = match run.settings.case.conventions.refinement {
+        RefinementKind::Coupled => run.prepared.coupling(run.settings.case.gridding),
+        RefinementKind::PerStep => None,
+    };
+    let controller = sc::controller(
+        &file.case,
+        Arc::new(run.dfa.clone()),
+        Arc::new(run.result.policy.clone()),
+        Arc::new(run.result.lower.clone()),
+        Arc::new(abs.grid.clone()),
+        run.prepared.ball.clone(),
+        run.settings.initial,
+        abs.inputs.points().to_vec(),
+        coupling,
+    )?;
+    Ok(Synthesised { controller, bounds, guarantee: run.guarantee })
+}
+
+/// The `--json` object of `surrogate simulate --model FILE` on a contract file; with
+/// `given`, the `synth` controller is that one instead of a new synthesis.
+pub fn results(
+    args: &super::Args,
+    file: &ContractFile,
+    given: Option<&Synthesised>,
+) -> anyhow::Result<serde_json::Value> {
     if args.reading.is_some() {
         return Err(bad_input(
             "--reading: applies to the intersection case study; a contract file names its noise convention",
@@ -53,40 +132,30 @@ pub fn simulate(args: &super::Args, file: &ContractFile) -> anyhow::Result<()> {
     // The controller, and the bound at each initial state when it comes from a synthesis.
     let mut bounds: Vec<Option<f64>> = vec![None; file.initial_states.len()];
     let mut guarantee = false;
-    let refined = if controller_text == "synth" {
-        let mut sargs = synth_cmd::Args::for_source(None, Some(Path::new(&file.origin)));
-        sargs.cells = args.cells.clone();
-        sargs.gridding = args.gridding.clone();
-        sargs.sweeps = args.sweeps;
-        sargs.memory_limit_gib = args.memory_limit_gib;
-        sargs.refinement = args.refinement.clone();
-        let run = synth_cmd::contract::run_chain(&sargs, file)?;
-        guarantee = run.guarantee;
-        for (i, s) in run.summary["initial_states"].as_array().into_iter().flatten().enumerate() {
-            bounds[i] = s["p_robust"].as_f64();
-        }
-        let abs = &run.prepared.abstraction;
-        let coupling = match run.settings.case.conventions.refinement {
-            RefinementKind::Coupled => run.prepared.coupling(run.settings.case.gridding),
-            RefinementKind::PerStep => None,
+    let (fresh, loaded);
+    let refined: Option<&synth::RefinedController> = if controller_text == "synth" {
+        let made = match given {
+            Some(made) => made,
+            None => {
+                let mut sargs = synth_cmd::Args::for_source(None, Some(Path::new(&file.origin)));
+                sargs.cells = args.cells.clone();
+                sargs.gridding = args.gridding.clone();
+                sargs.sweeps = args.sweeps;
+                sargs.memory_limit_gib = args.memory_limit_gib;
+                sargs.refinement = args.refinement.clone();
+                let run = synth_cmd::contract::run_chain(&sargs, file)?;
+                fresh = synthesised(file, &run)?;
+                &fresh
+            }
         };
-        Some(sc::controller(
-            case,
-            Arc::new(run.dfa.clone()),
-            Arc::new(run.result.policy.clone()),
-            Arc::new(run.result.lower.clone()),
-            Arc::new(abs.grid.clone()),
-            run.prepared.ball.clone(),
-            run.settings.initial,
-            abs.inputs.points().to_vec(),
-            coupling,
-        )?)
+        guarantee = made.guarantee;
+        bounds.clone_from(&made.bounds);
+        Some(&made.controller)
     } else if let Some(dir) = controller_text.strip_prefix("policy:") {
         let dir = PathBuf::from(dir);
-        Some(
-            sc::refined_controller(case, &dir, refinement)
-                .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?,
-        )
+        loaded = sc::refined_controller(case, &dir, refinement)
+            .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?;
+        Some(&loaded)
     } else {
         None
     };
@@ -117,7 +186,7 @@ pub fn simulate(args: &super::Args, file: &ContractFile) -> anyhow::Result<()> {
     for &i in &selected {
         let s = &file.initial_states[i];
         let x0 = s.concrete();
-        let summary = match (&refined, &constant) {
+        let summary = match (refined, &constant) {
             (Some(c), _) => sc::monte_carlo(case, c, dfa.clone(), &x0, &config)?,
             (None, Some(u)) => {
                 sc::monte_carlo(case, &ConstController(u.clone()), dfa.clone(), &x0, &config)?
@@ -145,32 +214,5 @@ pub fn simulate(args: &super::Args, file: &ContractFile) -> anyhow::Result<()> {
         "guarantee": guarantee,
         "initial_states": rows,
     });
-    if args.json {
-        out(serde_json::to_string(&v)?);
-    } else {
-        out(format!(
-            "contract {} | controller {} | {} runs (seed {}, horizon {})",
-            file.name, controller_text, runs, seed, horizon
-        ));
-        for r in &rows {
-            out(format!(
-                "{}: success {} failure {} discarded {} (undecided {}) | p_bounded {:.4} [{:.4}, {:.4}] | bound {}",
-                r["name"].as_str().unwrap_or("?"),
-                r["success"],
-                r["failure"],
-                r["discarded"],
-                r["discarded_undecided"],
-                r["p_bounded"].as_f64().unwrap_or(f64::NAN),
-                r["ci95_bounded"][0].as_f64().unwrap_or(f64::NAN),
-                r["ci95_bounded"][1].as_f64().unwrap_or(f64::NAN),
-                r["p_robust"].as_f64().map_or("-".into(), |p| format!("{p:.4}"))
-            ));
-        }
-        if !guarantee && controller_text == "synth" {
-            out(
-                "NOT A GUARANTEE: the synthesis behind the controller does not give one (see `surrogate synth`)",
-            );
-        }
-    }
-    Ok(())
+    Ok(v)
 }

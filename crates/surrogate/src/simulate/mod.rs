@@ -262,6 +262,60 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Result<()> {
+    let IntersectionSim { json: v, summary, proved } = intersection_results(args, file, None)?;
+    if args.json {
+        out(serde_json::to_string(&v)?);
+    } else {
+        out(format!(
+            "scenario {} | reading {} | x0 {:?} | controller {} | {} runs (seed {})",
+            v["scenario"].as_str().unwrap_or("?"),
+            v["reading"].as_str().unwrap_or("?"),
+            v["x0"].as_array().map(|a| a.iter().filter_map(Value::as_f64).collect::<Vec<_>>()).unwrap_or_default(),
+            v["controller"].as_str().unwrap_or("?"),
+            summary.runs,
+            v["seed"]
+        ));
+        out(format!(
+            "success {}  failure {} (of which {} at the horizon)  discarded {} {:?}",
+            summary.success,
+            summary.failure,
+            summary.horizon_reached,
+            summary.discarded,
+            summary.discarded_by_axis
+        ));
+        print_statistics(
+            summary.p_empirical,
+            summary.ci95,
+            summary.p_bounded,
+            summary.ci95_bounded,
+        );
+        if proved == Some(false) {
+            out(
+                "NOT A GUARANTEE: per-step refinement (the controller re-selects its cell at every step)",
+            );
+        }
+    }
+    Ok(())
+}
+
+/// A Monte Carlo of the intersection: the `--json` object, the summary, and whether the
+/// refinement of a refined controller is the proved one (`None` for a constant input).
+pub struct IntersectionSim {
+    /// The `--json` object.
+    pub json: Value,
+    /// The Monte-Carlo summary.
+    pub summary: McSummary,
+    /// Whether the refined controller's refinement is the proved one.
+    pub proved: Option<bool>,
+}
+
+/// The intersection's `simulate` without printing; with `given`, that refined controller
+/// (of a synthesis already run, the Python package's) replaces `--controller`'s.
+pub fn intersection_results(
+    args: &Args,
+    file: Option<&IntersectionFile>,
+    synthesised: Option<&RefinedController>,
+) -> anyhow::Result<IntersectionSim> {
     for (flag, given) in [
         ("--cells", args.cells.is_some()),
         ("--gridding", args.gridding.is_some()),
@@ -300,12 +354,15 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let x0 = parse_x0(&case, args.x0.as_deref().unwrap_or("1"))?;
     let refinement =
         args.refinement.as_deref().map(pipeline::soundness::parse_refinement).transpose()?;
-    let refined = match &policy_dir {
-        Some(dir) => Some(
-            scenarios::intersection::chain::refined_controller(&case, dir, refinement)
-                .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?,
-        ),
-        None => None,
+    let loaded;
+    let refined = match (synthesised, &policy_dir) {
+        (Some(c), _) => Some(c),
+        (None, Some(dir)) => {
+            loaded = scenarios::intersection::chain::refined_controller(&case, dir, refinement)
+                .map_err(|e| bad_input(format!("--controller policy:{}: {e:#}", dir.display())))?;
+            Some(&loaded)
+        }
+        (None, None) => None,
     };
     let constant = match refined {
         Some(_) => None,
@@ -322,7 +379,7 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
     let system = case.closed_loop().context("building A × E")?;
     let validity = case.validity_region(args.discard);
     let config = McConfig { runs, seed, horizon, par: Par::Rayon, params: theta };
-    let summary = match &refined {
+    let summary = match refined {
         Some(controller) => run_monte_carlo(
             &system,
             &case.initial_state(x0),
@@ -340,49 +397,21 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             &config,
         )?,
     };
-    if args.json {
-        let mut v = summary_json(&summary);
-        let obj = v.as_object_mut().expect("object");
-        obj.insert("scenario".into(), json!(scenario));
-        obj.insert("reading".into(), json!(reading.as_str()));
-        obj.insert("discard_rule".into(), json!(args.discard.as_str()));
-        obj.insert("theta".into(), json!(args.theta));
-        obj.insert("x0".into(), json!(x0));
-        obj.insert("seed".into(), json!(seed));
-        obj.insert("horizon".into(), json!(horizon));
-        obj.insert("controller".into(), json!(controller_text));
-        if let Some(c) = &refined {
-            obj.insert("refinement".into(), json!(c.refinement().as_str()));
-        }
-        out(serde_json::to_string(&v)?);
-    } else {
-        out(format!(
-            "scenario {} | reading {} | x0 {:?} | controller {} | {} runs (seed {})",
-            scenario, reading, x0, controller_text, summary.runs, seed
-        ));
-        out(format!(
-            "success {}  failure {} (of which {} at the horizon)  discarded {} {:?}",
-            summary.success,
-            summary.failure,
-            summary.horizon_reached,
-            summary.discarded,
-            summary.discarded_by_axis
-        ));
-        print_statistics(
-            summary.p_empirical,
-            summary.ci95,
-            summary.p_bounded,
-            summary.ci95_bounded,
-        );
-        if let Some(c) = &refined
-            && !c.refinement().is_proved()
-        {
-            out(
-                "NOT A GUARANTEE: per-step refinement (the controller re-selects its cell at every step)",
-            );
-        }
+    let mut v = summary_json(&summary);
+    let obj = v.as_object_mut().expect("object");
+    obj.insert("scenario".into(), json!(scenario));
+    obj.insert("reading".into(), json!(reading.as_str()));
+    obj.insert("discard_rule".into(), json!(args.discard.as_str()));
+    obj.insert("theta".into(), json!(args.theta));
+    obj.insert("x0".into(), json!(x0));
+    obj.insert("seed".into(), json!(seed));
+    obj.insert("horizon".into(), json!(horizon));
+    obj.insert("controller".into(), json!(controller_text));
+    if let Some(c) = refined {
+        obj.insert("refinement".into(), json!(c.refinement().as_str()));
     }
-    Ok(())
+    let proved = refined.map(|c| c.refinement().is_proved());
+    Ok(IntersectionSim { json: v, summary, proved })
 }
 
 /// The controller of a model-file simulation.

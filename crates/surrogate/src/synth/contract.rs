@@ -123,6 +123,16 @@ pub struct ChainRun {
 
 /// Runs the chain of a contract file (inclusion, δ, synthesis, bounds; `--save`).
 pub fn run_chain(args: &synth_cmd::Args, file: &ContractFile) -> anyhow::Result<ChainRun> {
+    run_chain_with(args, file, None)
+}
+
+/// [`run_chain`] with a hook that sees every sweep after the command line's observer (and
+/// may stop the run from its checkpoint hook), for the Python package.
+pub fn run_chain_with(
+    args: &synth_cmd::Args,
+    file: &ContractFile,
+    hook: Option<&mut dyn synth::Observer>,
+) -> anyhow::Result<ChainRun> {
     let start = Instant::now();
     let case = &file.case;
     let rs = run_settings(args, file)?;
@@ -177,7 +187,7 @@ pub fn run_chain(args: &synth_cmd::Args, file: &ContractFile) -> anyhow::Result<
         &dfa,
         prepared.delta.as_ref(),
         &config,
-        &mut obs,
+        &mut synth_cmd::Hooked { progress: &mut obs, hook },
         outputs.resume,
     )
     .map_err(|e| synth_cmd::resume_error(args, e))?;

@@ -743,9 +743,9 @@ pub fn intersection_run(
 }
 
 /// The command line's observer followed by an optional hook.
-struct Hooked<'a, 'h> {
-    progress: &'a mut Progress,
-    hook: Option<&'a mut (dyn Observer + 'h)>,
+pub(crate) struct Hooked<'a, 'h> {
+    pub(crate) progress: &'a mut Progress,
+    pub(crate) hook: Option<&'a mut (dyn Observer + 'h)>,
 }
 
 impl Observer for Hooked<'_, '_> {
