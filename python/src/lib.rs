@@ -25,7 +25,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use abstraction::MemoryLimit;
-use numpy::PyArray;
+use numpy::{PyArray, PyUntypedArrayMethods};
 use numpy::ndarray::{ArrayD, IxDyn};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;

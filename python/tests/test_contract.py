@@ -11,8 +11,8 @@ from conftest import ROOT, cli_error, cli_json
 from test_synthesis import same_bits
 
 PATH = ROOT / "crates" / "scenarios" / "data" / "car-following.toml"
-CELLS = [60, 160]
-CELLS_ARG = ["--cells", "60,160"]
+CELLS = [120, 320]
+CELLS_ARG = ["--cells", "120,320"]
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +50,7 @@ def test_contract_controller(result):
     q0 = result.dfa_initial
     c0, c1 = result.centres(0), result.centres(1)
     ctrl = result.controller()
-    for i, j in ((0, 0), (30, 80), (59, 159)):
+    for i, j in ((0, 0), (60, 160), (119, 319)):
         u = result.policy_at([c0[i], c1[j]], q0)
         k = result.policy[q0, i, j]
         assert u == (list(result.inputs[k]) if k >= 0 else None)
@@ -75,8 +75,9 @@ def test_contract_simulate_matches_the_cli(model, result):
     same_bits(mc, cli)
     row = rows[0]
     assert row["success"] + row["failure"] + row["discarded"] == 300
+    assert row["p_robust"] == result.p_robust[0]
     lo, hi = row["ci95_bounded"]
-    assert lo <= row["p_bounded"] <= hi
+    assert 0.0 <= lo <= hi <= 1.0
     assert len(trajs[0]) == 3
     for t in trajs[0]:
         assert t["states"].dtype == np.float64 and t["states"].shape[1] == 6

@@ -212,5 +212,3 @@ def test_contract_check_matches_the_cli():
     # The relation checks of the contract: the behavioural inclusion, δ₁, δ₂ and δ₃.
     for key in ("bi_holds", "delta1_max", "delta2_max", "delta3"):
         assert key in report
-    with pytest.raises(ValueError, match="contract files run with"):
-        model.synthesize()

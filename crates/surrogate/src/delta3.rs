@@ -87,9 +87,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         out(serde_json::to_string(&v)?);
     } else {
         out(format!(
-            "{} | cells {} ({} total) | {} gridding | reading {} | ε₃ {} → δ₃ {:.4} % (paper {:.2} %) | r {:.6} | λ {} | route {} | verified {} | {:.2} s",
+            "{} | cells {:?} ({} total) | {} gridding | reading {} | ε₃ {} → δ₃ {:.4} % (paper {:.2} %) | r {:.6} | λ {} | route {} | verified {} | {:.2} s",
             v["scenario"].as_str().unwrap_or("?"),
-            v["cells"],
+            v["cells"]
+                .as_array()
+                .map(|a| a.iter().filter_map(serde_json::Value::as_u64).collect::<Vec<_>>())
+                .unwrap_or_default(),
             v["n_cells"],
             v["gridding"].as_str().unwrap_or("?"),
             v["reading"].as_str().unwrap_or("?"),
