@@ -25,8 +25,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use abstraction::MemoryLimit;
-use numpy::{PyArray, PyUntypedArrayMethods};
 use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::{PyArray, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -482,18 +482,19 @@ impl Model {
         args.labels = labels;
         let mut obs = PyObserver::new(py, progress)?;
         let file = file.as_deref();
-        let outcome = py.detach(|| -> anyhow::Result<(Value, Parts, synth::Synthesis, CaseShared)> {
-            let run = surrogate::synth::intersection_run(&args, file, &mut obs)?;
-            let parts = Parts {
-                grid: run.prepared.abstraction.grid.clone(),
-                dfa_initial: run.dfa.initial().index(),
-                n_q: run.dfa.n_states(),
-                inputs: run.prepared.abstraction.inputs.points().to_vec(),
-            };
-            let case = CaseShared::intersection(&run, file)?;
-            let surrogate::synth::IntersectionRun { summary, result, .. } = run;
-            Ok((summary, parts, result, case))
-        });
+        let outcome =
+            py.detach(|| -> anyhow::Result<(Value, Parts, synth::Synthesis, CaseShared)> {
+                let run = surrogate::synth::intersection_run(&args, file, &mut obs)?;
+                let parts = Parts {
+                    grid: run.prepared.abstraction.grid.clone(),
+                    dfa_initial: run.dfa.initial().index(),
+                    n_q: run.dfa.n_states(),
+                    inputs: run.prepared.abstraction.inputs.points().to_vec(),
+                };
+                let case = CaseShared::intersection(&run, file)?;
+                let surrogate::synth::IntersectionRun { summary, result, .. } = run;
+                Ok((summary, parts, result, case))
+            });
         if let Some(e) = obs.finish(py) {
             return Err(e);
         }
@@ -662,7 +663,8 @@ impl Model {
             Source::Contract(f) => {
                 contract_only_defaults("delta2", hidden.is_some(), reading.is_some())?;
                 let case = &f.case;
-                let field = py.detach(|| case.delta2_field(norm, None)).map_err(|e| py_err(e.into()))?;
+                let field =
+                    py.detach(|| case.delta2_field(norm, None)).map_err(|e| py_err(e.into()))?;
                 let m = case.agent.input_space().map_or(0, |b| b.dim());
                 (field, case.proxy_state_space().dim(), m)
             }
@@ -696,9 +698,8 @@ impl Model {
             )));
         }
         let flat: Vec<f64> = states.as_array().iter().copied().collect();
-        let values: Vec<f64> = py.detach(|| {
-            flat.chunks(n).map(|x| gmdp_core::DeltaField::at(&field, x, &u)).collect()
-        });
+        let values: Vec<f64> = py
+            .detach(|| flat.chunks(n).map(|x| gmdp_core::DeltaField::at(&field, x, &u)).collect());
         let arr = ArrayD::from_shape_vec(IxDyn(&shape[..shape.len() - 1]), values)
             .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
         Ok(PyArray::from_owned_array(py, arr).into_any())
@@ -1253,14 +1254,7 @@ fn cell_of(grid: &abstraction::Grid, x: &[f64]) -> PyResult<Option<StateId>> {
 
 /// The policy's input at the cell containing `x` in DFA state `q`.
 fn policy_input(shared: &Shared, x: &[f64], q: usize) -> PyResult<Option<Vec<f64>>> {
-    table_input(
-        &shared.grid,
-        &shared.synthesis.policy,
-        &shared.inputs,
-        shared.dfa.n_states(),
-        x,
-        q,
-    )
+    table_input(&shared.grid, &shared.synthesis.policy, &shared.inputs, shared.dfa.n_states(), x, q)
 }
 
 /// The input of `policy` at the cell of `grid` containing `x` in DFA state `q` (of `n`).
@@ -1852,9 +1846,10 @@ impl RefinedControllerPy {
     #[pyo3(signature = (x, y=None))]
     fn step(&mut self, x: Vec<f64>, y: Option<Vec<f64>>) -> PyResult<Vec<f64>> {
         let y = self.state_output(&x, y)?;
-        let mut memory = self.memory.take().ok_or_else(|| {
-            PyValueError::new_err("step: call reset(x0) first")
-        })?;
+        let mut memory = self
+            .memory
+            .take()
+            .ok_or_else(|| PyValueError::new_err("step: call reset(x0) first"))?;
         let mut u = vec![0.0; self.m];
         self.inner().input(&mut memory, &x, &y, &mut u);
         self.memory = Some(memory);

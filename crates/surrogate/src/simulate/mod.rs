@@ -270,7 +270,10 @@ fn run_intersection(args: &Args, file: Option<&IntersectionFile>) -> anyhow::Res
             "scenario {} | reading {} | x0 {:?} | controller {} | {} runs (seed {})",
             v["scenario"].as_str().unwrap_or("?"),
             v["reading"].as_str().unwrap_or("?"),
-            v["x0"].as_array().map(|a| a.iter().filter_map(Value::as_f64).collect::<Vec<_>>()).unwrap_or_default(),
+            v["x0"]
+                .as_array()
+                .map(|a| a.iter().filter_map(Value::as_f64).collect::<Vec<_>>())
+                .unwrap_or_default(),
             v["controller"].as_str().unwrap_or("?"),
             summary.runs,
             v["seed"]
