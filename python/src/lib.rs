@@ -2,8 +2,12 @@
 //!
 //! The pipeline from Python: load a model file, a contract file or a named scenario
 //! ([`load`]), check it ([`Model::check`]), synthesise a controller on a linear model file
-//! ([`Model::synthesize`], results as NumPy arrays shaped like the grid) and simulate the
-//! closed loop ([`Model::simulate`], [`Synthesis::simulate`]).
+//! or a contract file ([`Model::synthesize`]) or the intersection
+//! ([`Model::synthesize_intersection`]), results as NumPy arrays shaped like the grid, with
+//! the refined controller ([`Synthesis::controller`]), and simulate the closed loop
+//! ([`Model::simulate`], [`Synthesis::simulate`]); the relation checks of a surrogate
+//! ([`Model::inclusion`], [`Model::delta1`], [`Model::delta2`] over an array of states,
+//! [`Model::deltas`], [`Model::delta3`]).
 //!
 //! Every number comes from the same functions the `surrogate` command line calls (the
 //! `surrogate` library crate over `pipeline`), and every dict is the command line's JSON
@@ -252,12 +256,12 @@ fn load(
     Ok(Model { source, scenario, path })
 }
 
-/// The linear model file of a model, or the error the command line gives for the others.
+/// The linear model file of a model, or the error naming the method for the others.
 fn linear_of<'a>(model: &'a Model, what: &str) -> PyResult<(&'a ModelFile, &'a str)> {
     match &model.source {
         Source::Linear { file, text } => Ok((file, text)),
         Source::Intersection(_) => Err(PyValueError::new_err(format!(
-            "{what}: implemented for linear model files in the Python package; the intersection runs with `surrogate {what} --scenario intersection`"
+            "{what}: the intersection runs with synthesize_intersection() (the command line's `surrogate {what} --scenario intersection`)"
         ))),
         Source::Contract(_) => Err(PyValueError::new_err(format!(
             "{what}: implemented for linear model files in the Python package; contract files run with `surrogate {what} --model FILE`"
@@ -1194,8 +1198,9 @@ impl Arrays {
     }
 }
 
-/// The outcome of a synthesis: the command line's summary, the value and policy arrays, and
-/// (linear model files) the refined controller and the Monte Carlo.
+/// The outcome of a synthesis: the command line's summary, the value and policy arrays, the
+/// refined controller and the Monte Carlo (of `A × E` for a contract file or the
+/// intersection).
 #[pyclass(module = "surrogate_synthesis._surrogate", frozen)]
 struct Synthesis {
     summary_json: Value,

@@ -1,9 +1,11 @@
 """Formal controller synthesis through contract-based probabilistic surrogates, from Python.
 
 The pipeline of the ``surrogate`` command line as a library: load a model (a linear model
-file, the intersection case study or a contract file), check it, synthesise a controller on
-a linear model file and simulate the closed loop. Results are NumPy arrays shaped like the
-grid; dicts are the command line's ``--json`` objects (the same floats to the bit).
+file, the intersection case study or a contract file), check it, synthesise a controller,
+run its refined controller and simulate the closed loop, and call the relation checks of a
+surrogate (the behavioural inclusion with its witness or counterexample, δ₁, δ₂ over an
+array of states, δ₃). Results are NumPy arrays shaped like the grid; dicts are the command
+line's ``--json`` objects (the same floats to the bit).
 
 Example::
 

@@ -37,6 +37,10 @@ def test_intersection_arrays_have_the_grid_shape(small):
 def test_intersection_only_what_the_package_has(small):
     with pytest.raises(ValueError, match="linear model files"):
         small.value_at([1.0, 2.0, 3.0, 4.0])
+    with pytest.raises(ValueError, match=r"synthesize_intersection\(\)"):
+        ss.load("intersection").synthesize()
+    with pytest.raises(ValueError, match="need a contract file or the intersection"):
+        ss.load("carpark1d").inclusion()
     with pytest.raises(ValueError, match=r"is a linear model; use synthesize\(\)"):
         ss.load("carpark1d").synthesize_intersection()
 
