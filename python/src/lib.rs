@@ -954,7 +954,7 @@ enum CaseKind {
         made: Synthesised,
     },
     Intersection {
-        case: Intersection,
+        case: Box<Intersection>,
         file: Option<Box<IntersectionFile>>,
         controller: RefinedController,
     },
@@ -1002,7 +1002,7 @@ impl CaseShared {
             policy: run.result.policy.clone(),
             inputs,
             kind: CaseKind::Intersection {
-                case: run.case.clone(),
+                case: Box::new(run.case.clone()),
                 file: file.map(|f| Box::new(f.clone())),
                 controller,
             },
