@@ -76,7 +76,7 @@ def test_the_gil_is_released_during_the_work():
 
     def work():
         t = time.monotonic()
-        box["r"] = model.synthesize(cells=[60, 60], sweeps=400)
+        box["r"] = model.synthesize(cells=[60, 60], sweeps=2000, progress=False)
         box["s"] = time.monotonic() - t
 
     t = threading.Thread(target=work)
@@ -86,7 +86,7 @@ def test_the_gil_is_released_during_the_work():
         ticks += 1
         time.sleep(0.001)
     t.join()
-    assert box["r"].sweeps == 400
+    assert box["r"].sweeps == 2000
     # With the GIL held for the whole run this loop would not run at all meanwhile.
     assert box["s"] > 0.2, f"the run took only {box['s']:.3f} s: make it longer"
     assert ticks > 0.2 * box["s"] / 0.001 * 0.1, (ticks, box["s"])
