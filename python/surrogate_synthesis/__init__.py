@@ -1,9 +1,11 @@
 """Formal controller synthesis through contract-based probabilistic surrogates, from Python.
 
 The pipeline of the ``surrogate`` command line as a library: load a model (a linear model
-file, the intersection case study or a contract file), check it, synthesise a controller on
-a linear model file and simulate the closed loop. Results are NumPy arrays shaped like the
-grid; dicts are the command line's ``--json`` objects (the same floats to the bit).
+file, the intersection case study or a contract file), check it, synthesise a controller,
+run its refined controller and simulate the closed loop, and call the relation checks of a
+surrogate (the behavioural inclusion with its witness or counterexample, δ₁, δ₂ over an
+array of states, δ₃). Results are NumPy arrays shaped like the grid; dicts are the command
+line's ``--json`` objects (the same floats to the bit).
 
 Example::
 
@@ -31,7 +33,9 @@ def tqdm_progress(**tqdm_kwargs: Any) -> Optional[Callable[[Dict[str, Any]], Non
     when tqdm is not installed.
 
     The bar counts sweeps (of every SCC of the automaton and both bounds) and shows the
-    residual of the last sweep. Close it with ``callback.close()`` when done.
+    residual of the last sweep; ``callback.bar`` is the bar. Close it with
+    ``callback.close()`` when done. A synthesis given no ``progress`` uses such a bar by
+    itself when tqdm is installed (and closes it); ``progress=False`` turns it off.
     """
     try:
         from tqdm.auto import tqdm
@@ -44,4 +48,5 @@ def tqdm_progress(**tqdm_kwargs: Any) -> Optional[Callable[[Dict[str, Any]], Non
         bar.set_postfix(residual=f"{event['residual']:.2e}", bound=event["bound"], refresh=False)
 
     callback.close = bar.close  # type: ignore[attr-defined]
+    callback.bar = bar  # type: ignore[attr-defined]
     return callback

@@ -76,7 +76,7 @@ def test_the_gil_is_released_during_the_work():
 
     def work():
         t = time.monotonic()
-        box["r"] = model.synthesize(cells=[60, 60], sweeps=400)
+        box["r"] = model.synthesize(cells=[60, 60], sweeps=2000, progress=False)
         box["s"] = time.monotonic() - t
 
     t = threading.Thread(target=work)
@@ -86,7 +86,34 @@ def test_the_gil_is_released_during_the_work():
         ticks += 1
         time.sleep(0.001)
     t.join()
-    assert box["r"].sweeps == 400
+    assert box["r"].sweeps == 2000
     # With the GIL held for the whole run this loop would not run at all meanwhile.
     assert box["s"] > 0.2, f"the run took only {box['s']:.3f} s: make it longer"
     assert ticks > 0.2 * box["s"] / 0.001 * 0.1, (ticks, box["s"])
+
+
+def test_tqdm_bar_by_default_when_installed(capfd):
+    """Without a callback the run drives a tqdm bar (tqdm is installed in the test venv by
+    `cargo xtask python-test`); `progress=False` turns it off."""
+    pytest.importorskip("tqdm")
+    capfd.readouterr()
+    r = ss.load("carpark1d").synthesize(sweeps=7)
+    err = capfd.readouterr().err
+    assert "sweep" in err, err
+    assert r.sweeps == 7
+    ss.load("carpark1d").synthesize(sweeps=7, progress=False)
+    assert "sweep" not in capfd.readouterr().err
+
+
+def test_tqdm_progress_callback_counts_sweeps():
+    pytest.importorskip("tqdm")
+    import io
+
+    out = io.StringIO()
+    cb = ss.tqdm_progress(file=out)
+    assert cb is not None
+    r = ss.load("carpark1d").synthesize(sweeps=9, progress=cb)
+    cb.close()
+    # The bar counted every sweep of the run.
+    assert cb.bar.n == r.summary["sweeps_this_run"] >= 9
+    assert "sweep" in out.getvalue()
