@@ -413,7 +413,7 @@ fn checkpoint_test(bin: &Path, cells: &str, work: &Path) -> Result {
     }
     // A real resume: it starts at the manifest's sweep and runs only the rest (a run from
     // scratch would give the same bits, so the bytes alone cannot tell).
-    let count = |j: &Json, key: &str| j.raw(key).and_then(|v| v.parse::<u64>().ok());
+    let count = |j: &serde_like::Json, key: &str| j.raw(key).and_then(|v| v.parse::<u64>().ok());
     let (at, rest, all) = (
         count(&resumed, "resumed_at_sweep"),
         count(&resumed, "sweeps_this_run"),
