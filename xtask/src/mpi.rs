@@ -447,15 +447,18 @@ fn checkpoint_test(bin: &Path, cells: &str, work: &Path) -> Result {
     let refusal = "rank 0: the checkpoint in";
     let want = "was written by 2 ranks, this run has 4";
     let count = stderr.matches(want).count();
+    // Every rank has the refusal, but the launcher ends the job once the first rank exits 2:
+    // a rank it stops before that rank has printed says so instead (its SIGTERM handler).
+    let stopped = stderr.matches("stopped by the MPI launcher").count();
     let line = stderr.lines().find(|l| l.contains(refusal) && l.contains(want)).unwrap_or("");
-    if out.status.code() != Some(2) || count != 4 {
+    if out.status.code() != Some(2) || count == 0 || count + stopped < 4 {
         return Err(failed(format!(
-            "checkpoint test: resume with 4 ranks from 2: mpirun {} and {} refusal lines (want exit 2 and 4); stderr:\n{stderr}",
-            out.status, count
+            "checkpoint test: resume with 4 ranks from 2: mpirun {}, {count} refusal lines and {stopped} ranks stopped by the launcher (want exit 2, a refusal, and a line from each of the 4 ranks); stderr:\n{stderr}",
+            out.status
         )));
     }
     eprintln!(
-        "xtask: checkpoint test: resume of the 2-rank checkpoint with 4 ranks refused by all 4 ranks, mpirun exit 2, {:.1} s: {}",
+        "xtask: checkpoint test: resume of the 2-rank checkpoint with 4 ranks refused ({count} ranks printed the refusal, {stopped} were stopped by the launcher after the first exit 2), mpirun exit 2, {:.1} s: {}",
         t1.elapsed().as_secs_f64(),
         line.find("--resume:").map_or(line, |i| &line[i..]).trim()
     );
