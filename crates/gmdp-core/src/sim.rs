@@ -276,18 +276,25 @@ pub struct Trajectory {
     pub outcome: Outcome,
 }
 
-/// The 95 % Wilson score interval for `successes` out of `n`.
+/// The 95 % Wilson score interval for `successes` out of `n` (`None` when `n` is 0).
+///
+/// It always contains the estimate `successes / n`, and its ends are exactly 0 at no success
+/// and exactly 1 at all successes (where the formula's two terms cancel; in floating point
+/// they leave a residue of order 10⁻¹⁹ that would put the lower end above the estimate).
 pub fn wilson_interval(successes: u64, n: u64) -> Option<(f64, f64)> {
     if n == 0 {
         return None;
     }
+    let successes = successes.min(n);
     let z = 1.959_963_984_540_054;
     let n_f = n as f64;
     let p = successes as f64 / n_f;
     let denom = 1.0 + z * z / n_f;
     let centre = (p + z * z / (2.0 * n_f)) / denom;
     let half = z * (p * (1.0 - p) / n_f + z * z / (4.0 * n_f * n_f)).sqrt() / denom;
-    Some(((centre - half).max(0.0), (centre + half).min(1.0)))
+    let lo = if successes == 0 { 0.0 } else { (centre - half).clamp(0.0, p) };
+    let hi = if successes == n { 1.0 } else { (centre + half).clamp(p, 1.0) };
+    Some((lo, hi))
 }
 
 fn check_system(system: &Gmdp, x0: &[f64]) -> Result<()> {
@@ -584,6 +591,20 @@ mod tests {
         let (lo, hi) = one.ci95.unwrap();
         let p = one.p_empirical.unwrap();
         assert!(lo < p && p < hi);
+    }
+
+    #[test]
+    fn wilson_interval_holds_the_estimate_and_is_exact_at_the_ends() {
+        for n in [1u64, 2, 3, 7, 10, 300, 1000, 12345] {
+            for k in 0..=n.min(400) {
+                let (lo, hi) = wilson_interval(k, n).unwrap();
+                let p = k as f64 / n as f64;
+                assert!(0.0 <= lo && lo <= p && p <= hi && hi <= 1.0, "{k}/{n}: [{lo}, {hi}]");
+            }
+            assert_eq!(wilson_interval(0, n).unwrap().0, 0.0, "no success of {n}");
+            assert_eq!(wilson_interval(n, n).unwrap().1, 1.0, "all {n} successes");
+        }
+        assert_eq!(wilson_interval(0, 0), None);
     }
 
     #[test]
