@@ -558,10 +558,19 @@ impl Model {
         };
         match &self.source {
             Source::Contract(f) => {
-                let v = py
-                    .detach(|| surrogate::simulate::contract::results(&args, f, None))
-                    .map_err(py_err)?;
-                return to_py(py, &v);
+                // The synthesis of `controller="synth"` checks for signals after every
+                // sweep (Ctrl-C stops it), without a progress bar.
+                let mut obs = PyObserver::new(
+                    py,
+                    Some(false.into_pyobject(py)?.to_owned().into_any().unbind()),
+                )?;
+                let v = py.detach(|| {
+                    surrogate::simulate::contract::results(&args, f, None, Some(&mut obs))
+                });
+                if let Some(e) = obs.finish(py) {
+                    return Err(e);
+                }
+                return to_py(py, &v.map_err(py_err)?);
             }
             Source::Intersection(f) => {
                 let sim = py
@@ -695,6 +704,9 @@ impl Model {
                 u.len()
             )));
         }
+        if let Some((i, v)) = u.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!("u[{i}]: {v} is not a finite number")));
+        }
         let shape = states.shape().to_vec();
         if shape.last() != Some(&n) {
             return Err(PyValueError::new_err(format!(
@@ -702,6 +714,23 @@ impl Model {
             )));
         }
         let flat: Vec<f64> = states.as_array().iter().copied().collect();
+        if let Some((i, v)) = flat.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "states: {v} at flat index {i} is not a finite number"
+            )));
+        }
+        // The command line marks δ from a norm that is not a bound for this Σ as a comparison
+        // only (`delta2_norm_sound: false`, `guarantee: false`); here a warning says so.
+        if !norm.is_sound_for(field.cov()) {
+            let text = format!(
+                "delta2_norm={}: NOT A GUARANTEE: this norm does not bound δ₂ for the noise \
+                 covariance (comparison only; the Mahalanobis norm is the sound one)",
+                norm.as_str()
+            );
+            let text =
+                std::ffi::CString::new(text).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+            PyErr::warn(py, &py.get_type::<pyo3::exceptions::PyUserWarning>(), &text, 1)?;
+        }
         let values: Vec<f64> = py
             .detach(|| flat.chunks(n).map(|x| gmdp_core::DeltaField::at(&field, x, &u)).collect());
         let arr = ArrayD::from_shape_vec(IxDyn(&shape[..shape.len() - 1]), values)
@@ -1668,7 +1697,7 @@ fn simulate_case(
     let work = || -> anyhow::Result<(Value, Vec<Vec<gmdp_core::Trajectory>>)> {
         let v = match &case.kind {
             CaseKind::Contract { file, made } => {
-                surrogate::simulate::contract::results(&args, file, Some(made))?
+                surrogate::simulate::contract::results(&args, file, Some(made), None)?
             }
             CaseKind::Intersection { file, controller, .. } => {
                 surrogate::simulate::intersection_results(&args, file.as_deref(), Some(controller))?
@@ -1811,6 +1840,16 @@ impl RefinedControllerPy {
             return Err(PyValueError::new_err(format!(
                 "x: expected {n} coordinates, got {}",
                 x.len()
+            )));
+        }
+        let expected = match &self.owner {
+            Owner::Linear(..) => n,
+            Owner::Case(case) => case.system.output().output_dim(),
+        };
+        if let Some(y) = y.as_ref().filter(|y| y.len() != expected) {
+            return Err(PyValueError::new_err(format!(
+                "y: expected {expected} output coordinates, got {}",
+                y.len()
             )));
         }
         Ok(match (y, &self.owner) {

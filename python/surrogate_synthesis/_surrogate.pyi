@@ -131,15 +131,17 @@ class Model:
         """``surrogate deltas --json`` of the intersection (no CSV written)."""
     def delta2(
         self,
-        states: npt.ArrayLike,
+        states: npt.NDArray[np.float64],
         *,
         u: Optional[Sequence[float]] = None,
         delta2_norm: Optional[str] = None,
         hidden: Optional[Sequence[float]] = None,
         reading: Optional[str] = None,
     ) -> npt.NDArray[np.float64]:
-        """Theorem 2's δ₂ at every proxy state of ``states`` (shape ``(..., n)``), under
-        the input ``u`` (default 0): an array of shape ``(...)``."""
+        """Theorem 2's δ₂ at every proxy state of ``states`` (a float64 array of shape
+        ``(..., n)``), under the input ``u`` (default 0): an array of shape ``(...)``.
+        Non-finite values raise ``ValueError``; a norm that is not a bound for the noise
+        covariance warns (``UserWarning``, NOT A GUARANTEE)."""
     def delta3(
         self,
         *,

@@ -63,6 +63,8 @@ def test_contract_controller(result):
     assert ctrl.step(x0) == s["first_input"]
     with pytest.raises(ValueError, match="x: expected 6 coordinates"):
         ctrl.reset([0.0, 1.0])
+    with pytest.raises(ValueError, match="y: expected .* output coordinates, got 99"):
+        ctrl.step(x0, y=[0.0] * 99)
 
 
 def test_contract_simulate_matches_the_cli(model, result):
@@ -112,6 +114,16 @@ def test_contract_delta2_over_a_grid_of_states(model):
     assert float(model.delta2(states[3, 4])) == d2[3, 4]
     with pytest.raises(ValueError, match=r"states: expected an array of shape \(\.\.\., 2\)"):
         model.delta2(np.zeros((3, 4)))
+    # Non-finite states and inputs are refused (they used to panic across the FFI).
+    bad = states[3, 4].copy()
+    bad[1] = np.nan
+    with pytest.raises(ValueError, match="states: NaN at flat index 1 is not a finite number"):
+        model.delta2(bad)
+    with pytest.raises(ValueError, match=r"u\[0\]: inf is not a finite number"):
+        model.delta2(states[3, 4], u=[float("inf")])
+    # A norm that is not a bound for this Σ still computes, with a warning.
+    with pytest.warns(UserWarning, match="NOT A GUARANTEE"):
+        model.delta2(states[3, 4], delta2_norm="appendix")
 
 
 def test_failed_inclusion_returns_the_counterexample(tmp_path):

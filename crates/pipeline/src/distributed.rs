@@ -65,7 +65,7 @@ pub fn synthesize<C: Transport + ?Sized>(
         }
         None => Ok(Vec::new()),
     };
-    crate::rank_checkpoint::agree(comm, fits).map_err(|m| PipelineError::setting("--resume", m))?;
+    agree(comm, fits).map_err(|m| PipelineError::setting("--resume", m))?;
     let local = synth::synthesize_from(&share, &local_labels, dfa, delta, config, observer, resume)
         .map_err(|e| PipelineError::synth("distributed synthesis", e))?;
     let stats = share.stats();
@@ -147,4 +147,47 @@ fn gather<C: Transport + ?Sized>(
         sweeps: local.sweeps,
         stop: local.stop,
     }))
+}
+
+/// A verdict as words for [`agree`]: `[0, payload…]`, or `[1, length, the message's UTF-8 in
+/// little-endian words…]`.
+pub(crate) fn pack_status(local: &std::result::Result<Vec<u64>, String>) -> Vec<u64> {
+    match local {
+        Ok(payload) => {
+            let mut v = vec![0];
+            v.extend_from_slice(payload);
+            v
+        }
+        Err(msg) => {
+            let bytes = msg.as_bytes();
+            let mut v = vec![1, bytes.len() as u64];
+            v.extend(bytes.chunks(8).map(|c| {
+                let mut w = [0u8; 8];
+                w[..c.len()].copy_from_slice(c);
+                u64::from_le_bytes(w)
+            }));
+            v
+        }
+    }
+}
+
+/// The message of a failed verdict packed by [`pack_status`].
+pub(crate) fn unpack_message(words: &[u64]) -> String {
+    let n = words.get(1).copied().unwrap_or(0) as usize;
+    let bytes: Vec<u8> = words.iter().skip(2).flat_map(|w| w.to_le_bytes()).take(n).collect();
+    String::from_utf8_lossy(&bytes).into_owned()
+}
+
+/// Every rank's verdict on every rank (a collective): the payloads in rank order when every
+/// rank is `Ok`, else on every rank the message of the first rank that failed, as
+/// `rank R: …`.
+pub fn agree<C: Transport + ?Sized>(
+    comm: &C,
+    local: std::result::Result<Vec<u64>, String>,
+) -> std::result::Result<Vec<Vec<u64>>, String> {
+    let all = comm.all_gather(&pack_status(&local));
+    if let Some((r, w)) = all.iter().enumerate().find(|(_, w)| w.first() != Some(&0)) {
+        return Err(format!("rank {r}: {}", unpack_message(w)));
+    }
+    Ok(all.into_iter().map(|mut w| w.split_off(1)).collect())
 }

@@ -35,6 +35,9 @@ use synth::{Bound, Checkpoint, Observer, SweepEvent, SynthState};
 use crate::checkpoint::{self, CheckResult, checksum, write_atomic};
 use crate::error::{PipelineError, Result};
 
+pub use crate::distributed::agree;
+use crate::distributed::{pack_status, unpack_message};
+
 /// The manifest's file name inside the checkpoint folder.
 pub const MANIFEST: &str = checkpoint::RANK_MANIFEST;
 
@@ -339,46 +342,6 @@ pub fn decode_rank(bytes: &[u8]) -> CheckResult<(RankHeader, SynthState, String)
     };
     let (state, fingerprint) = checkpoint::decode(&body[head..])?;
     Ok((header, state, fingerprint))
-}
-
-fn pack_status(local: &std::result::Result<Vec<u64>, String>) -> Vec<u64> {
-    match local {
-        Ok(payload) => {
-            let mut v = vec![0];
-            v.extend_from_slice(payload);
-            v
-        }
-        Err(msg) => {
-            let bytes = msg.as_bytes();
-            let mut v = vec![1, bytes.len() as u64];
-            v.extend(bytes.chunks(8).map(|c| {
-                let mut w = [0u8; 8];
-                w[..c.len()].copy_from_slice(c);
-                u64::from_le_bytes(w)
-            }));
-            v
-        }
-    }
-}
-
-fn unpack_message(words: &[u64]) -> String {
-    let n = words.get(1).copied().unwrap_or(0) as usize;
-    let bytes: Vec<u8> = words.iter().skip(2).flat_map(|w| w.to_le_bytes()).take(n).collect();
-    String::from_utf8_lossy(&bytes).into_owned()
-}
-
-/// Every rank's verdict on every rank (a collective): the payloads in rank order when every
-/// rank is `Ok`, else on every rank the message of the first rank that failed, as
-/// `rank R: …`.
-pub fn agree<C: Transport + ?Sized>(
-    comm: &C,
-    local: std::result::Result<Vec<u64>, String>,
-) -> std::result::Result<Vec<Vec<u64>>, String> {
-    let all = comm.all_gather(&pack_status(&local));
-    if let Some((r, w)) = all.iter().enumerate().find(|(_, w)| w.first() != Some(&0)) {
-        return Err(format!("rank {r}: {}", unpack_message(w)));
-    }
-    Ok(all.into_iter().map(|mut w| w.split_off(1)).collect())
 }
 
 /// A rank's state to resume from, checked against the manifest.

@@ -17,7 +17,7 @@ use crate::synth as synth_cmd;
 /// refined controller (`synth`, the default, or `policy:DIR`) or a constant input, from
 /// each selected initial state, with the bound beside the statistics.
 pub fn simulate(args: &super::Args, file: &ContractFile) -> anyhow::Result<()> {
-    let v = results(args, file, None)?;
+    let v = results(args, file, None, None)?;
     if args.json {
         out(serde_json::to_string(&v)?);
         return Ok(());
@@ -90,11 +90,13 @@ pub fn synthesised(
 }
 
 /// The `--json` object of `surrogate simulate --model FILE` on a contract file; with
-/// `given`, the `synth` controller is that one instead of a new synthesis.
+/// `given`, the `synth` controller is that one instead of a new synthesis; `hook` sees the
+/// sweeps of that synthesis when one is run ([`synth_cmd::contract::run_chain_with`]).
 pub fn results(
     args: &super::Args,
     file: &ContractFile,
     given: Option<&Synthesised>,
+    hook: Option<&mut dyn synth::Observer>,
 ) -> anyhow::Result<serde_json::Value> {
     if args.reading.is_some() {
         return Err(bad_input(
@@ -143,7 +145,7 @@ pub fn results(
                 sargs.sweeps = args.sweeps;
                 sargs.memory_limit_gib = args.memory_limit_gib;
                 sargs.refinement = args.refinement.clone();
-                let run = synth_cmd::contract::run_chain(&sargs, file)?;
+                let run = synth_cmd::contract::run_chain_with(&sargs, file, hook)?;
                 fresh = synthesised(file, &run)?;
                 &fresh
             }
