@@ -764,23 +764,18 @@ impl Model {
                     ));
                 }
                 py.detach(|| -> anyhow::Result<Value> {
-                    let case = &f.case;
-                    let counts = cells.unwrap_or_else(|| f.cells.clone());
-                    let gridding = match gridding.as_deref() {
-                        Some(w) => common::parse_gridding(w)?,
-                        None => f.gridding,
-                    };
-                    let eps = eps.unwrap_or(f.relation.epsilon);
-                    let grid = case.grid(&counts, 0)?;
-                    let system = case.system()?;
-                    let rel = pipeline::chain::gridding_relation(
-                        &system,
-                        &grid,
-                        sc::kernel(gridding),
+                    let surrogate::check::contract::ContractRelation {
+                        counts,
+                        gridding,
                         eps,
-                        &abstraction::LmiSettings::DEFAULT,
+                        relation,
+                    } = surrogate::check::contract::contract_relation(
+                        f,
+                        cells,
+                        gridding.as_deref(),
+                        eps,
                     )?;
-                    let mut v = surrogate::delta3::relation_json(&rel);
+                    let mut v = surrogate::delta3::relation_json(&relation?);
                     let o = v.as_object_mut().expect("object");
                     o.insert("scenario".into(), json!(f.name));
                     o.insert("cells".into(), json!(counts));

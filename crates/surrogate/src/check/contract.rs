@@ -11,6 +11,50 @@ use crate::contract::{inclusion_failure, inclusion_json, theorem1};
 
 /// `surrogate check --model FILE` on a contract file: the inclusion, δ₁, δ₂, δ₃ on the
 /// grid, the memory estimate and the automaton, without synthesis.
+/// A contract file's gridding relation on its grid, as `check` computes it: the cell counts,
+/// the gridding and ε it was asked for (each the file's unless given) and the relation or why
+/// there is none.
+pub struct ContractRelation {
+    /// Cells per proxy axis.
+    pub counts: Vec<usize>,
+    /// The gridding mode.
+    pub gridding: pipeline::Gridding,
+    /// The relation's ε.
+    pub eps: f64,
+    /// The relation (δ₃, r, the route), or the reason it does not exist at this ε.
+    pub relation: Result<abstraction::GriddingRelation, abstraction::AbstractionError>,
+}
+
+/// [`ContractRelation`] of `file` with `cells`, `gridding` (`exact` or `compatible`) and
+/// `eps` overriding the file's.
+///
+/// # Errors
+/// A bad `gridding` or grid (input errors, exit 2).
+pub fn contract_relation(
+    file: &ContractFile,
+    cells: Option<Vec<usize>>,
+    gridding: Option<&str>,
+    eps: Option<f64>,
+) -> anyhow::Result<ContractRelation> {
+    let case = &file.case;
+    let counts = cells.unwrap_or_else(|| file.cells.clone());
+    let eps = eps.unwrap_or(file.relation.epsilon);
+    let gridding = match gridding {
+        Some(w) => common::parse_gridding(w)?,
+        None => file.gridding,
+    };
+    let grid = case.grid(&counts, 0)?;
+    let system = case.system()?;
+    let relation = pipeline::chain::gridding_relation(
+        &system,
+        &grid,
+        sc::kernel(gridding),
+        eps,
+        &abstraction::LmiSettings::DEFAULT,
+    );
+    Ok(ContractRelation { counts, gridding, eps, relation })
+}
+
 pub fn check(args: &super::Args, file: &ContractFile) -> anyhow::Result<(Value, Vec<String>)> {
     if args.reading.is_some() {
         return Err(bad_input(
@@ -26,21 +70,8 @@ pub fn check(args: &super::Args, file: &ContractFile) -> anyhow::Result<(Value, 
     let delta1: Vec<f64> = case.delta1_per_input()?.iter().map(|r| r.delta1).collect();
     let field = case.delta2_field(relations::DeltaNorm::Mahalanobis, None)?;
     let delta2_max = gmdp_core::DeltaField::sup(&field);
-    let counts = args.cells.clone().unwrap_or_else(|| file.cells.clone());
-    let eps = args.eps.unwrap_or(file.relation.epsilon);
-    let gridding = match args.gridding.as_deref() {
-        Some(w) => common::parse_gridding(w)?,
-        None => file.gridding,
-    };
-    let grid = case.grid(&counts, 0)?;
-    let system = case.system()?;
-    let relation = pipeline::chain::gridding_relation(
-        &system,
-        &grid,
-        sc::kernel(gridding),
-        eps,
-        &abstraction::LmiSettings::DEFAULT,
-    );
+    let ContractRelation { counts, gridding, eps, relation } =
+        contract_relation(file, args.cells.clone(), args.gridding.as_deref(), args.eps)?;
     let delta3 = match &relation {
         Ok(r) => {
             json!({ "ok": true, "delta3": r.delta, "r": r.r, "route": r.route.name(), "verified": r.verification.verified })
